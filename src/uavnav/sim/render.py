@@ -1,0 +1,135 @@
+"""Pictures of the airspace: RGB frames (pygame surfaces, no display needed), a window, animations.
+
+Colours follow the paper's Fig. 1 and Fig. 6: obstacles red (fastest, >= 20 m/frame), orange
+(>= 10 m/frame) and yellow (slowest); the UAV blue with its trail; the target green, drawn as a
+hollow grey ring while it is covered (GPS loss); optional rangefinder rays.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+import pygame  # noqa: E402
+
+from uavnav.sim.world import HEADINGS  # noqa: E402
+
+BACKGROUND = (250, 250, 246)
+GRID = (232, 232, 226)
+UAV = (30, 90, 200)
+TRAIL = (90, 140, 230)
+TARGET = (20, 160, 60)
+COVERED = (150, 150, 150)
+RAY = (170, 200, 240)
+TEXT = (40, 40, 40)
+
+
+def speed_colour(speed: float) -> tuple[int, int, int]:
+    """Red for the fastest class (>= 20 m/frame), orange (>= 10), yellow for the slowest."""
+    if speed >= 20.0:
+        return (220, 40, 40)
+    if speed >= 10.0:
+        return (245, 150, 30)
+    return (235, 205, 40)
+
+
+_font: pygame.font.Font | None = None
+
+
+def _get_font() -> pygame.font.Font | None:
+    global _font
+    if _font is None:
+        try:
+            pygame.font.init()
+            _font = pygame.font.Font(None, 20)
+        except Exception:  # a pygame build without fonts still draws everything else
+            return None
+    return _font
+
+
+def draw(snapshot: dict, trail: Sequence[np.ndarray] | np.ndarray | None = None,
+         readings: np.ndarray | None = None, covered: bool = False, caption: str = "",
+         scale: float = 1.0) -> pygame.Surface:
+    """Draw one snapshot (DESIGN.md keys) on a new surface of (size*scale)^2 pixels."""
+    size = snapshot["size"]
+    px = int(round(size * scale))
+    surf = pygame.Surface((px, px))
+    surf.fill(BACKGROUND)
+
+    def to_px(p: np.ndarray) -> tuple[int, int]:
+        return int(round(p[0] * scale)), int(round((size - p[1]) * scale))
+
+    for g in range(0, int(size) + 1, 100):
+        pygame.draw.line(surf, GRID, to_px((g, 0)), to_px((g, size)))
+        pygame.draw.line(surf, GRID, to_px((0, g)), to_px((size, g)))
+    uav = snapshot["uav_pos"]
+    if readings is not None:
+        rng = snapshot.get("sensor_range", 100.0)
+        for k, r in enumerate(np.asarray(readings)[:16]):
+            end = uav + rng * float(r) * np.array([np.cos(HEADINGS[k]), np.sin(HEADINGS[k])])
+            pygame.draw.line(surf, RAY, to_px(uav), to_px(end))
+    tgt = snapshot["target_pos"]
+    tr = max(int(round(snapshot["target_radius"] * scale)), 4)
+    if covered:
+        pygame.draw.circle(surf, COVERED, to_px(tgt), tr + 2, width=2)
+    else:
+        pygame.draw.circle(surf, TARGET, to_px(tgt), tr)
+    if trail is not None and len(trail) > 1:
+        pygame.draw.lines(surf, TRAIL, False, [to_px(p) for p in trail], 2)
+    for p, v, r, sp in zip(snapshot["obstacle_pos"], snapshot["obstacle_vel"],
+                           snapshot["obstacle_radius"], snapshot["obstacle_speed"]):
+        c = speed_colour(float(sp))
+        pygame.draw.line(surf, c, to_px(p), to_px(p + v), 1)
+        pygame.draw.circle(surf, c, to_px(p), max(int(round(r * scale)), 4))
+    pygame.draw.circle(surf, UAV, to_px(uav), max(int(round(snapshot["uav_radius"] * scale)), 4))
+    font = _get_font()
+    if font is not None:
+        text = f"frame {snapshot['frame']}" + ("  target covered" if covered else "")
+        if caption:
+            text = caption + "  " + text
+        surf.blit(font.render(text, True, TEXT), (6, 6))
+    return surf
+
+
+def to_array(surf: pygame.Surface) -> np.ndarray:
+    """(H, W, 3) uint8 copy of a surface."""
+    return np.ascontiguousarray(pygame.surfarray.array3d(surf).transpose(1, 0, 2))
+
+
+class Window:
+    """A pygame window that shows frames at a fixed rate."""
+
+    def __init__(self, size_px: int, fps: int = 30, title: str = "uavnav") -> None:
+        pygame.display.init()
+        self.screen = pygame.display.set_mode((size_px, size_px))
+        pygame.display.set_caption(title)
+        self.clock = pygame.time.Clock()
+        self.fps = fps
+
+    def show(self, surf: pygame.Surface) -> None:
+        """Blit a frame, process window events, and wait for the frame rate."""
+        pygame.event.pump()
+        self.screen.blit(surf, (0, 0))
+        pygame.display.flip()
+        self.clock.tick(self.fps)
+
+    def close(self) -> None:
+        """Close the window."""
+        pygame.display.quit()
+
+
+def save_animation(frames: Sequence[np.ndarray], path: str | Path, fps: int = 20) -> Path:
+    """Write frames (H, W, 3 uint8) to a GIF (or any format imageio knows by the suffix)."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".gif":
+        imageio.mimsave(path, list(frames), duration=1000.0 / fps, loop=0)
+    else:
+        imageio.mimsave(path, list(frames), fps=fps)
+    return path

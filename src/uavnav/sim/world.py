@@ -1,0 +1,280 @@
+"""The airspace itself: N independent worlds stepped together in numpy.
+
+State, dynamics, swept collision, target and boundaries. Every random number an episode uses is
+drawn at reset from that world's own generator (the "episode tape"), so a step is pure
+vectorised arithmetic and world i evolves exactly as it would alone: same seed, same actions,
+same trajectory, single or batched.
+
+Within a frame each body moves on the straight segment from its position before the step to its
+position after it (an obstacle reflected at a wall is, for that frame, the chord to its reflected
+position). A collision with obstacle j is the event: closest approach of the two segments
+<= uav_radius + obstacle_radius, and not already in contact at the frame's start.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from uavnav.sim.scenarios import Scenario, check_choice, MODES
+
+NUM_HEADINGS = 16
+HEADINGS = 2.0 * np.pi * np.arange(NUM_HEADINGS) / NUM_HEADINGS
+"""Action k flies heading HEADINGS[k] (radians, counter-clockwise from +x)."""
+UNIT_HEADINGS = np.stack([np.cos(HEADINGS), np.sin(HEADINGS)], axis=1)
+MUTATION_STEPS = 3
+"""A heading change of more than 45 degrees (>= 3 of the 22.5-degree steps) is a mutation."""
+
+
+def segment_closest_approach(d0: np.ndarray, dv: np.ndarray) -> np.ndarray:
+    """Min over t in [0, 1] of |d0 + t dv| (vectors on the last axis of size 2)."""
+    vv = np.einsum("...i,...i->...", dv, dv)
+    dvv = np.einsum("...i,...i->...", d0, dv)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(vv > 0.0, -dvv / np.where(vv > 0.0, vv, 1.0), 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    closest = d0 + t[..., None] * dv
+    return np.sqrt(np.einsum("...i,...i->...", closest, closest))
+
+
+@dataclass
+class StepEvents:
+    """What happened in one frame, per world (arrays of shape (N,))."""
+
+    collisions: np.ndarray
+    """Number of new collision events (entering contact) this frame."""
+    reached: np.ndarray
+    """The UAV's path passed within target_radius of the target."""
+    out_of_bounds: np.ndarray
+    """The UAV's disc touched the boundary (and the target was not reached)."""
+    mutation: np.ndarray
+    """The flown heading changed by more than 45 degrees from the previous frame's."""
+    bearing_before: np.ndarray
+    """Bearing from the UAV to the target at the frame's start, radians."""
+
+
+class World:
+    """N airspaces of one scenario, in one set of arrays (shape suffixes: _n worlds, _m obstacles)."""
+
+    def __init__(self, scenario: Scenario, num_worlds: int = 1, mode: str = "training") -> None:
+        check_choice("mode", mode, MODES)
+        if not isinstance(num_worlds, int) or num_worlds < 1:
+            raise ValueError(f"num_worlds must be a positive integer, got {num_worlds!r}")
+        self.scenario = scenario
+        self.mode = mode
+        self.n = num_worlds
+        self.m = scenario.num_obstacles
+        self.max_frames = scenario.max_frames(mode)
+        s = scenario
+        speeds = np.asarray(s.obstacle_speeds, dtype=np.float64)
+        self.obstacle_speed_m = speeds[np.arange(self.m) % len(speeds)]
+        self.obstacle_radius_m = np.full(self.m, s.obstacle_radius)
+        n, m = self.n, self.m
+        self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
+        self.uav_pos_n2 = np.zeros((n, 2))
+        self.uav_heading_n = np.zeros(n)
+        self.last_action_n = np.full(n, -1, dtype=np.int64)
+        self.target_pos_n2 = np.zeros((n, 2))
+        self.obs_pos_nm2 = np.zeros((n, m, 2))
+        self.obs_heading_nm = np.zeros((n, m))
+        self.obs_vel_nm2 = np.zeros((n, m, 2))
+        self.frame_n = np.zeros(n, dtype=np.int64)
+        self.drift_ntm = np.zeros((n, self.max_frames, m))
+        self.sensor_noise_nt16 = np.zeros((n, self.max_frames + 1, NUM_HEADINGS)) if s.sensor_noise_std > 0 else None
+        self.sensor_drop_nt16 = (np.zeros((n, self.max_frames + 1, NUM_HEADINGS), dtype=bool)
+                                 if s.sensor_dropout > 0 else None)
+        self.collisions_n = np.zeros(n, dtype=np.int64)
+        self.mutations_n = np.zeros(n, dtype=np.int64)
+        self.path_length_n = np.zeros(n)
+        self.reached_n = np.zeros(n, dtype=bool)
+
+    # ------------------------------------------------------------------ reset
+    def seed(self, i: int, seed: int | None) -> None:
+        """Give world i a fresh generator (``seed=None``: from OS entropy)."""
+        self.rngs[i] = np.random.default_rng(seed)
+
+    def reset(self, indices: np.ndarray | list[int]) -> None:
+        """Draw a new episode for each world in ``indices`` from its own generator."""
+        for i in indices:
+            self._reset_one(int(i))
+
+    def _reset_one(self, i: int) -> None:
+        s, rng = self.scenario, self.rngs[i]
+        start, target = self._draw_start_target(rng)
+        self.uav_pos_n2[i] = start
+        self.target_pos_n2[i] = target
+        b = math.atan2(target[1] - start[1], target[0] - start[0])
+        k0 = int(round(b / (2 * math.pi) * NUM_HEADINGS)) % NUM_HEADINGS
+        self.uav_heading_n[i] = HEADINGS[k0]
+        self.last_action_n[i] = -1
+        self.obs_pos_nm2[i] = self._draw_obstacles(rng, start, target)
+        self.obs_heading_nm[i] = rng.uniform(-math.pi, math.pi, self.m)
+        self.obs_vel_nm2[i] = self.obstacle_speed_m[:, None] * np.stack(
+            [np.cos(self.obs_heading_nm[i]), np.sin(self.obs_heading_nm[i])], axis=1)
+        if s.motion == "random_drift" and s.drift_std > 0:
+            self.drift_ntm[i] = rng.normal(0.0, s.drift_std, (self.max_frames, self.m))
+        else:
+            self.drift_ntm[i] = 0.0
+        if self.sensor_noise_nt16 is not None:
+            self.sensor_noise_nt16[i] = rng.normal(0.0, s.sensor_noise_std, self.sensor_noise_nt16.shape[1:])
+        if self.sensor_drop_nt16 is not None:
+            self.sensor_drop_nt16[i] = rng.random(self.sensor_drop_nt16.shape[1:]) < s.sensor_dropout
+        self.frame_n[i] = 0
+        self.collisions_n[i] = 0
+        self.mutations_n[i] = 0
+        self.path_length_n[i] = 0.0
+        self.reached_n[i] = False
+
+    def _draw_start_target(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        s = self.scenario
+        lo, hi = s.margin, s.size - s.margin
+        for _ in range(10_000):
+            if s.placement == "uniform":
+                a = rng.uniform(lo, hi, (64, 2))
+                b = rng.uniform(lo, hi, (64, 2))
+            else:
+                corner = int(rng.integers(4))
+                bits = np.array([corner & 1, corner >> 1])
+                a = self._in_corner(rng, bits, 64)
+                b = self._in_corner(rng, 1 - bits, 64)
+            d = np.hypot(*(b - a).T)
+            ok = np.flatnonzero((d >= s.min_distance) & (d <= s.max_distance))
+            if ok.size:
+                return a[ok[0]].copy(), b[ok[0]].copy()
+        raise RuntimeError("could not place start and target; check min_distance/max_distance")
+
+    def _in_corner(self, rng: np.random.Generator, bits: np.ndarray, k: int) -> np.ndarray:
+        s = self.scenario
+        u = rng.uniform(s.margin, s.corner_size, (k, 2))
+        return np.where(bits == 1, s.size - u, u)
+
+    def _draw_obstacles(self, rng: np.random.Generator, start: np.ndarray, target: np.ndarray) -> np.ndarray:
+        s = self.scenario
+        r = s.obstacle_radius
+        out = np.zeros((0, 2))
+        for _ in range(10_000):
+            if len(out) >= self.m:
+                break
+            c = rng.uniform(r, s.size - r, (4 * self.m + 8, 2))
+            ok = (np.hypot(*(c - start).T) >= s.spawn_clear_start) & (np.hypot(*(c - target).T) >= s.spawn_clear_target)
+            out = np.concatenate([out, c[ok]])
+        if len(out) < self.m:
+            raise RuntimeError("could not place obstacles; the spawn clearances leave no room")
+        return out[: self.m].copy()
+
+    # ------------------------------------------------------------------- step
+    def step(self, actions_n: np.ndarray) -> StepEvents:
+        """Advance every world one frame with the given heading indices."""
+        s = self.scenario
+        a = np.asarray(actions_n, dtype=np.int64)
+        p0 = self.uav_pos_n2
+        bearing_before = np.arctan2(self.target_pos_n2[:, 1] - p0[:, 1], self.target_pos_n2[:, 0] - p0[:, 0])
+        step_u = s.uav_speed * UNIT_HEADINGS[a]
+        p1 = p0 + step_u
+
+        # obstacles: perturb heading, move, mirror at the walls
+        q0 = self.obs_pos_nm2
+        t = np.minimum(self.frame_n, self.max_frames - 1)
+        heading = self.obs_heading_nm + self.drift_ntm[np.arange(self.n), t]
+        vel = self.obstacle_speed_m[None, :, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+        q1 = q0 + vel
+        lo, hi = s.obstacle_radius, s.size - s.obstacle_radius
+        over, under = q1 > hi, q1 < lo
+        q1 = np.where(over, 2 * hi - q1, np.where(under, 2 * lo - q1, q1))
+        flip = over | under
+        vel = np.where(flip, -vel, vel)
+        heading = np.where(flip[..., 0], np.pi - heading, heading)
+        heading = np.where(flip[..., 1], -heading, heading)
+
+        # swept collision: closest approach of the relative motion within the frame
+        d0 = p0[:, None, :] - q0
+        dv = step_u[:, None, :] - (q1 - q0)
+        reach_r = s.uav_radius + self.obstacle_radius_m[None, :]
+        in_contact_before = np.sqrt(np.einsum("nmi,nmi->nm", d0, d0)) <= reach_r
+        hit = (segment_closest_approach(d0, dv) <= reach_r) & ~in_contact_before
+        collisions = hit.sum(axis=1)
+
+        # target: the UAV's path passes within target_radius (target is static)
+        reached = segment_closest_approach(p0 - self.target_pos_n2, step_u) <= s.target_radius
+        out = ((p1 < s.uav_radius) | (p1 > s.size - s.uav_radius)).any(axis=1) & ~reached
+
+        prev = self.last_action_n
+        turn = np.abs(a - prev) % NUM_HEADINGS
+        turn = np.minimum(turn, NUM_HEADINGS - turn)
+        mutation = (prev >= 0) & (turn >= MUTATION_STEPS)
+
+        self.uav_pos_n2 = p1
+        self.uav_heading_n = HEADINGS[a].copy()
+        self.last_action_n = a.copy()
+        self.obs_pos_nm2 = q1
+        self.obs_vel_nm2 = vel
+        self.obs_heading_nm = np.arctan2(np.sin(heading), np.cos(heading))
+        self.frame_n = self.frame_n + 1
+        self.collisions_n = self.collisions_n + collisions
+        self.mutations_n = self.mutations_n + mutation
+        self.path_length_n = self.path_length_n + s.uav_speed
+        self.reached_n = self.reached_n | reached
+        return StepEvents(collisions, reached, out, mutation, bearing_before)
+
+    # ------------------------------------------------------------ inspection
+    def snapshot(self, i: int = 0) -> dict:
+        """Read-only ground truth of world i (see DESIGN.md for the keys)."""
+        s = self.scenario
+
+        def ro(x: np.ndarray) -> np.ndarray:
+            y = np.array(x, dtype=np.float64, copy=True)
+            y.setflags(write=False)
+            return y
+
+        return {
+            "frame": int(self.frame_n[i]),
+            "size": float(s.size),
+            "uav_pos": ro(self.uav_pos_n2[i]),
+            "uav_heading": float(self.uav_heading_n[i]),
+            "uav_radius": float(s.uav_radius),
+            "uav_speed": float(s.uav_speed),
+            "target_pos": ro(self.target_pos_n2[i]),
+            "target_radius": float(s.target_radius),
+            "obstacle_pos": ro(self.obs_pos_nm2[i]),
+            "obstacle_vel": ro(self.obs_vel_nm2[i]),
+            "obstacle_radius": ro(self.obstacle_radius_m),
+            "obstacle_speed": ro(self.obstacle_speed_m),
+        }
+
+    def clone(self) -> World:
+        """An independent deep copy (same future: the episode tape is copied too)."""
+        return copy.deepcopy(self)
+
+    def select(self, i: int) -> World:
+        """A one-world deep copy of world i (for planners that simulate ahead)."""
+        w = copy.copy(self)
+        w.n = 1
+        for name in ("uav_pos_n2", "uav_heading_n", "last_action_n", "target_pos_n2", "obs_pos_nm2",
+                     "obs_heading_nm", "obs_vel_nm2", "frame_n", "drift_ntm", "collisions_n",
+                     "mutations_n", "path_length_n", "reached_n"):
+            setattr(w, name, getattr(self, name)[i:i + 1].copy())
+        for name in ("sensor_noise_nt16", "sensor_drop_nt16"):
+            arr = getattr(self, name)
+            setattr(w, name, None if arr is None else arr[i:i + 1].copy())
+        w.rngs = [copy.deepcopy(self.rngs[i])]
+        return w
+
+    def tile(self, k: int) -> World:
+        """A k-world copy of this one-world World (k identical futures)."""
+        if self.n != 1:
+            raise ValueError("tile() needs a one-world World; use select(i) first")
+        w = copy.copy(self)
+        w.n = k
+        for name in ("uav_pos_n2", "uav_heading_n", "last_action_n", "target_pos_n2", "obs_pos_nm2",
+                     "obs_heading_nm", "obs_vel_nm2", "frame_n", "drift_ntm", "collisions_n",
+                     "mutations_n", "path_length_n", "reached_n"):
+            arr = getattr(self, name)
+            setattr(w, name, np.repeat(arr, k, axis=0))
+        for name in ("sensor_noise_nt16", "sensor_drop_nt16"):
+            arr = getattr(self, name)
+            setattr(w, name, None if arr is None else np.repeat(arr, k, axis=0))
+        w.rngs = [copy.deepcopy(self.rngs[0]) for _ in range(k)]
+        return w
