@@ -186,3 +186,21 @@ class AirspaceVectorEnv(gym.vector.VectorEnv):
             frames.append(rd.to_array(rd.draw(snap, self._trails[i], None if rays is None else rays[i],
                                               not bool(vis[i]), caption=self.scenario.name)))
         return tuple(frames)
+
+
+def vector_state(env: AirspaceVectorEnv) -> tuple[dict[str, np.ndarray], dict]:
+    """(arrays, json-able meta) that restore ``env`` exactly with :func:`load_vector_state`."""
+    arrays, rngs = env.core.world.state_dict()
+    arrays = {"world." + k: v for k, v in arrays.items()}
+    arrays["needs_reset"] = env._needs_reset.copy()
+    return arrays, {"rng_states": rngs, "started": env._started, "num_envs": env.num_envs}
+
+
+def load_vector_state(env: AirspaceVectorEnv, arrays: dict[str, np.ndarray], meta: dict) -> None:
+    """Restore what :func:`vector_state` returned (trails for rendering are not restored)."""
+    if meta.get("num_envs") != env.num_envs:
+        raise ValueError(f"env state is for num_envs={meta.get('num_envs')}, this env has {env.num_envs}")
+    env.core.world.load_state_dict({k[6:]: v for k, v in arrays.items() if k.startswith("world.")},
+                                   meta["rng_states"])
+    env._needs_reset = np.asarray(arrays["needs_reset"], dtype=bool).copy()
+    env._started = bool(meta["started"])

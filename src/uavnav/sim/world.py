@@ -244,6 +244,33 @@ class World:
             "obstacle_speed": ro(self.obstacle_speed_m),
         }
 
+    ARRAYS = ("uav_pos_n2", "uav_heading_n", "last_action_n", "target_pos_n2", "obs_pos_nm2", "obs_heading_nm",
+              "obs_vel_nm2", "frame_n", "drift_ntm", "collisions_n", "mutations_n", "path_length_n", "reached_n",
+              "sensor_noise_nt16", "sensor_drop_nt16")
+    """Names of the state arrays (what state_dict saves)."""
+
+    def state_dict(self) -> tuple[dict[str, np.ndarray], list[dict]]:
+        """(arrays, generator states): everything needed to continue exactly (JSON-able rng states)."""
+        arrays = {k: np.array(getattr(self, k)) for k in self.ARRAYS if getattr(self, k) is not None}
+        return arrays, [r.bit_generator.state for r in self.rngs]
+
+    def load_state_dict(self, arrays: dict[str, np.ndarray], rng_states: list[dict]) -> None:
+        """Restore what state_dict returned (shapes must match this World)."""
+        for k in self.ARRAYS:
+            cur = getattr(self, k)
+            if cur is None:
+                continue
+            if k not in arrays or np.shape(arrays[k]) != cur.shape:
+                raise ValueError(f"world state {k!r}: expected shape {cur.shape}, "
+                                 f"got {None if k not in arrays else np.shape(arrays[k])}")
+            setattr(self, k, np.array(arrays[k], dtype=cur.dtype))
+        if len(rng_states) != self.n:
+            raise ValueError(f"world state: expected {self.n} generator states, got {len(rng_states)}")
+        for i, st in enumerate(rng_states):
+            g = np.random.Generator(getattr(np.random, st["bit_generator"])())
+            g.bit_generator.state = st
+            self.rngs[i] = g
+
     def clone(self) -> World:
         """An independent deep copy (same future: the episode tape is copied too)."""
         return copy.deepcopy(self)
@@ -252,11 +279,7 @@ class World:
         """A one-world deep copy of world i (for planners that simulate ahead)."""
         w = copy.copy(self)
         w.n = 1
-        for name in ("uav_pos_n2", "uav_heading_n", "last_action_n", "target_pos_n2", "obs_pos_nm2",
-                     "obs_heading_nm", "obs_vel_nm2", "frame_n", "drift_ntm", "collisions_n",
-                     "mutations_n", "path_length_n", "reached_n"):
-            setattr(w, name, getattr(self, name)[i:i + 1].copy())
-        for name in ("sensor_noise_nt16", "sensor_drop_nt16"):
+        for name in self.ARRAYS:
             arr = getattr(self, name)
             setattr(w, name, None if arr is None else arr[i:i + 1].copy())
         w.rngs = [copy.deepcopy(self.rngs[i])]
@@ -268,12 +291,7 @@ class World:
             raise ValueError("tile() needs a one-world World; use select(i) first")
         w = copy.copy(self)
         w.n = k
-        for name in ("uav_pos_n2", "uav_heading_n", "last_action_n", "target_pos_n2", "obs_pos_nm2",
-                     "obs_heading_nm", "obs_vel_nm2", "frame_n", "drift_ntm", "collisions_n",
-                     "mutations_n", "path_length_n", "reached_n"):
-            arr = getattr(self, name)
-            setattr(w, name, np.repeat(arr, k, axis=0))
-        for name in ("sensor_noise_nt16", "sensor_drop_nt16"):
+        for name in self.ARRAYS:
             arr = getattr(self, name)
             setattr(w, name, None if arr is None else np.repeat(arr, k, axis=0))
         w.rngs = [copy.deepcopy(self.rngs[0]) for _ in range(k)]
