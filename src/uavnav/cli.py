@@ -17,7 +17,7 @@ import json
 import sys
 from typing import Any
 
-COMMAND_MODULES = ("uavnav.sim.commands", "uavnav.agents.commands", "uavnav.eval.commands",
+COMMAND_MODULES = ("uavnav.commands", "uavnav.agents.commands", "uavnav.eval.commands",
                    "uavnav.experiments.commands")
 
 

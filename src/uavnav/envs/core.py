@@ -55,8 +55,9 @@ class Airspace:
 
     def reset(self, indices: np.ndarray) -> np.ndarray:
         """Start new episodes in ``indices``; returns their observations (len(indices), 18)."""
-        self.world.reset(indices)
-        return sensors.observe(self.world)[indices]
+        idx = np.asarray(indices, dtype=np.int64)
+        self.world.reset(idx)
+        return sensors.observe(self.world, rows=idx)
 
     def observe(self) -> np.ndarray:
         """Current (N, 18) observations."""

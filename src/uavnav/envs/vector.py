@@ -113,8 +113,7 @@ class AirspaceVectorEnv(gym.vector.VectorEnv):
         self.core.reset(idx)
         self._needs_reset[idx] = False
         self._started = True
-        for i in idx:
-            self._trails[i] = [self.core.world.uav_pos_n2[i].copy()]
+        self._start_trails(idx)
         obs = self.core.observe()
         d_target, _ = sensors.target_features(self.core.world)
         info = _with_masks({"target_visible": sensors.target_visible(self.core.world), "d_target": d_target},
@@ -138,8 +137,9 @@ class AirspaceVectorEnv(gym.vector.VectorEnv):
         info = _with_masks(info, ~pending)
         info["episode_metrics"] = _with_masks({k: metrics[k] for k in METRIC_KEYS}, ended_info)
         info["_episode_metrics"] = ended_info
-        for i in np.flatnonzero(~pending):
-            self._trails[i].append(self.core.world.uav_pos_n2[i].copy())
+        if self.render_mode is not None:
+            for i in np.flatnonzero(~pending):
+                self._trails[i].append(self.core.world.uav_pos_n2[i].copy())
 
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             if pending.any():
@@ -148,8 +148,7 @@ class AirspaceVectorEnv(gym.vector.VectorEnv):
                 reward[idx] = 0.0
                 terminated[idx] = False
                 truncated[idx] = False
-                for i in idx:
-                    self._trails[i] = [self.core.world.uav_pos_n2[i].copy()]
+                self._start_trails(idx)
             self._needs_reset = ended & ~pending
         elif self.autoreset_mode == AutoresetMode.SAME_STEP:
             if ended.any():
@@ -159,11 +158,15 @@ class AirspaceVectorEnv(gym.vector.VectorEnv):
                 info["final_info"] = {k: v for k, v in info.items() if k not in ("final_obs", "_final_obs")}
                 info["_final_info"] = ended
                 obs[idx] = self.core.reset(idx)
-                for i in idx:
-                    self._trails[i] = [self.core.world.uav_pos_n2[i].copy()]
+                self._start_trails(idx)
         else:
             self._needs_reset = ended
         return obs, reward.astype(np.float64), terminated, truncated, info
+
+    def _start_trails(self, idx: np.ndarray) -> None:
+        if self.render_mode is not None:
+            for i in idx:
+                self._trails[i] = [self.core.world.uav_pos_n2[i].copy()]
 
     def snapshot(self, i: int = 0) -> dict:
         """Read-only ground truth of env i."""

@@ -26,76 +26,104 @@ COVERED = np.array([-1.0, 0.0], dtype=np.float32)
 _WALL_NORMALS = np.array([0.0, 0.5 * np.pi, np.pi, -0.5 * np.pi])  # towards x=size, y=size, x=0, y=0
 
 
-def _wrap(x: np.ndarray) -> np.ndarray:
-    return np.arctan2(np.sin(x), np.cos(x))
+_SECTOR = 2.0 * np.pi / NUM_HEADINGS
+_WALL_DIFF = np.abs(np.arctan2(np.sin(_WALL_NORMALS[:, None] - HEADINGS[None, :]),
+                               np.cos(_WALL_NORMALS[:, None] - HEADINGS[None, :])))
+_WALL_OFF = np.maximum(_WALL_DIFF - HALF_SECTOR, 0.0)
+_WALL_VISIBLE = _WALL_OFF < 0.5 * np.pi - 1e-9
+_WALL_SCALE = np.where(_WALL_VISIBLE, 1.0 / np.cos(np.where(_WALL_VISIBLE, _WALL_OFF, 0.0)), np.inf)
+"""(4, 16): distance to wall w in sector k = perpendicular distance * _WALL_SCALE[w, k] (inf: not visible)."""
 
 
 def obstacle_distances(uav_pos_n2: np.ndarray, obs_pos_nm2: np.ndarray, obs_radius_m: np.ndarray) -> np.ndarray:
-    """Per sector, distance from the UAV centre to the nearest obstacle point in it: (N, 16), inf if none."""
-    n = uav_pos_n2.shape[0]
-    if obs_pos_nm2.shape[1] == 0:
-        return np.full((n, NUM_HEADINGS), np.inf)
+    """Per sector, distance from the UAV centre to the nearest obstacle point in it: (N, 16), inf if none.
+
+    Only the sectors a disc can reach are evaluated: the one holding the direction to its centre
+    (distance |c| - r) and, k sectors either side, the first crossing of the nearer edge ray,
+    for k up to 1 + asin(r/|c|) / sector width.
+    """
+    n, m = obs_pos_nm2.shape[:2]
+    out = np.full((n, m, NUM_HEADINGS), np.inf)
+    if m == 0:
+        return out.min(axis=1, initial=np.inf)
     c = obs_pos_nm2 - uav_pos_n2[:, None, :]
-    dist = np.hypot(c[..., 0], c[..., 1])[..., None]                     # (N, M, 1)
-    phi = np.arctan2(c[..., 1], c[..., 0])[..., None]
-    r = obs_radius_m[None, :, None]
-    diff = _wrap(phi - HEADINGS[None, None, :])                           # (N, M, 16)
-    inside = np.abs(diff) <= HALF_SECTOR
-    proj = dist * np.cos(np.abs(diff) - HALF_SECTOR)                      # along the nearer edge ray
-    disc = r * r - (dist * dist - proj * proj)
-    edge_hit = (disc >= 0.0) & (proj > 0.0)
-    t_edge = proj - np.sqrt(np.maximum(disc, 0.0))
-    d = np.where(inside, dist - r, np.where(edge_hit, t_edge, np.inf))
-    d = np.where(dist <= r, 0.0, d)
-    return d.min(axis=1)
+    dist = np.hypot(c[..., 0], c[..., 1])                                   # (N, M)
+    r = np.broadcast_to(obs_radius_m[None, :], (n, m))
+    u = np.arctan2(c[..., 1], c[..., 0]) / _SECTOR
+    centre = np.round(u)
+    e = (u - centre) * _SECTOR                                               # offset from sector centre
+    sc = centre.astype(np.int64) % NUM_HEADINGS
+    nn, mm = np.indices((n, m))
+    out[nn, mm, sc] = dist - r
+    ratio = np.minimum(r / np.maximum(dist, 1e-300), 1.0)
+    reach = int(np.floor(np.arcsin(ratio).max() / _SECTOR)) + 1 if n * m else 0
+    for k in range(1, min(reach, NUM_HEADINGS // 2) + 1):
+        for sign in (1, -1):
+            delta = (k - 0.5) * _SECTOR - sign * e                           # angle centre -> nearer edge
+            proj = dist * np.cos(delta)
+            perp = dist * np.sin(delta)
+            disc = r * r - perp * perp
+            t = np.where((disc >= 0.0) & (proj > 0.0), proj - np.sqrt(np.maximum(disc, 0.0)), np.inf)
+            idx = (sc + sign * k) % NUM_HEADINGS
+            out[nn, mm, idx] = np.minimum(out[nn, mm, idx], t)
+    inside = dist <= r
+    if inside.any():
+        out[inside] = 0.0
+    return out.min(axis=1)
 
 
 def wall_distances(uav_pos_n2: np.ndarray, size: float) -> np.ndarray:
     """Per sector, distance from the UAV centre to the nearest wall point in it: (N, 16)."""
     x, y = uav_pos_n2[:, 0], uav_pos_n2[:, 1]
-    perp = np.maximum(np.stack([size - x, size - y, x, y], axis=1), 0.0)[:, :, None]   # (N, 4, 1)
-    diff = np.abs(_wrap(_WALL_NORMALS[:, None] - HEADINGS[None, :]))[None]               # (1, 4, 16)
-    off = np.maximum(diff - HALF_SECTOR, 0.0)
-    with np.errstate(divide="ignore"):
-        d = np.where(off < 0.5 * np.pi, perp / np.cos(np.minimum(off, 0.5 * np.pi - 1e-12)), np.inf)
+    perp = np.maximum(np.stack([size - x, size - y, x, y], axis=1), 0.0)   # (N, 4)
+    with np.errstate(invalid="ignore"):  # 0 * inf where the UAV sits on an invisible wall
+        d = perp[:, :, None] * _WALL_SCALE[None]
+    d = np.where(_WALL_VISIBLE[None], d, np.inf)
     return d.min(axis=1)
 
 
-def range_distances(world: World) -> np.ndarray:
-    """Exact per-sector distances (metres, capped at the sensor range), no noise: (N, 16)."""
+def range_distances(world: World, rows: np.ndarray | None = None) -> np.ndarray:
+    """Exact per-sector distances (metres, capped at the sensor range), no noise: (N, 16) or (len(rows), 16)."""
     s = world.scenario
-    d = np.minimum(obstacle_distances(world.uav_pos_n2, world.obs_pos_nm2, world.obstacle_radius_m),
-                   wall_distances(world.uav_pos_n2, s.size))
+    uav = world.uav_pos_n2 if rows is None else world.uav_pos_n2[rows]
+    obs = world.obs_pos_nm2 if rows is None else world.obs_pos_nm2[rows]
+    d = np.minimum(obstacle_distances(uav, obs, world.obstacle_radius_m), wall_distances(uav, s.size))
     return np.minimum(d, s.sensor_range)
 
 
-def target_features(world: World) -> tuple[np.ndarray, np.ndarray]:
-    """(d_target metres (N,), bearing radians (N,)) from the UAV to the target, ground truth."""
+def target_features(world: World, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(d_target metres, bearing radians) from the UAV to the target, ground truth, per world (or rows)."""
     delta = world.target_pos_n2 - world.uav_pos_n2
+    if rows is not None:
+        delta = delta[rows]
     return np.hypot(delta[:, 0], delta[:, 1]), np.arctan2(delta[:, 1], delta[:, 0])
 
 
-def target_visible(world: World) -> np.ndarray:
+def target_visible(world: World, rows: np.ndarray | None = None) -> np.ndarray:
     """(N,) bool: the target's position is available this frame."""
+    frame = world.frame_n if rows is None else world.frame_n[rows]
     c = world.scenario.cover_target_from
     if c < 0:
-        return np.ones(world.n, dtype=bool)
-    return world.frame_n < c
+        return np.ones(frame.shape[0], dtype=bool)
+    return frame < c
 
 
-def observe(world: World, distances_n16: np.ndarray | None = None) -> np.ndarray:
-    """The (N, 18) float32 observation of every world."""
+def observe(world: World, distances_n16: np.ndarray | None = None, rows: np.ndarray | None = None) -> np.ndarray:
+    """The (N, 18) float32 observation of every world (or of ``rows`` only)."""
     s = world.scenario
-    if distances_n16 is None:
-        distances_n16 = range_distances(world)
+    if rows is None:
+        rows = np.arange(world.n)
+        if distances_n16 is None:
+            distances_n16 = range_distances(world)
+    elif distances_n16 is None:
+        distances_n16 = range_distances(world, rows)
     readings = distances_n16 / s.sensor_range
-    t = np.minimum(world.frame_n, world.max_frames)
-    rows = np.arange(world.n)
+    t = np.minimum(world.frame_n[rows], world.max_frames)
     if world.sensor_noise_nt16 is not None:
         readings = np.clip(readings + world.sensor_noise_nt16[rows, t], 0.0, 1.0)
     if world.sensor_drop_nt16 is not None:
         readings = np.where(world.sensor_drop_nt16[rows, t], 1.0, readings)
-    d_target, bearing = target_features(world)
+    d_target, bearing = target_features(world, rows)
     tgt = np.stack([np.minimum(d_target / s.diagonal, 1.0), bearing / np.pi], axis=1)
-    tgt = np.where(target_visible(world)[:, None], tgt, COVERED[None, :])
+    tgt = np.where(target_visible(world, rows)[:, None], tgt, COVERED[None, :])
     return np.concatenate([readings, tgt], axis=1).astype(np.float32)
