@@ -1,0 +1,124 @@
+"""The episode runner: N evaluation episodes of one policy, batched on the native vector env.
+
+Episode k of an evaluation with seed S is seeded ``EVAL_SEED_BASE + S * SEEDS_PER_EVAL + k``
+(``1_000_000 + S*10_000 + k``); training uses seeds below ``EVAL_SEED_BASE``, so an evaluation
+never replays a training episode. Episodes run ``num_envs`` at a time (default: all of them, at
+most ``MAX_BATCH``); each env of a batch runs exactly one recorded episode from its own seed, so
+the results do not depend on the batching. An env whose episode ended is autoreset by the vector
+env (``next_step``) and keeps flying an ignored episode until the whole batch is done; the
+policy's state is reset for it too. A policy with ``accepts_active = True`` also gets
+``active=`` (bool mask of the envs whose recorded episode is still running) so that it can skip
+the others (the oracle does).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import uavnav.envs  # noqa: F401  (registers the env id)
+from uavnav.envs import ENV_ID
+from uavnav.envs.core import METRIC_KEYS
+from uavnav.sim.scenarios import MODES, Scenario, check_choice
+
+EVAL_SEED_BASE = 1_000_000
+SEEDS_PER_EVAL = 10_000
+MAX_BATCH = 256
+
+
+def eval_seed(seed: int, k: int) -> int:
+    """The reset seed of evaluation episode ``k`` of an evaluation with seed ``seed``."""
+    return EVAL_SEED_BASE + seed * SEEDS_PER_EVAL + k
+
+
+def _check_int(name: str, v: Any, lo: int, hi: int | None = None) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo or (hi is not None and v > hi):
+        allowed = f">= {lo}" if hi is None else f"in {lo}..{hi}"
+        raise ValueError(f"{name} must be an integer {allowed}, got {v!r}")
+    return int(v)
+
+
+def run_episodes(policy, scenario: str | Scenario = "mixed", mode: str = "validation", episodes: int = 150,
+                 seed: int = 0, num_envs: int | None = None, record: bool = False, snapshots: bool = False,
+                 **overrides: Any) -> list[dict]:
+    """Run ``episodes`` episodes of ``policy`` and return one dict per episode, in episode order.
+
+    Each dict: ``episode`` (k), ``seed`` (its reset seed), the env's episode metrics
+    (``collisions``, ``path_length``, ``mutations``, ``reached``, ``success``, ``frames``),
+    ``timeout`` (truncated at the frame limit) and ``out_of_bounds``. With ``record=True`` also
+    ``trajectory`` ((frames+1, 2) UAV centres, start first), ``actions`` ((frames,) headings),
+    ``target_pos`` (2,); with ``snapshots=True`` also ``snapshots`` (the world's ground-truth
+    snapshot before the first and after every frame). ``overrides`` are scenario overrides
+    (``num_obstacles=``, ``obstacle_speed=``, ...), validated by the env.
+    """
+    check_choice("mode", mode, MODES)
+    episodes = _check_int("episodes", episodes, 1, SEEDS_PER_EVAL)
+    seed = _check_int("seed", seed, 0)
+    batch = min(episodes, MAX_BATCH) if num_envs is None else _check_int("num_envs", num_envs, 1)
+    batch = min(batch, episodes)
+    results: list[dict] = []
+    env = None
+    try:
+        for start in range(0, episodes, batch):
+            ks = list(range(start, min(start + batch, episodes)))
+            if env is None or env.num_envs != len(ks):
+                if env is not None:
+                    env.close()
+                env = gym.make_vec(ENV_ID, num_envs=len(ks), vectorization_mode="vector_entry_point",
+                                   scenario=scenario, mode=mode, **overrides)
+            results.extend(_run_batch(env, policy, [eval_seed(seed, k) for k in ks], ks, record, snapshots))
+    finally:
+        if env is not None:
+            env.close()
+    return results
+
+
+def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snapshots: bool) -> list[dict]:
+    n = env.num_envs
+    world = env.unwrapped.world if hasattr(env, "unwrapped") else env.world
+    obs, _ = env.reset(seed=seeds)
+    state = policy.reset_state(policy.initial_state(n), np.ones(n, dtype=bool))
+    done = np.zeros(n, dtype=bool)
+    out: list[dict | None] = [None] * n
+    wants_active = bool(getattr(policy, "accepts_active", False))
+    trails = [[world.uav_pos_n2[i].copy()] for i in range(n)] if record else None
+    acts: list[list[int]] | None = [[] for _ in range(n)] if record else None
+    snaps = [[world.snapshot(i)] for i in range(n)] if snapshots else None
+    targets = [world.target_pos_n2[i].copy() for i in range(n)]
+    just_ended = np.zeros(n, dtype=bool)
+    while not done.all():
+        kw = {"active": ~done} if wants_active else {}
+        actions, state = policy.act(obs, state, explore=False, world=world, **kw)
+        actions = np.asarray(actions)
+        obs, _, terminated, truncated, info = env.step(actions)
+        if just_ended.any():      # those envs were autoreset in this step: their policy state restarts
+            state = policy.reset_state(state, just_ended)
+        running = ~done & ~just_ended
+        for i in np.flatnonzero(running):
+            if record:
+                trails[i].append(world.uav_pos_n2[i].copy())
+                acts[i].append(int(actions[i]))
+            if snapshots:
+                snaps[i].append(world.snapshot(i))
+        ended = np.asarray(info.get("_episode_metrics", np.zeros(n, dtype=bool))) & running
+        em = info.get("episode_metrics", {})
+        for i in np.flatnonzero(ended):
+            ep = {"episode": ks[i], "seed": seeds[i]}
+            for key in METRIC_KEYS:
+                v = em[key][i]
+                ep[key] = bool(v) if key in ("reached", "success") else (
+                    float(v) if key == "path_length" else int(v))
+            ep["timeout"] = bool(truncated[i])
+            ep["out_of_bounds"] = bool(info["out_of_bounds"][i])
+            if record:
+                ep["trajectory"] = np.array(trails[i])
+                ep["actions"] = np.array(acts[i], dtype=np.int64)
+                ep["target_pos"] = targets[i]
+            if snapshots:
+                ep["snapshots"] = snaps[i]
+            out[i] = ep
+        done |= ended
+        just_ended = (np.asarray(terminated) | np.asarray(truncated)) & ~just_ended
+    return [ep for ep in out if ep is not None]

@@ -1,0 +1,159 @@
+"""`oracle`: a clairvoyant receding-horizon planner that knows the simulator's future.
+
+Uses ground truth (``uses_ground_truth = True``). Each frame it clones the batched World
+(``world.clone()``: the copy carries the episode tape, so it has exactly the same future, drift
+noise included) and steps the clone ``horizon`` frames to read every obstacle's future
+positions. In this simulator the obstacles' motion does not depend on the UAV (it reads only the
+tape and the walls), so one rollout per frame serves every candidate flight; the candidates are
+then checked exactly like the world checks them (swept closest approach of the two segments of
+each frame, target reached when the path passes within ``target_radius``, boundary when the
+UAV's disc touches a wall).
+
+Search: a beam search over heading sequences. Every depth expands each of ``beam`` kept
+sequences by the 16 headings, merges sequences that end in the same ``quantum``-metre cell
+(keeping the cheapest) and keeps the ``beam`` cheapest. Cost of a sequence (lower is better):
+
+    1e8 * touched the boundary + 1e6 * collisions (contacts counted conservatively)
+    + (reached: -1e4 + frames to reach * uav_speed; else: distance left to the target)
+    + mutation_cost * mutations (heading changes above 45 degrees)
+
+A sequence that reached the target or touched the boundary stops there. The UAV flies the first
+heading of the cheapest sequence and replans next frame. Knobs (constructor): ``horizon``
+(frames, default 15), ``beam`` (default 8), ``quantum`` (metres, default 1.0),
+``mutation_cost`` (metres, default 2.0), ``safety`` (metres added to every contact distance,
+default 0.05, against rounding). Smaller ``horizon``/``beam`` is faster (``--quick``).
+
+The runner may pass ``active=`` (a bool mask of the envs whose episode is still recorded); the
+oracle then plans only those rows (the others get heading 0).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uavnav.sim.world import MUTATION_STEPS, NUM_HEADINGS, UNIT_HEADINGS, segment_closest_approach
+
+_OOB_COST = 1e8
+_COLLISION_COST = 1e6
+_REACHED_COST = -1e4
+
+
+class OraclePlanner:
+    """Beam search over heading sequences against the world's exact future."""
+
+    name = "oracle"
+    uses_ground_truth = True
+    accepts_active = True
+
+    def __init__(self, horizon: int = 15, beam: int = 8, quantum: float = 1.0, mutation_cost: float = 2.0,
+                 safety: float = 0.05) -> None:
+        for key, v in (("horizon", horizon), ("beam", beam)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"oracle: {key} must be a positive integer, got {v!r}")
+        for key, v in (("quantum", quantum),):
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"oracle: {key} must be a positive number, got {v!r}")
+        for key, v in (("mutation_cost", mutation_cost), ("safety", safety)):
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"oracle: {key} must be a non-negative number, got {v!r}")
+        self.horizon, self.beam = int(horizon), int(beam)
+        self.quantum, self.mutation_cost, self.safety = float(quantum), float(mutation_cost), float(safety)
+
+    def initial_state(self, n: int) -> None:
+        return None
+
+    def reset_state(self, state: None, mask_n: np.ndarray) -> None:
+        return None
+
+    def future_obstacles(self, world, rows: np.ndarray) -> np.ndarray:
+        """Obstacle centres of ``rows`` now and in the next ``horizon`` frames: (len(rows), H+1, M, 2)."""
+        future = world.clone()
+        idle = np.zeros(future.n, dtype=np.int64)
+        out = [future.obs_pos_nm2[rows].copy()]
+        for _ in range(self.horizon):
+            future.step(idle)
+            out.append(future.obs_pos_nm2[rows].copy())
+        return np.stack(out, axis=1)
+
+    def plan(self, world, rows: np.ndarray) -> np.ndarray:
+        """The first heading of the best sequence found for each world in ``rows``."""
+        s = world.scenario
+        na, B, K = len(rows), self.beam, NUM_HEADINGS
+        Q = self.future_obstacles(world, rows)                                  # (na, H+1, M, 2)
+        target = world.target_pos_n2[rows]                                      # (na, 2)
+        reach_r = s.uav_radius + world.obstacle_radius_m + self.safety          # (M,)
+        step = s.uav_speed * UNIT_HEADINGS                                      # (16, 2)
+        lo, hi = s.uav_radius, s.size - s.uav_radius
+
+        pos = np.repeat(world.uav_pos_n2[rows][:, None, :], B, axis=1)          # (na, B, 2)
+        valid = np.zeros((na, B), dtype=bool)
+        valid[:, 0] = True
+        first = np.zeros((na, B), dtype=np.int64)
+        last = np.repeat(world.last_action_n[rows][:, None], B, axis=1)
+        coll = np.zeros((na, B))
+        muts = np.zeros((na, B))
+        oob = np.zeros((na, B), dtype=bool)
+        reached_t = np.full((na, B), -1)
+        acts = np.broadcast_to(np.arange(K), (na, B, K))
+        env_idx = np.broadcast_to(np.arange(na)[:, None, None], (na, B, K)).reshape(na, B * K)
+
+        for t in range(self.horizon):
+            frozen = oob | (reached_t >= 0)                                      # (na, B)
+            cpos = np.where(frozen[..., None, None], pos[:, :, None, :], pos[:, :, None, :] + step)  # (na,B,K,2)
+            q0, q1 = Q[:, t], Q[:, t + 1]                                        # (na, M, 2)
+            d0 = pos[:, :, None, None, :] - q0[:, None, None, :, :]              # (na, B, 1, M, 2)
+            dv = step[None, None, :, None, :] - (q1 - q0)[:, None, None, :, :]   # (na, B, K, M, 2)
+            hits = (segment_closest_approach(d0, dv) <= reach_r).sum(axis=-1)   # (na, B, K)
+            rch = segment_closest_approach((pos - target[:, None, :])[:, :, None, :], step[None, None]) \
+                <= s.target_radius - 1e-9
+            out = ((cpos < lo) | (cpos > hi)).any(axis=-1) & ~rch
+            turn = np.abs(acts - last[..., None]) % K
+            turn = np.minimum(turn, K - turn)
+            mut = (last[..., None] >= 0) & (turn >= MUTATION_STEPS)
+
+            live = ~frozen[..., None]
+            n_coll = coll[..., None] + np.where(live, hits, 0)
+            n_muts = muts[..., None] + np.where(live, mut, False)
+            n_oob = oob[..., None] | (live & out)
+            n_reached = np.where(live & rch, t + 1, reached_t[..., None])
+            n_first = first[..., None] if t > 0 else np.broadcast_to(acts, (na, B, K))
+            n_first = np.broadcast_to(n_first, (na, B, K))
+            n_last = np.where(live, acts, last[..., None])
+            d_left = np.hypot(*(cpos - target[:, None, None, :]).transpose(3, 0, 1, 2))
+            cost = (_OOB_COST * n_oob + _COLLISION_COST * n_coll + self.mutation_cost * n_muts
+                    + np.where(n_reached >= 0, _REACHED_COST + n_reached * s.uav_speed, d_left))
+            ok = valid[..., None] & (live | (acts == 0))                         # a frozen beam is kept once
+            cost = np.where(ok, cost, np.inf).reshape(na, B * K)
+
+            # merge sequences ending in the same cell (keep the cheapest), then keep the B cheapest
+            cell = np.floor(cpos.reshape(na, B * K, 2) / self.quantum).astype(np.int64)
+            order = np.lexsort((cost.ravel(), cell[..., 1].ravel(), cell[..., 0].ravel(), env_idx.ravel()))
+            e, cx, cy = env_idx.ravel()[order], cell[..., 0].ravel()[order], cell[..., 1].ravel()[order]
+            head = np.ones(order.size, dtype=bool)
+            head[1:] = (e[1:] != e[:-1]) | (cx[1:] != cx[:-1]) | (cy[1:] != cy[:-1])
+            dup = np.ones(order.size, dtype=bool)
+            dup[order[head]] = False
+            cost = np.where(dup.reshape(na, B * K), np.inf, cost)
+            keep = np.argsort(cost, axis=1, kind="stable")[:, :B]               # (na, B)
+
+            def take(x: np.ndarray, keep: np.ndarray = keep) -> np.ndarray:
+                flat = x.reshape(na, B * K, *x.shape[3:])
+                idx = keep.reshape(na, B, *([1] * (flat.ndim - 2)))
+                return np.take_along_axis(flat, idx, axis=1)
+
+            valid = np.isfinite(np.take_along_axis(cost, keep, axis=1))
+            pos = take(cpos)
+            first, last = take(n_first), take(n_last)
+            coll, muts, oob, reached_t = take(n_coll), take(n_muts), take(n_oob), take(n_reached)
+            best_cost = np.take_along_axis(cost, keep, axis=1)
+        return first[np.arange(na), np.argmin(best_cost, axis=1)]
+
+    def act(self, obs_n18: np.ndarray, state: None, explore: bool = False, world=None, active=None):
+        if world is None:
+            raise ValueError("oracle knows the simulator's future: pass world=")
+        n = obs_n18.shape[0]
+        rows = np.arange(n) if active is None else np.flatnonzero(np.asarray(active, dtype=bool)[:n])
+        a = np.zeros(n, dtype=np.int64)
+        if rows.size:
+            a[rows] = self.plan(world, rows)
+        return a, state
