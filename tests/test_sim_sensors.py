@@ -49,7 +49,7 @@ def ray_march_reference(uav, obs_pos, obs_r, size=500.0, sensor_range=100.0, ray
         ang = HEADINGS[j] + np.linspace(-HALF, HALF, rays)
         u = np.stack([np.cos(ang), np.sin(ang)], 1)                        # (R, 2)
 
-        def blocked(t):                                                    # t: (R, S)
+        def blocked(t, u=u):                                               # t: (R, S)
             p = uav[None, None, :] + t[..., None] * u[:, None, :]
             wall = (p < 0).any(-1) | (p > size).any(-1)
             dd = np.linalg.norm(p[:, :, None, :] - obs_pos[None, None], axis=-1)

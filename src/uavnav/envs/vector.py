@@ -124,7 +124,6 @@ class AirspaceVectorEnv(gym.vector.VectorEnv):
         if not self._started:
             raise RuntimeError("call reset() before step()")
         a = check_actions(actions, self.num_envs)
-        n = self.num_envs
         pending = self._needs_reset.copy()
         if self.autoreset_mode == AutoresetMode.DISABLED and pending.any():
             raise RuntimeError(f"envs {np.flatnonzero(pending).tolist()} have ended: reset them with "

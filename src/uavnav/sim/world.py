@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uavnav.sim.scenarios import Scenario, check_choice, MODES
+from uavnav.sim.scenarios import MODES, Scenario, check_choice
 
 NUM_HEADINGS = 16
 HEADINGS = 2.0 * np.pi * np.arange(NUM_HEADINGS) / NUM_HEADINGS

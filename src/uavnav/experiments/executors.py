@@ -1,0 +1,73 @@
+"""Where jobs run: a local process pool (default) or Ray tasks. Same jobs -> same results on both.
+
+Both take the list of job dicts, skip those already done, run the rest with ``run_job``, and yield
+(job, result) as jobs finish, so progress shows and finished results are on disk before the next.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+from uavnav.experiments.jobs import is_done, run_job
+
+EXECUTORS = ("local", "ray")
+
+
+def run_local(jobs: list[dict], workers: int = 2) -> Iterator[tuple[dict, dict]]:
+    """Run jobs in a process pool of ``workers`` processes (1: in this process)."""
+    todo = [j for j in jobs if not is_done(j)]
+    for j in jobs:
+        if is_done(j):
+            yield j, run_job(j)                     # reads the cached result
+    if workers <= 1:
+        for j in todo:
+            yield j, run_job(j)
+        return
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        pending = {pool.submit(run_job, j): j for j in todo}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                yield pending.pop(f), f.result()
+
+
+def run_ray(jobs: list[dict], workers: int = 2, address: str | None = None) -> Iterator[tuple[dict, dict]]:
+    """Run jobs as Ray tasks, on a local Ray instance or the cluster at ``address``."""
+    try:
+        import ray
+    except ImportError as e:
+        raise ValueError("--executor ray needs Ray: pip install 'uavnav[ray]'") from e
+    started = False
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        for j in jobs:
+            if is_done(j):
+                yield j, run_job(j)
+        remote = ray.remote(num_cpus=1)(run_job)
+        pending = {remote.remote(j): j for j in jobs if not is_done(j)}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for r in ready:
+                yield pending.pop(r), ray.get(r)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run(jobs: list[dict], executor: str = "local", workers: int = 2,
+        address: str | None = None) -> Iterator[tuple[dict, dict]]:
+    """Dispatch to the named executor."""
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor={executor!r} is not allowed; choose one of {', '.join(EXECUTORS)}")
+    if executor == "ray":
+        return run_ray(jobs, workers, address)
+    if address:
+        raise ValueError("--ray-address needs --executor ray")
+    return run_local(jobs, workers)

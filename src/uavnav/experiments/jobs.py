@@ -1,0 +1,175 @@
+"""Independent jobs of an experiment grid, and the one function that runs any of them.
+
+A job is a JSON-able dict; ``run_job(job)`` is a pure top-level function (so a process pool or
+Ray can ship it) that writes its result atomically and returns it. A job whose result already
+exists is not redone: a killed run loses at most the jobs that were in flight, and a training
+job that was cut off resumes from its last checkpoint (``uavnav train --resume``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from uavnav.experiments.spec import Experiment
+
+COMPACT_KEYS = ("episode", "seed", "success", "reached", "collisions", "mutations", "path_length", "frames",
+                "timeout", "out_of_bounds")
+
+
+def job_key(job: dict) -> str:
+    """A short stable hash of a job's parameters (its identity in the cache)."""
+    body = {k: v for k, v in job.items() if k not in ("result", "label")}
+    return hashlib.sha1(json.dumps(body, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    """Write JSON to ``path`` via a temporary file and os.replace (never a half-written file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(obj, f, indent=1, sort_keys=True)
+    os.replace(tmp, path)
+
+
+def train_dir(runs: Path, algo: str, scenario: str, seed: int, episodes: int, num_envs: int = 0) -> Path:
+    """Where a training run lives (shared by every experiment that needs the same run)."""
+    tail = f"-n{num_envs}" if num_envs else ""
+    return runs / "train" / Path(scenario).stem / f"{algo}-s{seed}-e{episodes}{tail}"
+
+
+def plan(exp: Experiment, runs: Path) -> tuple[list[dict], list[dict]]:
+    """(training jobs, evaluation jobs) of an experiment; evaluations of models come after training."""
+    trains: list[dict] = []
+    evals: list[dict] = []
+    models: list[tuple[str, int, str]] = []
+    if exp.train is not None:
+        t = exp.train
+        for algo in t.algos:
+            for seed in t.seeds:
+                d = train_dir(runs, algo, t.scenario, seed, t.episodes, t.num_envs)
+                trains.append({"kind": "train", "algo": algo, "scenario": t.scenario, "seed": seed,
+                               "episodes": t.episodes, "num_envs": t.num_envs, "dir": str(d),
+                               "label": f"train {algo} s{seed}"})
+                models.append((algo, seed, str(d / "model")))
+    if exp.evaluate is not None:
+        ev = exp.evaluate
+        for setting in ev.settings:
+            common = {"kind": "eval", "scenario": ev.scenario, "mode": ev.mode, "episodes": ev.episodes,
+                      "seed": ev.seed, "overrides": dict(setting), "record": ev.record}
+            for p in ev.policies:
+                job = dict(common, policy=p, model=None, planner_args=dict(ev.planner_args.get(p, {})),
+                           algo=p, train_seed=None, label=f"eval {p} {setting}")
+                evals.append(job)
+            for algo, seed, model in models:
+                evals.append(dict(common, policy=None, model=model, planner_args={}, algo=algo, train_seed=seed,
+                                  label=f"eval {algo} s{seed} {setting}"))
+    for job in evals:
+        job["result"] = str(runs / "eval" / f"{job_key(job)}.json")
+    return trains, evals
+
+
+def is_done(job: dict) -> bool:
+    """Has this job's result been written?"""
+    if job["kind"] == "train":
+        return (Path(job["dir"]) / "done.json").is_file()
+    return Path(job["result"]).is_file()
+
+
+def run_job(job: dict) -> dict:
+    """Run one job (train or eval) and return its result; reuse a finished result."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    if job["kind"] == "train":
+        return _train(job)
+    if job["kind"] == "eval":
+        return _eval(job)
+    raise ValueError(f"unknown job kind {job['kind']!r}")
+
+
+def _train(job: dict) -> dict:
+    from uavnav.cli import main
+
+    d = Path(job["dir"])
+    done = d / "done.json"
+    if done.is_file():
+        return json.loads(done.read_text())
+    argv = ["train", "--algo", job["algo"], "--scenario", job["scenario"], "--episodes", str(job["episodes"]),
+            "--seed", str(job["seed"]), "--out", str(d)]
+    if job.get("num_envs"):
+        argv += ["--num-envs", str(job["num_envs"])]
+    if d.exists():
+        if (d / "model").is_dir():
+            argv.append("--resume")
+        else:
+            shutil.rmtree(d)
+    d.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    log = d.parent / f"{d.name}.log"
+    with open(log, "a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+        rc = main(argv)
+    if rc != 0:
+        raise RuntimeError(f"{job['label']}: uavnav {' '.join(argv)} exited {rc}; see {log}")
+    result = {"dir": str(d), "algo": job["algo"], "seed": job["seed"], "episodes": job["episodes"],
+              "wall_s_this_session": round(time.perf_counter() - t0, 2)}
+    write_json_atomic(done, result)
+    return result
+
+
+def _eval(job: dict) -> dict:
+    path = Path(job["result"])
+    if path.is_file():
+        return json.loads(path.read_text())
+    from uavnav.eval.commands import load_policy
+    from uavnav.eval.metrics import summarize
+    from uavnav.eval.runner import run_episodes
+    from uavnav.planners import make_planner
+    from uavnav.sim.scenarios import make_scenario
+
+    scen = make_scenario(job["scenario"], **job["overrides"])
+    if job["policy"] is not None:
+        policy = make_planner(job["policy"], scen, **job.get("planner_args", {}))
+    else:
+        policy, _, _ = load_policy(job["model"], None, scen)
+    t0 = time.perf_counter()
+    eps = run_episodes(policy, job["scenario"], mode=job["mode"], episodes=job["episodes"], seed=job["seed"],
+                       record=job["record"], snapshots=job["record"], **job["overrides"])
+    wall = time.perf_counter() - t0
+    result = {"job": {k: v for k, v in job.items() if k != "result"}, "summary": summarize(eps),
+              "episodes": [{k: _plain(e.get(k)) for k in COMPACT_KEYS} for e in eps], "wall_s": round(wall, 3)}
+    if job["record"]:
+        result["recordings"] = [_recording(e) for e in eps[:3]]
+    write_json_atomic(path, result)
+    return result
+
+
+def _recording(e: dict) -> dict:
+    out = {"trajectory": _plain(e["trajectory"]), "actions": _plain(e["actions"]),
+           "target_pos": _plain(e["target_pos"])}
+    snaps = e.get("snapshots")
+    if snaps:
+        out["obstacles"] = [_plain(s["obstacle_pos"]) for s in snaps]
+        out["obstacle_speed"] = _plain(snaps[0]["obstacle_speed"])
+    return out
+
+
+def _plain(v: Any) -> Any:
+    import numpy as np
+
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    return v

@@ -1,0 +1,180 @@
+"""The paper's experiments as data: TOML files under configs/experiments/, validated into an Experiment.
+
+A file declares what to train (algorithms x seeds on one scenario), what to evaluate (planners and the
+trained models, on settings = scenario overrides), and which report turns the results into figures and
+a section of docs/RESULTS.md. A ``[*.quick]`` table overrides fields for ``--quick``.
+
+    name = "table3"                 # also the report that renders it
+    title = "..."
+    [train]
+    algos = ["dqn", "layered-rqn"]
+    scenario = "mixed"
+    seeds = [0, 1, 2]
+    episodes = 3000
+    [train.quick]
+    episodes = 20
+    [evaluate]
+    scenario = "mixed"
+    mode = "validation"
+    episodes = 150
+    seed = 0
+    policies = ["greedy", "vo"]
+    settings = [{}]                 # scenario overrides, one evaluation per setting
+    record = false                  # also keep trajectories (figures of single episodes)
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+CONFIG_DIR = Path(__file__).resolve().parents[3] / "configs" / "experiments"
+REPORTS = ("fig5", "table2", "fig6", "fig7", "table3", "fig8", "smoke")
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    """Which agents to train for an experiment."""
+
+    algos: tuple[str, ...] = ()
+    """Algorithms (uavnav train --algo)."""
+    scenario: str = "convergence"
+    """Training scenario."""
+    seeds: tuple[int, ...] = (0,)
+    """Training seeds: every seed is trained and reported (mean and CI), none is chosen."""
+    episodes: int = 1000
+    """Training episodes per run."""
+    num_envs: int = 0
+    """Worlds stepped together while training (0: the algorithm's default)."""
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """What to evaluate and how."""
+
+    scenario: str = "mixed"
+    """Evaluation scenario (the trained models' scenario may differ: Fig. 8)."""
+    mode: str = "validation"
+    """'validation' (the paper's protocol: collisions counted, episode goes on) or 'training'."""
+    episodes: int = 150
+    """Episodes per (policy, setting)."""
+    seed: int = 0
+    """Evaluation seed (episodes use seeds >= 1,000,000, disjoint from training)."""
+    policies: tuple[str, ...] = ()
+    """Planners evaluated beside the trained models."""
+    settings: tuple[dict, ...] = ({},)
+    """Scenario overrides; one evaluation per setting (Fig. 8's sweeps)."""
+    record: bool = False
+    """Keep trajectories and snapshots (figures of single episodes)."""
+    planner_args: dict = field(default_factory=dict)
+    """Per-planner constructor arguments, e.g. {oracle = {beam = 32}}."""
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One experiment of the paper: training runs, evaluations, and the report that renders them."""
+
+    name: str
+    """Experiment and report name (fig5, table2, fig6, fig7, table3, fig8, smoke)."""
+    title: str = ""
+    """Heading of its section in RESULTS.md."""
+    train: TrainSpec | None = None
+    """Training runs (None: planners only)."""
+    evaluate: EvalSpec | None = None
+    """Evaluations (None: training curves only)."""
+
+
+def _build(cls: type, data: dict, where: str) -> Any:
+    allowed = {f.name: f for f in fields(cls)}
+    kw: dict[str, Any] = {}
+    for k, v in data.items():
+        if k not in allowed:
+            raise ValueError(f"{where}: unknown key {k!r}; allowed keys: {', '.join(allowed)}")
+        default = getattr(cls(), k) if cls is not Experiment else None
+        if isinstance(default, tuple):
+            if not isinstance(v, list):
+                raise ValueError(f"{where}.{k} must be a list, got {v!r}")
+            v = tuple(v)
+        elif isinstance(default, bool):
+            if not isinstance(v, bool):
+                raise ValueError(f"{where}.{k} must be true or false, got {v!r}")
+        elif isinstance(default, int):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"{where}.{k} must be a non-negative integer, got {v!r}")
+        elif isinstance(default, str) and not isinstance(v, str):
+            raise ValueError(f"{where}.{k} must be a string, got {v!r}")
+        elif isinstance(default, dict) and not isinstance(v, dict):
+            raise ValueError(f"{where}.{k} must be a table, got {v!r}")
+        kw[k] = v
+    return cls(**kw)
+
+
+def _validate(exp: Experiment) -> None:
+    from uavnav.planners import PLANNERS
+    from uavnav.sim.scenarios import make_scenario
+
+    if exp.name not in REPORTS:
+        raise ValueError(f"experiment name {exp.name!r} is not allowed; choose one of {', '.join(REPORTS)}")
+    if exp.train is not None:
+        from uavnav.agents import ALGOS
+
+        for a in exp.train.algos:
+            if a not in ALGOS:
+                raise ValueError(f"{exp.name}: train.algos: unknown algorithm {a!r}; allowed: {', '.join(ALGOS)}")
+        make_scenario(exp.train.scenario)
+        if exp.train.episodes < 1:
+            raise ValueError(f"{exp.name}: train.episodes must be >= 1")
+    if exp.evaluate is not None:
+        ev = exp.evaluate
+        for p in ev.policies:
+            if p not in PLANNERS:
+                raise ValueError(f"{exp.name}: evaluate.policies: unknown planner {p!r}; "
+                                 f"allowed: {', '.join(PLANNERS)}")
+        for s in ev.settings:
+            if not isinstance(s, dict):
+                raise ValueError(f"{exp.name}: evaluate.settings must be a list of tables, got {s!r}")
+            make_scenario(ev.scenario, **s)
+        if ev.mode not in ("training", "validation"):
+            raise ValueError(f"{exp.name}: evaluate.mode must be 'training' or 'validation', got {ev.mode!r}")
+        if ev.episodes < 1:
+            raise ValueError(f"{exp.name}: evaluate.episodes must be >= 1")
+
+
+def parse(data: dict, quick: bool = False, where: str = "experiment") -> Experiment:
+    """An Experiment from a TOML dict (``quick``: apply the ``[train.quick]``/``[evaluate.quick]`` tables)."""
+    data = dict(data)
+    parts: dict[str, Any] = {}
+    for key, cls in (("train", TrainSpec), ("evaluate", EvalSpec)):
+        if key in data:
+            table = dict(data.pop(key))
+            q = table.pop("quick", {})
+            if not isinstance(q, dict):
+                raise ValueError(f"{where}.{key}.quick must be a table")
+            parts[key] = _build(cls, {**table, **q} if quick else table, f"{where}.{key}")
+    for k in data:
+        if k not in ("name", "title"):
+            raise ValueError(f"{where}: unknown key {k!r}; allowed keys: name, title, train, evaluate")
+    if "name" not in data:
+        raise ValueError(f"{where}: missing key 'name'")
+    exp = Experiment(name=data["name"], title=data.get("title", ""), **parts)
+    _validate(exp)
+    return exp
+
+
+def load(name_or_path: str, quick: bool = False) -> Experiment:
+    """Load configs/experiments/<name>.toml (or a path to a TOML file)."""
+    p = Path(name_or_path)
+    if p.suffix != ".toml":
+        p = CONFIG_DIR / f"{name_or_path}.toml"
+        if not p.is_file():
+            known = sorted(q.stem for q in CONFIG_DIR.glob("*.toml"))
+            raise ValueError(f"unknown experiment {name_or_path!r}; choose one of {', '.join(known)}")
+    if not p.is_file():
+        raise ValueError(f"experiment file {str(p)!r} does not exist")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"experiment file {str(p)!r} is not valid TOML: {e}") from e
+    return parse(data, quick=quick, where=p.name)
