@@ -13,6 +13,7 @@ the others (the oracle does).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -42,7 +43,7 @@ def _check_int(name: str, v: Any, lo: int, hi: int | None = None) -> int:
 
 def run_episodes(policy, scenario: str | Scenario = "mixed", mode: str = "validation", episodes: int = 150,
                  seed: int = 0, num_envs: int | None = None, record: bool = False, snapshots: bool = False,
-                 **overrides: Any) -> list[dict]:
+                 seeds: Sequence[int] | None = None, **overrides: Any) -> list[dict]:
     """Run ``episodes`` episodes of ``policy`` and return one dict per episode, in episode order.
 
     Each dict: ``episode`` (k), ``seed`` (its reset seed), the env's episode metrics
@@ -51,11 +52,19 @@ def run_episodes(policy, scenario: str | Scenario = "mixed", mode: str = "valida
     ``trajectory`` ((frames+1, 2) UAV centres, start first), ``actions`` ((frames,) headings),
     ``target_pos`` (2,); with ``snapshots=True`` also ``snapshots`` (the world's ground-truth
     snapshot before the first and after every frame). ``overrides`` are scenario overrides
-    (``num_obstacles=``, ``obstacle_speed=``, ...), validated by the env.
+    (``num_obstacles=``, ``obstacle_speed=``, ...), validated by the env. ``seeds`` (explicit reset
+    seeds, one per episode, e.g. training seeds for tuning) replaces the evaluation seeds.
     """
     check_choice("mode", mode, MODES)
-    episodes = _check_int("episodes", episodes, 1, SEEDS_PER_EVAL)
     seed = _check_int("seed", seed, 0)
+    if seeds is not None:
+        seed_list = [_check_int("seeds[k]", v, 0) for v in seeds]
+        if not seed_list:
+            raise ValueError("seeds must not be empty")
+        episodes = len(seed_list)
+    else:
+        episodes = _check_int("episodes", episodes, 1, SEEDS_PER_EVAL)
+        seed_list = [eval_seed(seed, k) for k in range(episodes)]
     batch = min(episodes, MAX_BATCH) if num_envs is None else _check_int("num_envs", num_envs, 1)
     batch = min(batch, episodes)
     results: list[dict] = []
@@ -68,7 +77,7 @@ def run_episodes(policy, scenario: str | Scenario = "mixed", mode: str = "valida
                     env.close()
                 env = gym.make_vec(ENV_ID, num_envs=len(ks), vectorization_mode="vector_entry_point",
                                    scenario=scenario, mode=mode, **overrides)
-            results.extend(_run_batch(env, policy, [eval_seed(seed, k) for k in ks], ks, record, snapshots))
+            results.extend(_run_batch(env, policy, [seed_list[k] for k in ks], ks, record, snapshots))
     finally:
         if env is not None:
             env.close()

@@ -1,0 +1,252 @@
+"""Evaluation: the runner (seeds, batching, records), the indicators, the intervals, the CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import uavnav  # noqa: F401
+from uavnav.cli import main
+from uavnav.eval import EVAL_SEED_BASE, SUMMARY_KEYS, eval_seed, run_episodes, summarize
+from uavnav.eval.stats import bootstrap_mean_ci, wilson_interval
+from uavnav.planners import make_planner
+
+STRIP = ("trajectory", "actions", "target_pos", "snapshots")
+
+
+def _plain(eps):
+    return [{k: v for k, v in e.items() if k not in STRIP} for e in eps]
+
+
+# ------------------------------------------------------------------ runner
+def test_same_seed_same_results_and_batching_does_not_matter():
+    vo = make_planner("vo", "mixed")
+    ref = run_episodes(vo, "mixed", episodes=6, seed=2)
+    assert _plain(run_episodes(vo, "mixed", episodes=6, seed=2)) == _plain(ref)
+    for b in (1, 4):
+        assert _plain(run_episodes(vo, "mixed", episodes=6, seed=2, num_envs=b)) == _plain(ref)
+    assert [e["episode"] for e in ref] == list(range(6))
+    other = run_episodes(vo, "mixed", episodes=6, seed=3)
+    assert [e["seed"] for e in other] != [e["seed"] for e in ref]
+
+
+def test_evaluation_seeds_are_not_training_seeds():
+    assert eval_seed(0, 0) == EVAL_SEED_BASE == 1_000_000
+    assert eval_seed(3, 7) == 1_030_007
+    seeds = {eval_seed(s, k) for s in range(3) for k in range(10_000)}
+    assert len(seeds) == 30_000 and min(seeds) >= EVAL_SEED_BASE
+    eps = run_episodes(make_planner("greedy", "fast"), "fast", episodes=3, seed=0)
+    assert [e["seed"] for e in eps] == [1_000_000, 1_000_001, 1_000_002]
+    with pytest.raises(ValueError, match="episodes"):
+        run_episodes(make_planner("greedy", "fast"), "fast", episodes=10_001, seed=0)
+
+
+def test_episode_matches_a_single_env_with_the_same_seed():
+    g = make_planner("greedy", "mixed")
+    ep = run_episodes(g, "mixed", episodes=3, seed=5, record=True)[2]
+    env = gym.make("uavnav/Airspace-v0", scenario="mixed", mode="validation")
+    obs, _ = env.reset(seed=eval_seed(5, 2))
+    state = g.reset_state(g.initial_state(1), np.ones(1, dtype=bool))
+    actions = []
+    while True:
+        a, state = g.act(obs[None, :], state)
+        actions.append(int(a[0]))
+        obs, _, term, trunc, info = env.step(int(a[0]))
+        if term or trunc:
+            break
+    m = info["episode_metrics"]
+    for k in ("collisions", "path_length", "mutations", "reached", "success", "frames"):
+        assert ep[k] == m[k], k
+    np.testing.assert_array_equal(ep["actions"], actions)
+
+
+def test_records_trajectories_and_snapshots():
+    eps = run_episodes(make_planner("apf", "fast"), "fast", episodes=2, seed=1, record=True, snapshots=True,
+                       obstacle_speed=40.0)
+    for e in eps:
+        traj = e["trajectory"]
+        assert traj.shape == (e["frames"] + 1, 2) and e["actions"].shape == (e["frames"],)
+        np.testing.assert_allclose(np.hypot(*np.diff(traj, axis=0).T), 5.0)
+        assert math.isclose(e["path_length"], 5.0 * e["frames"])
+        assert len(e["snapshots"]) == e["frames"] + 1
+        np.testing.assert_array_equal(e["snapshots"][-1]["uav_pos"], traj[-1])
+        assert e["snapshots"][0]["obstacle_vel"].shape == (12, 2)
+        if e["reached"]:
+            assert np.hypot(*(traj[-1] - e["target_pos"])) < 10.0
+
+
+def test_runner_rejects_bad_input():
+    g = make_planner("greedy", "mixed")
+    with pytest.raises(ValueError, match="mode"):
+        run_episodes(g, "mixed", mode="testing", episodes=1)
+    with pytest.raises(ValueError, match="episodes"):
+        run_episodes(g, "mixed", episodes=0)
+    with pytest.raises(ValueError, match="num_envs"):
+        run_episodes(g, "mixed", episodes=2, num_envs=0)
+    with pytest.raises(ValueError, match="warp"):
+        run_episodes(g, "mixed", episodes=1, warp=3)
+
+
+def test_training_mode_ends_on_collision_and_explicit_seeds():
+    eps = run_episodes(make_planner("greedy", "fast"), "fast", mode="training", seeds=[10, 11, 12, 13, 14, 15])
+    assert [e["seed"] for e in eps] == [10, 11, 12, 13, 14, 15]
+    for e in eps:
+        assert e["collisions"] <= 1 and e["frames"] <= 100
+
+
+# ------------------------------------------------------------- indicators
+def _ep(success, collisions, pl, mutations=0, timeout=False):
+    return {"episode": 0, "seed": 0, "success": success, "reached": success or collisions > 0,
+            "collisions": collisions, "path_length": pl, "mutations": mutations, "frames": int(pl / 5),
+            "timeout": timeout, "out_of_bounds": False}
+
+
+def test_summary_indicators():
+    eps = [_ep(True, 0, 100.0, 1), _ep(False, 2, 300.0, 3), _ep(True, 0, 200.0, 2), _ep(False, 0, 5000.0, 0, True)]
+    s = summarize(eps)
+    for k in SUMMARY_KEYS:
+        assert k in s
+    assert s["episodes"] == 4 and s["success_rate"] == 0.5 and s["collisions_total"] == 2
+    assert s["collisions_mean"] == 0.5 and s["mutations_mean"] == 1.5 and s["timeouts"] == 1
+    assert s["path_length_mean"] == 150.0              # successful episodes only
+    lo, hi = s["success_rate_ci"]
+    assert lo < 0.5 < hi
+    none = summarize([_ep(False, 1, 50.0)])
+    assert none["path_length_mean"] is None and none["path_length_mean_ci"] == [None, None]
+    json.dumps(none, allow_nan=False)
+    with pytest.raises(ValueError):
+        summarize([])
+
+
+def test_wilson_interval_by_hand():
+    # 8 of 10, z = 1.96, z^2 = 3.8416: centre = (0.8 + 3.8416/20) / (1 + 3.8416/10) = 0.99208/1.38416
+    # = 0.716738, half = 1.96/1.38416 * sqrt(0.8*0.2/10 + 3.8416/400) = 1.416021 * 0.160012 = 0.226581
+    # -> [0.490157, 0.943319] (the textbook Wilson interval of 8/10: 0.490 to 0.943)
+    lo, hi = wilson_interval(8, 10, z=1.96)
+    assert lo == pytest.approx(0.490157, abs=1e-6) and hi == pytest.approx(0.943319, abs=1e-6)
+    assert wilson_interval(0, 20)[0] == 0.0 and wilson_interval(20, 20)[1] == 1.0
+    assert 0.0 < wilson_interval(0, 20)[1] < 0.2
+    assert all(math.isnan(x) for x in wilson_interval(0, 0))
+    with pytest.raises(ValueError):
+        wilson_interval(5, 4)
+
+
+def test_bootstrap_is_seeded_and_covers_the_mean():
+    rng = np.random.default_rng(123)
+    hits = 0
+    trials = 200
+    for i in range(trials):
+        x = rng.exponential(1.0, size=60)
+        lo, hi = bootstrap_mean_ci(x, resamples=400, seed=i)
+        hits += lo <= 1.0 <= hi
+    assert 0.88 <= hits / trials <= 0.99
+    x = rng.normal(size=30)
+    assert bootstrap_mean_ci(x, seed=4) == bootstrap_mean_ci(x, seed=4)
+    assert bootstrap_mean_ci([2.0, 2.0, 2.0]) == (2.0, 2.0)
+    assert all(math.isnan(v) for v in bootstrap_mean_ci([]))
+
+
+# -------------------------------------------------------------------- CLI
+def _last_json(capsys):
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_cli_json_keys_and_overrides(capsys, tmp_path):
+    out = tmp_path / "eps.csv"
+    rc = main(["evaluate", "--policy", "greedy", "--scenario", "fast", "--obstacles", "5", "--speed", "40",
+               "--episodes", "7", "--seed", "2", "--csv", str(out), "--json"])
+    assert rc == 0
+    d = _last_json(capsys)
+    for k in SUMMARY_KEYS + ("success_rate_ci", "collisions_mean_ci", "mutations_mean_ci", "path_length_mean_ci",
+                             "policy", "scenario", "seed"):
+        assert k in d, k
+    assert d["episodes"] == 7 and d["policy"] == "greedy" and d["scenario"] == "fast" and d["seed"] == 2
+    assert d["num_obstacles"] == 5 and d["obstacle_speeds"] == [40.0] and d["mode"] == "validation"
+    rows = list(csv.DictReader(out.open()))
+    assert len(rows) == 7 and int(rows[0]["seed"]) == eval_seed(2, 0)
+    assert sum(r["success"] == "True" for r in rows) == round(d["success_rate"] * 7)
+
+
+def test_cli_table(capsys):
+    assert main(["evaluate", "--policy", "apf", "--scenario", "mixed", "--episodes", "3", "--seed", "0"]) == 0
+    text = capsys.readouterr().out
+    assert "SR (success rate)" in text and "apf on mixed" in text
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--policy", "astar", "--scenario", "mixed"], "greedy, apf, vo, oracle"),
+    (["--scenario", "mixed"], "exactly one of --model"),
+    (["--policy", "greedy", "--model", ".", "--scenario", "mixed"], "exactly one of --model"),
+    (["--policy", "greedy", "--scenario", "mixd"], "scenario"),
+    (["--policy", "greedy", "--scenario", "mixed", "--mode", "test"], "mode"),
+    (["--model", "/nonexistent/model", "--scenario", "mixed"], "not a directory"),
+])
+def test_cli_bad_input(capsys, argv, message):
+    rc = main(["evaluate", *argv, "--episodes", "2", "--seed", "0", "--json"])
+    assert rc == 2
+    assert message in capsys.readouterr().err
+
+
+def test_cli_argparse_rejects_bad_numbers():
+    with pytest.raises(SystemExit) as e:
+        main(["evaluate", "--policy", "greedy", "--scenario", "mixed", "--episodes", "0", "--seed", "0"])
+    assert e.value.code == 2
+
+
+class _StandIn:
+    """A tiny stand-in for a trained agent: greedy behind the Policy protocol, with metadata."""
+
+    uses_ground_truth = False
+
+    def __init__(self):
+        self._g = make_planner("greedy", "mixed")
+        self.name = "stand-in"
+        self.metadata = {"algo": "dqn", "scenario": "fast", "seed": 0, "episodes": 10}
+
+    def initial_state(self, n):
+        return self._g.initial_state(n)
+
+    def reset_state(self, state, mask):
+        return self._g.reset_state(state, mask)
+
+    def act(self, obs, state, explore=False, world=None):
+        return self._g.act(obs, state)
+
+
+def test_cli_model_via_agents_load(capsys, tmp_path, monkeypatch):
+    import uavnav.agents as agents
+
+    seen = []
+    monkeypatch.setattr(agents, "load", lambda d: seen.append(d) or _StandIn(), raising=False)
+    rc = main(["evaluate", "--model", str(tmp_path), "--scenario", "mixed", "--episodes", "4", "--seed", "1",
+               "--json"])
+    assert rc == 0 and seen == [str(tmp_path)]
+    d = _last_json(capsys)
+    ref = summarize(run_episodes(make_planner("greedy", "mixed"), "mixed", episodes=4, seed=1))
+    assert d["policy"] == "model:dqn" and d["model_metadata"]["algo"] == "dqn"
+    assert d["success_rate"] == ref["success_rate"] and d["collisions_total"] == ref["collisions_total"]
+
+
+def _shipped_model():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "models"
+    dirs = sorted(p for p in root.glob("*") if p.is_dir()) if root.is_dir() else []
+    return dirs[0] if dirs else None
+
+
+@pytest.mark.skipif(_shipped_model() is None, reason="no shipped model under models/ yet")
+def test_cli_with_a_real_shipped_model(capsys):
+    agents = pytest.importorskip("uavnav.agents")
+    if not hasattr(agents, "load"):
+        pytest.skip("uavnav.agents.load does not exist yet")
+    rc = main(["evaluate", "--model", str(_shipped_model()), "--scenario", "mixed", "--episodes", "3", "--seed", "0",
+               "--json"])
+    assert rc == 0
+    d = _last_json(capsys)
+    assert d["episodes"] == 3 and d["policy"].startswith("model:")
