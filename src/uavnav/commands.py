@@ -94,17 +94,6 @@ def bench_env(args: argparse.Namespace) -> int:
     return 0
 
 
-def load_policy(policy: str | None, model: str | None, scenario: Any) -> Any:
-    """A planner by name or a trained agent from a directory (the Policy protocol)."""
-    if model is not None:
-        from uavnav.agents import load
-
-        return load(model)
-    from uavnav.planners import make_planner
-
-    return make_planner(policy or "greedy", scenario)
-
-
 def render_episode(args: argparse.Namespace) -> int:
     """Fly one episode (single env, rgb frames) and save it as an animation."""
     import gymnasium as gym
@@ -115,7 +104,9 @@ def render_episode(args: argparse.Namespace) -> int:
     env = gym.make("uavnav/Airspace-v0", scenario=args.scenario, mode=args.mode, render_mode="rgb_array",
                    show_rays=not args.no_rays, **_overrides(args))
     base = env.unwrapped
-    policy = load_policy(args.policy, args.model, base.scenario)
+    from uavnav.eval.commands import load_policy
+
+    policy, name, _ = load_policy(args.model, args.policy or (None if args.model else "greedy"), base.scenario)
     obs, _ = env.reset(seed=args.seed)
     state = policy.reset_state(policy.initial_state(1), np.ones(1, dtype=bool))
     frames = [env.render()]
@@ -127,7 +118,7 @@ def render_episode(args: argparse.Namespace) -> int:
             break
     path = save_animation(frames, args.out, fps=args.fps)
     m = dict(info["episode_metrics"], timeout=bool(truncated), out_of_bounds=bool(info["out_of_bounds"]),
-             policy=getattr(policy, "name", "model"), scenario=base.scenario.name, seed=args.seed, out=str(path))
+             policy=name, scenario=base.scenario.name, seed=args.seed, out=str(path))
     if not args.json:
         print(f"{m['policy']} on {m['scenario']} (seed {args.seed}): reached={m['reached']} "
               f"collisions={m['collisions']} mutations={m['mutations']} path={m['path_length']:.0f} m "

@@ -1,0 +1,127 @@
+"""Experiments as data: spec validation, the job grid, caching, executors (local and Ray), reports."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from uavnav.experiments import executors, jobs, report, spec
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _planner_exp(name="table3", **ev):
+    d = {"name": name, "title": "t", "evaluate": {"scenario": "mixed", "episodes": 3, "seed": 0,
+                                                 "policies": ["greedy", "apf"], **ev}}
+    return spec.parse(d)
+
+
+@pytest.mark.parametrize("name", spec.REPORTS)
+def test_every_shipped_experiment_file_parses_full_and_quick(name):
+    full, quick = spec.load(name), spec.load(name, quick=True)
+    assert full.name == quick.name == name
+    if full.train is not None:
+        assert quick.train.episodes <= full.train.episodes
+    if full.evaluate is not None:
+        assert quick.evaluate.episodes <= full.evaluate.episodes
+
+
+@pytest.mark.parametrize("data,match", [
+    ({"name": "table3", "evaluate": {"episodez": 3}}, "episodez"),
+    ({"name": "table3", "evaluate": {"policies": ["teleport"]}}, "teleport"),
+    ({"name": "table3", "train": {"algos": ["ppo"]}}, "ppo"),
+    ({"name": "table9"}, "table9"),
+    ({"name": "fig8", "evaluate": {"settings": [{"obstacle_sped": 3}]}}, "obstacle_sped"),
+    ({"name": "fig8", "evaluate": {"episodes": -2}}, "episodes"),
+    ({"name": "fig8", "colour": "red"}, "colour"),
+])
+def test_bad_experiment_specs_name_the_field(data, match):
+    with pytest.raises(ValueError, match=match):
+        spec.parse(data)
+
+
+def test_unknown_experiment_name_lists_the_known_ones():
+    with pytest.raises(ValueError, match="fig5"):
+        spec.load("fig99")
+
+
+def test_plan_covers_the_grid(tmp_path):
+    exp = spec.load("table3")
+    trains, evals = jobs.plan(exp, tmp_path)
+    assert len(trains) == len(exp.train.algos) * len(exp.train.seeds)
+    assert len(evals) == len(exp.evaluate.policies) + len(trains)
+    assert len({j["result"] for j in evals}) == len(evals)          # distinct cache entries
+    fig8 = spec.load("fig8")
+    _, e8 = jobs.plan(fig8, tmp_path)
+    assert len(e8) == len(fig8.evaluate.settings) * (len(fig8.evaluate.policies) + 15)
+    # the same training run is shared by experiments that need it
+    t6, _ = jobs.plan(spec.load("fig7"), tmp_path)
+    assert {j["dir"] for j in t6} == {j["dir"] for j in trains}
+
+
+def test_job_key_is_stable_and_sensitive():
+    a = {"kind": "eval", "policy": "greedy", "episodes": 3, "overrides": {"num_obstacles": 6}}
+    assert jobs.job_key(a) == jobs.job_key(dict(reversed(list(a.items()))))
+    assert jobs.job_key(a) != jobs.job_key({**a, "episodes": 4})
+
+
+def test_local_and_ray_executors_agree_and_finished_jobs_are_not_redone(tmp_path):
+    exp = _planner_exp()
+    _, evals_a = jobs.plan(exp, tmp_path / "a")
+    _, evals_b = jobs.plan(exp, tmp_path / "b")
+    local = {j["algo"]: r["summary"] for j, r in executors.run(evals_a, "local", workers=2)}
+    ray = {j["algo"]: r["summary"] for j, r in executors.run(evals_b, "ray", workers=2)}
+    assert local == ray and set(local) == {"greedy", "apf"}
+    stamps = {j["result"]: Path(j["result"]).stat().st_mtime_ns for j in evals_a}
+    again = list(executors.run(evals_a, "local", workers=2))
+    assert len(again) == 2
+    assert all(Path(j["result"]).stat().st_mtime_ns == stamps[j["result"]] for j in evals_a)
+
+
+def test_a_killed_run_keeps_finished_results(tmp_path):
+    exp = _planner_exp()
+    _, evals = jobs.plan(exp, tmp_path)
+    it = executors.run(evals, "local", workers=1)
+    next(it)                                       # one job finishes, then the "run" dies
+    it.close()
+    assert sum(jobs.is_done(j) for j in evals) == 1
+    done = [j for j in evals if jobs.is_done(j)]
+    assert json.loads(Path(done[0]["result"]).read_text())["summary"]["episodes"] == 3
+
+
+def test_unknown_executor_is_rejected():
+    with pytest.raises(ValueError, match="executor"):
+        executors.run([], "slurm")
+
+
+def test_results_md_sections_are_replaced_in_place(tmp_path):
+    md = tmp_path / "RESULTS.md"
+    report.update_results_md(md, "fig7", "Fig 7", "first body\n", "uavnav reproduce fig7")
+    report.update_results_md(md, "table3", "Table 3", "table body\n", "uavnav reproduce table3")
+    report.update_results_md(md, "fig7", "Fig 7", "second body\n", "uavnav reproduce fig7")
+    text = md.read_text()
+    assert "second body" in text and "first body" not in text and "table body" in text
+    assert text.index("BEGIN fig7") < text.index("BEGIN table3")
+    assert text.count("BEGIN fig7") == 1
+
+
+def test_table3_and_fig7_renderers_on_planners(tmp_path):
+    for name in ("table3", "fig7"):
+        exp = _planner_exp(name)
+        _, evals = jobs.plan(exp, tmp_path / "runs")
+        res = list(executors.run(evals, "local", workers=1))
+        body = report.RENDERERS[name](exp, [], res, tmp_path)
+        assert "greedy" in body and "apf" in body
+    assert (tmp_path / "fig7.png").stat().st_size > 10_000
+    rows = (tmp_path / "table3.csv").read_text().splitlines()
+    assert rows[0].startswith("method") and len(rows) == 3
+
+
+def test_convergence_episode_on_a_known_curve():
+    import numpy as np
+
+    ret = np.concatenate([np.zeros(100), np.linspace(0, 10, 100), np.full(300, 10.0)])
+    k = report.convergence_episode(ret, window=1)
+    assert 190 <= k <= 200
