@@ -243,11 +243,78 @@ def render_table3(exp: Experiment, train, evals, out: Path) -> str:
         csv_rows.append({"method": m, **{k: v for k, v in r.items() if not k.endswith("_ci")}})
     _write_csv(out / "table3.csv", csv_rows)
     ev = exp.evaluate
-    return ("\n".join(lines) + f"\n\nProtocol: `{ev.scenario}`, {ev.mode} mode (collisions counted, the episode goes "
-            f"on; target covered from frame 100), {ev.episodes} episodes per model and seed, evaluation seed "
-            f"{ev.seed}. Learned methods pool every training seed's episodes. Paper (Table 3): Layered-RQN "
-            "SR 0.88 with 0.1 collisions per episode; the other rows of the paper's table did not survive "
-            "the text extraction.\n")
+    gallery = render_failures(methods, out)
+    protocol = (f"\n\nProtocol: `{ev.scenario}`, {ev.mode} mode (collisions counted, the episode goes on; target "
+                f"covered from frame 100), {ev.episodes} episodes per model and seed, evaluation seed {ev.seed}. "
+                "Learned methods pool every training seed's episodes. Paper (Table 3): Layered-RQN SR 0.88 with "
+                "0.1 collisions per episode; the other rows of the paper's table did not survive the text "
+                "extraction.\n")
+    if gallery:
+        protocol += (f"\nFailure gallery (the worst episodes of {gallery[1]}, zoomed on the UAV around its first "
+                     f"collision or its last frame): ![failures](results/{gallery[0].name})\n")
+    return "\n".join(lines) + protocol
+
+
+def render_failures(methods: dict[str, list[dict]], out: Path, worst: int = 3) -> tuple[Path, str] | None:
+    """Re-fly the worst episodes of the best-ranked learned method (else any) and draw them.
+
+    Worst = not successful, most collisions first. For each: three frames, 4 and 1 frames before the
+    first collision (or the last frame) and at it, with rangefinder rays; plus a GIF of the worst one.
+    """
+    import gymnasium as gym
+
+    from uavnav.eval.commands import load_policy
+    from uavnav.planners import make_planner
+    from uavnav.sim.render import save_animation
+
+    plt = _plt()
+    names = [m for m in _order(methods) if m not in ("oracle", "vo", "apf")] or _order(methods)
+    name = names[0]
+    res = sorted(methods[name], key=lambda r: r["job"].get("train_seed") or 0)[0]
+    bad = sorted([e for e in res["episodes"] if not e["success"]], key=lambda e: (-e["collisions"], e["episode"]))
+    if not bad:
+        return None
+    job = res["job"]
+    picked = bad[:worst]
+    fig, axes = plt.subplots(len(picked), 3, figsize=(9, 3 * len(picked)), squeeze=False)
+    worst_frames: list[np.ndarray] = []
+    for row, e in enumerate(picked):
+        env = gym.make("uavnav/Airspace-v0", scenario=job["scenario"], mode=job["mode"], render_mode="rgb_array",
+                       show_rays=True, **job["overrides"])
+        scen = env.unwrapped.scenario
+        policy = (make_planner(job["policy"], scen, **job.get("planner_args", {})) if job["policy"]
+                  else load_policy(job["model"], None, scen)[0])
+        obs, _ = env.reset(seed=e["seed"])
+        state = policy.reset_state(policy.initial_state(1), np.ones(1, bool))
+        frames, hit = [env.render()], None
+        centres = [env.unwrapped.snapshot()["uav_pos"]]
+        for t in range(scen.max_frames(job["mode"])):
+            a, state = policy.act(obs[None], state, explore=False, world=env.unwrapped.world)
+            obs, _, te, tr, info = env.step(int(np.asarray(a).reshape(-1)[0]))
+            frames.append(env.render())
+            centres.append(env.unwrapped.snapshot()["uav_pos"])
+            if info["collision"] and hit is None:
+                hit = t + 1
+            if te or tr or (hit is not None and t + 1 >= hit + 3):
+                break
+        k = hit if hit is not None else len(frames) - 1
+        if row == 0:
+            worst_frames = frames
+        for col, f in enumerate((max(k - 4, 0), max(k - 1, 0), k)):
+            cx, cy = int(centres[k][0]), int(scen.size - centres[k][1])     # zoom on the UAV at the event
+            half = 90
+            x0 = min(max(cx - half, 0), frames[f].shape[1] - 2 * half)
+            y0 = min(max(cy - half, 0), frames[f].shape[0] - 2 * half)
+            axes[row, col].imshow(frames[f][y0:y0 + 2 * half, x0:x0 + 2 * half], interpolation="nearest")
+            axes[row, col].set_axis_off()
+            axes[row, col].set_title(f"episode {e['episode']} (CN {e['collisions']}), frame {f}", fontsize=8)
+    fig.suptitle(f"Failure gallery: {name}, worst episodes", fontsize=10)
+    fig.tight_layout()
+    path = out / "table3_failures.png"
+    fig.savefig(path)
+    plt.close(fig)
+    save_animation(worst_frames, out / "table3_worst.gif", fps=10)
+    return path, name
 
 
 def render_fig7(exp: Experiment, train, evals, out: Path) -> str:
