@@ -21,7 +21,10 @@ A sequence that reached the target or touched the boundary stops there. The UAV 
 heading of the cheapest sequence and replans next frame. Knobs (constructor): ``horizon``
 (frames, default 15), ``beam`` (default 8), ``quantum`` (metres, default 1.0),
 ``mutation_cost`` (metres, default 2.0), ``safety`` (metres added to every contact distance,
-default 0.05, against rounding). Smaller ``horizon``/``beam`` is faster (``--quick``).
+default 0.05, against rounding), ``retry_beam`` (default 4: a row whose best sequence still
+collides is searched again with a beam this many times wider; 1 disables). Smaller
+``horizon``/``beam`` is faster (``--quick``: ``horizon=8, beam=8`` still scored 1.0 on 150
+`mixed` and 150 `fast`-at-40 validation episodes, in about half the time).
 
 The runner may pass ``active=`` (a bool mask of the envs whose episode is still recorded); the
 oracle then plans only those rows (the others get heading 0).
@@ -46,8 +49,8 @@ class OraclePlanner:
     accepts_active = True
 
     def __init__(self, horizon: int = 15, beam: int = 8, quantum: float = 1.0, mutation_cost: float = 2.0,
-                 safety: float = 0.05) -> None:
-        for key, v in (("horizon", horizon), ("beam", beam)):
+                 safety: float = 0.05, retry_beam: int = 4) -> None:
+        for key, v in (("horizon", horizon), ("beam", beam), ("retry_beam", retry_beam)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"oracle: {key} must be a positive integer, got {v!r}")
         for key, v in (("quantum", quantum),):
@@ -56,7 +59,7 @@ class OraclePlanner:
         for key, v in (("mutation_cost", mutation_cost), ("safety", safety)):
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"oracle: {key} must be a non-negative number, got {v!r}")
-        self.horizon, self.beam = int(horizon), int(beam)
+        self.horizon, self.beam, self.retry_beam = int(horizon), int(beam), int(retry_beam)
         self.quantum, self.mutation_cost, self.safety = float(quantum), float(mutation_cost), float(safety)
 
     def initial_state(self, n: int) -> None:
@@ -76,10 +79,25 @@ class OraclePlanner:
         return np.stack(out, axis=1)
 
     def plan(self, world, rows: np.ndarray) -> np.ndarray:
-        """The first heading of the best sequence found for each world in ``rows``."""
+        """The first heading of the best sequence found for each world in ``rows``.
+
+        Rows whose best sequence still collides or touches the boundary are searched again with a
+        ``retry_beam`` times wider beam (rare; it rescues a too narrow beam in crowded moments).
+        """
+        Q = self.future_obstacles(world, rows)
+        first, cost = self.search(world, rows, Q, self.beam)
+        bad = np.flatnonzero(cost >= _COLLISION_COST)
+        if bad.size and self.retry_beam > 1:
+            first2, cost2 = self.search(world, rows[bad], Q[bad], self.beam * self.retry_beam)
+            better = cost2 < cost[bad]
+            first[bad[better]] = first2[better]
+        return first
+
+    def search(self, world, rows: np.ndarray, Q: np.ndarray, B: int) -> tuple[np.ndarray, np.ndarray]:
+        """Beam search of width ``B`` for ``rows`` given their obstacle futures ``Q`` (na, H+1, M, 2):
+        (first heading, cost) of the cheapest sequence of each row."""
         s = world.scenario
-        na, B, K = len(rows), self.beam, NUM_HEADINGS
-        Q = self.future_obstacles(world, rows)                                  # (na, H+1, M, 2)
+        na, K = len(rows), NUM_HEADINGS
         target = world.target_pos_n2[rows]                                      # (na, 2)
         reach_r = s.uav_radius + world.obstacle_radius_m + self.safety          # (M,)
         step = s.uav_speed * UNIT_HEADINGS                                      # (16, 2)
@@ -146,7 +164,8 @@ class OraclePlanner:
             first, last = take(n_first), take(n_last)
             coll, muts, oob, reached_t = take(n_coll), take(n_muts), take(n_oob), take(n_reached)
             best_cost = np.take_along_axis(cost, keep, axis=1)
-        return first[np.arange(na), np.argmin(best_cost, axis=1)]
+        best = np.argmin(best_cost, axis=1)
+        return first[np.arange(na), best].copy(), best_cost[np.arange(na), best]
 
     def act(self, obs_n18: np.ndarray, state: None, explore: bool = False, world=None, active=None):
         if world is None:
