@@ -232,21 +232,20 @@ def test_cli_model_via_agents_load(capsys, tmp_path, monkeypatch):
     assert d["success_rate"] == ref["success_rate"] and d["collisions_total"] == ref["collisions_total"]
 
 
-def _shipped_model():
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1] / "models"
-    dirs = sorted(p for p in root.glob("*") if p.is_dir()) if root.is_dir() else []
-    return dirs[0] if dirs else None
-
-
-@pytest.mark.skipif(_shipped_model() is None, reason="no shipped model under models/ yet")
-def test_cli_with_a_real_shipped_model(capsys):
+def test_cli_with_a_real_model(capsys, tmp_path):
+    """A real (untrained) agent saved by uavnav.agents and loaded back by `evaluate --model`."""
     agents = pytest.importorskip("uavnav.agents")
-    if not hasattr(agents, "load"):
-        pytest.skip("uavnav.agents.load does not exist yet")
-    rc = main(["evaluate", "--model", str(_shipped_model()), "--scenario", "mixed", "--episodes", "3", "--seed", "0",
-               "--json"])
+    if not (hasattr(agents, "load") and hasattr(agents, "make_agent")):
+        pytest.skip("uavnav.agents.load/make_agent do not exist yet")
+    agent = agents.make_agent("drqn", "mixed", seed=0)
+    agent.save(str(tmp_path / "model"))
+    rc = main(["evaluate", "--model", str(tmp_path / "model"), "--scenario", "mixed", "--episodes", "4",
+               "--seed", "0", "--json"])
     assert rc == 0
     d = _last_json(capsys)
-    assert d["episodes"] == 3 and d["policy"].startswith("model:")
+    assert d["episodes"] == 4 and d["policy"] == "model:drqn" and d["model_metadata"]["algo"] == "drqn"
+    assert d["uses_ground_truth"] is False
+    loaded = agents.load(str(tmp_path / "model"))
+    a = _plain(run_episodes(loaded, "mixed", episodes=4, seed=0))
+    b = _plain(run_episodes(loaded, "mixed", episodes=4, seed=0, num_envs=3))   # recurrent state per env
+    assert a == b
