@@ -27,7 +27,8 @@ class Policy(Protocol):
 
     def reset_state(self, state: Any, mask_n: np.ndarray) -> Any: ...
 
-    def act(self, obs_n18: np.ndarray, state: Any, explore: bool = False, world: Any = None) -> tuple[np.ndarray, Any]: ...
+    def act(self, obs_n18: np.ndarray, state: Any, explore: bool = False,
+            world: Any = None) -> tuple[np.ndarray, Any]: ...
 
 
 def heading_index(angle_n: np.ndarray) -> np.ndarray:
