@@ -1,1 +1,123 @@
-"""uavnav.agents"""
+"""Learning agents: Layered-RQN (the paper) and its baselines DQN, DDQN, DPQN, DRQN.
+
+    from uavnav import agents
+    agent = agents.make_agent("layered-rqn", "convergence")          # env spec from a scenario name
+    summary = agent.learn(200, num_envs=16)                           # train 200 episodes
+    agent.save("runs/x/model")
+    agent = agents.load("runs/x")                                     # a run dir or a model dir
+    state = agent.reset_state(agent.initial_state(n), np.ones(n, bool))
+    actions, state = agent.act(obs_n18, state)                        # the Policy protocol
+
+Every agent implements the Policy protocol of ``uavnav.planners.base`` (``uses_ground_truth`` is
+False: it sees the 18 sensor numbers only). Torch is imported when an agent is built or loaded.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+ALGOS = ("dqn", "ddqn", "dpqn", "drqn", "layered-rqn")
+"""The algorithm names, as ``--algo`` takes them."""
+
+_MODULES = {"dqn": ("uavnav.agents.dqn", "DQNAgent"), "ddqn": ("uavnav.agents.ddqn", "DDQNAgent"),
+            "dpqn": ("uavnav.agents.dpqn", "DPQNAgent"), "drqn": ("uavnav.agents.drqn", "DRQNAgent"),
+            "layered-rqn": ("uavnav.agents.layered_rqn", "LayeredRQNAgent")}
+
+
+def agent_class(name: str) -> type:
+    """The agent class of an algorithm name; ValueError for an unknown one."""
+    import importlib
+
+    if name not in _MODULES:
+        raise ValueError(f"unknown algorithm {name!r}; choose one of {', '.join(ALGOS)}")
+    mod, cls = _MODULES[name]
+    return getattr(importlib.import_module(mod), cls)
+
+
+def make_config(name: str, config: Any = None):
+    """A validated config of ``name`` from None (defaults), a config object, a dict, or a TOML path."""
+    from uavnav.agents import config as C
+
+    cls = C.config_class(name)
+    if config is None:
+        return C.validate(cls())
+    if isinstance(config, C.CommonConfig):
+        if not isinstance(config, cls):
+            raise ValueError(f"config is a {type(config).__name__}, {name} needs a {cls.__name__}")
+        return C.validate(config)
+    if isinstance(config, dict):
+        return C.from_mapping(name, config)
+    if isinstance(config, (str, Path)):
+        return C.load_toml(name, config)
+    raise ValueError(f"config must be None, a {cls.__name__}, a dict or a TOML path, got {type(config).__name__}")
+
+
+def make_agent(name: str, env_spec: Any = None, config: Any = None, seed: int = 0):
+    """A fresh agent of algorithm ``name``.
+
+    ``env_spec``: an :class:`~uavnav.agents.features.EnvSpec`, a scenario name / Scenario, an env, or
+    None (the ``convergence`` scenario); ``config``: see :func:`make_config`; ``seed`` seeds the
+    network initialisation and the agent's own random generator.
+    """
+    from uavnav.agents.features import EnvSpec
+
+    cls = agent_class(name)
+    cfg = make_config(name, config)
+    return cls(EnvSpec.coerce(env_spec), cfg, seed=seed)
+
+
+def load(path: str | Path, algo: str | None = None, **_internal: Any):
+    """Load an agent from a model directory (or a run directory holding ``model/``).
+
+    Reads only JSON and safetensors (never unpickles), checks every file against the sha256 in
+    ``meta.json``, and raises ValueError for a missing or corrupted file, an unknown format, or an
+    ``algo`` other than the one requested. The agent has ``metadata`` (algo, scenario, seed,
+    episodes, ...). Training state (targets, optimizer, replay) is not loaded: see ``train.run``.
+    """
+    from uavnav.agents import checkpoint as ckpt
+    from uavnav.agents import config as C
+    from uavnav.agents.base import torch_threads
+    from uavnav.agents.features import EnvSpec
+
+    if "_files" in _internal:
+        d, meta, files = Path(path), _internal["_meta"], _internal["_files"]
+    else:
+        d, meta, files = ckpt.read_model_dir(path)
+    name = meta.get("algo")
+    if name not in ALGOS:
+        raise ValueError(f"{str(d)!r}: unknown algorithm {name!r} in meta.json")
+    if algo is not None and algo != name:
+        raise ValueError(f"{str(d)!r} holds a {name!r} model, not {algo!r}")
+    cj = files["config.json"]
+    if not isinstance(cj, dict) or cj.get("algo") != name:
+        raise ValueError(f"{str(d)!r}: config.json does not belong to a {name!r} model")
+    try:
+        cfg = C.from_mapping(name, cj["config"])
+        spec = EnvSpec.coerce(cj["env_spec"])
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"{str(d)!r}: config.json is incomplete ({e})") from None
+    import torch
+
+    threads = torch.get_num_threads()
+    agent = agent_class(name)(spec, cfg, seed=int(meta.get("seed", 0)))
+    torch_threads(threads)
+    for net_name, net in agent.networks().items():
+        ckpt.load_module(net_name, net, files[ckpt.WEIGHTS], str(d))
+    for net_name, net in agent.training_networks().items():   # until training state is loaded
+        src = agent.networks().get(net_name.removesuffix("_target"))
+        if src is not None:
+            net.load_state_dict(src.state_dict())
+    for net in list(agent.networks().values()) + list(agent.training_networks().values()):
+        net.eval()
+    agent.episodes = int(meta.get("episodes", 0))
+    agent.env_steps = int(meta.get("env_steps", 0))
+    agent.updates = int(meta.get("updates", 0))
+    agent.metadata = {k: meta[k] for k in ("algo", "scenario", "seed", "episodes", "env_steps", "updates",
+                                           "parameters", "git_commit", "versions", "saved_at") if k in meta}
+    agent.metadata["path"] = str(d)
+    agent.metadata["config"] = C.to_dict(cfg)
+    return agent
+
+
+__all__ = ["ALGOS", "make_agent", "make_config", "load", "agent_class"]

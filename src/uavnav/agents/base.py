@@ -1,0 +1,259 @@
+"""What every agent shares: the Policy protocol, exploration, counters, save and load.
+
+An agent is driven in two ways.
+
+Evaluation (the Policy protocol of ``planners/base.py``)::
+
+    state = agent.initial_state(n)
+    state = agent.reset_state(state, mask_n)             # zero hidden state where an episode starts
+    actions_n, state = agent.act(obs_n18, state)          # or a single obs (18,) -> python int
+
+Training (``train.py``), every vector-env step::
+
+    actions, state, rec = agent.policy_step(obs, state, eps)     # batched inference, exploration
+    ... env.step(actions) ...
+    agent.observe(rec, actions, reward, next_obs, terminated, truncated, info, state)   # replay
+    stats = agent.update(ended)                                  # gradient step(s), if due
+    agent.on_reset(obs_after_reset, ended)                       # envs that start a new episode
+
+The acting state is a dict of numpy arrays with one row per env: the dead-reckoned target offset
+(``memory``), and per algorithm the LSTM state(s) or the frame stack. ``reset_state`` puts rows back
+to their episode-start value, so nothing leaks from one episode into the next.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uavnav.agents import checkpoint as ckpt
+from uavnav.agents import config as C
+from uavnav.agents.features import EnvSpec, fly, network_input
+
+
+class Agent:
+    """Base class: see the module docstring. Subclasses set ``algo`` and implement the hooks."""
+
+    algo = "base"
+    uses_ground_truth = False
+    extra_columns: tuple[str, ...] = ()
+    """Per-episode metrics.csv columns this algorithm adds (see ``episode_stats``)."""
+
+    def __init__(self, spec: EnvSpec, config: C.CommonConfig, seed: int = 0) -> None:
+        import torch
+
+        self.spec = spec
+        self.config = config
+        self.name = self.algo
+        self.seed = int(seed)
+        self.rng = np.random.default_rng([self.seed, 7919])
+        self.episodes = 0
+        """Finished training episodes (drives epsilon and other schedules)."""
+        self.env_steps = 0
+        """Training frames collected (summed over envs)."""
+        self.updates = 0
+        """Gradient steps taken."""
+        self.metadata: dict[str, Any] = {"algo": self.algo, "scenario": spec.scenario, "seed": self.seed,
+                                         "episodes": 0}
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed)
+            self.build()
+
+    # --------------------------------------------------------------------------- to implement
+    def build(self) -> None:
+        """Create networks, optimizers and replay (called with torch seeded by ``seed``)."""
+        raise NotImplementedError
+
+    def blank_state(self, n: int) -> dict[str, np.ndarray]:
+        """Acting state of n envs at an episode start (the algorithm's part; memory is added here)."""
+        return {}
+
+    def policy_step(self, obs: np.ndarray, state: dict, eps: float) -> tuple[np.ndarray, dict, dict]:
+        """(actions (N,), next state, record for ``observe``) for a batch of raw observations."""
+        raise NotImplementedError
+
+    def observe(self, rec: dict, actions: np.ndarray, reward: np.ndarray, next_obs: np.ndarray,
+                terminated: np.ndarray, truncated: np.ndarray, info: dict, state: dict) -> None:
+        """Store the step's transitions (``next_obs``: the true next observation, final obs where ended)."""
+        raise NotImplementedError
+
+    def on_reset(self, obs: np.ndarray, mask: np.ndarray) -> None:
+        """Envs where ``mask`` is True start a new episode with first observation ``obs[mask]``."""
+
+    def update(self, ended: np.ndarray) -> dict[str, float] | None:
+        """Gradient step(s) if due; returns scalars for logging, or None."""
+        raise NotImplementedError
+
+    def networks(self) -> dict[str, Any]:
+        """Name -> acting (eval) network: what ``weights.safetensors`` holds."""
+        raise NotImplementedError
+
+    def training_networks(self) -> dict[str, Any]:
+        """Name -> target network."""
+        return {}
+
+    def optimizers(self) -> dict[str, Any]:
+        """Name -> optimizer."""
+        return {}
+
+    def replay_state(self) -> tuple[dict[str, np.ndarray], dict]:
+        """(arrays, json) of the replay and any other per-step training state."""
+        return {}, {}
+
+    def load_replay_state(self, arrays: dict[str, np.ndarray], meta: dict) -> None:
+        """Restore :meth:`replay_state`."""
+
+    def episode_stats(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        """Values of ``extra_columns`` for the episodes that just ended in envs ``idx`` (and reset them)."""
+        return {}
+
+    # ----------------------------------------------------------------------------- shared logic
+    @property
+    def epsilon(self) -> float:
+        """Exploration probability now: eps_start * (1 - eps_decay)^episodes, floored at eps_final."""
+        c = self.config
+        return max(c.eps_final, c.eps_start * (1.0 - c.eps_decay) ** self.episodes)
+
+    def initial_state(self, n: int) -> dict[str, np.ndarray]:
+        """Acting state of n envs (all at an episode start)."""
+        st = {"memory": np.full((n, 2), np.nan)}
+        st.update(self.blank_state(n))
+        return st
+
+    def reset_state(self, state: dict, mask_n: np.ndarray) -> dict:
+        """A copy of ``state`` with the rows where ``mask_n`` is True back at their episode-start value."""
+        mask = np.asarray(mask_n, dtype=bool)
+        if not mask.any():
+            return state
+        n = len(mask)
+        blank = self.initial_state(n)
+        out = {}
+        for k, v in state.items():
+            v = v.copy()
+            v[mask] = blank[k][mask]
+            out[k] = v
+        return out
+
+    def act(self, obs: np.ndarray, state: dict, explore: bool = False, world: Any = None):
+        """Policy protocol: batched (N, 18) -> (int64 actions (N,), state); single (18,) -> (int, state)."""
+        import torch
+
+        x = np.asarray(obs, dtype=np.float32)
+        single = x.ndim == 1
+        if single:
+            x = x[None]
+        if x.ndim != 2 or x.shape[1] != self.spec.obs_dim:
+            raise ValueError(f"obs must have shape ({self.spec.obs_dim},) or (N, {self.spec.obs_dim}), "
+                             f"got {np.shape(obs)}")
+        n_state = len(state["memory"])
+        if n_state != len(x):
+            raise ValueError(f"state is for {n_state} envs, obs for {len(x)}")
+        with torch.inference_mode():
+            actions, state, _ = self.policy_step(x, state, self.epsilon if explore else 0.0)
+        return (int(actions[0]) if single else actions), state
+
+    def explore_mask(self, n: int, eps: float) -> np.ndarray:
+        """An independent epsilon coin per env (never one coin for the whole batch)."""
+        if eps <= 0.0:
+            return np.zeros(n, dtype=bool)
+        return self.rng.random(n) < eps
+
+    def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
+        """(network input (N, 18), target offset now (N, 2)) with the target memory applied."""
+        return network_input(obs, state["memory"], self.spec, self.config.target_memory)
+
+    def remember(self, offset: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """The memory after flying ``actions``: the offset dead-reckoned one frame."""
+        return fly(offset, actions, self.spec)
+
+    def next_input(self, next_obs: np.ndarray, state: dict) -> np.ndarray:
+        """The network input of the next observation, as the next ``policy_step`` will compute it."""
+        return self.preprocess(next_obs, state)[0]
+
+    # ---------------------------------------------------------------------------- checkpoints
+    def weights_arrays(self) -> dict[str, np.ndarray]:
+        """The acting networks as flat arrays."""
+        out: dict[str, np.ndarray] = {}
+        for name, net in self.networks().items():
+            out.update(ckpt.module_arrays(name, net))
+        return out
+
+    def config_json(self) -> dict[str, Any]:
+        """What config.json holds."""
+        return {"algo": self.algo, "config": C.to_dict(self.config), "env_spec": self.spec.to_dict()}
+
+    def meta_json(self) -> dict[str, Any]:
+        """What meta.json holds (besides format, hashes, time)."""
+        from uavnav.agents.nets import num_params
+
+        return {"algo": self.algo, "scenario": self.spec.scenario, "seed": self.seed,
+                "episodes": int(self.episodes), "env_steps": int(self.env_steps), "updates": int(self.updates),
+                "epsilon": self.epsilon, "parameters": int(sum(num_params(n) for n in self.networks().values())),
+                "versions": ckpt.versions(), "git_commit": ckpt.git_commit()}
+
+    def training_files(self) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, Any]]:
+        """({file: arrays}, training json) for resuming: targets, optimizers, replay, RNG, counters."""
+        targets: dict[str, np.ndarray] = {}
+        for name, net in self.training_networks().items():
+            targets.update(ckpt.module_arrays(name, net))
+        opt_arrays: dict[str, np.ndarray] = {}
+        opt_meta: dict[str, Any] = {}
+        for name, opt in self.optimizers().items():
+            a, m = ckpt.optimizer_arrays(name, opt)
+            opt_arrays.update(a)
+            opt_meta[name] = m
+        rep_arrays, rep_meta = self.replay_state()
+        files = {"target.safetensors": targets, "optimizer.safetensors": opt_arrays,
+                 "replay.safetensors": rep_arrays}
+        js = {"rng": ckpt.rng_state(self.rng), "episodes": int(self.episodes), "env_steps": int(self.env_steps),
+              "updates": int(self.updates), "optimizers": opt_meta, "replay": rep_meta}
+        return files, js
+
+    def load_training_files(self, files: dict[str, dict[str, np.ndarray]], js: dict[str, Any]) -> None:
+        """Restore :meth:`training_files`."""
+        where = "checkpoint"
+        for name, net in self.training_networks().items():
+            ckpt.load_module(name, net, files["target.safetensors"], where)
+        for name, opt in self.optimizers().items():
+            ckpt.load_optimizer(name, opt, files["optimizer.safetensors"], js["optimizers"][name])
+        self.load_replay_state(files["replay.safetensors"], js["replay"])
+        self.rng = ckpt.rng_from_state(js["rng"])
+        self.episodes, self.env_steps, self.updates = int(js["episodes"]), int(js["env_steps"]), int(js["updates"])
+        self.metadata["episodes"] = self.episodes
+
+    def save(self, path: str | Path, weights_only: bool = False,
+             extra_files: dict[str, Any] | None = None, extra_meta: dict[str, Any] | None = None) -> Path:
+        """Write a model directory atomically (``weights_only``: just what evaluation needs, e.g. to ship)."""
+        files: dict[str, Any] = {ckpt.WEIGHTS: self.weights_arrays(), "config.json": self.config_json()}
+        if not weights_only:
+            tf, tj = self.training_files()
+            files.update(tf)
+            files["training.json"] = tj
+        if extra_files:
+            files.update(extra_files)
+        meta = self.meta_json()
+        meta["resumable"] = not weights_only
+        meta.update(extra_meta or {})
+        return ckpt.write_model_dir(path, files, meta)
+
+    def learn(self, episodes: int, scenario: Any = None, seed: int | None = None, num_envs: int = 16,
+              out: str | Path | None = None, **kwargs: Any) -> dict[str, Any]:
+        """Train for ``episodes`` more episodes on ``scenario`` (default: the one it was built for).
+
+        Returns the run summary of :func:`uavnav.agents.train.run` (``rows``: one dict per episode).
+        """
+        from uavnav.agents.train import run
+
+        return run(self, scenario=scenario if scenario is not None else (self.spec.scenario or "convergence"),
+                   episodes=self.episodes + int(episodes), seed=self.seed if seed is None else seed,
+                   num_envs=num_envs, out=out, **kwargs)
+
+
+def torch_threads(n: int) -> None:
+    """Set torch's intra-op threads (a no-op when already so)."""
+    import torch
+
+    if torch.get_num_threads() != n:
+        torch.set_num_threads(n)

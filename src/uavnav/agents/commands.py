@@ -1,0 +1,96 @@
+"""`uavnav train` and `uavnav bench train` (registered by ``uavnav.cli``; torch is imported lazily)."""
+
+from __future__ import annotations
+
+import argparse
+
+from uavnav.agents import ALGOS
+
+
+def register(sub, bench_sub) -> None:
+    """Add ``train`` to the top-level subcommands and ``train`` to ``bench``."""
+    from uavnav.cli import nonneg_int, positive_int
+
+    p = sub.add_parser("train", help="train an agent (metrics.csv, checkpoints, --resume)",
+                       description="Train one of the DRL agents on a scenario. Writes DIR/metrics.csv (a row per "
+                                   "episode), DIR/config.toml and DIR/model/ (checkpoint); Ctrl-C saves a "
+                                   "checkpoint, --resume continues it exactly.")
+    p.add_argument("--algo", required=True, help=f"one of: {', '.join(ALGOS)}")
+    p.add_argument("--scenario", required=True, help="scenario name (convergence, mixed, fast) or a .toml file")
+    p.add_argument("--episodes", type=positive_int, required=True, help="train until this many episodes have ended")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="run seed: env i is seeded seed*1000+i (default 0)")
+    p.add_argument("--out", required=True, metavar="DIR", help="run directory (must not exist unless --resume)")
+    p.add_argument("--config", metavar="FILE", help="TOML file of hyper-parameters (configs/algos/<algo>.toml)")
+    p.add_argument("--resume", action="store_true", help="continue the checkpoint in DIR/model/")
+    p.add_argument("--num-envs", type=positive_int, default=16, help="parallel envs in the batched env (default 16)")
+    p.add_argument("--checkpoint-every", type=positive_int, default=100, metavar="K",
+                   help="checkpoint every K episodes (default 100; always at the end and on Ctrl-C)")
+    p.add_argument("--tensorboard", action="store_true", help="write TensorBoard scalars to DIR/tb/")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
+    p.set_defaults(func=cmd_train)
+
+    b = bench_sub.add_parser("train", help="training throughput (env-steps/s including learning), optionally vs SB3",
+                             description="Train ALGO for N env-steps on `convergence` with the native batched env "
+                                         "and report env-steps/s including learning; --vs-sb3 also times "
+                                         "stable-baselines3's DQN with the same MLP, batch size, buffer size, "
+                                         "train frequency and learning rate, in the same run.")
+    b.add_argument("--algo", required=True, help=f"one of: {', '.join(ALGOS)}")
+    b.add_argument("--steps", type=positive_int, required=True, help="env-steps (frames) to train for")
+    b.add_argument("--vs-sb3", action="store_true", help="also time SB3's DQN (needs stable-baselines3)")
+    b.add_argument("--num-envs", type=positive_int, default=16, help="parallel envs for ours (default 16)")
+    b.add_argument("--scenario", default="convergence", help="scenario (default convergence)")
+    b.add_argument("--seed", type=nonneg_int, default=0)
+    b.add_argument("--json", action="store_true", help="print a JSON object as the last line")
+    b.set_defaults(func=cmd_bench_train)
+
+
+def _check_algo(name: str) -> None:
+    if name not in ALGOS:
+        raise ValueError(f"unknown algorithm {name!r}; choose one of {', '.join(ALGOS)}")
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """Handler of `uavnav train`."""
+    from uavnav.cli import print_json
+
+    _check_algo(args.algo)
+    from uavnav.sim.scenarios import make_scenario
+
+    make_scenario(args.scenario)                     # an unknown scenario fails before anything is written
+    from uavnav.agents.train import run
+
+    config = None
+    if args.config is not None:
+        from uavnav.agents import make_config
+
+        config = make_config(args.algo, args.config)   # a bad file or key fails before anything is written
+    summary = run(algo=args.algo, scenario=args.scenario, episodes=args.episodes, seed=args.seed, out=args.out,
+                  config=config, resume=args.resume, num_envs=args.num_envs, checkpoint_every=args.checkpoint_every,
+                  tensorboard=args.tensorboard, progress=not args.no_progress)
+    summary = {k: v for k, v in summary.items() if k not in ("rows", "agent")}
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"{summary['algo']} on {summary['scenario']}: {summary['episodes']} episodes, "
+              f"success over the last 100 {summary['success_last_100']}, {summary['steps_per_s']} env-steps/s, "
+              f"{summary['wall_s']} s; run directory {summary['out']}")
+    return 130 if summary["interrupted"] else 0
+
+
+def cmd_bench_train(args: argparse.Namespace) -> int:
+    """Handler of `uavnav bench train`."""
+    from uavnav.cli import print_json
+
+    _check_algo(args.algo)
+    from uavnav.agents.bench import bench_train
+
+    res = bench_train(args.algo, args.steps, vs_sb3=args.vs_sb3, num_envs=args.num_envs, scenario=args.scenario,
+                      seed=args.seed)
+    if args.json:
+        print_json(res)
+    else:
+        sb3 = res["sb3_steps_per_s"]
+        print(f"{args.algo}: ours {res['ours_steps_per_s']} env-steps/s"
+              + (f", SB3 DQN {sb3} env-steps/s, ratio {res['ratio']}" if sb3 is not None else ""))
+    return 0

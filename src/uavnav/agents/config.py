@@ -1,0 +1,298 @@
+"""Typed hyper-parameters: one dataclass per algorithm, TOML in and out, every value validated.
+
+Every field has a one-line docstring (the string right under it). :func:`from_mapping` builds a
+config from a dict (TOML or JSON) and rejects unknown keys *naming them*, wrong types and values out
+of range; :func:`load_toml` reads ``configs/algos/<algo>.toml``-style files. The defaults are the
+paper's (Section 4.1) where it gives a number; ``docs/reconstruction-agents.md`` says where not.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+
+@dataclass
+class CommonConfig:
+    """What every algorithm shares (the paper: "hyper-parameters equal to those of Layered-RQN")."""
+
+    gamma: float = 0.99
+    """Discount factor (paper: 0.99)."""
+    batch_size: int = 64
+    """Transitions per gradient step (DRQN: sequences per gradient step)."""
+    buffer_size: int = 8100
+    """Replay capacity in transitions (our reading of the paper's "size is 8100")."""
+    learning_starts: int = 1000
+    """Transitions stored before the first gradient step."""
+    soft_update_keep: float = 0.95
+    """Soft update ratio: after each gradient step target <- keep * target + (1 - keep) * eval."""
+    huber_delta: float = 1.0
+    """TD errors beyond this have their gradient clipped (Huber loss; Mnih et al.'s error clipping)."""
+    grad_clip_norm: float = 10.0
+    """Global gradient-norm clip per step (0 = off)."""
+    eps_start: float = 0.3
+    """Exploration probability at the first episode (paper: selection probability 0.3)."""
+    eps_decay: float = 1e-3
+    """Multiplicative decay per finished episode: eps_k = eps_start * (1 - eps_decay)^k (paper: "e-3")."""
+    eps_final: float = 0.01
+    """Floor of the exploration probability."""
+    target_memory: bool = True
+    """When the target is covered, feed the target dead-reckoned from its last seen offset and the flown headings."""
+    torch_threads: int = 1
+    """torch.set_num_threads during training (1 is fastest for these small nets on 2 cores)."""
+
+
+@dataclass
+class DQNConfig(CommonConfig):
+    """DQN (Mnih et al. 2015): MLP Q-network over stacked frames, uniform replay, target network."""
+
+    lr: float = 1e-3
+    """Adam learning rate (paper: 0.001, the rate of the Avoid and Acquire Networks)."""
+    train_every: int = 1
+    """Vector-env steps (each = num_envs frames) between gradient steps."""
+    hidden: tuple[int, ...] = (400, 400)
+    """Hidden layer widths of the MLP (about 0.19M parameters, like one 2x120 LSTM Q-network)."""
+    frame_stack: int = 4
+    """Observations stacked into the MLP input ("linearly stacking several obstacles states")."""
+    double: bool = False
+    """Double-DQN target: online argmax, target evaluation (True for DDQN)."""
+
+
+@dataclass
+class DDQNConfig(DQNConfig):
+    """DDQN (van Hasselt et al. 2016): DQN with the double target."""
+
+    double: bool = True
+    """Double-DQN target: online argmax, target evaluation."""
+
+
+@dataclass
+class DPQNConfig(DQNConfig):
+    """DPQN (Schaul et al. 2016): DQN with proportional prioritized replay."""
+
+    alpha: float = 0.6
+    """Priority exponent: P(i) = p_i^alpha / sum_k p_k^alpha."""
+    beta_start: float = 0.4
+    """Importance-sampling exponent at the first episode."""
+    beta_episodes: int = 5000
+    """Episodes over which beta is annealed linearly to 1."""
+    priority_eps: float = 1e-6
+    """Added to |TD error| so that no transition has zero priority."""
+
+
+@dataclass
+class DRQNConfig(CommonConfig):
+    """DRQN (Hausknecht & Stone 2015): LSTM Q-network trained at episode ends on sequences from a zero state."""
+
+    lr: float = 1e-3
+    """Adam learning rate (paper: 0.001, the rate of the Avoid and Acquire Networks)."""
+    batch_size: int = 16
+    """Sequences per gradient step."""
+    hidden: int = 120
+    """LSTM cells per layer (paper: 120)."""
+    layers: int = 2
+    """LSTM layers (paper: 2)."""
+    seq_len: int = 40
+    """Longest training sequence, frames (paper: historical trajectories limited to 40)."""
+    frames_per_update: int = 16
+    """Collected frames per gradient step (the per-frame learners: one per step of 16 envs), spent at episode ends."""
+
+
+@dataclass
+class LayeredRQNConfig(CommonConfig):
+    """Layered-RQN (the paper): Avoid + Acquire LSTM Q-networks and a Packed Network that chooses between them."""
+
+    train_every: int = 1
+    """Vector-env steps (each = num_envs frames) between gradient steps."""
+    lr_avoid: float = 1e-3
+    """Adam learning rate of the Avoid Network (paper: 0.001)."""
+    lr_acquire: float = 1e-3
+    """Adam learning rate of the Acquire Network (paper: 0.001)."""
+    lr_packed: float = 1e-4
+    """Adam learning rate of the Packed Network (paper: 0.0001)."""
+    hidden: int = 120
+    """LSTM cells per layer of the Avoid and Acquire Networks (paper: 120)."""
+    layers: int = 2
+    """LSTM layers of the Avoid and Acquire Networks (paper: 2)."""
+    packed_hidden: int = 64
+    """LSTM cells per layer of the Packed Network (the paper gives no size; its task has 2 outputs)."""
+    packed_layers: int = 2
+    """LSTM layers of the Packed Network."""
+    tau: int = 3
+    """Lagging-reward window: the choice at frame t is judged over frames t .. t+tau-1 (paper: 3)."""
+    zeta: float = 0.5
+    """Lagging reward without a failure: zeta * (metres gained on the target) / (frames * speed) (paper: 0.5)."""
+    packed_gamma: float = 0.0
+    """Discount of the Packed Network's lagging rewards (they already look tau frames ahead)."""
+    failure_punishment: float = 1.0
+    """Lagging reward when a collision (or the boundary) happens in the window: minus this."""
+    avoid_reward_offset: float = 4.0
+    """Added to reward_avoid for the Avoid Network (= alpha), so that a collision never looks cheaper than flying on."""
+    explore_choice: bool = True
+    """Explore the Packed Network's choice with its own epsilon coin (besides the heading's coin)."""
+
+
+CONFIG_CLASSES: dict[str, type[CommonConfig]] = {
+    "dqn": DQNConfig,
+    "ddqn": DDQNConfig,
+    "dpqn": DPQNConfig,
+    "drqn": DRQNConfig,
+    "layered-rqn": LayeredRQNConfig,
+}
+"""Algorithm name -> its config class."""
+
+
+# ------------------------------------------------------------------------------------- validation
+_POSITIVE_INT = {"batch_size", "buffer_size", "train_every", "frame_stack", "beta_episodes", "hidden", "layers",
+                 "seq_len", "packed_hidden", "packed_layers", "tau", "torch_threads", "frames_per_update"}
+_UNIT = {"gamma", "packed_gamma", "soft_update_keep", "eps_start", "eps_final", "eps_decay", "beta_start"}
+_POSITIVE = {"lr", "lr_avoid", "lr_acquire", "lr_packed", "huber_delta"}
+_NONNEG = {"grad_clip_norm", "zeta", "failure_punishment", "avoid_reward_offset", "alpha", "priority_eps",
+           "learning_starts"}
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """Field name -> its one-line docstring (read from the class source)."""
+    import ast
+    import inspect
+
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            tree = ast.parse(inspect.getsource(klass))
+        except (OSError, TypeError):
+            continue
+        body = tree.body[0].body  # type: ignore[attr-defined]
+        for a, b in zip(body, body[1:]):
+            if (isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name) and isinstance(b, ast.Expr)
+                    and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)):
+                docs[a.target.id] = b.value.value
+    return docs
+
+
+def _convert(name: str, hint: Any, value: Any) -> Any:
+    origin = typing.get_origin(hint)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"config key {name!r} must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise ValueError(f"config key {name!r} must be an integer, got {value!r}")
+        return int(value)
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"config key {name!r} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ValueError(f"config key {name!r} must be finite, got {value!r}")
+        return float(value)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)) or len(value) == 0:
+            raise ValueError(f"config key {name!r} must be a non-empty list of integers, got {value!r}")
+        out = tuple(_convert(name, int, v) for v in value)
+        if any(v < 1 for v in out):
+            raise ValueError(f"config key {name!r} must hold positive integers, got {value!r}")
+        return out
+    raise TypeError(f"unsupported config type {hint!r} for {name}")
+
+
+def validate(cfg: CommonConfig) -> CommonConfig:
+    """Check every value's range; raise ValueError naming the field."""
+    for f in fields(cfg):
+        v = getattr(cfg, f.name)
+        if isinstance(v, tuple):
+            if not v or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in v):
+                raise ValueError(f"config key {f.name!r} must be a non-empty list of positive integers, got {v!r}")
+            continue
+        if f.name in _POSITIVE_INT and v < 1:
+            raise ValueError(f"config key {f.name!r} must be >= 1, got {v!r}")
+        if f.name in _UNIT and not 0.0 <= v <= 1.0:
+            raise ValueError(f"config key {f.name!r} must be in [0, 1], got {v!r}")
+        if f.name in _POSITIVE and not v > 0.0:
+            raise ValueError(f"config key {f.name!r} must be > 0, got {v!r}")
+        if f.name in _NONNEG and v < 0:
+            raise ValueError(f"config key {f.name!r} must be >= 0, got {v!r}")
+    if cfg.eps_final > cfg.eps_start:
+        raise ValueError(f"eps_final ({cfg.eps_final}) must be <= eps_start ({cfg.eps_start})")
+    if isinstance(cfg, DRQNConfig) and cfg.batch_size * cfg.seq_len > cfg.buffer_size:
+        raise ValueError("buffer_size must hold at least batch_size * seq_len frames")
+    return cfg
+
+
+def from_mapping(algo: str, values: dict[str, Any] | None = None) -> CommonConfig:
+    """The config of ``algo`` with ``values`` applied; unknown keys raise ValueError naming them."""
+    cls = config_class(algo)
+    values = dict(values or {})
+    if "algo" in values:
+        named = values.pop("algo")
+        if named != algo:
+            raise ValueError(f"the config is for algo {named!r}, not {algo!r}")
+    hints = typing.get_type_hints(cls)
+    known = [f.name for f in fields(cls)]
+    unknown = sorted(k for k in values if k not in known)
+    if unknown:
+        raise ValueError(f"unknown config key(s) for {algo}: {', '.join(unknown)}; allowed: {', '.join(known)}")
+    kwargs = {k: _convert(k, hints[k], v) for k, v in values.items()}
+    return validate(cls(**kwargs))
+
+
+def config_class(algo: str) -> type[CommonConfig]:
+    """The config class of ``algo``; ValueError for an unknown algorithm."""
+    if algo not in CONFIG_CLASSES:
+        raise ValueError(f"unknown algorithm {algo!r}; choose one of {', '.join(CONFIG_CLASSES)}")
+    return CONFIG_CLASSES[algo]
+
+
+def load_toml(algo: str, path: str | Path) -> CommonConfig:
+    """Read a TOML config file for ``algo`` (keys at the top level; an optional ``algo = "..."`` must match)."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"config file {str(p)!r} does not exist")
+    try:
+        with p.open("rb") as f:
+            data = tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"config file {str(p)!r} is not valid TOML: {e}") from e
+    try:
+        return from_mapping(algo, data)
+    except ValueError as e:
+        raise ValueError(f"config file {str(p)!r}: {e}") from None
+
+
+def to_dict(cfg: CommonConfig) -> dict[str, Any]:
+    """Plain dict (TOML/JSON friendly: tuples become lists)."""
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()}
+
+
+def to_toml(algo: str, cfg: CommonConfig, header: str = "") -> str:
+    """TOML text of ``cfg`` with each field's docstring as a comment above it."""
+    import tomli_w
+
+    docs = field_docs(type(cfg))
+    lines = [f"# {line}" for line in header.splitlines()] if header else []
+    lines.append(tomli_w.dumps({"algo": algo}).strip())
+    for k, v in to_dict(cfg).items():
+        lines.append("")
+        if k in docs:
+            lines.append(f"# {docs[k]}")
+        lines.append(tomli_w.dumps({k: v}).strip())
+    return "\n".join(lines) + "\n"
+
+
+def merged(cfg: CommonConfig, **changes: Any) -> CommonConfig:
+    """A validated copy of ``cfg`` with some fields changed."""
+    return validate(dataclasses.replace(cfg, **changes))
+
+
+__all__ = ["CommonConfig", "DQNConfig", "DDQNConfig", "DPQNConfig", "DRQNConfig", "LayeredRQNConfig",
+           "CONFIG_CLASSES", "from_mapping", "load_toml", "to_dict", "to_toml", "validate", "field_docs",
+           "config_class", "merged"]

@@ -1,0 +1,250 @@
+"""Layered-RQN (Guo et al. 2021): an Avoid Network, an Acquire Network and a Packed Network that chooses.
+
+Networks (Section 3; sizes from Section 4.1), each with an eval and a target copy and its own Adam:
+    Avoid   Q_v(x_t | s^v_t) over the 16 headings, 2 LSTM layers x 120 cells, lr 1e-3
+    Acquire Q_q(x_t | s^q_t) over the 16 headings, 2 LSTM layers x 120 cells, lr 1e-3
+    Packed  Q_p(x_t | s^p_t) over {0: avoid, 1: acquire}, 2 LSTM layers x 64 cells, lr 1e-4
+Acting, every frame, for all N envs at once (three batched LSTM steps):
+    c_t = argmax Q_p                        (uniform on the env's own epsilon coin)
+    a_t = argmax Q_v if c_t = avoid else argmax Q_q      (a uniform heading on a second coin)
+Rewards, from the env's per-frame info (``envs/core.py``):
+    Avoid    r^v_t = reward_avoid_t + avoid_reward_offset     (offset = alpha: see docs/reconstruction-agents.md)
+    Acquire  r^q_t = reward_acquire_t
+    Packed   the lagging reward: the choice at t is judged over the tau = 3 frames t .. t+tau-1
+             r^p_t = -failure_punishment                      if a collision or the boundary happens in them
+                   = zeta * (d_t - d_{t+k}) / (k * speed)     otherwise (k = frames of the window that
+                                                                 happened before the episode ended)
+             d = ground-truth distance to the target (a training signal, like the env's rewards).
+             Choosing "acquire" pays in open air (progress ~ 1 per frame), "avoid" pays in clutter
+             (acquire would be punished there).
+Learning (online and incremental, the paper's "update incrementally by utilizing the current state and
+the action-value of the last moment"): every vector step, each network takes one gradient step on a
+batch from the shared replay. A transition stores the LSTM state each network had when it acted
+(stored-state replay); an update is one LSTM step from it, and the bootstrap is one target-network
+step from the state that step produced:
+    Q, s_{t+1} = Q_eval(x_t | s_t);    y = r + gamma * (1 - terminated) * max Q_target(x_{t+1} | s_{t+1})
+    loss = mean Huber_delta(y - Q[a])  (the clipped TD loss; delta = 1)
+    target <- 0.95 * target + 0.05 * eval after each step.
+Packed transitions are sampled only once their window is complete (the newest (tau-1) * N are skipped).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+
+from uavnav.agents.base import Agent
+from uavnav.agents.config import LayeredRQNConfig
+from uavnav.agents.nets import LSTMQ, adam, clip_grads, soft_update, td_loss
+from uavnav.agents.replay import Replay
+
+AVOID, ACQUIRE = 0, 1
+NETS = ("avoid", "acquire", "packed")
+
+
+class LayeredRQNAgent(Agent):
+    """Layered-RQN; see the module docstring."""
+
+    algo = "layered-rqn"
+    config: LayeredRQNConfig
+    extra_columns = ("chose_avoid", "chose_acquire")
+
+    def build(self) -> None:
+        c, s = self.config, self.spec
+        self.nets = {
+            "avoid": LSTMQ(s.obs_dim, c.hidden, c.layers, s.n_actions),
+            "acquire": LSTMQ(s.obs_dim, c.hidden, c.layers, s.n_actions),
+            "packed": LSTMQ(s.obs_dim, c.packed_hidden, c.packed_layers, 2),
+        }
+        self.targets = {k: copy.deepcopy(v).requires_grad_(False) for k, v in self.nets.items()}
+        lrs = {"avoid": c.lr_avoid, "acquire": c.lr_acquire, "packed": c.lr_packed}
+        self.opts = {k: adam(v.parameters(), lrs[k]) for k, v in self.nets.items()}
+        d = s.obs_dim
+        fields = {"x": ((d,), np.float32), "x2": ((d,), np.float32), "a": ((), np.int64),
+                  "choice": ((), np.int64), "r_avoid": ((), np.float32), "r_acquire": ((), np.float32),
+                  "done": ((), np.float32), "lag_fail": ((), np.bool_), "lag_d0": ((), np.float64),
+                  "lag_d1": ((), np.float64), "lag_frames": ((), np.int64)}
+        for k, net in self.nets.items():
+            fields[f"s_{k}"] = ((2 * net.layers, net.hidden), np.float32)
+        self.replay = Replay(c.buffer_size, fields)
+        self.vec_steps = 0
+        self.n_envs = 0
+        # per-env training bookkeeping (allocated on the first step)
+        self.lag_slots = np.zeros((max(c.tau - 1, 0), 0), dtype=np.int64)  # slots whose window is open, newest first
+        self.d_prev = np.zeros(0)          # distance to the target before the coming frame
+        self.ep_packed = np.zeros(0)       # lagging rewards of the running episode
+        self.ep_avoid = np.zeros(0, dtype=np.int64)
+        self.ep_frames = np.zeros(0, dtype=np.int64)
+
+    # ------------------------------------------------------------------------------- acting
+    def blank_state(self, n: int) -> dict[str, np.ndarray]:
+        return {f"s_{k}": net.zero_state(n).numpy() for k, net in self.nets.items()}
+
+    def q_values(self, x: np.ndarray, state: dict) -> tuple[dict[str, torch.Tensor], dict[str, np.ndarray]]:
+        """Q of each network for inputs x and their states, and the next states."""
+        xt = torch.from_numpy(x)
+        qs, nxt = {}, {}
+        for k, net in self.nets.items():
+            q, s2 = net.step(xt, torch.from_numpy(state[f"s_{k}"]))
+            qs[k] = q
+            nxt[f"s_{k}"] = s2.numpy()
+        return qs, nxt
+
+    def policy_step(self, obs: np.ndarray, state: dict, eps: float):
+        x, offset = self.preprocess(obs, state)
+        n = len(x)
+        qs, nxt = self.q_values(x, state)
+        choice = qs["packed"].argmax(dim=1).numpy()
+        if self.config.explore_choice:
+            coin = self.explore_mask(n, eps)
+            if coin.any():
+                choice[coin] = self.rng.integers(0, 2, size=int(coin.sum()))
+        a = np.where(choice == AVOID, qs["avoid"].argmax(dim=1).numpy(), qs["acquire"].argmax(dim=1).numpy())
+        coin = self.explore_mask(n, eps)
+        if coin.any():
+            a[coin] = self.rng.integers(0, self.spec.n_actions, size=int(coin.sum()))
+        rec = {"x": x, "choice": choice}
+        rec.update({k: state[k] for k in nxt})
+        nxt["memory"] = self.remember(offset, a)
+        return a, nxt, rec
+
+    # ----------------------------------------------------------------------------- learning
+    def lag_reward(self, fail: np.ndarray, d0: np.ndarray, d1: np.ndarray, frames: np.ndarray) -> np.ndarray:
+        """The Packed Network's lagging reward of finished windows (see the module docstring)."""
+        c = self.config
+        with np.errstate(invalid="ignore", divide="ignore"):
+            progress = (d0 - d1) / (np.maximum(frames, 1) * self.spec.uav_speed)
+        progress = np.clip(np.nan_to_num(progress, nan=0.0), -1.0, 1.0)
+        return np.where(fail, -c.failure_punishment, c.zeta * progress).astype(np.float32)
+
+    def _alloc(self, n: int) -> None:
+        c = self.config
+        if self.config.buffer_size < (c.tau + 1) * n:
+            raise ValueError(f"buffer_size={c.buffer_size} is too small for {n} envs (needs >= (tau+1) * num_envs)")
+        self.n_envs = n
+        self.lag_slots = np.full((max(c.tau - 1, 0), n), -1, dtype=np.int64)
+        self.d_prev = np.full(n, np.nan)
+        self.ep_packed = np.zeros(n)
+        self.ep_avoid = np.zeros(n, dtype=np.int64)
+        self.ep_frames = np.zeros(n, dtype=np.int64)
+
+    def on_reset(self, obs: np.ndarray, mask: np.ndarray) -> None:
+        if self.n_envs != len(mask):
+            self._alloc(len(mask))
+        visible = obs[:, 16] >= 0
+        d = np.where(visible, obs[:, 16].astype(np.float64) * self.spec.diagonal, np.nan)
+        self.d_prev = np.where(mask, d, self.d_prev)
+
+    def observe(self, rec, actions, reward, next_obs, terminated, truncated, info, state) -> None:
+        c, n = self.config, len(actions)
+        if self.n_envs != n:
+            self._alloc(n)
+        fail = np.asarray(info["collision"], dtype=bool) | np.asarray(info["out_of_bounds"], dtype=bool)
+        d_now = np.asarray(info["d_target"], dtype=np.float64)
+        ended = terminated | truncated
+        slots = self.replay.add({
+            "x": rec["x"], "x2": self.next_input(next_obs, state), "a": actions, "choice": rec["choice"],
+            "r_avoid": (info["reward_avoid"] + c.avoid_reward_offset).astype(np.float32),
+            "r_acquire": np.asarray(info["reward_acquire"], dtype=np.float32),
+            "done": terminated.astype(np.float32), "lag_fail": fail, "lag_d0": self.d_prev.copy(),
+            "lag_d1": d_now, "lag_frames": np.ones(n, dtype=np.int64),
+            **{k: rec[k] for k in ("s_avoid", "s_acquire", "s_packed")}})
+        data = self.replay.data
+        for k in range(len(self.lag_slots)):      # this frame also belongs to the open windows
+            s = self.lag_slots[k]
+            ok = s >= 0
+            data["lag_fail"][s[ok]] |= fail[ok]
+            data["lag_d1"][s[ok]] = d_now[ok]
+            data["lag_frames"][s[ok]] += 1
+        # windows that close now: the oldest open one (its tau-th frame), and all of an ended episode
+        closing = [self.lag_slots[-1]] if len(self.lag_slots) else [slots]
+        if len(self.lag_slots):
+            self.lag_slots = np.concatenate([slots[None], self.lag_slots[:-1]], axis=0)
+            if ended.any():
+                closing += [np.where(ended, s, -1) for s in self.lag_slots]
+                self.lag_slots[:, ended] = -1
+        for s in closing:
+            ok = s >= 0
+            if ok.any():
+                r = self.lag_reward(data["lag_fail"][s[ok]], data["lag_d0"][s[ok]], data["lag_d1"][s[ok]],
+                                    data["lag_frames"][s[ok]])
+                self.ep_packed[ok] += r
+        self.ep_avoid += rec["choice"] == AVOID
+        self.ep_frames += 1
+        self.d_prev = d_now
+        self.env_steps += n
+
+    def update(self, ended: np.ndarray) -> dict[str, float] | None:
+        c = self.config
+        self.vec_steps += 1
+        skip = max(c.tau - 1, 0) * self.n_envs
+        if (len(self.replay) < max(c.learning_starts, c.batch_size + skip) or self.vec_steps % c.train_every):
+            return None
+        stats: dict[str, float] = {}
+        b = self.replay.get(self.replay.sample_uniform(c.batch_size, self.rng))
+        stats.update(self.td_step("avoid", b, b["a"], b["r_avoid"]))
+        stats.update(self.td_step("acquire", b, b["a"], b["r_acquire"]))
+        bp = self.replay.get(self.replay.sample_uniform(c.batch_size, self.rng, exclude_newest=skip))
+        r_p = self.lag_reward(bp["lag_fail"], bp["lag_d0"], bp["lag_d1"], bp["lag_frames"])
+        stats.update(self.td_step("packed", bp, bp["choice"], r_p, c.packed_gamma))
+        self.updates += 1
+        return stats
+
+    def td_step(self, name: str, b: dict[str, np.ndarray], a: np.ndarray, r: np.ndarray,
+                gamma: float | None = None) -> dict[str, float]:
+        """One stored-state gradient step of network ``name`` on batch ``b`` with actions a and rewards r."""
+        c = self.config
+        gamma = c.gamma if gamma is None else gamma
+        net, target, opt = self.nets[name], self.targets[name], self.opts[name]
+        x, x2 = torch.from_numpy(b["x"]), torch.from_numpy(b["x2"])
+        s = torch.from_numpy(b[f"s_{name}"])
+        q_all, s_next = net.step(x, s)
+        q = q_all.gather(1, torch.from_numpy(a)[:, None])[:, 0]
+        with torch.no_grad():
+            q2 = target.step(x2, s_next.detach())[0].max(dim=1).values
+            y = torch.from_numpy(r) + gamma * (1.0 - torch.from_numpy(b["done"])) * q2
+        loss, err = td_loss(q, y, c.huber_delta)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        clip_grads(net.parameters(), c.grad_clip_norm)
+        opt.step()
+        soft_update(target, net, c.soft_update_keep)
+        ae = err.abs()
+        return {f"{name}/td_abs": float(ae.mean()), f"{name}/clip_rate": float((ae > c.huber_delta).float().mean()),
+                f"{name}/q_mean": float(q.detach().mean())}
+
+    def episode_stats(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        frames = np.maximum(self.ep_frames[idx], 1)
+        avoid = self.ep_avoid[idx] / frames
+        out = {"reward_packed": self.ep_packed[idx].copy(), "chose_avoid": avoid, "chose_acquire": 1.0 - avoid}
+        self.ep_packed[idx] = 0.0
+        self.ep_avoid[idx] = 0
+        self.ep_frames[idx] = 0
+        return out
+
+    # -------------------------------------------------------------------------- checkpoints
+    def networks(self):
+        return dict(self.nets)
+
+    def training_networks(self):
+        return {f"{k}_target": v for k, v in self.targets.items()}
+
+    def optimizers(self):
+        return {f"opt_{k}": v for k, v in self.opts.items()}
+
+    def replay_state(self):
+        arrays, meta = self.replay.state_dict()
+        arrays.update({"lag.slots": self.lag_slots, "lag.d_prev": self.d_prev, "ep.packed": self.ep_packed,
+                       "ep.avoid": self.ep_avoid, "ep.frames": self.ep_frames})
+        return arrays, dict(meta, vec_steps=self.vec_steps, n_envs=self.n_envs)
+
+    def load_replay_state(self, arrays, meta) -> None:
+        self.replay.load_state_dict({k: v for k, v in arrays.items() if k.startswith("replay.")}, meta)
+        self.vec_steps, self.n_envs = int(meta["vec_steps"]), int(meta["n_envs"])
+        self.lag_slots = np.array(arrays["lag.slots"], dtype=np.int64).reshape(max(self.config.tau - 1, 0), -1)
+        self.d_prev = np.array(arrays["lag.d_prev"], dtype=np.float64)
+        self.ep_packed = np.array(arrays["ep.packed"], dtype=np.float64)
+        self.ep_avoid = np.array(arrays["ep.avoid"], dtype=np.int64)
+        self.ep_frames = np.array(arrays["ep.frames"], dtype=np.int64)

@@ -1,0 +1,116 @@
+"""Q-networks (an MLP and the paper's 2-layer LSTM), soft updates, losses and optimizers.
+
+The recurrent state of an :class:`LSTMQ` for a batch of B is one tensor of shape (B, 2 * layers,
+hidden): rows ``0..layers-1`` are h of each layer, ``layers..2*layers-1`` are c. That one layout is
+what the acting state holds, what replay stores per transition and what an update starts from, so
+acting and training share one state semantics (``step``). ``unroll`` runs whole sequences with
+``nn.LSTM`` (same weights, same gate order) for DRQN.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class MLPQ(nn.Module):
+    """Q(x) = MLP(x): ReLU hidden layers, one linear output per action."""
+
+    def __init__(self, in_dim: int, hidden: tuple[int, ...], out_dim: int) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        d = in_dim
+        for h in hidden:
+            layers += [nn.Linear(d, h), nn.ReLU()]
+            d = h
+        layers.append(nn.Linear(d, out_dim))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class LSTMQ(nn.Module):
+    """Q(x_t | state) = Linear(h_t), with h_t from a stacked LSTM (the paper: 2 layers x 120 cells)."""
+
+    def __init__(self, in_dim: int, hidden: int, layers: int, out_dim: int) -> None:
+        super().__init__()
+        self.hidden, self.layers = hidden, layers
+        self.lstm = nn.LSTM(in_dim, hidden, num_layers=layers, batch_first=True)
+        self.head = nn.Linear(hidden, out_dim)
+
+    def zero_state(self, n: int) -> torch.Tensor:
+        """The state at an episode start: zeros of shape (n, 2 * layers, hidden)."""
+        return torch.zeros(n, 2 * self.layers, self.hidden)
+
+    def step(self, x: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One frame: (Q (B, out), next state (B, 2L, H)) from input (B, in) and state (B, 2L, H)."""
+        L, lstm = self.layers, self.lstm
+        hs, cs = [], []
+        inp = x
+        for k in range(L):
+            w_ih, w_hh = getattr(lstm, f"weight_ih_l{k}"), getattr(lstm, f"weight_hh_l{k}")
+            b = getattr(lstm, f"bias_ih_l{k}") + getattr(lstm, f"bias_hh_l{k}")
+            gates = torch.addmm(b, inp, w_ih.t()) + state[:, k] @ w_hh.t()
+            i, f, g, o = gates.chunk(4, dim=1)
+            c = torch.sigmoid(f) * state[:, L + k] + torch.sigmoid(i) * torch.tanh(g)
+            h = torch.sigmoid(o) * torch.tanh(c)
+            hs.append(h)
+            cs.append(c)
+            inp = h
+        return self.head(inp), torch.stack(hs + cs, dim=1)
+
+    def unroll(self, x: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
+        """Q for every frame of sequences x (B, T, in) from ``state`` (zeros if None): (B, T, out)."""
+        if state is None:
+            y, _ = self.lstm(x)
+        else:
+            L = self.layers
+            h0 = state[:, :L].transpose(0, 1).contiguous()
+            c0 = state[:, L:].transpose(0, 1).contiguous()
+            y, _ = self.lstm(x, (h0, c0))
+        return self.head(y)
+
+
+def num_params(net: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in net.parameters())
+
+
+@torch.no_grad()
+def soft_update(target: nn.Module, source: nn.Module, keep: float) -> None:
+    """target <- keep * target + (1 - keep) * source (the paper's soft update ratio is ``keep``)."""
+    tp = list(target.parameters())
+    sp = list(source.parameters())
+    torch._foreach_mul_(tp, keep)
+    torch._foreach_add_(tp, sp, alpha=1.0 - keep)
+
+
+def td_loss(q: torch.Tensor, target: torch.Tensor, delta: float,
+            weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """(loss, TD error) of the clipped TD loss: Huber with threshold ``delta``, optionally IS-weighted.
+
+    The gradient of each sample's loss w.r.t. Q is clip(target - Q, -delta, delta) (times its weight):
+    Mnih et al.'s error clipping, and the "clipped loss" of the Packed Network.
+    """
+    err = target - q
+    per = F.huber_loss(q, target, reduction="none", delta=delta)
+    if weights is not None:
+        per = per * weights
+    return per.mean(), err.detach()
+
+
+def adam(params, lr: float) -> torch.optim.Adam:
+    """Adam (the paper's optimizer), fused on CPU where available (same math, ~2x faster steps)."""
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError):  # pragma: no cover - old torch
+        return torch.optim.Adam(params, lr=lr)
+
+
+def clip_grads(params, max_norm: float) -> None:
+    """Clip the global gradient norm (no-op for max_norm == 0)."""
+    if max_norm > 0:
+        torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True)

@@ -1,0 +1,405 @@
+"""The training loop: N envs of the native batched env, one agent, metrics, checkpoints, resume.
+
+    env i of a run with seed S is seeded S * 1000 + i (evaluation uses seeds >= 1_000_000)
+    every vector step: batched act -> env.step -> store -> learn -> reset the ended envs' state
+    a row of metrics.csv per finished episode, in the order episodes finish (env index breaks ties)
+
+The env runs with ``autoreset_mode="same_step"``: an ended env is reset inside the step and its
+true last observation is ``info["final_obs"]``, which is what the stored transition gets. So there
+is no autoreset transition at all, and nothing crosses an episode boundary.
+
+Checkpoints (every ``checkpoint_every`` episodes, at the end, and on Ctrl-C) hold everything the
+run depends on: networks, targets, Adam moments, replay, RNG states, schedules, the env's exact
+state, the agents' acting state and the half-finished episodes' sums. A resumed run therefore
+continues bit for bit: its metrics.csv equals an uninterrupted run's, wall_time aside.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uavnav.agents import checkpoint as ckpt
+from uavnav.agents import config as C
+
+BASE_COLUMNS = ("episode", "env", "return", "reward_avoid", "reward_acquire", "reward_packed", "collisions",
+                "reached", "frames", "success", "epsilon")
+"""metrics.csv columns every algorithm writes (then its extra columns, then wall_time)."""
+SEED_STRIDE = 1000
+"""Training env i of a run with seed S is seeded S * SEED_STRIDE + i."""
+
+
+def make_env(scenario: Any, num_envs: int, **overrides: Any):
+    """The native batched training env (same-step autoreset)."""
+    import gymnasium as gym
+
+    import uavnav.envs  # noqa: F401  (registers the id)
+    from uavnav.envs import ENV_ID
+
+    return gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", scenario=scenario,
+                        mode="training", autoreset_mode="same_step", **overrides)
+
+
+class _Interrupt:
+    """Turns the first SIGINT into a flag the loop checks after a complete step (a second one aborts)."""
+
+    def __init__(self) -> None:
+        self.flag = False
+        self.prev: Any = None
+
+    def __enter__(self) -> _Interrupt:
+        if threading.current_thread() is threading.main_thread():
+            self.prev = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.flag:
+            raise KeyboardInterrupt
+        self.flag = True
+
+    def __exit__(self, *exc) -> None:
+        if self.prev is not None:
+            signal.signal(signal.SIGINT, self.prev)
+
+
+class Metrics:
+    """metrics.csv, appended a row per episode (flushed at checkpoints and every few seconds)."""
+
+    def __init__(self, path: Path | None, columns: tuple[str, ...], keep_rows: int | None) -> None:
+        self.path, self.columns = path, columns
+        self.rows: list[dict[str, Any]] = []
+        self._f = None
+        self._last_flush = time.monotonic()
+        if path is None:
+            return
+        if keep_rows is not None and path.exists():          # resume: drop rows after the checkpoint
+            with open(path, newline="") as f:
+                lines = list(csv.reader(f))
+            if not lines or tuple(lines[0]) != columns:
+                raise ValueError(f"{str(path)!r} does not have the columns this run writes")
+            with open(path, "w", newline="") as f:
+                csv.writer(f).writerows(lines[: keep_rows + 1])
+            self._f = open(path, "a", newline="")
+        else:
+            self._f = open(path, "w", newline="")
+            csv.writer(self._f).writerow(columns)
+        self._w = csv.writer(self._f)
+
+    def add(self, row: dict[str, Any]) -> None:
+        self.rows.append(row)
+        if self._f is not None:
+            self._w.writerow([_fmt(row.get(k, "")) for k in self.columns])
+
+    def flush(self, force: bool = False) -> None:
+        if self._f is not None and (force or time.monotonic() - self._last_flush > 5.0):
+            self._f.flush()
+            os.fsync(self._f.fileno())
+            self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        if self._f is not None:
+            self.flush(force=True)
+            self._f.close()
+            self._f = None
+
+
+def _fmt(v: Any) -> Any:
+    if isinstance(v, (bool, np.bool_)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    return v
+
+
+def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "convergence", episodes: int,
+        seed: int = 0, out: str | Path | None = None, config: Any = None, resume: bool = False,
+        num_envs: int = 16, checkpoint_every: int = 100, tensorboard: bool = False, progress: bool = False,
+        env: Any = None, stop: Callable[[dict], bool] | None = None, max_env_steps: int | None = None,
+        log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Train until ``episodes`` episodes have finished; returns a summary (``rows``: the per-episode dicts).
+
+    Either pass a built ``agent`` or an ``algo`` (with an optional ``config``: a config object, a dict
+    or a TOML path). ``out``: the run directory (``metrics.csv``, ``config.toml``, ``model/``, ``tb/``);
+    it must not exist yet unless ``resume``. ``env``: an env to use instead of the native one (tests);
+    ``stop(progress)`` is polled after every step (like Ctrl-C: checkpoint and return);
+    ``max_env_steps``: stop after that many frames (benchmarks; no checkpoint).
+    """
+    from uavnav.agents import make_agent
+    from uavnav.agents.base import torch_threads
+
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0 or seed * SEED_STRIDE + num_envs > 1_000_000:
+        raise ValueError(f"seed must be an integer in 0..{(1_000_000 - num_envs) // SEED_STRIDE} "
+                         f"(training seeds stay below the evaluation seeds), got {seed!r}")
+    if checkpoint_every < 1:
+        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    out_dir = None if out is None else Path(out)
+    run_json: dict[str, Any] | None = None
+    run_arrays: dict[str, np.ndarray] | None = None
+    scen_name = scenario if isinstance(scenario, str) else getattr(scenario, "name", str(scenario))
+
+    if resume:
+        if out_dir is None:
+            raise ValueError("--resume needs a run directory (--out)")
+        if not (out_dir / "model").exists() and not (out_dir / "model.old").exists():
+            raise ValueError(f"nothing to resume in {str(out_dir)!r}: it has no model/ checkpoint")
+        agent, run_json, run_arrays = _load_run(out_dir, algo, scen_name, seed, num_envs, config)
+    else:
+        if out_dir is not None and out_dir.exists() and any(out_dir.iterdir()):
+            raise ValueError(f"run directory {str(out_dir)!r} already exists and is not empty; "
+                             "pass --resume to continue it, or choose another --out")
+        if agent is None:
+            if algo is None:
+                raise ValueError("give an agent or an algo")
+            agent = make_agent(algo, scenario, config, seed=seed)
+        elif algo is not None and algo != agent.algo:
+            raise ValueError(f"agent is {agent.algo!r}, algo={algo!r}")
+    torch_threads(agent.config.torch_threads)
+    if episodes <= agent.episodes and run_json is not None:
+        log(f"run already has {agent.episodes} episodes (>= {episodes}); nothing to do")
+    if env is None:
+        env = make_env(scenario, num_envs)
+    n = env.num_envs
+    columns = BASE_COLUMNS + tuple(agent.extra_columns) + ("wall_time",)
+
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        if run_json is None:
+            _write_config_toml(out_dir / "config.toml", agent, scen_name, episodes, seed, n, checkpoint_every)
+    metrics = Metrics(None if out_dir is None else out_dir / "metrics.csv", columns,
+                      keep_rows=None if run_json is None else int(run_json["episodes_done"]))
+
+    # ------------------------------------------------------------------ start or restore the run
+    acc_keys = ("return", "reward_avoid", "reward_acquire")
+    if run_json is None:
+        obs, _ = env.reset(seed=seed * SEED_STRIDE)
+        state = agent.initial_state(n)
+        agent.on_reset(obs, np.ones(n, dtype=bool))
+        acc = {k: np.zeros(n) for k in acc_keys}
+        episodes_done = agent.episodes
+        wall_before = 0.0
+    else:
+        from uavnav.envs.vector import load_vector_state
+
+        assert run_arrays is not None
+        load_vector_state(env.unwrapped if hasattr(env, "unwrapped") else env,
+                          {k[4:]: v for k, v in run_arrays.items() if k.startswith("env.")}, run_json["env"])
+        obs = np.array(run_arrays["obs"])
+        state = {k[4:]: np.array(v) for k, v in run_arrays.items() if k.startswith("act.")}
+        acc = {k: np.array(run_arrays[f"acc.{k}"], dtype=np.float64) for k in acc_keys}
+        episodes_done = int(run_json["episodes_done"])
+        wall_before = float(run_json["wall_time"])
+
+    recent: deque = deque(maxlen=100)
+    tb = _tensorboard(out_dir) if tensorboard and out_dir is not None else None
+    bar = _progress(progress, episodes, episodes_done)
+    t0 = time.perf_counter()
+    steps_at_start = agent.env_steps
+    stats_sum: dict[str, float] = {}
+    stats_n = 0
+    interrupted = False
+    last_ckpt = episodes_done
+    last_post = 0.0
+
+    def wall() -> float:
+        return wall_before + time.perf_counter() - t0
+
+    def save() -> None:
+        if out_dir is None:
+            return
+        metrics.flush(force=True)
+        _save_run(out_dir, agent, env, obs, state, acc, episodes_done, wall(), seed, scen_name, n, episodes)
+
+    import torch
+
+    try:
+        with _Interrupt() as intr:
+            while episodes_done < episodes:
+                eps = agent.epsilon
+                with torch.no_grad():
+                    actions, new_state, rec = agent.policy_step(obs, state, eps)
+                next_obs, reward, terminated, truncated, info = env.step(actions)
+                ended = terminated | truncated
+                true_next = next_obs
+                if ended.any():
+                    true_next = next_obs.copy()
+                    fm = info["_final_obs"]
+                    true_next[fm] = np.stack(info["final_obs"][fm]) if info["final_obs"].dtype == object \
+                        else info["final_obs"][fm]
+                agent.observe(rec, actions, reward, true_next, terminated, truncated, info, new_state)
+                st = agent.update(ended)
+                if st:
+                    for k, v in st.items():
+                        stats_sum[k] = stats_sum.get(k, 0.0) + v
+                    stats_n += 1
+                acc["return"] += reward
+                acc["reward_avoid"] += info["reward_avoid"]
+                acc["reward_acquire"] += info["reward_acquire"]
+                if ended.any():
+                    idx = np.flatnonzero(ended)
+                    em = info["episode_metrics"]
+                    extra = agent.episode_stats(idx)
+                    for j, i in enumerate(idx):
+                        if episodes_done >= episodes:
+                            break
+                        episodes_done += 1
+                        agent.episodes = episodes_done
+                        row = {"episode": episodes_done, "env": int(i),
+                               "return": float(acc["return"][i]), "reward_avoid": float(acc["reward_avoid"][i]),
+                               "reward_acquire": float(acc["reward_acquire"][i]),
+                               "reward_packed": float(extra["reward_packed"][j]) if "reward_packed" in extra else "",
+                               "collisions": int(em["collisions"][i]), "reached": bool(em["reached"][i]),
+                               "frames": int(em["frames"][i]), "success": bool(em["success"][i]),
+                               "epsilon": eps, "wall_time": round(wall(), 3)}
+                        for k in agent.extra_columns:
+                            row[k] = float(extra[k][j])
+                        metrics.add(row)
+                        recent.append((row["success"], row["return"]))
+                    for k in acc_keys:
+                        acc[k][idx] = 0.0
+                    new_state = agent.reset_state(new_state, ended)
+                    agent.on_reset(next_obs, ended)
+                obs, state = next_obs, new_state
+                agent.metadata["episodes"] = episodes_done
+
+                now = time.perf_counter()
+                if tb is not None and stats_n >= 200:
+                    for k, v in stats_sum.items():
+                        tb.add_scalar(k, v / stats_n, agent.env_steps)
+                    tb.add_scalar("train/epsilon", eps, agent.env_steps)
+                    if recent:
+                        tb.add_scalar("train/success_100", float(np.mean([s for s, _ in recent])), agent.env_steps)
+                        tb.add_scalar("train/return_100", float(np.mean([r for _, r in recent])), agent.env_steps)
+                    stats_sum, stats_n = {}, 0
+                if bar is not None and ended.any():
+                    bar.update(min(episodes_done, episodes) - bar.n)
+                    if now - last_post > 0.5 and recent:
+                        sps = (agent.env_steps - steps_at_start) / max(now - t0, 1e-9)
+                        bar.set_postfix(success=f"{np.mean([s for s, _ in recent]):.2f}",
+                                        reward=f"{np.mean([r for _, r in recent]):.1f}", steps_s=f"{sps:.0f}",
+                                        refresh=False)
+                        last_post = now
+                metrics.flush()
+                if episodes_done // checkpoint_every > last_ckpt // checkpoint_every and episodes_done < episodes:
+                    save()
+                    last_ckpt = episodes_done
+                if intr.flag or (stop is not None and stop({"episodes": episodes_done, "env_steps": agent.env_steps})):
+                    interrupted = True
+                    break
+                if max_env_steps is not None and agent.env_steps - steps_at_start >= max_env_steps:
+                    break
+            if max_env_steps is None or interrupted:
+                save()
+    finally:
+        metrics.close()
+        if bar is not None:
+            bar.close()
+        if tb is not None:
+            tb.close()
+    elapsed = time.perf_counter() - t0
+    frames = agent.env_steps - steps_at_start
+    rows = metrics.rows
+    last = rows[-100:]
+    if interrupted and out_dir is not None:
+        log(f"interrupted after {episodes_done} episodes; checkpoint saved to {str(out_dir / 'model')!r} "
+            f"(continue with --resume)")
+    return {
+        "algo": agent.algo, "scenario": scen_name, "seed": seed, "episodes": episodes_done,
+        "interrupted": interrupted, "env_steps": frames, "wall_s": round(elapsed, 3),
+        "total_wall_s": round(wall(), 3),
+        "steps_per_s": round(frames / elapsed, 1) if elapsed > 0 else None,
+        "success_last_100": float(np.mean([r["success"] for r in last])) if last else None,
+        "return_last_100": float(np.mean([r["return"] for r in last])) if last else None,
+        "out": None if out_dir is None else str(out_dir), "rows": rows, "agent": agent,
+    }
+
+
+# ----------------------------------------------------------------------------------- helpers
+def _write_config_toml(path: Path, agent, scenario: str, episodes: int, seed: int, n: int, every: int) -> None:
+    header = (f"uavnav train --algo {agent.algo} --scenario {scenario} --episodes {episodes} --seed {seed} "
+              f"--num-envs {n} --checkpoint-every {every}\nThe algorithm's full config; "
+              "pass it back with --config to repeat the run.")
+    tmp = path.with_suffix(".toml.tmp")
+    tmp.write_text(C.to_toml(agent.algo, agent.config, header))
+    os.replace(tmp, path)
+
+
+def _save_run(out_dir: Path, agent, env, obs, state, acc, episodes_done: int, wall: float, seed: int,
+              scenario: str, n: int, episodes: int) -> None:
+    from uavnav.envs.vector import vector_state
+
+    env_arrays, env_meta = vector_state(env.unwrapped if hasattr(env, "unwrapped") else env)
+    arrays = {f"env.{k}": v for k, v in env_arrays.items()}
+    arrays["obs"] = obs
+    arrays.update({f"act.{k}": v for k, v in state.items()})
+    arrays.update({f"acc.{k}": v for k, v in acc.items()})
+    run_json = {"episodes_done": episodes_done, "wall_time": wall, "seed": seed, "scenario": scenario,
+                "num_envs": n, "episodes_target": episodes, "env": env_meta, "state_keys": sorted(state)}
+    agent.save(out_dir / "model", extra_files={"run.safetensors": arrays, "run.json": run_json},
+               extra_meta={"episodes": episodes_done, "num_envs": n})
+
+
+def _load_run(out_dir: Path, algo: str | None, scenario: str, seed: int, n: int, config: Any):
+    from uavnav.agents import load
+
+    names = (ckpt.WEIGHTS, "config.json", "target.safetensors", "optimizer.safetensors", "replay.safetensors",
+             "training.json", "run.safetensors", "run.json")
+    d, meta, files = ckpt.read_model_dir(out_dir, names)
+    if algo is not None and meta.get("algo") != algo:
+        raise ValueError(f"{str(d)!r} holds a {meta.get('algo')!r} run, not {algo!r}; nothing was changed")
+    rj = files["run.json"]
+    for key, want in (("scenario", scenario), ("seed", seed), ("num_envs", n)):
+        if rj.get(key) != want:
+            raise ValueError(f"{str(d)!r} was trained with {key}={rj.get(key)!r}; resume it with the same "
+                             f"value (got {want!r}); nothing was changed")
+    agent = load(d, algo=meta.get("algo"), _files=files, _meta=meta)
+    if config is not None:
+        want_cfg = _as_config(agent.algo, config)
+        if C.to_dict(want_cfg) != C.to_dict(agent.config):
+            raise ValueError("--config differs from the config of the run being resumed; omit it to resume")
+    agent.load_training_files(files, files["training.json"])
+    agent.episodes = int(rj["episodes_done"])
+    agent.metadata["episodes"] = agent.episodes
+    return agent, rj, files["run.safetensors"]
+
+
+def _as_config(algo: str, config: Any):
+    if isinstance(config, C.CommonConfig):
+        return config
+    if isinstance(config, dict):
+        return C.from_mapping(algo, config)
+    return C.load_toml(algo, config)
+
+
+def _tensorboard(out_dir: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError as e:  # pragma: no cover
+        raise ValueError(f"--tensorboard needs the tensorboard package: {e}") from None
+    return SummaryWriter(str(out_dir / "tb"))
+
+
+def _progress(enabled: bool, total: int, initial: int):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="ep", dynamic_ncols=True, smoothing=0.05,
+                mininterval=0.5, file=sys.stderr)
+
+
+__all__ = ["run", "make_env", "BASE_COLUMNS", "SEED_STRIDE"]

@@ -1,0 +1,338 @@
+"""The traps: targets, termination vs truncation, autoreset, hidden states, stored-state replay, memory."""
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from uavnav import agents
+from uavnav.agents import train
+from uavnav.agents.features import EnvSpec
+from uavnav.agents.layered_rqn import AVOID
+
+SMALL = {"dqn": {"hidden": [32, 32], "frame_stack": 1, "learning_starts": 64, "batch_size": 16},
+         "ddqn": {"hidden": [32, 32], "frame_stack": 1, "learning_starts": 64, "batch_size": 16},
+         "dpqn": {"hidden": [32, 32], "frame_stack": 1, "learning_starts": 64, "batch_size": 16},
+         "drqn": {"hidden": 16, "learning_starts": 64, "batch_size": 4, "seq_len": 8},
+         "layered-rqn": {"hidden": 16, "packed_hidden": 8, "learning_starts": 64, "batch_size": 16}}
+
+
+class Recorder:
+    """Wraps a vector env and records what it returned (obs before, true next obs, flags)."""
+
+    def __init__(self, env):
+        self.env, self.num_envs, self.log = env, env.num_envs, []
+        self.unwrapped = env.unwrapped
+
+    def reset(self, **kw):
+        obs, info = self.env.reset(**kw)
+        self.obs = obs.copy()
+        return obs, info
+
+    def step(self, actions):
+        obs, r, term, trunc, info = self.env.step(actions)
+        true_next = obs.copy()
+        if info.get("_final_obs") is not None and np.any(info["_final_obs"]):
+            true_next[info["_final_obs"]] = info["final_obs"][info["_final_obs"]]
+        self.log.append({"obs": self.obs, "next": true_next, "reset_obs": obs.copy(), "term": term.copy(),
+                         "trunc": trunc.copy(), "a": np.asarray(actions).copy()})
+        self.obs = obs.copy()
+        return obs, r, term, trunc, info
+
+
+class Table(nn.Module):
+    """Q(x) = table[int(x[:, 0])]: a hand-built Q-function."""
+
+    def __init__(self, table):
+        super().__init__()
+        self.table = torch.as_tensor(table, dtype=torch.float32)
+
+    def forward(self, x):
+        return self.table[x[:, 0].long()]
+
+
+def test_ddqn_target_differs_from_dqn_exactly_where_argmaxes_disagree():
+    spec = EnvSpec()
+    dqn = agents.make_agent("dqn", spec, {"frame_stack": 1})
+    ddqn = agents.make_agent("ddqn", spec, {"frame_stack": 1})
+    q_eval = [[1.0, 5.0, 0.0], [3.0, 0.0, 2.0], [0.0, 1.0, 9.0], [4.0, 4.5, 0.0]]
+    q_targ = [[2.0, 1.0, 7.0], [3.0, 0.5, 2.0], [0.0, 1.0, 8.0], [6.0, 1.0, 0.0]]
+    for a in (dqn, ddqn):
+        a.q, a.q_target = Table(q_eval), Table(q_targ)
+    x2 = torch.zeros(5, 18)
+    x2[:, 0] = torch.tensor([0, 1, 2, 3, 0])
+    r = torch.tensor([1.0, 1.0, 1.0, 1.0, 1.0])
+    done = torch.tensor([0.0, 0.0, 0.0, 0.0, 1.0])
+    g = 0.99
+    y_dqn = dqn.td_target(r, x2, done)
+    y_ddqn = ddqn.td_target(r, x2, done)
+    # DQN: max of the target; DDQN: the target at the eval argmax (row 0: a*=1, row 3: a*=1)
+    np.testing.assert_allclose(y_dqn.numpy(), [1 + g * 7, 1 + g * 3, 1 + g * 8, 1 + g * 6, 1.0], rtol=1e-6)
+    np.testing.assert_allclose(y_ddqn.numpy(), [1 + g * 1, 1 + g * 3, 1 + g * 8, 1 + g * 1, 1.0], rtol=1e-6)
+    differs = ~np.isclose(y_dqn.numpy(), y_ddqn.numpy())
+    np.testing.assert_array_equal(differs, [True, False, False, True, False])
+    # DPQN uses the DQN target unless configured double
+    dpqn = agents.make_agent("dpqn", spec, {"frame_stack": 1})
+    dpqn.q, dpqn.q_target = Table(q_eval), Table(q_targ)
+    np.testing.assert_allclose(dpqn.td_target(r, x2, done).numpy(), y_dqn.numpy())
+
+
+@pytest.mark.parametrize("algo", ["dqn", "layered-rqn"])
+def test_replay_gets_true_last_obs_never_the_autoreset_and_bootstraps_only_through_time_limits(algo):
+    env = Recorder(train.make_env("convergence", 4, max_frames_training=9))
+    agent = agents.make_agent(algo, "convergence", dict(SMALL[algo], buffer_size=4096))
+    train.run(agent, episodes=30, env=env, seed=3)
+    log = env.log
+    frames = sum(len(s["a"]) for s in log)
+    assert agent.replay.added == frames and frames <= agent.replay.capacity
+    d = agent.replay.get(np.arange(frames))
+    obs = np.concatenate([s["obs"] for s in log])
+    nxt = np.concatenate([s["next"] for s in log])
+    reset_obs = np.concatenate([s["reset_obs"] for s in log])
+    term = np.concatenate([s["term"] for s in log])
+    trunc = np.concatenate([s["trunc"] for s in log])
+    acts = np.concatenate([s["a"] for s in log])
+    assert trunc.any() and term.any()
+    # convergence never covers the target, so the network input is the observation itself
+    np.testing.assert_array_equal(d["x"], obs)
+    np.testing.assert_array_equal(d["x2"], nxt)
+    np.testing.assert_array_equal(d["a"], acts)
+    ended = term | trunc
+    assert not np.any(np.all(d["x2"][ended] == reset_obs[ended], axis=1))   # never the next episode's start
+    np.testing.assert_array_equal(d["done"], term.astype(np.float32))      # bootstrap through truncation only
+    assert np.all(d["done"][trunc] == 0.0)
+
+
+def test_td_targets_bootstrap_through_truncation_not_termination():
+    agent = agents.make_agent("layered-rqn", "convergence", SMALL["layered-rqn"])
+    rng = np.random.default_rng(0)
+    n = 6
+    b = {"x": rng.random((n, 18)).astype(np.float32), "x2": rng.random((n, 18)).astype(np.float32),
+         "done": np.array([1, 0, 1, 0, 0, 1], np.float32)}
+    for k, net in agent.nets.items():
+        b[f"s_{k}"] = rng.standard_normal((n, 2 * net.layers, net.hidden)).astype(np.float32) * 0.1
+    r = rng.standard_normal(n).astype(np.float32)
+    net, target = agent.nets["avoid"], agent.targets["avoid"]
+    with torch.no_grad():
+        _, s_next = net.step(torch.from_numpy(b["x"]), torch.from_numpy(b["s_avoid"]))
+        q2 = target.step(torch.from_numpy(b["x2"]), s_next)[0].max(dim=1).values.numpy()
+    y = r + agent.config.gamma * (1 - b["done"]) * q2
+    np.testing.assert_allclose(y[b["done"] == 1], r[b["done"] == 1])
+    assert np.all(np.abs(y - r)[b["done"] == 0] > 0)
+    # the agent's own step uses exactly that target: one step with lr 0 leaves weights, returns |y - Q|
+    for g in agent.opts["avoid"].param_groups:
+        g["lr"] = 0.0
+    st = agent.td_step("avoid", b, np.zeros(n, np.int64), r)
+    with torch.no_grad():
+        q = net.step(torch.from_numpy(b["x"]), torch.from_numpy(b["s_avoid"]))[0][:, 0].numpy()
+    assert st["avoid/td_abs"] == pytest.approx(float(np.abs(y - q).mean()), rel=1e-5)
+
+
+def _drive(agent, env, steps, eps=0.3, seed=0):
+    """A bare acting + storing loop that also records the online Q of every transition (Layered-RQN)."""
+    obs, _ = env.reset(seed=seed)
+    n = env.num_envs
+    state = agent.initial_state(n)
+    agent.on_reset(obs, np.ones(n, bool))
+    online, starts = [], []
+    first = np.ones(n, bool)
+    for _ in range(steps):
+        with torch.no_grad():
+            x, _ = agent.preprocess(obs, state)
+            qs, _ = agent.q_values(x, state) if hasattr(agent, "q_values") else ({}, None)
+            online.append({k: v.clone() for k, v in qs.items()})
+            a, new_state, rec = agent.policy_step(obs, state, eps)
+        nobs, r, term, trunc, info = env.step(a)
+        ended = term | trunc
+        true_next = nobs.copy()
+        if ended.any():
+            true_next[ended] = info["final_obs"][ended]
+        agent.observe(rec, a, r, true_next, term, trunc, info, new_state)
+        starts.append(first.copy())
+        new_state = agent.reset_state(new_state, ended)
+        agent.on_reset(nobs, ended)
+        first = ended.copy()
+        obs, state = nobs, new_state
+    return online, np.concatenate(starts)
+
+
+def test_q_from_a_replayed_stored_state_equals_the_online_q():
+    agent = agents.make_agent("layered-rqn", "convergence", dict(SMALL["layered-rqn"], buffer_size=4096))
+    env = train.make_env("convergence", 3, max_frames_training=12)
+    online, starts = _drive(agent, env, 40)
+    d = agent.replay.get(np.arange(agent.replay.size))
+    with torch.no_grad():
+        for k, net in agent.nets.items():
+            for t, o in enumerate(online):          # as stored (3 slots a step): bit for bit
+                rows = slice(3 * t, 3 * t + 3)
+                q, _ = net.step(torch.from_numpy(d["x"][rows]), torch.from_numpy(d[f"s_{k}"][rows]))
+                assert torch.equal(q, o[k]), (k, t)
+            q, _ = net.step(torch.from_numpy(d["x"]), torch.from_numpy(d[f"s_{k}"]))   # as a training batch
+            torch.testing.assert_close(q, torch.cat([o[k] for o in online]), rtol=1e-6, atol=1e-6)
+            # each episode's first transition starts from a zero state, later ones do not
+            s = d[f"s_{k}"]
+            assert np.all(s[starts] == 0) and np.all(np.abs(s[~starts]).sum(axis=(1, 2)) > 0)
+    # the stored choice is the one the packed network (or its coin) made, the action the one flown
+    assert set(np.unique(d["choice"])) <= {0, 1}
+
+
+def _drqn_loop(agent, env, steps, on_end=None):
+    obs, _ = env.reset(seed=1)
+    n = env.num_envs
+    state = agent.initial_state(n)
+    online = [[] for _ in range(n)]
+    log = []
+    for _ in range(steps):
+        with torch.no_grad():
+            x, _ = agent.preprocess(obs, state)
+            q = agent.q.step(torch.from_numpy(x), torch.from_numpy(state["s"]))[0]
+            a, new_state, rec = agent.policy_step(obs, state, 0.0)
+        for i in range(n):
+            online[i].append(q[i])
+        nobs, r, term, trunc, info = env.step(a)
+        ended = term | trunc
+        true_next = nobs.copy()
+        if ended.any():
+            true_next[ended] = info["final_obs"][ended]
+        before = agent.updates
+        agent.observe(rec, a, r, true_next, term, trunc, info, new_state)
+        if on_end is not None:
+            for i in np.flatnonzero(ended):
+                on_end(torch.stack(online[i]))
+                online[i] = []
+        agent.update(ended)
+        log.append((bool(ended.any()), agent.updates - before))
+        state = agent.reset_state(new_state, ended)
+        if ended.any():
+            assert np.all(state["s"][ended] == 0) and np.all(state["s"][~ended] == new_state["s"][~ended])
+        obs = nobs
+    return log
+
+
+def test_drqn_learns_only_at_episode_ends():
+    agent = agents.make_agent("drqn", "convergence", dict(SMALL["drqn"], learning_starts=1, frames_per_update=4))
+    log = _drqn_loop(agent, train.make_env("convergence", 2, max_frames_training=7), 21)
+    assert all(k == 0 for ended, k in log if not ended)
+    assert sum(k for _, k in log) == agent.updates > 0
+
+
+def test_drqn_unroll_from_zero_state_matches_online_acting():
+    agent = agents.make_agent("drqn", "convergence", dict(SMALL["drqn"], learning_starts=10**6))
+    episodes = []                      # online Q of each finished episode, in the order replay got them
+    _drqn_loop(agent, train.make_env("convergence", 2, max_frames_training=9), 25, episodes.append)
+    assert len(episodes) == agent.replay.num_episodes >= 4 and agent.updates == 0
+    for q_online, s, ln in zip(episodes, agent.replay.starts, agent.replay.lengths):
+        assert ln == len(q_online)
+        with torch.no_grad():
+            q_unroll = agent.q.unroll(torch.from_numpy(agent.replay.data["x"][s:s + ln])[None])[0]
+        torch.testing.assert_close(q_unroll, q_online, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("algo", ["dqn", "drqn", "layered-rqn"])
+def test_reset_state_zeroes_exactly_the_masked_envs(algo):
+    agent = agents.make_agent(algo, "convergence", SMALL[algo])
+    rng = np.random.default_rng(0)
+    state = agent.initial_state(4)
+    obs = rng.random((4, 18)).astype(np.float32)
+    for _ in range(3):
+        _, state = agent.act(obs, state)
+    fresh = agent.initial_state(4)
+    mask = np.array([False, True, False, True])
+    out = agent.reset_state(state, mask)
+    for k in state:
+        np.testing.assert_array_equal(out[k][mask], fresh[k][mask])
+        np.testing.assert_array_equal(out[k][~mask], state[k][~mask])
+        assert not np.array_equal(state[k], fresh[k]) or k in ("fresh",)   # something was carried
+
+
+def test_frame_stack_starts_filled_with_the_first_observation():
+    agent = agents.make_agent("dqn", "convergence", {"frame_stack": 3, "hidden": [8]})
+    o1 = np.full((2, 18), 0.1, np.float32)
+    o2 = np.full((2, 18), 0.2, np.float32)
+    _, st = agent.act(o1, agent.initial_state(2))
+    np.testing.assert_array_equal(st["stack"], np.float32(0.1))
+    _, st = agent.act(o2, st)
+    np.testing.assert_allclose(st["stack"][:, :, 0], [[0.1, 0.1, 0.2]] * 2)
+    st = agent.reset_state(st, np.array([True, False]))
+    _, st = agent.act(o2, st)
+    np.testing.assert_allclose(st["stack"][:, :, 0], [[0.2, 0.2, 0.2], [0.1, 0.2, 0.2]])
+
+
+def test_target_memory_dead_reckons_the_covered_target_to_the_truth():
+    env = train.make_env("mixed", 3, cover_target_from=5)
+    agent = agents.make_agent("drqn", "mixed", SMALL["drqn"])
+    plain = agents.make_agent("drqn", "mixed", dict(SMALL["drqn"], target_memory=False))
+    obs, _ = env.reset(seed=4)
+    st = agent.initial_state(3)
+    alive = np.ones(3, bool)
+    diag = env.unwrapped.scenario.diagonal
+    for t in range(40):
+        x, _ = agent.preprocess(obs, st)
+        xp, _ = plain.preprocess(obs, st)
+        w = env.unwrapped.world
+        delta = w.target_pos_n2 - w.uav_pos_n2
+        truth = np.stack([np.hypot(*delta.T) / diag, np.arctan2(delta[:, 1], delta[:, 0]) / np.pi], 1)
+        if t >= 5:
+            assert np.all(obs[alive, 16] == -1)
+            np.testing.assert_array_equal(xp, obs)                     # off: the covered features stay
+            np.testing.assert_allclose(x[alive, 16:], truth[alive], atol=3e-5)
+        else:
+            np.testing.assert_array_equal(x, obs)
+        a, st = agent.act(obs, st)
+        obs, _, term, trunc, _ = env.step(a)
+        alive &= ~(term | trunc)
+    assert alive.any()
+    # before the target was ever seen, nothing is invented
+    x, _ = agent.preprocess(obs, agent.initial_state(3))
+    np.testing.assert_array_equal(x, obs)
+
+
+def test_exploration_coin_is_independent_per_env():
+    agent = agents.make_agent("dqn", "convergence", {"hidden": [8], "frame_stack": 1})
+    m = agent.explore_mask(20000, 0.3)
+    assert 0.28 < m.mean() < 0.32
+    obs = np.random.default_rng(0).random((64, 18)).astype(np.float32)
+    greedy, _ = agent.act(obs, agent.initial_state(64))
+    a, _, _ = agent.policy_step(obs, agent.initial_state(64), 0.5)
+    changed = a != greedy
+    assert 0 < changed.sum() < 64                 # some envs explored, others did not: one coin each
+    lay = agents.make_agent("layered-rqn", "convergence", SMALL["layered-rqn"])
+    with torch.no_grad():
+        _, _, rec = lay.policy_step(obs, lay.initial_state(64), 1.0)
+    assert 0 < (rec["choice"] == AVOID).sum() < 64
+
+
+def test_lagging_reward_windows_by_hand():
+    """tau = 3: the choice at t is judged over frames t, t+1, t+2 (fewer if the episode ends)."""
+    agent = agents.make_agent("layered-rqn", "convergence", dict(SMALL["layered-rqn"], buffer_size=64))
+    n = 2
+    agent.on_reset(np.array([[0.5] * 16 + [100 / agent.spec.diagonal, 0.0]] * n, np.float32), np.ones(n, bool))
+    # env 0 approaches 5 m a frame and collides at its 4th frame; env 1 flies away 5 m a frame, time limit at 5
+    d0 = [95.0, 90.0, 85.0, 80.0, 75.0]
+    d1 = [105.0, 110.0, 115.0, 120.0, 125.0]
+    coll0 = [False, False, False, True, False]
+    for t in range(5):
+        info = {"collision": np.array([coll0[t] and t < 4, False]), "out_of_bounds": np.zeros(n, bool),
+                "d_target": np.array([d0[t], d1[t]]), "reward_avoid": np.zeros(n), "reward_acquire": np.zeros(n)}
+        term = np.array([t == 3, False])
+        trunc = np.array([False, t == 4])
+        rec = {"x": np.zeros((n, 18), np.float32), "choice": np.array([1, 0])}
+        rec.update({k: v for k, v in agent.initial_state(n).items() if k.startswith("s_")})
+        agent.observe(rec, np.zeros(n, np.int64), np.zeros(n), np.zeros((n, 18), np.float32), term, trunc, info,
+                      agent.initial_state(n))
+        if term[0]:
+            agent.on_reset(np.array([[0.5] * 16 + [50 / agent.spec.diagonal, 0.0]] * n, np.float32), term)
+    d = agent.replay.get(np.arange(agent.replay.size))
+    r = agent.lag_reward(d["lag_fail"], d["lag_d0"], d["lag_d1"], d["lag_frames"])
+    z = agent.config.zeta
+    env0 = r[0::2]
+    env1 = r[1::2]
+    # env 0: the window of frame 0 (frames 0-2) is clean, 15 m in 3 frames of 5 m: full progress; the
+    # windows of frames 1, 2, 3 hold the collision at frame 3 (cut there). Frame 4 starts the next
+    # episode (50 m -> 75 m: flying away, clipped at -1).
+    p = agent.config.failure_punishment
+    np.testing.assert_allclose(env0, [z, -p, -p, -p, -z], rtol=1e-5)
+    # env 1 flies straight away: progress -1 per frame in every window, windows cut at the episode end
+    np.testing.assert_allclose(env1, -z, rtol=1e-5)
+    np.testing.assert_array_equal(d["lag_frames"][1::2], [3, 3, 3, 2, 1])
+    np.testing.assert_array_equal(d["lag_frames"][0::2][:4], [3, 3, 2, 1])
