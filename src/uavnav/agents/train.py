@@ -73,7 +73,7 @@ class _Interrupt:
 
 
 class Metrics:
-    """metrics.csv, appended a row per episode (flushed at checkpoints and every few seconds)."""
+    """metrics.csv, appended a row per episode (flushed at checkpoints and every second)."""
 
     def __init__(self, path: Path | None, columns: tuple[str, ...], keep_rows: int | None) -> None:
         self.path, self.columns = path, columns
@@ -101,7 +101,7 @@ class Metrics:
             self._w.writerow([_fmt(row.get(k, "")) for k in self.columns])
 
     def flush(self, force: bool = False) -> None:
-        if self._f is not None and (force or time.monotonic() - self._last_flush > 5.0):
+        if self._f is not None and (force or time.monotonic() - self._last_flush > 1.0):
             self._f.flush()
             os.fsync(self._f.fileno())
             self._last_flush = time.monotonic()
