@@ -313,7 +313,8 @@ def test_lagging_reward_windows_by_hand():
     coll0 = [False, False, False, True, False]
     for t in range(5):
         info = {"collision": np.array([coll0[t] and t < 4, False]), "out_of_bounds": np.zeros(n, bool),
-                "d_target": np.array([d0[t], d1[t]]), "reward_avoid": np.zeros(n), "reward_acquire": np.zeros(n)}
+                "d_target": np.array([d0[t], d1[t]]), "reward_avoid": np.zeros(n), "reward_acquire": np.zeros(n),
+                "reached": np.zeros(n, dtype=bool)}
         term = np.array([t == 3, False])
         trunc = np.array([False, t == 4])
         rec = {"x": np.zeros((n, 18), np.float32), "choice": np.array([1, 0])}
@@ -336,3 +337,34 @@ def test_lagging_reward_windows_by_hand():
     np.testing.assert_allclose(env1, -z, rtol=1e-5)
     np.testing.assert_array_equal(d["lag_frames"][1::2], [3, 3, 3, 2, 1])
     np.testing.assert_array_equal(d["lag_frames"][0::2][:4], [3, 3, 2, 1])
+
+
+@pytest.mark.parametrize("bootstrap", [True, False])
+def test_avoid_network_bootstraps_through_reaching_the_target_only_when_configured(bootstrap):
+    ag = agents.make_agent("layered-rqn", config={"learning_starts": 1, "batch_size": 16, "buffer_size": 64,
+                                                   "avoid_bootstrap_at_target": bootstrap})
+    n = 4
+    ag._alloc(n)
+    x = np.zeros((n, 18), np.float32)
+    rec = {"x": x, "choice": np.zeros(n, np.int64), **ag.blank_state(n)}
+    info = {"collision": np.array([False, True, False, False]), "out_of_bounds": np.zeros(n, bool),
+            "reached": np.array([True, False, False, False]), "d_target": np.full(n, 50.0),
+            "reward_avoid": np.zeros(n), "reward_acquire": np.zeros(n)}
+    term = np.array([True, True, False, False])
+    for _ in range(8):
+        ag.observe(rec, np.zeros(n, np.int64), np.zeros(n), x, term, np.zeros(n, bool), info, ag.initial_state(n))
+    seen = []
+
+    def spy(name, b, a, r, gamma=None, done=None):
+        seen.append((name, np.asarray(b["done"] if done is None else done), np.asarray(b["reached"]), b["done"]))
+        return {}
+
+    ag.td_step = spy
+    for _ in range(5):
+        ag.update(np.zeros(n, bool))
+    differs = False
+    for name, used, reached, done in seen:
+        expected = done * (1 - reached) if (bootstrap and name == "avoid") else done
+        np.testing.assert_array_equal(used, expected)
+        differs |= bool((used != done).any())
+    assert differs == bootstrap       # a reached transition was sampled and bootstrapped only when asked

@@ -127,6 +127,8 @@ class LayeredRQNConfig(CommonConfig):
     """Lagging-reward window: the choice at frame t is judged over frames t .. t+tau-1 (paper: 3)."""
     zeta: float = 0.5
     """Lagging reward without a failure: zeta * (metres gained on the target) / (frames * speed) (paper: 0.5)."""
+    avoid_gamma: float = 0.99
+    """Discount of the Avoid Network (the paper's 0.99 by default)."""
     packed_gamma: float = 0.0
     """Discount of the Packed Network's lagging rewards (they already look tau frames ahead)."""
     failure_punishment: float = 1.0
@@ -135,6 +137,10 @@ class LayeredRQNConfig(CommonConfig):
     """Added to reward_avoid for the Avoid Network (= alpha), so that a collision never looks cheaper than flying on."""
     explore_choice: bool = True
     """Explore the Packed Network's choice with its own epsilon coin (besides the heading's coin)."""
+    avoid_gamma: float = 0.99
+    """Discount of the Avoid Network (paper: 0.99 for all; avoiding is a task of a few frames)."""
+    avoid_bootstrap_at_target: bool = True
+    """The Avoid Network bootstraps through reaching the target (that ends the episode, not its safety task)."""
 
 
 CONFIG_CLASSES: dict[str, type[CommonConfig]] = {
@@ -150,7 +156,7 @@ CONFIG_CLASSES: dict[str, type[CommonConfig]] = {
 # ------------------------------------------------------------------------------------- validation
 _POSITIVE_INT = {"batch_size", "buffer_size", "train_every", "frame_stack", "beta_episodes", "hidden", "layers",
                  "seq_len", "packed_hidden", "packed_layers", "tau", "torch_threads", "frames_per_update"}
-_UNIT = {"gamma", "packed_gamma", "soft_update_keep", "eps_start", "eps_final", "eps_decay", "beta_start"}
+_UNIT = {"gamma", "avoid_gamma", "packed_gamma", "avoid_gamma", "soft_update_keep", "eps_start", "eps_final", "eps_decay", "beta_start"}
 _POSITIVE = {"lr", "lr_avoid", "lr_acquire", "lr_packed", "huber_delta"}
 _NONNEG = {"grad_clip_norm", "zeta", "failure_punishment", "avoid_reward_offset", "alpha", "priority_eps",
            "learning_starts"}

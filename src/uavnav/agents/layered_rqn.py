@@ -64,7 +64,7 @@ class LayeredRQNAgent(Agent):
         d = s.obs_dim
         fields = {"x": ((d,), np.float32), "x2": ((d,), np.float32), "a": ((), np.int64),
                   "choice": ((), np.int64), "r_avoid": ((), np.float32), "r_acquire": ((), np.float32),
-                  "done": ((), np.float32), "lag_fail": ((), np.bool_), "lag_d0": ((), np.float64),
+                  "done": ((), np.float32), "reached": ((), np.float32), "lag_fail": ((), np.bool_), "lag_d0": ((), np.float64),
                   "lag_d1": ((), np.float64), "lag_frames": ((), np.int64)}
         for k, net in self.nets.items():
             fields[f"s_{k}"] = ((2 * net.layers, net.hidden), np.float32)
@@ -148,7 +148,8 @@ class LayeredRQNAgent(Agent):
             "x": rec["x"], "x2": self.next_input(next_obs, state), "a": actions, "choice": rec["choice"],
             "r_avoid": (info["reward_avoid"] + c.avoid_reward_offset).astype(np.float32),
             "r_acquire": np.asarray(info["reward_acquire"], dtype=np.float32),
-            "done": terminated.astype(np.float32), "lag_fail": fail, "lag_d0": self.d_prev.copy(),
+            "done": terminated.astype(np.float32), "lag_fail": fail,
+            "reached": np.asarray(info["reached"], dtype=np.float32), "lag_d0": self.d_prev.copy(),
             "lag_d1": d_now, "lag_frames": np.ones(n, dtype=np.int64),
             **{k: rec[k] for k in ("s_avoid", "s_acquire", "s_packed")}})
         data = self.replay.data
@@ -184,7 +185,9 @@ class LayeredRQNAgent(Agent):
             return None
         stats: dict[str, float] = {}
         b = self.replay.get(self.replay.sample_uniform(c.batch_size, self.rng))
-        stats.update(self.td_step("avoid", b, b["a"], b["r_avoid"]))
+        avoid_done = b["done"] * (1.0 - b["reached"]) if c.avoid_bootstrap_at_target else b["done"]
+        stats.update(self.td_step("avoid", b, b["a"], b["r_avoid"], c.avoid_gamma,
+                                  done=avoid_done))
         stats.update(self.td_step("acquire", b, b["a"], b["r_acquire"]))
         bp = self.replay.get(self.replay.sample_uniform(c.batch_size, self.rng, exclude_newest=skip))
         r_p = self.lag_reward(bp["lag_fail"], bp["lag_d0"], bp["lag_d1"], bp["lag_frames"])
@@ -193,7 +196,7 @@ class LayeredRQNAgent(Agent):
         return stats
 
     def td_step(self, name: str, b: dict[str, np.ndarray], a: np.ndarray, r: np.ndarray,
-                gamma: float | None = None) -> dict[str, float]:
+                gamma: float | None = None, done: np.ndarray | None = None) -> dict[str, float]:
         """One stored-state gradient step of network ``name`` on batch ``b`` with actions a and rewards r."""
         c = self.config
         gamma = c.gamma if gamma is None else gamma
@@ -204,7 +207,8 @@ class LayeredRQNAgent(Agent):
         q = q_all.gather(1, torch.from_numpy(a)[:, None])[:, 0]
         with torch.no_grad():
             q2 = target.step(x2, s_next.detach())[0].max(dim=1).values
-            y = torch.from_numpy(r) + gamma * (1.0 - torch.from_numpy(b["done"])) * q2
+            d = torch.from_numpy(b["done"] if done is None else np.ascontiguousarray(done, dtype=np.float32))
+            y = torch.from_numpy(r) + gamma * (1.0 - d) * q2
         loss, err = td_loss(q, y, c.huber_delta)
         opt.zero_grad(set_to_none=True)
         loss.backward()
