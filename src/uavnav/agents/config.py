@@ -156,7 +156,8 @@ CONFIG_CLASSES: dict[str, type[CommonConfig]] = {
 # ------------------------------------------------------------------------------------- validation
 _POSITIVE_INT = {"batch_size", "buffer_size", "train_every", "frame_stack", "beta_episodes", "hidden", "layers",
                  "seq_len", "packed_hidden", "packed_layers", "tau", "torch_threads", "frames_per_update"}
-_UNIT = {"gamma", "avoid_gamma", "packed_gamma", "avoid_gamma", "soft_update_keep", "eps_start", "eps_final", "eps_decay", "beta_start"}
+_UNIT = {"gamma", "avoid_gamma", "packed_gamma", "soft_update_keep", "eps_start", "eps_final", "eps_decay",
+         "beta_start"}
 _POSITIVE = {"lr", "lr_avoid", "lr_acquire", "lr_packed", "huber_delta"}
 _NONNEG = {"grad_clip_norm", "zeta", "failure_punishment", "avoid_reward_offset", "alpha", "priority_eps",
            "learning_starts"}

@@ -64,7 +64,8 @@ class LayeredRQNAgent(Agent):
         d = s.obs_dim
         fields = {"x": ((d,), np.float32), "x2": ((d,), np.float32), "a": ((), np.int64),
                   "choice": ((), np.int64), "r_avoid": ((), np.float32), "r_acquire": ((), np.float32),
-                  "done": ((), np.float32), "reached": ((), np.float32), "lag_fail": ((), np.bool_), "lag_d0": ((), np.float64),
+                  "done": ((), np.float32), "reached": ((), np.float32), "lag_fail": ((), np.bool_),
+                  "lag_d0": ((), np.float64),
                   "lag_d1": ((), np.float64), "lag_frames": ((), np.int64)}
         for k, net in self.nets.items():
             fields[f"s_{k}"] = ((2 * net.layers, net.hidden), np.float32)
