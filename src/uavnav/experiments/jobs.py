@@ -107,7 +107,7 @@ def _train(job: dict) -> dict:
     if done.is_file():
         return json.loads(done.read_text())
     argv = ["train", "--algo", job["algo"], "--scenario", job["scenario"], "--episodes", str(job["episodes"]),
-            "--seed", str(job["seed"]), "--out", str(d)]
+            "--seed", str(job["seed"]), "--out", str(d), "--no-progress"]
     if job.get("num_envs"):
         argv += ["--num-envs", str(job["num_envs"])]
     if d.exists():
