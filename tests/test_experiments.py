@@ -125,3 +125,14 @@ def test_convergence_episode_on_a_known_curve():
     ret = np.concatenate([np.zeros(100), np.linspace(0, 10, 100), np.full(300, 10.0)])
     k = report.convergence_episode(ret, window=1)
     assert 190 <= k <= 200
+
+
+def test_a_failing_job_does_not_stop_the_others(tmp_path):
+    exp = _planner_exp()
+    _, evals = jobs.plan(exp, tmp_path)
+    evals[0]["scenario"] = "no-such-scenario"          # this one raises inside the worker
+    got = []
+    with pytest.raises(executors.JobsFailed, match="1 job"):
+        for j, _ in executors.run(evals, "local", workers=2):
+            got.append(j["algo"])
+    assert got == [evals[1]["algo"]] and jobs.is_done(evals[1]) and not jobs.is_done(evals[0])

@@ -74,6 +74,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"uavnav: error: {e}", file=sys.stderr)
         return 2
+    except RuntimeError as e:
+        if type(e).__name__ != "JobsFailed":
+            raise
+        print(f"uavnav: error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("uavnav: interrupted", file=sys.stderr)
         return 130

@@ -2,6 +2,8 @@
 
 Both take the list of job dicts, skip those already done, run the rest with ``run_job``, and yield
 (job, result) as jobs finish, so progress shows and finished results are on disk before the next.
+A job that fails does not stop the others: when every job has ended, ``JobsFailed`` names the
+failed ones (their results are simply missing, so a rerun retries exactly those).
 """
 
 from __future__ import annotations
@@ -15,22 +17,45 @@ from uavnav.experiments.jobs import is_done, run_job
 EXECUTORS = ("local", "ray")
 
 
+class JobsFailed(RuntimeError):
+    """Some jobs raised; ``failures`` holds (job, error text) pairs."""
+
+    def __init__(self, failures: list[tuple[dict, str]]) -> None:
+        self.failures = failures
+        lines = "; ".join(f"{j.get('label', j.get('kind'))}: {e}" for j, e in failures[:5])
+        super().__init__(f"{len(failures)} job(s) failed (rerun to retry them): {lines}")
+
+
 def run_local(jobs: list[dict], workers: int = 2) -> Iterator[tuple[dict, dict]]:
     """Run jobs in a process pool of ``workers`` processes (1: in this process)."""
     todo = [j for j in jobs if not is_done(j)]
     for j in jobs:
         if is_done(j):
             yield j, run_job(j)                     # reads the cached result
+    failures: list[tuple[dict, str]] = []
     if workers <= 1:
         for j in todo:
-            yield j, run_job(j)
-        return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        pending = {pool.submit(run_job, j): j for j in todo}
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for f in done:
-                yield pending.pop(f), f.result()
+            try:
+                res = run_job(j)
+            except Exception as e:  # noqa: BLE001 - reported below, the other jobs go on
+                failures.append((j, f"{type(e).__name__}: {e}"))
+                continue
+            yield j, res
+    else:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            pending = {pool.submit(run_job, j): j for j in todo}
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    j = pending.pop(f)
+                    try:
+                        res = f.result()
+                    except Exception as e:  # noqa: BLE001
+                        failures.append((j, f"{type(e).__name__}: {e}"))
+                        continue
+                    yield j, res
+    if failures:
+        raise JobsFailed(failures)
 
 
 def run_ray(jobs: list[dict], workers: int = 2, address: str | None = None) -> Iterator[tuple[dict, dict]]:
@@ -50,12 +75,21 @@ def run_ray(jobs: list[dict], workers: int = 2, address: str | None = None) -> I
         for j in jobs:
             if is_done(j):
                 yield j, run_job(j)
-        remote = ray.remote(num_cpus=1)(run_job)
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_job)
         pending = {remote.remote(j): j for j in jobs if not is_done(j)}
+        failures: list[tuple[dict, str]] = []
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for r in ready:
-                yield pending.pop(r), ray.get(r)
+                j = pending.pop(r)
+                try:
+                    res = ray.get(r)
+                except Exception as e:  # noqa: BLE001
+                    failures.append((j, f"{type(e).__name__}: {e}"))
+                    continue
+                yield j, res
+        if failures:
+            raise JobsFailed(failures)
     finally:
         if started:
             ray.shutdown()
