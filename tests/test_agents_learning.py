@@ -34,10 +34,10 @@ def _train(algo, seed=0):
 @pytest.mark.parametrize("algo", ["dqn", "ddqn", "dpqn", "drqn"])
 def test_baseline_learns_the_optimal_policy(algo):
     agent, summary = _train(algo)
-    early = np.mean([r["success"] for r in summary["rows"][:100]])
+    early = np.mean([r["success"] for r in summary["rows"][:20]])   # before learning starts
     res = toy.greedy_rollout(agent, episodes=30)
     assert res == {"success": 1.0, "collisions": 0, "frames": float(toy.OPTIMAL_FRAMES)}, res
-    assert early < 0.6                                   # it was not solved by luck from the start
+    assert early < 0.5                                   # it was not solved by luck from the start
     assert agent.updates > 100
 
 

@@ -80,8 +80,8 @@ class DQNAgent(Agent):
     def observe(self, rec, actions, reward, next_obs, terminated, truncated, info, state) -> None:
         n = len(actions)
         x2 = self.stacked(self.next_input(next_obs, state), state).reshape(n, -1)
-        self.replay.add({"x": rec["x"], "a": actions, "r": reward.astype(np.float32), "x2": x2,
-                         "done": terminated.astype(np.float32)})
+        r = (reward * self.config.reward_scale).astype(np.float32)
+        self.replay.add({"x": rec["x"], "a": actions, "r": r, "x2": x2, "done": terminated.astype(np.float32)})
         self.env_steps += n
 
     def update(self, ended: np.ndarray) -> dict[str, float] | None:

@@ -78,7 +78,7 @@ class DRQNAgent(Agent):
         self._ensure_stage(n, int(self.stage_len.max(initial=0)) + 1)
         rows = np.arange(n)
         t = self.stage_len
-        step = {"x": rec["x"], "a": actions, "r": reward.astype(np.float32),
+        step = {"x": rec["x"], "a": actions, "r": (reward * self.config.reward_scale).astype(np.float32),
                 "x2": self.next_input(next_obs, state), "done": terminated.astype(np.float32)}
         for k, v in step.items():
             self.stage[k][rows, t] = v

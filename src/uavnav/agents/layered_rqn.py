@@ -147,8 +147,8 @@ class LayeredRQNAgent(Agent):
         ended = terminated | truncated
         slots = self.replay.add({
             "x": rec["x"], "x2": self.next_input(next_obs, state), "a": actions, "choice": rec["choice"],
-            "r_avoid": (info["reward_avoid"] + c.avoid_reward_offset).astype(np.float32),
-            "r_acquire": np.asarray(info["reward_acquire"], dtype=np.float32),
+            "r_avoid": ((info["reward_avoid"] + c.avoid_reward_offset) * c.reward_scale).astype(np.float32),
+            "r_acquire": (np.asarray(info["reward_acquire"]) * c.reward_scale).astype(np.float32),
             "done": terminated.astype(np.float32), "lag_fail": fail,
             "reached": np.asarray(info["reached"], dtype=np.float32), "lag_d0": self.d_prev.copy(),
             "lag_d1": d_now, "lag_frames": np.ones(n, dtype=np.int64),
