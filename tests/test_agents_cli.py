@@ -91,3 +91,7 @@ def test_bench_train_json(capsys):
     d = _last_json(capsys)
     assert d["sb3_steps_per_s"] > 0 and d["ratio"] == pytest.approx(d["ours_steps_per_s"] / d["sb3_steps_per_s"],
                                                                      rel=0.01)
+    assert main(["bench", "train", "--algo", "layered-rqn", "--steps", "200", "--num-envs", "4", "--vs-sb3",
+                 "--json"]) == 0
+    d = _last_json(capsys)
+    assert d["algo"] == "layered-rqn" and d["sb3"]["learning_rate"] == 1e-3

@@ -100,7 +100,7 @@ def load(path: str | Path, algo: str | None = None, **_internal: Any):
     import torch
 
     threads = torch.get_num_threads()
-    agent = agent_class(name)(spec, cfg, seed=int(meta.get("seed", 0)))
+    agent = agent_class(name)(spec, cfg, seed=int(meta.get("seed", 0)), training=False)
     torch_threads(threads)
     for net_name, net in agent.networks().items():
         ckpt.load_module(net_name, net, files[ckpt.WEIGHTS], str(d))

@@ -41,7 +41,7 @@ class Agent:
     extra_columns: tuple[str, ...] = ()
     """Per-episode metrics.csv columns this algorithm adds (see ``episode_stats``)."""
 
-    def __init__(self, spec: EnvSpec, config: C.CommonConfig, seed: int = 0) -> None:
+    def __init__(self, spec: EnvSpec, config: C.CommonConfig, seed: int = 0, training: bool = True) -> None:
         import torch
 
         self.spec = spec
@@ -60,10 +60,23 @@ class Agent:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.seed)
             self.build()
+        self._training_ready = False
+        if training:
+            self.ensure_training()
+
+    def ensure_training(self) -> None:
+        """Create optimizers and replay if not yet there (a loaded agent acts without them: fast to load)."""
+        if not self._training_ready:
+            self.build_training()
+            self._training_ready = True
 
     # --------------------------------------------------------------------------- to implement
     def build(self) -> None:
-        """Create networks, optimizers and replay (called with torch seeded by ``seed``)."""
+        """Create the eval and target networks (called with torch seeded by ``seed``)."""
+        raise NotImplementedError
+
+    def build_training(self) -> None:
+        """Create optimizers, replay and training counters."""
         raise NotImplementedError
 
     def blank_state(self, n: int) -> dict[str, np.ndarray]:
@@ -195,6 +208,7 @@ class Agent:
 
     def training_files(self) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, Any]]:
         """({file: arrays}, training json) for resuming: targets, optimizers, replay, RNG, counters."""
+        self.ensure_training()
         targets: dict[str, np.ndarray] = {}
         for name, net in self.training_networks().items():
             targets.update(ckpt.module_arrays(name, net))
@@ -213,6 +227,7 @@ class Agent:
 
     def load_training_files(self, files: dict[str, dict[str, np.ndarray]], js: dict[str, Any]) -> None:
         """Restore :meth:`training_files`."""
+        self.ensure_training()
         where = "checkpoint"
         for name, net in self.training_networks().items():
             ckpt.load_module(name, net, files["target.safetensors"], where)

@@ -61,7 +61,8 @@ def _sb3_dqn(algo: str, cfg: Any, steps: int, num_envs: int, scenario: str, seed
     if stack > 1:
         env = VecFrameStack(env, n_stack=stack)
     every = num_envs * getattr(cfg, "train_every", 1)
-    model = DQN("MlpPolicy", env, learning_rate=cfg.lr, buffer_size=cfg.buffer_size,
+    lr = getattr(cfg, "lr", getattr(cfg, "lr_avoid", 1e-3))
+    model = DQN("MlpPolicy", env, learning_rate=lr, buffer_size=cfg.buffer_size,
                 learning_starts=cfg.learning_starts, batch_size=cfg.batch_size if algo != "drqn" else 64,
                 tau=1.0 - cfg.soft_update_keep, gamma=cfg.gamma, train_freq=(every, "step"), gradient_steps=1,
                 target_update_interval=every, exploration_initial_eps=cfg.eps_start,
@@ -72,6 +73,6 @@ def _sb3_dqn(algo: str, cfg: Any, steps: int, num_envs: int, scenario: str, seed
     dt = time.perf_counter() - t0
     env.close()
     info = {"version": sb3.__version__, "net_arch": hidden, "frame_stack": stack, "train_freq": every,
-            "batch_size": model.batch_size, "buffer_size": cfg.buffer_size, "learning_rate": cfg.lr,
+            "batch_size": model.batch_size, "buffer_size": cfg.buffer_size, "learning_rate": lr,
             "wall_s": round(dt, 3), "note": "SB3 DQN on the single env (DummyVecEnv of 1)"}
     return steps / dt, info

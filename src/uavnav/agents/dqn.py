@@ -37,7 +37,9 @@ class DQNAgent(Agent):
         self.in_dim = s.obs_dim * c.frame_stack
         self.q = MLPQ(self.in_dim, c.hidden, s.n_actions)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
-        self.opt = adam(self.q.parameters(), c.lr)
+
+    def build_training(self) -> None:
+        self.opt = adam(self.q.parameters(), self.config.lr)
         self.replay = self.make_replay()
         self.vec_steps = 0
 

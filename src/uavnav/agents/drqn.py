@@ -40,11 +40,13 @@ class DRQNAgent(Agent):
         c, s = self.config, self.spec
         self.q = LSTMQ(s.obs_dim, c.hidden, c.layers, s.n_actions)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
-        self.opt = adam(self.q.parameters(), c.lr)
         d = s.obs_dim
         self.fields = {"x": ((d,), np.float32), "a": ((), np.int64), "r": ((), np.float32),
                        "x2": ((d,), np.float32), "done": ((), np.float32)}
-        self.replay = EpisodeReplay(c.buffer_size, self.fields)
+
+    def build_training(self) -> None:
+        self.opt = adam(self.q.parameters(), self.config.lr)
+        self.replay = EpisodeReplay(self.config.buffer_size, self.fields)
         self.stage: dict[str, np.ndarray] | None = None   # per-env episode buffers, (N, T, ...)
         self.stage_len = np.zeros(0, dtype=np.int64)
         self.credit = 0.0

@@ -7,7 +7,7 @@ Networks (Section 3; sizes from Section 4.1), each with an eval and a target cop
 Acting, every frame, for all N envs at once (three batched LSTM steps):
     c_t = argmax Q_p                        (uniform on the env's own epsilon coin)
     a_t = argmax Q_v if c_t = avoid else argmax Q_q      (a uniform heading on a second coin)
-Rewards, from the env's per-frame info (``envs/core.py``):
+Rewards, from the env's per-frame info (``envs/core.py``), times ``reward_scale`` (0.1) for the sub-networks:
     Avoid    r^v_t = reward_avoid_t + avoid_reward_offset     (offset = alpha: see docs/reconstruction-agents.md)
     Acquire  r^q_t = reward_acquire_t
     Packed   the lagging reward: the choice at t is judged over the tau = 3 frames t .. t+tau-1
@@ -24,6 +24,7 @@ batch from the shared replay. A transition stores the LSTM state each network ha
 step from the state that step produced:
     Q, s_{t+1} = Q_eval(x_t | s_t);    y = r + gamma * (1 - terminated) * max Q_target(x_{t+1} | s_{t+1})
     loss = mean Huber_delta(y - Q[a])  (the clipped TD loss; delta = 1)
+    (the Packed Network's gamma is ``packed_gamma`` = 0: its target is the lagging reward itself)
     target <- 0.95 * target + 0.05 * eval after each step.
 Packed transitions are sampled only once their window is complete (the newest (tau-1) * N are skipped).
 """
@@ -59,6 +60,9 @@ class LayeredRQNAgent(Agent):
             "packed": LSTMQ(s.obs_dim, c.packed_hidden, c.packed_layers, 2),
         }
         self.targets = {k: copy.deepcopy(v).requires_grad_(False) for k, v in self.nets.items()}
+
+    def build_training(self) -> None:
+        c, s = self.config, self.spec
         lrs = {"avoid": c.lr_avoid, "acquire": c.lr_acquire, "packed": c.lr_packed}
         self.opts = {k: adam(v.parameters(), lrs[k]) for k, v in self.nets.items()}
         d = s.obs_dim

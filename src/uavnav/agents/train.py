@@ -159,6 +159,8 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
             raise ValueError(f"nothing to resume in {str(out_dir)!r}: it has no model/ checkpoint")
         agent, run_json, run_arrays = _load_run(out_dir, algo, scen_name, seed, num_envs, config)
     else:
+        if out_dir is not None and out_dir.exists() and not out_dir.is_dir():
+            raise ValueError(f"--out {str(out_dir)!r} exists and is not a directory")
         if out_dir is not None and out_dir.exists() and any(out_dir.iterdir()):
             raise ValueError(f"run directory {str(out_dir)!r} already exists and is not empty; "
                              "pass --resume to continue it, or choose another --out")
@@ -169,6 +171,7 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
         elif algo is not None and algo != agent.algo:
             raise ValueError(f"agent is {agent.algo!r}, algo={algo!r}")
     torch_threads(agent.config.torch_threads)
+    agent.ensure_training()
     if episodes <= agent.episodes and run_json is not None:
         log(f"run already has {agent.episodes} episodes (>= {episodes}); nothing to do")
     if env is None:
