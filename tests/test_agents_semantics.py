@@ -368,3 +368,31 @@ def test_avoid_network_bootstraps_through_reaching_the_target_only_when_configur
         np.testing.assert_array_equal(used, expected)
         differs |= bool((used != done).any())
     assert differs == bootstrap       # a reached transition was sampled and bootstrapped only when asked
+
+
+def test_dpqn_importance_weights_act_inside_the_huber_loss_it_optimises():
+    from uavnav.agents.nets import td_loss
+
+    q = torch.tensor([0.0, 0.0, 0.0], requires_grad=True)
+    y = torch.tensor([0.5, 3.0, -2.0])
+    w = torch.tensor([1.0, 0.25, 0.0])
+    loss, err = td_loss(q, y, 1.0, w)
+    loss.backward()
+    # Huber(0.5) = 0.125; Huber(3) = 2.5 (linear part); the third has weight 0
+    assert loss.item() == pytest.approx((0.125 + 0.25 * 2.5 + 0.0) / 3)
+    np.testing.assert_allclose(q.grad.numpy(), -np.array([0.5, 0.25 * 1.0, 0.0]) / 3)   # clipped, weighted
+    # the DPQN update hands its IS weights to that loss and its |TD errors| back to the tree
+    agent = agents.make_agent("dpqn", "convergence", dict(SMALL["dpqn"], learning_starts=16, batch_size=8))
+    seen = {}
+    orig = agent.learn_batch
+
+    def spy(b, weights=None):
+        seen["w"] = weights
+        stats, e = orig(b, weights=weights)
+        seen["err"] = e
+        return stats, e
+
+    agent.learn_batch = spy
+    train.run(agent, episodes=2, env=train.make_env("convergence", 4, max_frames_training=10), seed=0)
+    assert seen["w"] is not None and seen["w"].shape == (8,) and np.all(seen["w"] <= 1.0) and np.all(seen["w"] > 0)
+    assert agent.replay.max_priority >= float(np.abs(seen["err"].numpy()).max())

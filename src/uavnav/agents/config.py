@@ -41,7 +41,7 @@ class CommonConfig:
     """Multiplicative decay per finished episode: eps_k = eps_start * (1 - eps_decay)^k (paper: "e-3")."""
     eps_final: float = 0.01
     """Floor of the exploration probability."""
-    reward_scale: float = 0.1
+    reward_scale: float = 1.0
     """Rewards are multiplied by this before learning (a positive scale changes no greedy policy)."""
     target_memory: bool = True
     """When the target is covered, feed the target dead-reckoned from its last seen offset and the flown headings."""
@@ -137,6 +137,8 @@ class LayeredRQNConfig(CommonConfig):
     """Lagging reward when a collision (or the boundary) happens in the window: minus this."""
     avoid_reward_offset: float = 4.0
     """Added to reward_avoid for the Avoid Network (= alpha), so that a collision never looks cheaper than flying on."""
+    avoid_reward_scale: float = 0.1
+    """The Avoid Network's rewards (offset included) are multiplied by this, instead of by reward_scale."""
     explore_choice: bool = True
     """Explore the Packed Network's choice with its own epsilon coin (besides the heading's coin)."""
     avoid_gamma: float = 0.99
@@ -160,7 +162,7 @@ _POSITIVE_INT = {"batch_size", "buffer_size", "train_every", "frame_stack", "bet
                  "seq_len", "packed_hidden", "packed_layers", "tau", "torch_threads", "frames_per_update"}
 _UNIT = {"gamma", "avoid_gamma", "packed_gamma", "soft_update_keep", "eps_start", "eps_final", "eps_decay",
          "beta_start"}
-_POSITIVE = {"lr", "reward_scale", "lr_avoid", "lr_acquire", "lr_packed", "huber_delta"}
+_POSITIVE = {"lr", "reward_scale", "avoid_reward_scale", "lr_avoid", "lr_acquire", "lr_packed", "huber_delta"}
 _NONNEG = {"grad_clip_norm", "zeta", "failure_punishment", "avoid_reward_offset", "alpha", "priority_eps",
            "learning_starts"}
 

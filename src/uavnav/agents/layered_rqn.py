@@ -7,8 +7,8 @@ Networks (Section 3; sizes from Section 4.1), each with an eval and a target cop
 Acting, every frame, for all N envs at once (three batched LSTM steps):
     c_t = argmax Q_p                        (uniform on the env's own epsilon coin)
     a_t = argmax Q_v if c_t = avoid else argmax Q_q      (a uniform heading on a second coin)
-Rewards, from the env's per-frame info (``envs/core.py``), times ``reward_scale`` (0.1) for the sub-networks:
-    Avoid    r^v_t = reward_avoid_t + avoid_reward_offset     (offset = alpha: see docs/reconstruction-agents.md)
+Rewards, from the env's per-frame info (``envs/core.py``):
+    Avoid    r^v_t = 0.1 * (reward_avoid_t + alpha)       (offset and scale: see docs/reconstruction-agents.md)
     Acquire  r^q_t = reward_acquire_t
     Packed   the lagging reward: the choice at t is judged over the tau = 3 frames t .. t+tau-1
              r^p_t = -failure_punishment                      if a collision or the boundary happens in them
@@ -151,7 +151,8 @@ class LayeredRQNAgent(Agent):
         ended = terminated | truncated
         slots = self.replay.add({
             "x": rec["x"], "x2": self.next_input(next_obs, state), "a": actions, "choice": rec["choice"],
-            "r_avoid": ((info["reward_avoid"] + c.avoid_reward_offset) * c.reward_scale).astype(np.float32),
+            "r_avoid": ((info["reward_avoid"] + c.avoid_reward_offset) * c.avoid_reward_scale
+                        ).astype(np.float32),
             "r_acquire": (np.asarray(info["reward_acquire"]) * c.reward_scale).astype(np.float32),
             "done": terminated.astype(np.float32), "lag_fail": fail,
             "reached": np.asarray(info["reached"], dtype=np.float32), "lag_d0": self.d_prev.copy(),
