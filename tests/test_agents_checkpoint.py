@@ -185,9 +185,10 @@ def test_ctrl_c_saves_and_resume_finishes_like_an_uninterrupted_run(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "uavnav.cli", "train", *args, "--out", str(tmp_path / "cut"),
                              "--no-progress"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     metrics = tmp_path / "cut" / "metrics.csv"
-    deadline = time.time() + 60
+    deadline = time.time() + 300          # a loaded machine can take long to start the interpreter
     while time.time() < deadline and (not metrics.exists() or len(metrics.read_text().splitlines()) < 2):
         time.sleep(0.1)
+    assert metrics.exists(), "the training run never started"
     time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
