@@ -55,7 +55,8 @@ def test_plan_covers_the_grid(tmp_path):
     assert len({j["result"] for j in evals}) == len(evals)          # distinct cache entries
     fig8 = spec.load("fig8")
     _, e8 = jobs.plan(fig8, tmp_path)
-    assert len(e8) == len(fig8.evaluate.settings) * (len(fig8.evaluate.policies) + 15)
+    assert len(e8) == len(fig8.evaluate.settings) * (len(fig8.evaluate.policies)
+                                                     + len(fig8.train.algos) * len(fig8.train.seeds))
     # the same training run is shared by experiments that need it
     t6, _ = jobs.plan(spec.load("fig7"), tmp_path)
     assert {j["dir"] for j in t6} == {j["dir"] for j in trains}
