@@ -3,7 +3,7 @@
 Every field has a one-line docstring (the string right under it). :func:`from_mapping` builds a
 config from a dict (TOML or JSON) and rejects unknown keys *naming them*, wrong types and values out
 of range; :func:`load_toml` reads ``configs/algos/<algo>.toml``-style files. The defaults are the
-paper's (Section 4.1) where it gives a number; ``docs/reconstruction-agents.md`` says where not.
+paper's (Section 4.1) where it gives a number; ``docs/reconstruction.md, section 7`` says where not.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ Acting, every frame, for all N envs at once (three batched LSTM steps):
     c_t = argmax Q_p                        (uniform on the env's own epsilon coin)
     a_t = argmax Q_v if c_t = avoid else argmax Q_q      (a uniform heading on a second coin)
 Rewards, from the env's per-frame info (``envs/core.py``):
-    Avoid    r^v_t = 0.1 * (reward_avoid_t + alpha)       (offset and scale: see docs/reconstruction-agents.md)
+    Avoid    r^v_t = 0.1 * (reward_avoid_t + alpha)       (offset and scale: see docs/reconstruction.md, section 7)
     Acquire  r^q_t = reward_acquire_t
     Packed   the lagging reward: the choice at t is judged over the tau = 3 frames t .. t+tau-1
              r^p_t = -failure_punishment                      if a collision or the boundary happens in them
