@@ -137,3 +137,34 @@ def test_a_failing_job_does_not_stop_the_others(tmp_path):
         for j, _ in executors.run(evals, "local", workers=2):
             got.append(j["algo"])
     assert got == [evals[1]["algo"]] and jobs.is_done(evals[1]) and not jobs.is_done(evals[0])
+
+
+def test_reproduce_smoke_on_a_local_ray_instance_and_rerun_reuses_everything(tmp_path, capsys):
+    from uavnav.cli import main
+
+    args = ["reproduce", "smoke", "--executor", "ray", "--runs", str(tmp_path / "runs"), "--out",
+            str(tmp_path / "out"), "--results", str(tmp_path / "RESULTS.md"), "--json"]
+    assert main(args) == 0
+    first = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert first["jobs"] == 4 + 5 and first["jobs_reused"] == 0
+    text = (tmp_path / "RESULTS.md").read_text()
+    assert "BEGIN smoke" in text and "train layered-rqn s1" in text
+    assert main(args[:3] + ["local"] + args[4:]) == 0            # same grid on the process pool: all cached
+    again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert again["jobs_reused"] == again["jobs"]
+
+
+def test_shipping_models_keeps_only_what_evaluation_needs(tmp_path, capsys):
+    from uavnav.agents import load
+    from uavnav.cli import main
+
+    assert main(["reproduce", "models", "--quick", "--runs", str(tmp_path / "runs"), "--out",
+                 str(tmp_path / "models"), "--json"]) == 0
+    shipped = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["models"]
+    names = sorted(Path(p).name for p in shipped)
+    assert names == sorted(f"{a}-{s}" for a in ("dqn", "ddqn", "dpqn", "drqn", "layered-rqn")
+                           for s in ("mixed", "fast"))
+    d = Path(shipped[0])
+    assert not any("replay" in p.name or "optim" in p.name for p in d.iterdir())
+    agent = load(str(d))
+    assert agent.metadata["algo"] in d.name

@@ -119,15 +119,16 @@ def _ship_models(args: argparse.Namespace, runs: Path) -> int:
     done = _execute(jobs, args, "models: training")
     dest_root = Path(args.out) if args.out else ROOT / "models" / ("quick" if args.quick else "")
     shipped = []
+    from uavnav.agents import load
+
     for job, _ in done:
         dest = dest_root / f"{job['algo']}-{Path(job['scenario']).stem}"
         tmp = dest.with_name(dest.name + ".tmp")
         shutil.rmtree(tmp, ignore_errors=True)
-        shutil.copytree(Path(job["dir"]) / "model", tmp)
+        load(str(Path(job["dir"]) / "model")).save(tmp, weights_only=True)   # no replay, optimizer or env state
         for extra in ("metrics.csv", "config.toml"):
             if (Path(job["dir"]) / extra).is_file():
                 shutil.copy2(Path(job["dir"]) / extra, tmp / extra)
-        _strip_training_state(tmp)
         shutil.rmtree(dest, ignore_errors=True)
         os.replace(tmp, dest)
         shipped.append(str(dest))
@@ -136,13 +137,6 @@ def _ship_models(args: argparse.Namespace, runs: Path) -> int:
         print("\n".join(shipped))
     print_json(summary) if args.json else None
     return 0
-
-
-def _strip_training_state(model_dir: Path) -> None:
-    """Drop replay buffers and optimizer state from a copy meant for shipping (keeps it small)."""
-    for p in model_dir.iterdir():
-        if p.is_file() and any(s in p.name for s in ("replay", "optim", "env_state", "buffer")):
-            p.unlink()
 
 
 def demo(args: argparse.Namespace) -> int:
