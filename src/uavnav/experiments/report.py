@@ -129,6 +129,8 @@ def render_fig5(exp: Experiment, train, evals, out: Path) -> str:
         n = min(len(r["rows"]) for r in runs)
         arr = np.stack([smooth([row["return"] for row in r["rows"][:n]], window) for r in runs])
         m, lo, hi = _mean_ci_rows(arr)
+        if len(runs) < 3:          # a t-interval over 2 seeds is ~13 standard errors wide: show the range
+            lo, hi = arr.min(axis=0), arr.max(axis=0)
         x = np.arange(1, n + 1)
         ax.plot(x, m, color=COLOURS.get(algo), label=algo, lw=1.6)
         ax.fill_between(x, lo, hi, color=COLOURS.get(algo), alpha=0.18, lw=0)
@@ -140,7 +142,8 @@ def render_fig5(exp: Experiment, train, evals, out: Path) -> str:
             csv_rows.append({"algo": algo, "episode": i + 1, "mean": m[i], "lo": lo[i], "hi": hi[i]})
     ax.set_xlabel("episode")
     ax.set_ylabel(f"accumulated reward per episode (moving average of {window})")
-    ax.set_title(f"Fig. 5: convergence on '{exp.train.scenario}' (mean and 95% CI over seeds)")
+    band = "95% CI" if len(exp.train.seeds) >= 3 else "range"
+    ax.set_title(f"Fig. 5: convergence on '{exp.train.scenario}' (mean and {band} over {len(exp.train.seeds)} seeds)")
     ax.legend(frameon=False, ncol=3)
     fig.tight_layout()
     fig.savefig(out / "fig5.png")
