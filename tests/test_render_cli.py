@@ -77,3 +77,13 @@ def test_bad_scenario_on_the_command_line(argv, capsys):
 def test_bad_flag_values_are_rejected():
     with pytest.raises(SystemExit):
         main(["bench", "env", "--num-envs", "0"])
+
+
+def test_human_mode_opens_a_window_and_closes_it():
+    env = gym.make("uavnav/Airspace-v0", scenario="fast", render_mode="human")   # SDL dummy driver in tests
+    env.reset(seed=0)
+    env.step(0)
+    win = env.unwrapped._window
+    assert win is not None and win.screen.get_size() == (500, 500)
+    env.close()
+    assert env.unwrapped._window is None
