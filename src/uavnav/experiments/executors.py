@@ -9,8 +9,9 @@ failed ones (their results are simply missing, so a rerun retries exactly those)
 from __future__ import annotations
 
 import multiprocessing as mp
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from functools import partial
 
 from uavnav.experiments.jobs import is_done, run_job
 
@@ -26,36 +27,43 @@ class JobsFailed(RuntimeError):
         super().__init__(f"{len(failures)} job(s) failed (rerun to retry them): {lines}")
 
 
-def run_local(jobs: list[dict], workers: int = 2) -> Iterator[tuple[dict, dict]]:
-    """Run jobs in a process pool of ``workers`` processes (1: in this process)."""
-    todo = [j for j in jobs if not is_done(j)]
+def _settle(finished: Iterable[tuple[dict, Callable[[], dict]]]) -> Iterator[tuple[dict, dict]]:
+    """Yield (job, result) for each finished job; collect failures and raise them once all have ended."""
+    failures: list[tuple[dict, str]] = []
+    for job, get in finished:
+        try:
+            res = get()
+        except Exception as e:  # noqa: BLE001 - reported below, the other jobs go on
+            failures.append((job, f"{type(e).__name__}: {e}"))
+            continue
+        yield job, res
+    if failures:
+        raise JobsFailed(failures)
+
+
+def _cached(jobs: list[dict]) -> Iterator[tuple[dict, dict]]:
     for j in jobs:
         if is_done(j):
             yield j, run_job(j)                     # reads the cached result
-    failures: list[tuple[dict, str]] = []
+
+
+def run_local(jobs: list[dict], workers: int = 2) -> Iterator[tuple[dict, dict]]:
+    """Run jobs in a process pool of ``workers`` processes (1: in this process)."""
+    todo = [j for j in jobs if not is_done(j)]
+    yield from _cached(jobs)
     if workers <= 1:
-        for j in todo:
-            try:
-                res = run_job(j)
-            except Exception as e:  # noqa: BLE001 - reported below, the other jobs go on
-                failures.append((j, f"{type(e).__name__}: {e}"))
-                continue
-            yield j, res
-    else:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-            pending = {pool.submit(run_job, j): j for j in todo}
+        yield from _settle((j, partial(run_job, j)) for j in todo)
+        return
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        pending = {pool.submit(run_job, j): j for j in todo}
+
+        def finished() -> Iterator[tuple[dict, Callable[[], dict]]]:
             while pending:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for f in done:
-                    j = pending.pop(f)
-                    try:
-                        res = f.result()
-                    except Exception as e:  # noqa: BLE001
-                        failures.append((j, f"{type(e).__name__}: {e}"))
-                        continue
-                    yield j, res
-    if failures:
-        raise JobsFailed(failures)
+                    yield pending.pop(f), f.result
+
+        yield from _settle(finished())
 
 
 def run_ray(jobs: list[dict], workers: int = 2, address: str | None = None) -> Iterator[tuple[dict, dict]]:
@@ -72,24 +80,18 @@ def run_ray(jobs: list[dict], workers: int = 2, address: str | None = None) -> I
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         started = True
     try:
-        for j in jobs:
-            if is_done(j):
-                yield j, run_job(j)
+        todo = [j for j in jobs if not is_done(j)]
+        yield from _cached(jobs)
         remote = ray.remote(num_cpus=1, max_retries=0)(run_job)
-        pending = {remote.remote(j): j for j in jobs if not is_done(j)}
-        failures: list[tuple[dict, str]] = []
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            for r in ready:
-                j = pending.pop(r)
-                try:
-                    res = ray.get(r)
-                except Exception as e:  # noqa: BLE001
-                    failures.append((j, f"{type(e).__name__}: {e}"))
-                    continue
-                yield j, res
-        if failures:
-            raise JobsFailed(failures)
+        pending = {remote.remote(j): j for j in todo}
+
+        def finished() -> Iterator[tuple[dict, Callable[[], dict]]]:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for r in ready:
+                    yield pending.pop(r), partial(ray.get, r)
+
+        yield from _settle(finished())
     finally:
         if started:
             ray.shutdown()
