@@ -163,10 +163,10 @@ def test_q_from_a_replayed_stored_state_equals_the_online_q():
     d = agent.replay.get(np.arange(agent.replay.size))
     with torch.no_grad():
         for k, net in agent.nets.items():
-            for t, o in enumerate(online):          # as stored (3 slots a step): bit for bit
-                rows = slice(3 * t, 3 * t + 3)
+            for t, o in enumerate(online):          # as stored (3 slots a step); float round-off may differ
+                rows = slice(3 * t, 3 * t + 3)     # with memory alignment, so not bit for bit
                 q, _ = net.step(torch.from_numpy(d["x"][rows]), torch.from_numpy(d[f"s_{k}"][rows]))
-                assert torch.equal(q, o[k]), (k, t)
+                torch.testing.assert_close(q, o[k], rtol=1e-6, atol=1e-6, msg=f"{k} {t}")
             q, _ = net.step(torch.from_numpy(d["x"]), torch.from_numpy(d[f"s_{k}"]))   # as a training batch
             torch.testing.assert_close(q, torch.cat([o[k] for o in online]), rtol=1e-6, atol=1e-6)
             # each episode's first transition starts from a zero state, later ones do not
@@ -355,7 +355,7 @@ def test_avoid_network_bootstraps_through_reaching_the_target_only_when_configur
         ag.observe(rec, np.zeros(n, np.int64), np.zeros(n), x, term, np.zeros(n, bool), info, ag.initial_state(n))
     seen = []
 
-    def spy(name, b, a, r, gamma=None, done=None):
+    def spy(name, b, a, r, gamma=None, done=None, **_):
         seen.append((name, np.asarray(b["done"] if done is None else done), np.asarray(b["reached"]), b["done"]))
         return {}
 
@@ -396,3 +396,170 @@ def test_dpqn_importance_weights_act_inside_the_huber_loss_it_optimises():
     train.run(agent, episodes=2, env=train.make_env("convergence", 4, max_frames_training=10), seed=0)
     assert seen["w"] is not None and seen["w"].shape == (8,) and np.all(seen["w"] <= 1.0) and np.all(seen["w"] > 0)
     assert agent.replay.max_priority >= float(np.abs(seen["err"].numpy()).max())
+
+
+def test_sensor_delta_input_is_the_readings_change_zero_at_episode_starts_and_replayed_as_acted():
+    agent = agents.make_agent("layered-rqn", "convergence",
+                              dict(SMALL["layered-rqn"], buffer_size=4096, sensor_delta=True))
+    assert all(net.lstm.input_size == 34 for net in agent.nets.values())
+    env = train.make_env("convergence", 3, max_frames_training=7)
+    log = Recorder(env)
+    online, starts = _drive(agent, log, 30)
+    d = agent.replay.get(np.arange(agent.replay.size))
+    x = d["x"].reshape(30, 3, 34)
+    prev = None
+    for t, step in enumerate(log.log):
+        np.testing.assert_array_equal(x[t, :, :16], step["obs"][:, :16])
+        start = starts.reshape(30, 3)[t]
+        assert np.all(x[t, start, 16 + 2:] == 0)
+        if prev is not None:
+            cont = ~start
+            np.testing.assert_allclose(x[t, cont, 18:], step["obs"][cont, :16] - prev[cont, :16], atol=1e-6)
+        # the stored next input is the next frame's input (the readings' change included)
+        np.testing.assert_allclose(d["x2"].reshape(30, 3, 34)[t, :, 18:],
+                                   step["next"][:, :16] - step["obs"][:, :16], atol=1e-6)
+        prev = step["obs"]
+    assert np.abs(x[:, :, 18:]).sum() > 0
+    # and Q from the replayed stored state is still the online Q
+    with torch.no_grad():
+        q, _ = agent.nets["avoid"].step(torch.from_numpy(d["x"]), torch.from_numpy(d["s_avoid"]))
+    torch.testing.assert_close(q, torch.cat([o["avoid"] for o in online]), rtol=1e-6, atol=1e-6)
+
+
+def test_n_step_avoid_returns_match_a_per_env_walk_and_stop_at_episode_ends():
+    n, steps, nstep, g = 3, 40, 4, 0.9
+    agent = agents.make_agent("layered-rqn", "convergence",
+                              dict(SMALL["layered-rqn"], buffer_size=4096, avoid_n_step=nstep, avoid_gamma=g))
+    env = train.make_env("convergence", n, max_frames_training=6)
+    _drive(agent, env, steps)
+    d = agent.replay.data
+    per_env = [[(float(d["r_avoid"][t * n + i]), bool(d["ended"][t * n + i]), t * n + i) for t in range(steps)]
+               for i in range(n)]
+    slots = np.array([t * n + i for t in range(steps - nstep + 1) for i in range(n)])
+    ret, last, disc = agent.n_step_returns(slots)
+    ended_seen = 0
+    for j, s in enumerate(slots):
+        i, t = s % n, s // n
+        want, k, fac = 0.0, 0, 1.0
+        while True:
+            r, ended, slot = per_env[i][t + k]
+            want += fac * r
+            fac *= g
+            if ended or k == nstep - 1:
+                break
+            k += 1
+        ended_seen += ended and k < nstep - 1
+        assert ret[j] == pytest.approx(want, rel=1e-5, abs=1e-6)
+        assert disc[j] == pytest.approx(fac, rel=1e-6)
+        np.testing.assert_array_equal(last["x"][j], d["x"][slot])
+    assert ended_seen > 0                      # some windows were cut by an episode end
+
+
+def test_n_step_update_bootstraps_from_the_window_end_with_its_discount():
+    agent = agents.make_agent("layered-rqn", "convergence",
+                              dict(SMALL["layered-rqn"], buffer_size=4096, avoid_n_step=3, learning_starts=32))
+    env = train.make_env("convergence", 2, max_frames_training=9)
+    _drive(agent, env, 40)
+    seen = []
+    real = agent.td_step
+
+    def spy(name, b, a, r, gamma=None, done=None, last=None, **kw):
+        seen.append((name, gamma, last))
+        return real(name, b, a, r, gamma, done, last, **kw)
+
+    agent.td_step = spy
+    agent.update(np.zeros(2, bool))
+    avoid = [s for s in seen if s[0] == "avoid"]
+    assert len(avoid) == 1 and avoid[0][2] is not None
+    gamma = avoid[0][1]
+    allowed = np.array([0.99, 0.99 ** 2, 0.99 ** 3], dtype=np.float32)
+    assert np.all(np.isclose(gamma[:, None], allowed[None]).any(axis=1))
+    assert np.isclose(gamma, allowed[2]).any()
+    assert all(s[2] is None for s in seen if s[0] != "avoid")
+
+
+def test_obstacle_only_avoid_reward_is_the_scenario_formula_on_the_nearest_obstacle():
+    agent = agents.make_agent("layered-rqn", "convergence",
+                              dict(SMALL["layered-rqn"], buffer_size=4096, avoid_proximity="obstacles"))
+    env = train.make_env("convergence", 4, max_frames_training=30)
+    obs, _ = env.reset(seed=3)
+    scen = env.unwrapped.scenario
+    rng = np.random.default_rng(0)
+    differs = 0
+    for _ in range(60):
+        obs, r, term, trunc, info = env.step(rng.integers(0, 16, 4))
+        info_now = info
+        want = (-scen.alpha * (1 - np.minimum(info_now["d_obstacle"] / scen.sensor_range, 1)) ** scen.beta
+                - scen.collision_penalty * info_now["collisions_in_frame"]
+                - scen.boundary_penalty * info_now["out_of_bounds"])
+        np.testing.assert_allclose(agent.avoid_reward(info_now), want, atol=1e-9)
+        differs += int(np.sum(np.abs(want - info_now["reward_avoid"]) > 1e-6))   # walls near: they differ
+    assert differs > 0
+
+
+@pytest.mark.parametrize("delta", [False, True])
+def test_heading_head_scores_a_rotated_frame_at_the_rotated_heading(delta):
+    from uavnav.agents.nets import HeadingLSTMQ
+
+    torch.manual_seed(0)
+    n_in = 34 if delta else 18
+    net = HeadingLSTMQ(n_in, 8, 1, 16)
+    with torch.no_grad():
+        net.head.weight.zero_()        # the LSTM's share is not rotation-symmetric: switch it off
+    rng = np.random.default_rng(1)
+    x = rng.random((5, n_in)).astype(np.float32)
+    x[:, 17] = rng.uniform(-1, 1, 5)
+    x[0, 16], x[0, 17] = -1.0, 0.0      # a covered target
+    s = net.zero_state(5)
+    q = net.step(torch.from_numpy(x), s)[0]
+    for k in (1, 5, 11):
+        xr = x.copy()
+        xr[:, :16] = np.roll(x[:, :16], k, axis=1)
+        if delta:
+            xr[:, 18:] = np.roll(x[:, 18:], k, axis=1)
+        seen = x[:, 16] >= 0
+        xr[seen, 17] = ((x[seen, 17] * np.pi + 2 * np.pi * k / 16 + np.pi) % (2 * np.pi) - np.pi) / np.pi
+        qr = net.step(torch.from_numpy(xr), s)[0]
+        torch.testing.assert_close(qr, torch.roll(q, k, dims=1), rtol=1e-5, atol=1e-5)
+    # with the LSTM's share on, Q still depends on it (the head is not only the local view)
+    with torch.no_grad():
+        net.head.weight.normal_()
+    q_on = net.step(torch.from_numpy(x), s)[0]
+    assert not torch.allclose(q_on, q)
+
+
+def test_prioritized_avoid_batches_weight_the_loss_and_write_back_avoid_td_errors_only():
+    import copy
+
+    agent = agents.make_agent("layered-rqn", "convergence",
+                              dict(SMALL["layered-rqn"], buffer_size=4096, learning_starts=32, avoid_prioritized=True))
+    env = train.make_env("convergence", 2, max_frames_training=9)
+    _drive(agent, env, 40)
+    before = {k: copy.deepcopy(agent.nets[k]) for k in ("avoid",)}
+    tgt = copy.deepcopy(agent.targets["avoid"])
+    prio_before = agent.replay.tree.get(np.arange(agent.replay.size)).copy()
+    seen = []
+    real = agent.td_step
+
+    def spy(name, b, a, r, gamma=None, done=None, last=None, weights=None, slots=None):
+        seen.append((name, weights, None if slots is None else slots.copy(), b, a, r, done))
+        return real(name, b, a, r, gamma, done, last, weights=weights, slots=slots)
+
+    agent.td_step = spy
+    agent.update(np.zeros(2, bool))
+    (name, w, slots, b, a, r, done), = [s for s in seen if s[0] == "avoid"]
+    assert all(s[1] is None and s[2] is None for s in seen if s[0] != "avoid")   # acquire, packed: uniform
+    assert w is not None and np.all((w > 0) & (w <= 1))
+    # the new priorities are (|y - Q| + eps)^alpha of the pre-update networks, on the sampled slots only
+    with torch.no_grad():
+        q_all, s2 = before["avoid"].step(torch.from_numpy(b["x"]), torch.from_numpy(b["s_avoid"]))
+        q = q_all.gather(1, torch.from_numpy(a)[:, None])[:, 0].numpy()
+        q2 = tgt.step(torch.from_numpy(b["x2"]), s2)[0].max(dim=1).values.numpy()
+    y = r + 0.99 * (1 - done) * q2
+    want = (np.abs(y - q) + 1e-3) ** 0.6
+    after = agent.replay.tree.get(np.arange(agent.replay.size))
+    last_write = {int(s): k for k, s in enumerate(slots)}          # a slot drawn twice keeps its last value
+    idx = np.array(sorted(last_write))
+    np.testing.assert_allclose(after[idx], want[[last_write[i] for i in idx]], rtol=1e-4, atol=1e-6)
+    untouched = np.setdiff1d(np.arange(agent.replay.size), idx)
+    np.testing.assert_array_equal(after[untouched], prio_before[untouched])

@@ -129,8 +129,6 @@ class LayeredRQNConfig(CommonConfig):
     """Lagging-reward window: the choice at frame t is judged over frames t .. t+tau-1 (paper: 3)."""
     zeta: float = 0.5
     """Lagging reward without a failure: zeta * (metres gained on the target) / (frames * speed) (paper: 0.5)."""
-    avoid_gamma: float = 0.99
-    """Discount of the Avoid Network (the paper's 0.99 by default)."""
     packed_gamma: float = 0.0
     """Discount of the Packed Network's lagging rewards (they already look tau frames ahead)."""
     failure_punishment: float = 1.0
@@ -145,6 +143,20 @@ class LayeredRQNConfig(CommonConfig):
     """Discount of the Avoid Network (paper: 0.99 for all; avoiding is a task of a few frames)."""
     avoid_bootstrap_at_target: bool = True
     """The Avoid Network bootstraps through reaching the target (that ends the episode, not its safety task)."""
+    avoid_n_step: int = 1
+    """The Avoid Network learns n-step returns (1 = the paper's one-step update); bootstraps from the stored state."""
+    avoid_proximity: str = "sensors"
+    """Avoid closeness term: "sensors" (the env's, walls included) or "obstacles" (walls keep their penalty)."""
+    avoid_prioritized: bool = False
+    """The Avoid Network samples its batches by proportional priority |TD error| (collisions are rare events)."""
+    avoid_priority_alpha: float = 0.6
+    """Priority exponent of the Avoid Network's sampling (Schaul et al.: 0.6)."""
+    avoid_priority_beta: float = 0.5
+    """Importance-sampling exponent of the Avoid Network's prioritized batches (weights act inside its loss)."""
+    heading_head: bool = False
+    """Avoid and Acquire Networks score each heading with one shared head on the frame rolled to it (nets.py)."""
+    sensor_delta: bool = False
+    """Append the 16 rangefinder readings' change since the previous frame to every network's input (34 numbers)."""
 
 
 CONFIG_CLASSES: dict[str, type[CommonConfig]] = {
@@ -159,8 +171,10 @@ CONFIG_CLASSES: dict[str, type[CommonConfig]] = {
 
 # ------------------------------------------------------------------------------------- validation
 _POSITIVE_INT = {"batch_size", "buffer_size", "train_every", "frame_stack", "beta_episodes", "hidden", "layers",
-                 "seq_len", "packed_hidden", "packed_layers", "tau", "torch_threads", "frames_per_update"}
-_UNIT = {"gamma", "avoid_gamma", "packed_gamma", "soft_update_keep", "eps_start", "eps_final", "eps_decay",
+                 "seq_len", "packed_hidden", "packed_layers", "tau", "torch_threads", "frames_per_update",
+                 "avoid_n_step"}
+_UNIT = {"gamma", "avoid_gamma", "avoid_priority_alpha", "avoid_priority_beta",
+         "packed_gamma", "soft_update_keep", "eps_start", "eps_final", "eps_decay",
          "beta_start"}
 _POSITIVE = {"lr", "reward_scale", "avoid_reward_scale", "lr_avoid", "lr_acquire", "lr_packed", "huber_delta"}
 _NONNEG = {"grad_clip_norm", "zeta", "failure_punishment", "avoid_reward_offset", "alpha", "priority_eps",
@@ -206,6 +220,10 @@ def _convert(name: str, hint: Any, value: Any) -> Any:
         if not math.isfinite(value):
             raise ValueError(f"config key {name!r} must be finite, got {value!r}")
         return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"config key {name!r} must be a string, got {value!r}")
+        return value
     if origin is tuple:
         if not isinstance(value, (list, tuple)) or len(value) == 0:
             raise ValueError(f"config key {name!r} must be a non-empty list of integers, got {value!r}")
@@ -214,6 +232,9 @@ def _convert(name: str, hint: Any, value: Any) -> Any:
             raise ValueError(f"config key {name!r} must hold positive integers, got {value!r}")
         return out
     raise TypeError(f"unsupported config type {hint!r} for {name}")
+
+
+AVOID_PROXIMITY = ("sensors", "obstacles")
 
 
 def validate(cfg: CommonConfig) -> CommonConfig:
@@ -234,6 +255,9 @@ def validate(cfg: CommonConfig) -> CommonConfig:
             raise ValueError(f"config key {f.name!r} must be >= 0, got {v!r}")
     if cfg.eps_final > cfg.eps_start:
         raise ValueError(f"eps_final ({cfg.eps_final}) must be <= eps_start ({cfg.eps_start})")
+    if isinstance(cfg, LayeredRQNConfig) and cfg.avoid_proximity not in AVOID_PROXIMITY:
+        raise ValueError(f"config key 'avoid_proximity' must be one of {', '.join(AVOID_PROXIMITY)}, "
+                         f"got {cfg.avoid_proximity!r}")
     if isinstance(cfg, DRQNConfig) and cfg.batch_size * cfg.seq_len > cfg.buffer_size:
         raise ValueError("buffer_size must hold at least batch_size * seq_len frames")
     return cfg

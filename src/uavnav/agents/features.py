@@ -36,6 +36,12 @@ class EnvSpec:
     """Training-mode frame limit (episode length bound, for per-episode buffers)."""
     scenario: str = ""
     """Scenario the agent was built for (informational)."""
+    sensor_range: float = 100.0
+    """Rangefinder range, metres (for rewards an agent rebuilds from info distances)."""
+    alpha: float = 4.0
+    """The scenario's avoid reward scale (reward_avoid = -alpha * closeness^beta - penalties)."""
+    beta: float = 2.0
+    """The scenario's avoid reward exponent."""
 
     @classmethod
     def from_scenario(cls, scenario: Any = "convergence", **overrides: Any) -> EnvSpec:
@@ -44,7 +50,8 @@ class EnvSpec:
 
         s = make_scenario(scenario, **overrides)
         return cls(uav_speed=float(s.uav_speed), diagonal=float(s.diagonal),
-                   max_frames=int(s.max_frames_training), scenario=s.name)
+                   max_frames=int(s.max_frames_training), scenario=s.name,
+                   sensor_range=float(s.sensor_range), alpha=float(s.alpha), beta=float(s.beta))
 
     @classmethod
     def coerce(cls, spec: Any) -> EnvSpec:

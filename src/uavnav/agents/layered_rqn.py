@@ -38,10 +38,11 @@ import torch
 
 from uavnav.agents.base import Agent
 from uavnav.agents.config import LayeredRQNConfig
-from uavnav.agents.nets import LSTMQ, adam, clip_grads, soft_update, td_loss
-from uavnav.agents.replay import Replay
+from uavnav.agents.nets import LSTMQ, HeadingLSTMQ, adam, clip_grads, soft_update, td_loss
+from uavnav.agents.replay import PrioritizedReplay, Replay
 
 AVOID, ACQUIRE = 0, 1
+NUM_SECTORS = 16
 NETS = ("avoid", "acquire", "packed")
 
 
@@ -54,26 +55,30 @@ class LayeredRQNAgent(Agent):
 
     def build(self) -> None:
         c, s = self.config, self.spec
+        d = self.in_dim = s.obs_dim + (NUM_SECTORS if c.sensor_delta else 0)
+        q_net = HeadingLSTMQ if c.heading_head else LSTMQ
         self.nets = {
-            "avoid": LSTMQ(s.obs_dim, c.hidden, c.layers, s.n_actions),
-            "acquire": LSTMQ(s.obs_dim, c.hidden, c.layers, s.n_actions),
-            "packed": LSTMQ(s.obs_dim, c.packed_hidden, c.packed_layers, 2),
+            "avoid": q_net(d, c.hidden, c.layers, s.n_actions),
+            "acquire": q_net(d, c.hidden, c.layers, s.n_actions),
+            "packed": LSTMQ(d, c.packed_hidden, c.packed_layers, 2),
         }
         self.targets = {k: copy.deepcopy(v).requires_grad_(False) for k, v in self.nets.items()}
 
     def build_training(self) -> None:
-        c, s = self.config, self.spec
+        c = self.config
         lrs = {"avoid": c.lr_avoid, "acquire": c.lr_acquire, "packed": c.lr_packed}
         self.opts = {k: adam(v.parameters(), lrs[k]) for k, v in self.nets.items()}
-        d = s.obs_dim
+        d = self.in_dim
         fields = {"x": ((d,), np.float32), "x2": ((d,), np.float32), "a": ((), np.int64),
                   "choice": ((), np.int64), "r_avoid": ((), np.float32), "r_acquire": ((), np.float32),
-                  "done": ((), np.float32), "reached": ((), np.float32), "lag_fail": ((), np.bool_),
-                  "lag_d0": ((), np.float64),
+                  "done": ((), np.float32), "ended": ((), np.bool_), "reached": ((), np.float32),
+                  "lag_fail": ((), np.bool_), "lag_d0": ((), np.float64),
                   "lag_d1": ((), np.float64), "lag_frames": ((), np.int64)}
         for k, net in self.nets.items():
             fields[f"s_{k}"] = ((2 * net.layers, net.hidden), np.float32)
-        self.replay = Replay(c.buffer_size, fields)
+        # with avoid_prioritized the priorities are the Avoid Network's; the other two sample uniformly
+        self.replay = (PrioritizedReplay(c.buffer_size, fields, alpha=c.avoid_priority_alpha, eps=1e-3)
+                       if c.avoid_prioritized else Replay(c.buffer_size, fields))
         self.vec_steps = 0
         self.n_envs = 0
         # per-env training bookkeeping (allocated on the first step)
@@ -85,7 +90,20 @@ class LayeredRQNAgent(Agent):
 
     # ------------------------------------------------------------------------------- acting
     def blank_state(self, n: int) -> dict[str, np.ndarray]:
-        return {f"s_{k}": net.zero_state(n).numpy() for k, net in self.nets.items()}
+        st = {f"s_{k}": net.zero_state(n).numpy() for k, net in self.nets.items()}
+        if self.config.sensor_delta:
+            st["prev_range"] = np.full((n, NUM_SECTORS), np.nan, dtype=np.float32)   # NaN: episode start
+        return st
+
+    def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
+        """The base input (N, 18), plus with ``sensor_delta`` the readings' change since the last frame (N, 34)."""
+        x, offset = super().preprocess(obs, state)
+        if not self.config.sensor_delta:
+            return x, offset
+        prev = state["prev_range"]
+        now = x[:, :NUM_SECTORS]
+        delta = np.where(np.isnan(prev), 0.0, now - prev).astype(np.float32)
+        return np.concatenate([x, delta], axis=1), offset
 
     def q_values(self, x: np.ndarray, state: dict) -> tuple[dict[str, torch.Tensor], dict[str, np.ndarray]]:
         """Q of each network for inputs x and their states, and the next states."""
@@ -113,6 +131,8 @@ class LayeredRQNAgent(Agent):
         rec = {"x": x, "choice": choice}
         rec.update({k: state[k] for k in nxt})
         nxt["memory"] = self.remember(offset, a)
+        if self.config.sensor_delta:
+            nxt["prev_range"] = np.ascontiguousarray(x[:, :NUM_SECTORS])
         return a, nxt, rec
 
     # ----------------------------------------------------------------------------- learning
@@ -124,10 +144,24 @@ class LayeredRQNAgent(Agent):
         progress = np.clip(np.nan_to_num(progress, nan=0.0), -1.0, 1.0)
         return np.where(fail, -c.failure_punishment, c.zeta * progress).astype(np.float32)
 
+    def avoid_reward(self, info: dict) -> np.ndarray:
+        """The Avoid Network's reward before offset and scale: the env's, or with obstacle-only closeness."""
+        r = np.asarray(info["reward_avoid"], dtype=np.float64)
+        if self.config.avoid_proximity == "sensors":
+            return r
+        s = self.spec
+
+        def closeness(d: np.ndarray) -> np.ndarray:
+            return s.alpha * (1.0 - np.minimum(np.asarray(d, dtype=np.float64) / s.sensor_range, 1.0)) ** s.beta
+
+        return r + closeness(info["d_min"]) - closeness(info["d_obstacle"])
+
     def _alloc(self, n: int) -> None:
         c = self.config
-        if self.config.buffer_size < (c.tau + 1) * n:
-            raise ValueError(f"buffer_size={c.buffer_size} is too small for {n} envs (needs >= (tau+1) * num_envs)")
+        need = (max(c.tau, c.avoid_n_step) + 1) * n
+        if self.config.buffer_size < need:
+            raise ValueError(f"buffer_size={c.buffer_size} is too small for {n} envs "
+                             f"(needs >= (max(tau, avoid_n_step) + 1) * num_envs = {need})")
         self.n_envs = n
         self.lag_slots = np.full((max(c.tau - 1, 0), n), -1, dtype=np.int64)
         self.d_prev = np.full(n, np.nan)
@@ -151,10 +185,10 @@ class LayeredRQNAgent(Agent):
         ended = terminated | truncated
         slots = self.replay.add({
             "x": rec["x"], "x2": self.next_input(next_obs, state), "a": actions, "choice": rec["choice"],
-            "r_avoid": ((info["reward_avoid"] + c.avoid_reward_offset) * c.avoid_reward_scale
+            "r_avoid": ((self.avoid_reward(info) + c.avoid_reward_offset) * c.avoid_reward_scale
                         ).astype(np.float32),
             "r_acquire": (np.asarray(info["reward_acquire"]) * c.reward_scale).astype(np.float32),
-            "done": terminated.astype(np.float32), "lag_fail": fail,
+            "done": terminated.astype(np.float32), "ended": ended, "lag_fail": fail,
             "reached": np.asarray(info["reached"], dtype=np.float32), "lag_d0": self.d_prev.copy(),
             "lag_d1": d_now, "lag_frames": np.ones(n, dtype=np.int64),
             **{k: rec[k] for k in ("s_avoid", "s_acquire", "s_packed")}})
@@ -190,10 +224,21 @@ class LayeredRQNAgent(Agent):
         if (len(self.replay) < max(c.learning_starts, c.batch_size + skip) or self.vec_steps % c.train_every):
             return None
         stats: dict[str, float] = {}
-        b = self.replay.get(self.replay.sample_uniform(c.batch_size, self.rng))
-        avoid_done = b["done"] * (1.0 - b["reached"]) if c.avoid_bootstrap_at_target else b["done"]
-        stats.update(self.td_step("avoid", b, b["a"], b["r_avoid"], c.avoid_gamma,
-                                  done=avoid_done))
+        weights = None
+        if c.avoid_prioritized:
+            slots, weights = self.replay.sample(c.batch_size, c.avoid_priority_beta, self.rng)
+        else:
+            slots = self.replay.sample_uniform(c.batch_size, self.rng)
+        b = self.replay.get(slots)
+        if c.avoid_n_step == 1:
+            stats.update(self.td_step("avoid", b, b["a"], b["r_avoid"], c.avoid_gamma, done=self.avoid_done(b),
+                                      weights=weights, slots=slots if c.avoid_prioritized else None))
+        else:
+            r_n, last, disc = self.n_step_returns(slots)
+            stats.update(self.td_step("avoid", b, b["a"], r_n, disc, done=self.avoid_done(last), last=last,
+                                      weights=weights, slots=slots if c.avoid_prioritized else None))
+        if c.avoid_prioritized:      # the Acquire Network keeps its own uniform batch
+            b = self.replay.get(self.replay.sample_uniform(c.batch_size, self.rng))
         stats.update(self.td_step("acquire", b, b["a"], b["r_acquire"]))
         bp = self.replay.get(self.replay.sample_uniform(c.batch_size, self.rng, exclude_newest=skip))
         r_p = self.lag_reward(bp["lag_fail"], bp["lag_d0"], bp["lag_d1"], bp["lag_frames"])
@@ -201,27 +246,69 @@ class LayeredRQNAgent(Agent):
         self.updates += 1
         return stats
 
+    def avoid_done(self, b: dict[str, np.ndarray]) -> np.ndarray:
+        """Where the Avoid Network does not bootstrap: terminations, except reaching the target (by default)."""
+        return b["done"] * (1.0 - b["reached"]) if self.config.avoid_bootstrap_at_target else b["done"]
+
+    def n_step_returns(self, slots: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+        """(n-step avoid returns (B,), fields of each window's last transition, gamma^frames (B,)).
+
+        A vector step writes its N transitions to N consecutive slots, so an env's next transition
+        sits N slots on; a window stops early where its episode ended (terminated or truncated) and
+        where the next frame has not happened yet (the newest transitions get shorter windows).
+        """
+        c, data, n, cap = self.config, self.replay.data, self.n_envs, self.replay.capacity
+        g = c.avoid_gamma
+        newer = (self.replay.ptr - 1 - slots) % cap      # transitions written after each slot
+        ret = data["r_avoid"][slots].astype(np.float64)
+        last = slots.copy()
+        disc = np.full(len(slots), g)
+        alive = ~data["ended"][slots]
+        for k in range(1, c.avoid_n_step):
+            nxt = (slots + k * n) % cap
+            alive &= k * n <= newer
+            ret = np.where(alive, ret + disc * data["r_avoid"][nxt], ret)
+            last = np.where(alive, nxt, last)
+            disc = np.where(alive, disc * g, disc)
+            alive &= ~data["ended"][nxt]
+        return ret.astype(np.float32), self.replay.get(last), disc.astype(np.float32)
+
     def td_step(self, name: str, b: dict[str, np.ndarray], a: np.ndarray, r: np.ndarray,
-                gamma: float | None = None, done: np.ndarray | None = None) -> dict[str, float]:
-        """One stored-state gradient step of network ``name`` on batch ``b`` with actions a and rewards r."""
+                gamma: float | np.ndarray | None = None, done: np.ndarray | None = None,
+                last: dict[str, np.ndarray] | None = None, weights: np.ndarray | None = None,
+                slots: np.ndarray | None = None) -> dict[str, float]:
+        """One stored-state gradient step of network ``name`` on batch ``b`` with actions a and rewards r.
+
+        ``last`` (n-step): the transitions to bootstrap after, one LSTM step from their stored state;
+        ``gamma`` is then the per-sample discount of that bootstrap. ``weights``: IS weights inside the
+        Huber loss; ``slots``: where to write the new priorities |TD error| afterwards.
+        """
         c = self.config
         gamma = c.gamma if gamma is None else gamma
         net, target, opt = self.nets[name], self.targets[name], self.opts[name]
-        x, x2 = torch.from_numpy(b["x"]), torch.from_numpy(b["x2"])
+        x = torch.from_numpy(b["x"])
         s = torch.from_numpy(b[f"s_{name}"])
         q_all, s_next = net.step(x, s)
         q = q_all.gather(1, torch.from_numpy(a)[:, None])[:, 0]
         with torch.no_grad():
-            q2 = target.step(x2, s_next.detach())[0].max(dim=1).values
+            if last is None:
+                x2, s2 = torch.from_numpy(b["x2"]), s_next.detach()
+            else:
+                x2 = torch.from_numpy(last["x2"])
+                s2 = net.step(torch.from_numpy(last["x"]), torch.from_numpy(last[f"s_{name}"]))[1]
+            q2 = target.step(x2, s2)[0].max(dim=1).values
             d = torch.from_numpy(b["done"] if done is None else np.ascontiguousarray(done, dtype=np.float32))
-            y = torch.from_numpy(r) + gamma * (1.0 - d) * q2
-        loss, err = td_loss(q, y, c.huber_delta)
+            gm = torch.from_numpy(np.asarray(gamma, dtype=np.float32)) if isinstance(gamma, np.ndarray) else gamma
+            y = torch.from_numpy(r) + gm * (1.0 - d) * q2
+        loss, err = td_loss(q, y, c.huber_delta, None if weights is None else torch.from_numpy(weights))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         clip_grads(net.parameters(), c.grad_clip_norm)
         opt.step()
         soft_update(target, net, c.soft_update_keep)
         ae = err.abs()
+        if slots is not None:
+            self.replay.update_priorities(slots, ae.numpy())
         return {f"{name}/td_abs": float(ae.mean()), f"{name}/clip_rate": float((ae > c.huber_delta).float().mean()),
                 f"{name}/q_mean": float(q.detach().mean())}
 

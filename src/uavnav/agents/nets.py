@@ -9,6 +9,8 @@ acting and training share one state semantics (``step``). ``unroll`` runs whole 
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -59,7 +61,11 @@ class LSTMQ(nn.Module):
             hs.append(h)
             cs.append(c)
             inp = h
-        return self.head(inp), torch.stack(hs + cs, dim=1)
+        return self.q_from(inp, x), torch.stack(hs + cs, dim=1)
+
+    def q_from(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """Q from the top LSTM layer's output h (B, H) and the frame's input x (B, in)."""
+        return self.head(h)
 
     def unroll(self, x: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
         """Q for every frame of sequences x (B, T, in) from ``state`` (zeros if None): (B, T, out)."""
@@ -70,7 +76,49 @@ class LSTMQ(nn.Module):
             h0 = state[:, :L].transpose(0, 1).contiguous()
             c0 = state[:, L:].transpose(0, 1).contiguous()
             y, _ = self.lstm(x, (h0, c0))
-        return self.head(y)
+        b, t = x.shape[:2]
+        return self.q_from(y.reshape(b * t, -1), x.reshape(b * t, -1)).reshape(b, t, -1)
+
+
+class HeadingLSTMQ(LSTMQ):
+    """An LSTMQ whose head scores every heading with one shared MLP on the frame seen *from* that heading.
+
+    Input layout: 16 rangefinder readings, target distance, target bearing / pi, then optionally the
+    16 readings' change since the last frame. For heading a the head sees [h_t, z_a] with
+    z_a = (readings and changes rolled so that sector a comes first, target distance, cos and sin of
+    the bearing relative to heading a): what makes a heading good or bad is learnt once for all 16
+    (the sensor ring is symmetric under rotation), instead of 16 times from rare events.
+    """
+
+    def __init__(self, in_dim: int, hidden: int, layers: int, out_dim: int, head_hidden: int = 64) -> None:
+        super().__init__(in_dim, hidden, layers, out_dim)
+        n = out_dim
+        if in_dim not in (n + 2, 2 * n + 2):
+            raise ValueError(f"HeadingLSTMQ needs {n + 2} or {2 * n + 2} inputs, got {in_dim}")
+        self.n, self.delta = n, in_dim == 2 * n + 2
+        z_dim = n * (2 if self.delta else 1) + 3
+        self.head = nn.Linear(hidden, head_hidden)            # the h part of the first layer
+        self.head_z = nn.Linear(z_dim, head_hidden, bias=False)
+        self.head_out = nn.Linear(head_hidden, 1)
+        k = torch.arange(n)
+        self.register_buffer("roll_idx", (k[:, None] + k[None, :]) % n, persistent=False)   # [a, j] = a + j
+        self.register_buffer("angles", 2 * math.pi * k.float() / n, persistent=False)
+
+    def local_view(self, x: torch.Tensor) -> torch.Tensor:
+        """z (B, n, z_dim): the frame seen from each heading."""
+        n = self.n
+        parts = [x[:, :n][:, self.roll_idx]]
+        if self.delta:
+            parts.append(x[:, n + 2:][:, self.roll_idx])
+        d = x[:, n:n + 1]
+        seen = (d >= 0).float()
+        rel = x[:, n + 1:n + 2] * math.pi - self.angles[None, :]              # bearing - heading (B, n)
+        parts += [d[:, None].expand(-1, n, 1), (torch.cos(rel) * seen)[..., None], (torch.sin(rel) * seen)[..., None]]
+        return torch.cat(parts, dim=2)
+
+    def q_from(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        hid = torch.relu(self.head(h)[:, None, :] + self.head_z(self.local_view(x)))
+        return self.head_out(hid)[..., 0]
 
 
 def num_params(net: nn.Module) -> int:

@@ -21,7 +21,7 @@ from uavnav.sim.scenarios import Scenario
 from uavnav.sim.world import NUM_HEADINGS, World
 
 METRIC_KEYS = ("collisions", "path_length", "mutations", "reached", "success", "frames")
-STEP_INFO_KEYS = ("collision", "reached", "out_of_bounds", "target_visible", "d_min", "d_target",
+STEP_INFO_KEYS = ("collision", "reached", "out_of_bounds", "target_visible", "d_min", "d_obstacle", "d_target",
                   "reward_avoid", "reward_acquire", "collisions_in_frame")
 
 
@@ -70,6 +70,7 @@ class Airspace:
         dist_n16 = sensors.range_distances(w)
         obs = sensors.observe(w, dist_n16)
         d_min = dist_n16.min(axis=1)
+        d_obstacle = sensors.obstacle_clearance(w)
         d_target, _ = sensors.target_features(w)
         closeness = 1.0 - np.minimum(d_min / s.sensor_range, 1.0)
         reward_avoid = (-s.alpha * closeness ** s.beta - s.collision_penalty * ev.collisions
@@ -90,6 +91,7 @@ class Airspace:
             "out_of_bounds": ev.out_of_bounds,
             "target_visible": sensors.target_visible(w),
             "d_min": d_min,
+            "d_obstacle": d_obstacle,
             "d_target": d_target,
             "reward_avoid": reward_avoid,
             "reward_acquire": reward_acquire,

@@ -82,7 +82,8 @@ class AirspaceEnv(gym.Env):
         d_target, _ = sensors.target_features(self.core.world)
         info = {"target_visible": bool(sensors.target_visible(self.core.world)[0]),
                 "d_target": float(d_target[0]),
-                "d_min": float(sensors.range_distances(self.core.world).min())}
+                "d_min": float(sensors.range_distances(self.core.world).min()),
+                "d_obstacle": float(sensors.obstacle_clearance(self.core.world)[0])}
         if self.render_mode == "human":
             self.render()
         return obs.copy(), info

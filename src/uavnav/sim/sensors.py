@@ -91,6 +91,13 @@ def range_distances(world: World, rows: np.ndarray | None = None) -> np.ndarray:
     return np.minimum(d, s.sensor_range)
 
 
+def obstacle_clearance(world: World) -> np.ndarray:
+    """Distance from the UAV centre to the nearest obstacle surface in any direction, capped at the range: (N,)."""
+    c = world.obs_pos_nm2 - world.uav_pos_n2[:, None, :]
+    d = np.hypot(c[..., 0], c[..., 1]) - world.obstacle_radius_m[None, :]
+    return np.clip(d.min(axis=1, initial=np.inf), 0.0, world.scenario.sensor_range)
+
+
 def target_features(world: World, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(d_target metres, bearing radians) from the UAV to the target, ground truth, per world (or rows)."""
     delta = world.target_pos_n2 - world.uav_pos_n2
