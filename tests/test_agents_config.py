@@ -33,10 +33,18 @@ def test_paper_hyper_parameters_are_the_defaults():
     mlp = agents.make_agent("dqn", "convergence")
     ratio = num_params(mlp.q) / num_params(lstm.q)
     assert 0.8 < ratio < 1.25, ratio
-    layered = agents.make_agent("layered-rqn", "convergence")
+    # the paper's Layered-RQN (configs/algos/layered-rqn-paper.toml): 18 inputs, plain heads, DRQN's size
+    paper = C.load_toml("layered-rqn", "configs/algos/layered-rqn-paper.toml")
+    layered = agents.make_agent("layered-rqn", "convergence", paper)
     assert num_params(layered.nets["avoid"]) == num_params(lstm.q)
     assert [net.lstm.input_size for net in layered.nets.values()] == [18, 18, 18]
     assert [net.head.out_features for net in layered.nets.values()] == [16, 16, 2]
+    assert not (paper.heading_head or paper.sensor_delta or paper.avoid_continuing)
+    assert (paper.avoid_gamma, paper.avoid_proximity, paper.avoid_reward_offset) == (0.99, "sensors", 4.0)
+    # our defaults: the readings' change as 16 more inputs, heading-shared heads on Avoid and Acquire
+    ours = agents.make_agent("layered-rqn", "convergence")
+    assert [net.lstm.input_size for net in ours.nets.values()] == [34, 34, 34]
+    assert [type(net).__name__ for net in ours.nets.values()] == ["HeadingLSTMQ", "HeadingLSTMQ", "LSTMQ"]
 
 
 def test_unknown_keys_are_named(tmp_path):

@@ -20,7 +20,10 @@ CONFIGS = {
     "ddqn": dict(FAST, hidden=[64, 64], batch_size=32),
     "dpqn": dict(FAST, hidden=[64, 64], batch_size=32),
     "drqn": dict(FAST, hidden=48, batch_size=16, seq_len=12, frames_per_update=2),
-    "layered-rqn": dict(FAST, hidden=48, packed_hidden=32, batch_size=32, lr_packed=1e-3, avoid_reward_offset=1.0),
+    # the toy's reward_avoid is its own term (no obstacle distances to rebuild it from), and its 18 numbers
+    # are no sensor ring (a rolled view of them means nothing): the heading-shared head is off
+    "layered-rqn": dict(FAST, hidden=48, packed_hidden=32, batch_size=32, lr_packed=1e-3, avoid_proximity="sensors",
+                        heading_head=False),
 }
 EPISODES = {"dqn": 600, "ddqn": 600, "dpqn": 600, "drqn": 500, "layered-rqn": 500}
 

@@ -94,11 +94,12 @@ def test_replay_gets_true_last_obs_never_the_autoreset_and_bootstraps_only_throu
     acts = np.concatenate([s["a"] for s in log])
     assert trunc.any() and term.any()
     # convergence never covers the target, so the network input is the observation itself
-    np.testing.assert_array_equal(d["x"], obs)
-    np.testing.assert_array_equal(d["x2"], nxt)
+    # (Layered-RQN appends the readings' change: its first 18 numbers are the observation)
+    np.testing.assert_array_equal(d["x"][:, :18], obs)
+    np.testing.assert_array_equal(d["x2"][:, :18], nxt)
     np.testing.assert_array_equal(d["a"], acts)
     ended = term | trunc
-    assert not np.any(np.all(d["x2"][ended] == reset_obs[ended], axis=1))   # never the next episode's start
+    assert not np.any(np.all(d["x2"][ended, :18] == reset_obs[ended], axis=1))   # never the next episode's start
     np.testing.assert_array_equal(d["done"], term.astype(np.float32))      # bootstrap through truncation only
     assert np.all(d["done"][trunc] == 0.0)
 
@@ -107,7 +108,8 @@ def test_td_targets_bootstrap_through_truncation_not_termination():
     agent = agents.make_agent("layered-rqn", "convergence", SMALL["layered-rqn"])
     rng = np.random.default_rng(0)
     n = 6
-    b = {"x": rng.random((n, 18)).astype(np.float32), "x2": rng.random((n, 18)).astype(np.float32),
+    d = agent.in_dim
+    b = {"x": rng.random((n, d)).astype(np.float32), "x2": rng.random((n, d)).astype(np.float32),
          "done": np.array([1, 0, 1, 0, 0, 1], np.float32)}
     for k, net in agent.nets.items():
         b[f"s_{k}"] = rng.standard_normal((n, 2 * net.layers, net.hidden)).astype(np.float32) * 0.1
@@ -304,7 +306,8 @@ def test_exploration_coin_is_independent_per_env():
 
 def test_lagging_reward_windows_by_hand():
     """tau = 3: the choice at t is judged over frames t, t+1, t+2 (fewer if the episode ends)."""
-    agent = agents.make_agent("layered-rqn", "convergence", dict(SMALL["layered-rqn"], buffer_size=64))
+    agent = agents.make_agent("layered-rqn", "convergence", dict(SMALL["layered-rqn"], buffer_size=64,
+                                                                 sensor_delta=False))   # 18-number records
     n = 2
     agent.on_reset(np.array([[0.5] * 16 + [100 / agent.spec.diagonal, 0.0]] * n, np.float32), np.ones(n, bool))
     # env 0 approaches 5 m a frame and collides at its 4th frame; env 1 flies away 5 m a frame, time limit at 5
@@ -314,6 +317,7 @@ def test_lagging_reward_windows_by_hand():
     for t in range(5):
         info = {"collision": np.array([coll0[t] and t < 4, False]), "out_of_bounds": np.zeros(n, bool),
                 "d_target": np.array([d0[t], d1[t]]), "reward_avoid": np.zeros(n), "reward_acquire": np.zeros(n),
+                "d_min": np.full(n, 100.0), "d_obstacle": np.full(n, 100.0),
                 "reached": np.zeros(n, dtype=bool)}
         term = np.array([t == 3, False])
         trunc = np.array([False, t == 4])
@@ -342,14 +346,16 @@ def test_lagging_reward_windows_by_hand():
 @pytest.mark.parametrize("bootstrap", [True, False])
 def test_avoid_network_bootstraps_through_reaching_the_target_only_when_configured(bootstrap):
     ag = agents.make_agent("layered-rqn", config={"learning_starts": 1, "batch_size": 16, "buffer_size": 64,
-                                                   "avoid_bootstrap_at_target": bootstrap})
+                                                   "avoid_bootstrap_at_target": bootstrap,
+                                                   "avoid_continuing": False, "sensor_delta": False})
     n = 4
     ag._alloc(n)
     x = np.zeros((n, 18), np.float32)
     rec = {"x": x, "choice": np.zeros(n, np.int64), **ag.blank_state(n)}
     info = {"collision": np.array([False, True, False, False]), "out_of_bounds": np.zeros(n, bool),
             "reached": np.array([True, False, False, False]), "d_target": np.full(n, 50.0),
-            "reward_avoid": np.zeros(n), "reward_acquire": np.zeros(n)}
+            "reward_avoid": np.zeros(n), "reward_acquire": np.zeros(n), "d_min": np.full(n, 100.0),
+            "d_obstacle": np.full(n, 100.0)}
     term = np.array([True, True, False, False])
     for _ in range(8):
         ag.observe(rec, np.zeros(n, np.int64), np.zeros(n), x, term, np.zeros(n, bool), info, ag.initial_state(n))
@@ -472,7 +478,8 @@ def test_n_step_update_bootstraps_from_the_window_end_with_its_discount():
     avoid = [s for s in seen if s[0] == "avoid"]
     assert len(avoid) == 1 and avoid[0][2] is not None
     gamma = avoid[0][1]
-    allowed = np.array([0.99, 0.99 ** 2, 0.99 ** 3], dtype=np.float32)
+    g = agent.config.avoid_gamma
+    allowed = np.array([g, g ** 2, g ** 3], dtype=np.float32)
     assert np.all(np.isclose(gamma[:, None], allowed[None]).any(axis=1))
     assert np.isclose(gamma, allowed[2]).any()
     assert all(s[2] is None for s in seen if s[0] != "avoid")
@@ -555,7 +562,7 @@ def test_prioritized_avoid_batches_weight_the_loss_and_write_back_avoid_td_error
         q_all, s2 = before["avoid"].step(torch.from_numpy(b["x"]), torch.from_numpy(b["s_avoid"]))
         q = q_all.gather(1, torch.from_numpy(a)[:, None])[:, 0].numpy()
         q2 = tgt.step(torch.from_numpy(b["x2"]), s2)[0].max(dim=1).values.numpy()
-    y = r + 0.99 * (1 - done) * q2
+    y = r + agent.config.avoid_gamma * (1 - done) * q2
     want = (np.abs(y - q) + 1e-3) ** 0.6
     after = agent.replay.tree.get(np.arange(agent.replay.size))
     last_write = {int(s): k for k, s in enumerate(slots)}          # a slot drawn twice keeps its last value

@@ -153,3 +153,22 @@ def test_noise_and_dropout_are_seeded_and_bounded():
     clean = sensors.range_distances(w)[0] / 100.0
     assert (obs[0][:16] >= 0).all() and (obs[0][:16] <= 1).all()
     assert not np.allclose(obs[0][:16], clean)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), radius=st.sampled_from([1.0, 4.0]))
+def test_obstacle_clearance_is_the_nearest_obstacle_surface_the_rangefinder_sees(seed, radius):
+    rng = np.random.default_rng(seed)
+    uav = rng.uniform(5, 495, 2)
+    obs = np.clip(uav + rng.uniform(-150, 150, (6, 2)), radius, 500 - radius)
+    w = _place(uav, obs, radius)
+    # without walls: the smallest per-sector obstacle reading (the sensor's own geometry), capped at the range
+    per_sector = sensors.obstacle_distances(w.uav_pos_n2, w.obs_pos_nm2, w.obstacle_radius_m)[0]
+    np.testing.assert_allclose(sensors.obstacle_clearance(w)[0], min(per_sector.min(), 100.0), atol=1e-9)
+    # and by a dense ring of sample points around the UAV
+    ang = np.linspace(0, 2 * np.pi, 3600, endpoint=False)
+    dirs = np.stack([np.cos(ang), np.sin(ang)], 1)
+    proj = (obs - uav) @ dirs.T                                   # (M, rays)
+    perp2 = np.sum((obs - uav) ** 2, 1)[:, None] - proj ** 2
+    hit = np.where((proj > 0) & (perp2 <= radius ** 2), proj - np.sqrt(np.maximum(radius ** 2 - perp2, 0)), np.inf)
+    np.testing.assert_allclose(sensors.obstacle_clearance(w)[0], min(hit.min(), 100.0), atol=0.01)   # 0.1 deg rays

@@ -133,19 +133,21 @@ class LayeredRQNConfig(CommonConfig):
     """Discount of the Packed Network's lagging rewards (they already look tau frames ahead)."""
     failure_punishment: float = 1.0
     """Lagging reward when a collision (or the boundary) happens in the window: minus this."""
-    avoid_reward_offset: float = 4.0
-    """Added to reward_avoid for the Avoid Network (= alpha), so that a collision never looks cheaper than flying on."""
+    avoid_reward_offset: float = 0.0
+    """Added to reward_avoid for the Avoid Network (4 = alpha keeps a terminal collision from looking cheap)."""
     avoid_reward_scale: float = 0.1
     """The Avoid Network's rewards (offset included) are multiplied by this, instead of by reward_scale."""
     explore_choice: bool = True
     """Explore the Packed Network's choice with its own epsilon coin (besides the heading's coin)."""
-    avoid_gamma: float = 0.99
+    avoid_gamma: float = 0.95
     """Discount of the Avoid Network (paper: 0.99 for all; avoiding is a task of a few frames)."""
     avoid_bootstrap_at_target: bool = True
     """The Avoid Network bootstraps through reaching the target (that ends the episode, not its safety task)."""
+    avoid_continuing: bool = True
+    """The Avoid Network bootstraps through every termination (validation goes on after a collision); offset 0."""
     avoid_n_step: int = 1
     """The Avoid Network learns n-step returns (1 = the paper's one-step update); bootstraps from the stored state."""
-    avoid_proximity: str = "sensors"
+    avoid_proximity: str = "obstacles"
     """Avoid closeness term: "sensors" (the env's, walls included) or "obstacles" (walls keep their penalty)."""
     avoid_prioritized: bool = False
     """The Avoid Network samples its batches by proportional priority |TD error| (collisions are rare events)."""
@@ -153,9 +155,9 @@ class LayeredRQNConfig(CommonConfig):
     """Priority exponent of the Avoid Network's sampling (Schaul et al.: 0.6)."""
     avoid_priority_beta: float = 0.5
     """Importance-sampling exponent of the Avoid Network's prioritized batches (weights act inside its loss)."""
-    heading_head: bool = False
+    heading_head: bool = True
     """Avoid and Acquire Networks score each heading with one shared head on the frame rolled to it (nets.py)."""
-    sensor_delta: bool = False
+    sensor_delta: bool = True
     """Append the 16 rangefinder readings' change since the previous frame to every network's input (34 numbers)."""
 
 

@@ -248,6 +248,8 @@ class LayeredRQNAgent(Agent):
 
     def avoid_done(self, b: dict[str, np.ndarray]) -> np.ndarray:
         """Where the Avoid Network does not bootstrap: terminations, except reaching the target (by default)."""
+        if self.config.avoid_continuing:
+            return np.zeros_like(b["done"])
         return b["done"] * (1.0 - b["reached"]) if self.config.avoid_bootstrap_at_target else b["done"]
 
     def n_step_returns(self, slots: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
