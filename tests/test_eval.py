@@ -249,3 +249,44 @@ def test_cli_with_a_real_model(capsys, tmp_path):
     a = _plain(run_episodes(loaded, "mixed", episodes=4, seed=0))
     b = _plain(run_episodes(loaded, "mixed", episodes=4, seed=0, num_envs=3))   # recurrent state per env
     assert a == b
+
+
+def test_collisions_by_speed_add_up_per_episode_and_name_only_the_scenario_classes():
+    from uavnav.eval.runner import run_episodes
+
+    eps = run_episodes(make_planner("greedy"), "mixed", "validation", episodes=24, seed=5)
+    assert sum(e["collisions"] for e in eps) > 0
+    for e in eps:
+        assert sum(e["collisions_by_speed"].values()) == e["collisions"]
+        assert set(e["collisions_by_speed"]) <= {"5", "15", "25"}
+    s = summarize(eps)
+    assert sum(s["collisions_by_speed"].values()) == s["collisions_total"]
+    # one speed class only: every collision is with it
+    eps = run_episodes(make_planner("greedy"), "mixed", "validation", episodes=12, seed=5, obstacle_speed=40.0)
+    assert all(set(e["collisions_by_speed"]) <= {"40"} for e in eps)
+
+
+def test_choice_flies_one_layered_rqn_sub_network_and_is_refused_for_others(tmp_path):
+    import torch
+
+    from uavnav import agents
+    from uavnav.agents.layered_rqn import ACQUIRE, AVOID
+    from uavnav.eval.commands import evaluate
+
+    agent = agents.make_agent("layered-rqn", "mixed", {"hidden": 16, "packed_hidden": 8})
+    obs = np.random.default_rng(0).random((6, 18)).astype(np.float32)
+    for forced, net in ((AVOID, "avoid"), (ACQUIRE, "acquire")):
+        agent.force_choice = forced
+        st = agent.initial_state(6)
+        a, _ = agent.act(obs, st)
+        x, _ = agent.preprocess(obs, st)
+        with torch.no_grad():
+            q = agent.nets[net].step(torch.from_numpy(x), torch.from_numpy(st[f"s_{net}"]))[0]
+        np.testing.assert_array_equal(a, q.argmax(dim=1).numpy())
+    agent.save(tmp_path / "m")
+    s, _ = evaluate(str(tmp_path / "m"), None, "mixed", episodes=2, seed=0, choice="avoid")
+    assert s["choice"] == "avoid" and s["policy"].endswith("[avoid]")
+    with pytest.raises(ValueError, match="needs a Layered-RQN model"):
+        evaluate(None, "greedy", "mixed", episodes=1, seed=0, choice="avoid")
+    with pytest.raises(ValueError, match="choice"):
+        evaluate(None, "greedy", "mixed", episodes=1, seed=0, choice="both")

@@ -52,6 +52,8 @@ class LayeredRQNAgent(Agent):
     algo = "layered-rqn"
     config: LayeredRQNConfig
     extra_columns = ("chose_avoid", "chose_acquire")
+    force_choice: int | None = None
+    """Evaluation aid: AVOID or ACQUIRE flies that sub-network every frame instead of the Packed Network's choice."""
 
     def build(self) -> None:
         c, s = self.config, self.spec
@@ -124,6 +126,8 @@ class LayeredRQNAgent(Agent):
             coin = self.explore_mask(n, eps)
             if coin.any():
                 choice[coin] = self.rng.integers(0, 2, size=int(coin.sum()))
+        if self.force_choice is not None:
+            choice = np.full(n, int(self.force_choice), dtype=choice.dtype)
         a = np.where(choice == AVOID, qs["avoid"].argmax(dim=1).numpy(), qs["acquire"].argmax(dim=1).numpy())
         coin = self.explore_mask(n, eps)
         if coin.any():

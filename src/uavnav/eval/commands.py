@@ -2,11 +2,14 @@
 
     uavnav evaluate (--model DIR | --policy {greedy,apf,vo,oracle}) --scenario NAME
                     [--mode validation|training] [--obstacles N] [--speed V]
-                    --episodes N --seed S [--num-envs B] [--csv FILE] [--json]
+                    --episodes N --seed S [--num-envs B] [--choice packed|avoid|acquire]
+                    [--csv FILE] [--json]
 
 ``--obstacles`` overrides ``num_obstacles``, ``--speed`` sets a single obstacle speed class
 (``obstacle_speed``). With ``--json`` the last line printed is one JSON object (see
-:func:`evaluate`); without it a table. ``--csv`` writes one row per episode.
+:func:`evaluate`); without it a table. ``--csv`` writes one row per episode. ``collisions_by_speed`` counts the
+collision events by the speed class of the obstacle hit. ``--choice avoid`` (or ``acquire``) flies a
+Layered-RQN model's sub-network alone, to see what each network learnt.
 """
 
 from __future__ import annotations
@@ -34,6 +37,9 @@ def _finite_nonneg(text: str) -> float:
     return v
 
 
+CHOICES = ("packed", "avoid", "acquire")
+
+
 def register(sub, bench_sub) -> None:
     """Add the `evaluate` subcommand."""
     from uavnav.cli import nonneg_int, positive_int
@@ -49,6 +55,8 @@ def register(sub, bench_sub) -> None:
     p.add_argument("--episodes", type=positive_int, required=True)
     p.add_argument("--seed", type=nonneg_int, required=True, help="evaluation seed (episode k: 1e6 + 1e4*S + k)")
     p.add_argument("--num-envs", type=positive_int, default=None, help="episodes run at once (default: all, <= 256)")
+    p.add_argument("--choice", default="packed", help=f"Layered-RQN models: {', '.join(CHOICES)} (default packed: "
+                   "the Packed Network chooses; avoid / acquire: always that sub-network, to see what each learnt)")
     p.add_argument("--csv", metavar="FILE", default=None, help="write one row per episode")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     p.set_defaults(func=handle)
@@ -77,10 +85,16 @@ def load_policy(model: str | None, policy: str | None, scenario) -> tuple[Any, s
 
 def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "validation",
              obstacles: int | None = None, speed: float | None = None, episodes: int = 150, seed: int = 0,
-             num_envs: int | None = None) -> tuple[dict[str, Any], list[dict]]:
-    """(summary, per-episode dicts) of one evaluation; the summary is what `--json` prints."""
+             num_envs: int | None = None, choice: str = "packed") -> tuple[dict[str, Any], list[dict]]:
+    """(summary, per-episode dicts) of one evaluation; the summary is what `--json` prints.
+
+    ``choice`` (Layered-RQN models only): "packed" flies the Packed Network's choice, "avoid" or
+    "acquire" always that sub-network's heading.
+    """
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} is not allowed; choose one of {', '.join(MODES)}")
+    if choice not in CHOICES:
+        raise ValueError(f"--choice {choice!r} is not allowed; choose one of {', '.join(CHOICES)}")
     overrides: dict[str, Any] = {}
     if obstacles is not None:
         overrides["num_obstacles"] = obstacles
@@ -88,12 +102,17 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
         overrides["obstacle_speed"] = speed
     scen = make_scenario(scenario, **overrides)          # validates the name and the overrides
     pol, name, meta = load_policy(model, policy, scen)
+    if choice != "packed":
+        if getattr(pol, "algo", None) != "layered-rqn":
+            raise ValueError(f"--choice {choice} needs a Layered-RQN model (got {name})")
+        pol.force_choice = CHOICES.index(choice) - 1          # 0 = avoid, 1 = acquire (layered_rqn.AVOID/ACQUIRE)
+        name = f"{name}[{choice}]"
     t0 = time.perf_counter()
     eps = run_episodes(pol, scenario, mode=mode, episodes=episodes, seed=seed, num_envs=num_envs, **overrides)
     wall = time.perf_counter() - t0
     summary = summarize(eps)
     summary.update({
-        "policy": name, "scenario": scenario, "mode": mode, "seed": seed,
+        "policy": name, "scenario": scenario, "mode": mode, "seed": seed, "choice": choice,
         "num_obstacles": scen.num_obstacles, "obstacle_speeds": list(scen.obstacle_speeds),
         "uses_ground_truth": bool(getattr(pol, "uses_ground_truth", False)),
         "wall_s": round(wall, 3), "episodes_per_s": round(len(eps) / wall, 2) if wall > 0 else None,
@@ -130,6 +149,8 @@ def format_table(s: dict[str, Any]) -> str:
         ("CN per episode", f"{s['collisions_mean']:.3f}", _fmt_ci(s["collisions_mean_ci"])),
         ("MN per episode", f"{s['mutations_mean']:.3f}", _fmt_ci(s["mutations_mean_ci"])),
         ("PL (successful, m)", pl, _fmt_ci(s["path_length_mean_ci"])),
+        ("CN by obstacle speed", ", ".join(f"{k}: {v}" for k, v in s.get("collisions_by_speed", {}).items()) or "-",
+         "(m/frame: events)"),
         ("timeouts", str(s["timeouts"]), ""),
         ("out of bounds", str(s["out_of_bounds"]), ""),
     ]
@@ -143,7 +164,8 @@ def format_table(s: dict[str, Any]) -> str:
 
 def handle(args: argparse.Namespace) -> int:
     summary, eps = evaluate(args.model, args.policy, args.scenario, mode=args.mode, obstacles=args.obstacles,
-                            speed=args.speed, episodes=args.episodes, seed=args.seed, num_envs=args.num_envs)
+                            speed=args.speed, episodes=args.episodes, seed=args.seed, num_envs=args.num_envs,
+                            choice=args.choice)
     if args.csv:
         write_csv(args.csv, eps)
         summary["csv"] = str(args.csv)

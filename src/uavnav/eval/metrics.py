@@ -54,6 +54,10 @@ def summarize(episodes: Sequence[dict], bootstrap_seed: int = 0, resamples: int 
     def boot(x: np.ndarray) -> list[float | None]:
         return _ci(bootstrap_mean_ci(x, resamples=resamples, seed=bootstrap_seed))
 
+    by_speed: dict[str, int] = {}
+    for e in episodes:
+        for k, v in e.get("collisions_by_speed", {}).items():
+            by_speed[k] = by_speed.get(k, 0) + int(v)
     return {
         "episodes": n,
         "success_rate": float(ok.mean()),
@@ -65,6 +69,7 @@ def summarize(episodes: Sequence[dict], bootstrap_seed: int = 0, resamples: int 
         "collisions_mean": float(col.mean()),
         "collisions_mean_ci": boot(col),
         "collision_free_rate": float((col == 0).mean()),
+        "collisions_by_speed": dict(sorted(by_speed.items(), key=lambda kv: float(kv[0]))),
         "mutations_mean": float(mut.mean()),
         "mutations_mean_ci": boot(mut),
         "path_length_mean": _none_if_nan(float(pl_ok.mean())) if pl_ok.size else None,

@@ -97,6 +97,8 @@ def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snaps
     snaps = [[world.snapshot(i)] for i in range(n)] if snapshots else None
     targets = [world.target_pos_n2[i].copy() for i in range(n)]
     just_ended = np.zeros(n, dtype=bool)
+    speeds = [float(v) for v in world.obstacle_speed_m]
+    hits_nm = np.zeros((n, world.m), dtype=np.int64)       # collision events per obstacle, per episode
     while not done.all():
         kw = {"active": ~done} if wants_active else {}
         actions, state = policy.act(obs, state, explore=False, world=world, **kw)
@@ -105,6 +107,7 @@ def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snaps
         if just_ended.any():      # those envs were autoreset in this step: their policy state restarts
             state = policy.reset_state(state, just_ended)
         running = ~done & ~just_ended
+        hits_nm[running] += world.last_hit_nm[running]
         for i in np.flatnonzero(running):
             if record:
                 trails[i].append(world.uav_pos_n2[i].copy())
@@ -119,6 +122,11 @@ def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snaps
                 v = em[key][i]
                 ep[key] = bool(v) if key in ("reached", "success") else (
                     float(v) if key == "path_length" else int(v))
+            by_speed: dict[str, int] = {}
+            for j in np.flatnonzero(hits_nm[i]):
+                key = f"{speeds[j]:g}"
+                by_speed[key] = by_speed.get(key, 0) + int(hits_nm[i, j])
+            ep["collisions_by_speed"] = by_speed
             ep["timeout"] = bool(truncated[i])
             ep["out_of_bounds"] = bool(info["out_of_bounds"][i])
             if record:

@@ -87,6 +87,8 @@ class World:
         self.sensor_drop_nt16 = (np.zeros((n, self.max_frames + 1, NUM_HEADINGS), dtype=bool)
                                  if s.sensor_dropout > 0 else None)
         self.collisions_n = np.zeros(n, dtype=np.int64)
+        self.last_hit_nm = np.zeros((n, m), dtype=bool)
+        """Which obstacles the last frame's collision events were with (transient: not in the state)."""
         self.mutations_n = np.zeros(n, dtype=np.int64)
         self.path_length_n = np.zeros(n)
         self.reached_n = np.zeros(n, dtype=bool)
@@ -196,6 +198,7 @@ class World:
         in_contact_before = np.sqrt(np.einsum("nmi,nmi->nm", d0, d0)) <= reach_r
         hit = (segment_closest_approach(d0, dv) <= reach_r) & ~in_contact_before
         collisions = hit.sum(axis=1)
+        self.last_hit_nm = hit
 
         # target: the UAV's path passes within target_radius (target is static)
         reached = segment_closest_approach(p0 - self.target_pos_n2, step_u) <= s.target_radius
