@@ -206,3 +206,25 @@ def test_ctrl_c_saves_and_resume_finishes_like_an_uninterrupted_run(tmp_path):
     _, a = _rows(tmp_path / "full" / "metrics.csv")
     _, b = _rows(tmp_path / "cut" / "metrics.csv")
     assert len(a) == target and a == b
+
+
+def test_a_model_saved_before_the_avoid_options_loads_as_it_was_trained(tmp_path):
+    """config.json files written before a field existed mean the value they were trained with, not today's."""
+    from uavnav.agents import config as C
+    from uavnav.agents.checkpoint import sha256
+
+    paper = C.load_toml("layered-rqn", "configs/algos/layered-rqn-paper.toml")
+    old = agents.make_agent("layered-rqn", "mixed", C.merged(paper, hidden=16, packed_hidden=8), seed=2)
+    d = old.save(tmp_path / "old")
+    cj = json.loads((d / "config.json").read_text())
+    for k in C.SAVED_BEFORE["layered-rqn"]:
+        del cj["config"][k]                                   # what an older uavnav wrote
+    (d / "config.json").write_text(json.dumps(cj))
+    meta = json.loads((d / "meta.json").read_text())
+    meta["files"]["config.json"] = sha256(d / "config.json")
+    (d / "meta.json").write_text(json.dumps(meta))
+    back = agents.load(d)
+    assert not (back.config.heading_head or back.config.sensor_delta or back.config.avoid_continuing)
+    assert back.config.avoid_proximity == "sensors" and back.in_dim == 18
+    obs = np.random.default_rng(0).random((5, 18)).astype(np.float32)
+    np.testing.assert_array_equal(back.act(obs, back.initial_state(5))[0], old.act(obs, old.initial_state(5))[0])

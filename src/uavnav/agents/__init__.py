@@ -93,7 +93,7 @@ def load(path: str | Path, algo: str | None = None, **_internal: Any):
     if not isinstance(cj, dict) or cj.get("algo") != name:
         raise ValueError(f"{str(d)!r}: config.json does not belong to a {name!r} model")
     try:
-        cfg = C.from_mapping(name, cj["config"])
+        cfg = C.saved_config(name, cj["config"])
         spec = EnvSpec.coerce(cj["env_spec"])
     except (KeyError, TypeError) as e:
         raise ValueError(f"{str(d)!r}: config.json is incomplete ({e})") from None

@@ -265,6 +265,19 @@ def validate(cfg: CommonConfig) -> CommonConfig:
     return cfg
 
 
+SAVED_BEFORE: dict[str, dict[str, Any]] = {
+    "layered-rqn": {"avoid_n_step": 1, "avoid_continuing": False, "avoid_proximity": "sensors",
+                    "avoid_prioritized": False, "heading_head": False, "sensor_delta": False},
+}
+"""Fields added after models were first saved, with the value those models were trained with: a saved
+config.json without them means these (never today's defaults, which would build a different network)."""
+
+
+def saved_config(algo: str, values: dict[str, Any]) -> CommonConfig:
+    """The config of a saved model's config.json (fields it predates take the value it was trained with)."""
+    return from_mapping(algo, {**SAVED_BEFORE.get(algo, {}), **values})
+
+
 def from_mapping(algo: str, values: dict[str, Any] | None = None) -> CommonConfig:
     """The config of ``algo`` with ``values`` applied; unknown keys raise ValueError naming them."""
     cls = config_class(algo)
