@@ -36,6 +36,9 @@ def test_every_shipped_experiment_file_parses_full_and_quick(name):
     ({"name": "fig8", "evaluate": {"settings": [{"obstacle_sped": 3}]}}, "obstacle_sped"),
     ({"name": "fig8", "evaluate": {"episodes": -2}}, "episodes"),
     ({"name": "fig8", "colour": "red"}, "colour"),
+    ({"name": "table3", "train": {"algos": ["dqn"], "variants": {"dqn": "configs/algos/dqn.toml"}}}, "algorithm's"),
+    ({"name": "table3", "train": {"variants": {"x": "configs/algos/none.toml"}}}, "cannot read"),
+    ({"name": "table3", "train": {"variants": {"x": 3}}}, "path"),
 ])
 def test_bad_experiment_specs_name_the_field(data, match):
     with pytest.raises(ValueError, match=match):
@@ -50,7 +53,7 @@ def test_unknown_experiment_name_lists_the_known_ones():
 def test_plan_covers_the_grid(tmp_path):
     exp = spec.load("table3")
     trains, evals = jobs.plan(exp, tmp_path)
-    assert len(trains) == len(exp.train.algos) * len(exp.train.seeds)
+    assert len(trains) == (len(exp.train.algos) + len(exp.train.variants)) * len(exp.train.seeds)
     assert len(evals) == len(exp.evaluate.policies) + len(trains)
     assert len({j["result"] for j in evals}) == len(evals)          # distinct cache entries
     fig8 = spec.load("fig8")
@@ -59,7 +62,23 @@ def test_plan_covers_the_grid(tmp_path):
                                                      + len(fig8.train.algos) * len(fig8.train.seeds))
     # the same training run is shared by experiments that need it
     t6, _ = jobs.plan(spec.load("fig7"), tmp_path)
-    assert {j["dir"] for j in t6} == {j["dir"] for j in trains}
+    assert {j["dir"] for j in t6} <= {j["dir"] for j in trains}
+
+
+def test_a_variant_trains_its_config_file_beside_the_plain_algorithms(tmp_path):
+    from uavnav import agents
+
+    exp = spec.parse({"name": "smoke", "train": {"algos": ["layered-rqn"], "scenario": "convergence", "seeds": [0],
+                                                 "episodes": 2,
+                                                 "variants": {"lrqn-paper": "configs/algos/layered-rqn-paper.toml"}}})
+    trains, _ = jobs.plan(exp, tmp_path)
+    plain, variant = trains
+    assert "config" not in plain and "base_algo" not in plain     # plain jobs keep their cache keys
+    assert (variant["algo"], variant["base_algo"]) == ("lrqn-paper", "layered-rqn")
+    for job in trains:
+        jobs.run_job(job)
+    ours, paper = (agents.load(Path(j["dir"]) / "model") for j in trains)
+    assert ours.in_dim == 34 and paper.in_dim == 18 and not paper.config.heading_head
 
 
 def test_job_key_is_stable_and_sensitive():

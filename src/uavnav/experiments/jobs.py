@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from uavnav.experiments.spec import Experiment
+from uavnav.experiments.spec import Experiment, variant_algo
 
 COMPACT_KEYS = ("episode", "seed", "success", "reached", "collisions", "mutations", "path_length", "frames",
                 "timeout", "out_of_bounds")
@@ -52,12 +52,16 @@ def plan(exp: Experiment, runs: Path) -> tuple[list[dict], list[dict]]:
     models: list[tuple[str, int, str]] = []
     if exp.train is not None:
         t = exp.train
-        for algo in t.algos:
+        named = [(algo, None) for algo in t.algos] + list(t.variants.items())
+        for algo, config in named:
             for seed in t.seeds:
                 d = train_dir(runs, algo, t.scenario, seed, t.episodes, t.num_envs)
-                trains.append({"kind": "train", "algo": algo, "scenario": t.scenario, "seed": seed,
-                               "episodes": t.episodes, "num_envs": t.num_envs, "dir": str(d),
-                               "label": f"train {algo} s{seed}"})
+                job = {"kind": "train", "algo": algo, "scenario": t.scenario, "seed": seed,
+                       "episodes": t.episodes, "num_envs": t.num_envs, "dir": str(d),
+                       "label": f"train {algo} s{seed}"}
+                if config is not None:      # a variant: "algo" is its name, the file says what it trains
+                    job.update(config=str(config), base_algo=variant_algo(algo, config))
+                trains.append(job)
                 models.append((algo, seed, str(d / "model")))
     if exp.evaluate is not None:
         ev = exp.evaluate
@@ -106,8 +110,10 @@ def _train(job: dict) -> dict:
     done = d / "done.json"
     if done.is_file():
         return json.loads(done.read_text())
-    argv = ["train", "--algo", job["algo"], "--scenario", job["scenario"], "--episodes", str(job["episodes"]),
-            "--seed", str(job["seed"]), "--out", str(d), "--no-progress"]
+    argv = ["train", "--algo", job.get("base_algo", job["algo"]), "--scenario", job["scenario"],
+            "--episodes", str(job["episodes"]), "--seed", str(job["seed"]), "--out", str(d), "--no-progress"]
+    if job.get("config"):
+        argv += ["--config", job["config"]]
     if job.get("num_envs"):
         argv += ["--num-envs", str(job["num_envs"])]
     if d.exists():

@@ -48,6 +48,8 @@ class TrainSpec:
     """Training episodes per run."""
     num_envs: int = 0
     """Worlds stepped together while training (0: the algorithm's default)."""
+    variants: dict = field(default_factory=dict)
+    """Named variants trained beside ``algos``: {name = "configs/algos/X.toml"} (the file's ``algo`` key)."""
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,25 @@ def _build(cls: type, data: dict, where: str) -> Any:
     return cls(**kw)
 
 
+def variant_algo(name: str, path: Any, where: str = "train.variants") -> str:
+    """The algorithm of variant ``name`` (its config file is loaded and checked)."""
+    from uavnav.agents import ALGOS
+    from uavnav.agents import config as C
+
+    if name in ALGOS:
+        raise ValueError(f"{where}: variant name {name!r} is an algorithm's name; choose another")
+    if not isinstance(path, str):
+        raise ValueError(f"{where}.{name} must be the path of an algorithm TOML file, got {path!r}")
+    try:
+        algo = tomllib.loads(Path(path).read_text()).get("algo")
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise ValueError(f"{where}.{name}: cannot read {path!r}: {e}") from None
+    if algo not in ALGOS:
+        raise ValueError(f"{where}.{name}: {path!r} must name its algorithm (algo = one of {', '.join(ALGOS)})")
+    C.load_toml(algo, path)
+    return algo
+
+
 def _validate(exp: Experiment) -> None:
     from uavnav.planners import PLANNERS
     from uavnav.sim.scenarios import make_scenario
@@ -123,6 +144,8 @@ def _validate(exp: Experiment) -> None:
         for a in exp.train.algos:
             if a not in ALGOS:
                 raise ValueError(f"{exp.name}: train.algos: unknown algorithm {a!r}; allowed: {', '.join(ALGOS)}")
+        for name, path in exp.train.variants.items():
+            variant_algo(name, path, where=f"{exp.name}: train.variants")
         make_scenario(exp.train.scenario)
         if exp.train.episodes < 1:
             raise ValueError(f"{exp.name}: train.episodes must be >= 1")
