@@ -181,9 +181,10 @@ def test_shipping_models_keeps_only_what_evaluation_needs(tmp_path, capsys):
                  str(tmp_path / "models"), "--json"]) == 0
     shipped = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["models"]
     names = sorted(Path(p).name for p in shipped)
-    assert names == sorted(f"{a}-{s}" for a in ("dqn", "ddqn", "dpqn", "drqn", "layered-rqn")
-                           for s in ("mixed", "fast"))
+    assert names == sorted([f"{a}-{s}" for a in ("dqn", "ddqn", "dpqn", "drqn", "layered-rqn")
+                            for s in ("mixed", "fast")] + ["layered-rqn-paper-mixed"])   # Table 3's variant
     d = Path(shipped[0])
     assert not any("replay" in p.name or "optim" in p.name for p in d.iterdir())
     agent = load(str(d))
     assert agent.metadata["algo"] in d.name
+    assert load(str(tmp_path / "models" / "layered-rqn-paper-mixed")).in_dim == 18
