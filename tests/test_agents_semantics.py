@@ -570,3 +570,45 @@ def test_prioritized_avoid_batches_weight_the_loss_and_write_back_avoid_td_error
     np.testing.assert_allclose(after[idx], want[[last_write[i] for i in idx]], rtol=1e-4, atol=1e-6)
     untouched = np.setdiff1d(np.arange(agent.replay.size), idx)
     np.testing.assert_array_equal(after[untouched], prio_before[untouched])
+
+
+def test_unroll_sequences_follow_one_env_and_stop_after_an_episode_end():
+    n, steps, L = 3, 30, 5
+    agent = agents.make_agent("layered-rqn", "convergence",
+                              dict(SMALL["layered-rqn"], buffer_size=4096, avoid_unroll=L))
+    _drive(agent, train.make_env("convergence", n, max_frames_training=6), steps)
+    ended = agent.replay.data["ended"]
+    starts = np.arange(steps * n)
+    slots, valid = agent.sequence_slots(starts, L)
+    cut = 0
+    for s, row, ok in zip(starts, slots, valid):
+        want, t, alive = [], s, True
+        for k in range(L):
+            alive = alive and t < steps * n
+            want.append(alive)
+            if alive:
+                assert row[k] == t                     # the same env, k frames on
+                if ended[t]:
+                    alive = False
+            t += n
+        np.testing.assert_array_equal(ok, want)
+        cut += int(not all(want))
+    assert cut > 0 and valid[:, 0].all()
+
+
+def test_a_one_frame_unroll_is_the_one_step_stored_state_update():
+    import copy
+
+    agent = agents.make_agent("layered-rqn", "convergence",
+                              dict(SMALL["layered-rqn"], buffer_size=4096, avoid_unroll=1, avoid_sequences=16))
+    _drive(agent, train.make_env("convergence", 2, max_frames_training=9), 40)
+    other = copy.deepcopy(agent)
+    before = copy.deepcopy(agent.nets["avoid"])
+    starts = np.arange(3, 80, 5)[:16]
+    agent.replay.sample_uniform = lambda k, rng, exclude_newest=0: starts
+    agent.unroll_step()
+    b = other.replay.get(starts)
+    other.td_step("avoid", b, b["a"], b["r_avoid"], other.config.avoid_gamma, done=other.avoid_done(b))
+    for p, q in zip(agent.nets["avoid"].parameters(), other.nets["avoid"].parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+    assert any(not torch.equal(p, q) for p, q in zip(agent.nets["avoid"].parameters(), before.parameters()))

@@ -145,6 +145,10 @@ class LayeredRQNConfig(CommonConfig):
     """The Avoid Network bootstraps through reaching the target (that ends the episode, not its safety task)."""
     avoid_continuing: bool = True
     """The Avoid Network bootstraps through every termination (validation goes on after a collision); offset 0."""
+    avoid_unroll: int = 0
+    """0: one-step Avoid updates (the paper); L > 0: unroll L frames from the stored state with BPTT (R2D2-style)."""
+    avoid_sequences: int = 16
+    """Sequences per Avoid update when avoid_unroll > 0 (each up to avoid_unroll frames)."""
     avoid_n_step: int = 1
     """The Avoid Network learns n-step returns (1 = the paper's one-step update); bootstraps from the stored state."""
     avoid_proximity: str = "obstacles"
@@ -174,13 +178,13 @@ CONFIG_CLASSES: dict[str, type[CommonConfig]] = {
 # ------------------------------------------------------------------------------------- validation
 _POSITIVE_INT = {"batch_size", "buffer_size", "train_every", "frame_stack", "beta_episodes", "hidden", "layers",
                  "seq_len", "packed_hidden", "packed_layers", "tau", "torch_threads", "frames_per_update",
-                 "avoid_n_step"}
+                 "avoid_n_step", "avoid_sequences"}
 _UNIT = {"gamma", "avoid_gamma", "avoid_priority_alpha", "avoid_priority_beta",
          "packed_gamma", "soft_update_keep", "eps_start", "eps_final", "eps_decay",
          "beta_start"}
 _POSITIVE = {"lr", "reward_scale", "avoid_reward_scale", "lr_avoid", "lr_acquire", "lr_packed", "huber_delta"}
-_NONNEG = {"grad_clip_norm", "zeta", "failure_punishment", "avoid_reward_offset", "alpha", "priority_eps",
-           "learning_starts"}
+_NONNEG = {"avoid_unroll", "grad_clip_norm", "zeta", "failure_punishment", "avoid_reward_offset", "alpha",
+           "priority_eps", "learning_starts"}
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -266,7 +270,8 @@ def validate(cfg: CommonConfig) -> CommonConfig:
 
 
 SAVED_BEFORE: dict[str, dict[str, Any]] = {
-    "layered-rqn": {"avoid_n_step": 1, "avoid_continuing": False, "avoid_proximity": "sensors",
+    "layered-rqn": {"avoid_unroll": 0, "avoid_sequences": 16,
+                    "avoid_n_step": 1, "avoid_continuing": False, "avoid_proximity": "sensors",
                     "avoid_prioritized": False, "heading_head": False, "sensor_delta": False},
 }
 """Fields added after models were first saved, with the value those models were trained with: a saved

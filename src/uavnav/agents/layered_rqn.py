@@ -234,7 +234,9 @@ class LayeredRQNAgent(Agent):
         else:
             slots = self.replay.sample_uniform(c.batch_size, self.rng)
         b = self.replay.get(slots)
-        if c.avoid_n_step == 1:
+        if c.avoid_unroll > 0:
+            stats.update(self.unroll_step())
+        elif c.avoid_n_step == 1:
             stats.update(self.td_step("avoid", b, b["a"], b["r_avoid"], c.avoid_gamma, done=self.avoid_done(b),
                                       weights=weights, slots=slots if c.avoid_prioritized else None))
         else:
@@ -249,6 +251,59 @@ class LayeredRQNAgent(Agent):
         stats.update(self.td_step("packed", bp, bp["choice"], r_p, c.packed_gamma))
         self.updates += 1
         return stats
+
+    def sequence_slots(self, starts: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
+        """(slots (B, L), valid (B, L)): each start's env's next frames, cut after an episode end or the present."""
+        n, cap = self.n_envs, self.replay.capacity
+        newer = (self.replay.ptr - 1 - starts) % cap
+        k = np.arange(length)
+        slots = (starts[:, None] + k[None, :] * n) % cap
+        ended = self.replay.data["ended"][slots]
+        before_end = np.concatenate([np.zeros((len(starts), 1), bool), np.cumsum(ended, axis=1)[:, :-1] > 0], 1)
+        valid = (k[None, :] * n <= newer[:, None]) & ~before_end
+        return slots, valid
+
+    def unroll_step(self) -> dict[str, float]:
+        """One Avoid update on sequences unrolled from their first frame's stored state, gradients through time.
+
+        For each of ``avoid_sequences`` random starts, up to ``avoid_unroll`` frames of the same env:
+            Q_k, s_{k+1} = Q_eval(x_k | s_k)   from s_0 = the stored state (BPTT through the whole sequence)
+            y_k = r_k + gamma * (1 - done_k) * max_a Q_target(x'_k | s^T_{k+1})
+        with s^T the target network unrolled over the same frames from the same stored state; the loss is
+        the mean Huber over the valid frames (a sequence stops after an episode end).
+        """
+        c = self.config
+        net, target, opt = self.nets["avoid"], self.targets["avoid"], self.opts["avoid"]
+        starts = self.replay.sample_uniform(c.avoid_sequences, self.rng)
+        slots, valid = self.sequence_slots(starts, c.avoid_unroll)
+        d = self.replay.data
+        x = torch.from_numpy(d["x"][slots])                              # (B, L, in)
+        x2 = torch.from_numpy(d["x2"][slots])
+        s = torch.from_numpy(d["s_avoid"][starts])
+        s_t = s.clone()
+        qs, q2s = [], []
+        for k in range(c.avoid_unroll):
+            q, s = net.step(x[:, k], s)
+            qs.append(q)
+            with torch.no_grad():
+                _, s_t = target.step(x[:, k], s_t)
+                q2s.append(target.step(x2[:, k], s_t)[0].max(dim=1).values)
+        q_all = torch.stack(qs, dim=1)                                   # (B, L, 16)
+        a = torch.from_numpy(d["a"][slots])
+        q_a = q_all.gather(2, a[..., None])[..., 0]
+        flat = {"done": d["done"][slots].reshape(-1), "reached": d["reached"][slots].reshape(-1)}
+        done = torch.from_numpy(np.ascontiguousarray(self.avoid_done(flat), dtype=np.float32).reshape(slots.shape))
+        y = torch.from_numpy(d["r_avoid"][slots]) + c.avoid_gamma * (1.0 - done) * torch.stack(q2s, dim=1)
+        m = torch.from_numpy(valid)
+        loss, err = td_loss(q_a[m], y[m], c.huber_delta)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        clip_grads(net.parameters(), c.grad_clip_norm)
+        opt.step()
+        soft_update(target, net, c.soft_update_keep)
+        ae = err.abs()
+        return {"avoid/td_abs": float(ae.mean()), "avoid/clip_rate": float((ae > c.huber_delta).float().mean()),
+                "avoid/q_mean": float(q_a[m].detach().mean()), "avoid/frames": float(m.sum())}
 
     def avoid_done(self, b: dict[str, np.ndarray]) -> np.ndarray:
         """Where the Avoid Network does not bootstrap: terminations, except reaching the target (by default)."""
