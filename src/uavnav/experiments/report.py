@@ -27,8 +27,9 @@ PAPER_FIG8_40 = {"layered-rqn": 0.8, "drqn": 0.6, "ddqn": 0.2}
 """Success rates the paper states at 40 m/frame (8x the UAV's speed), Fig. 8."""
 PAPER_CONVERGENCE = {"layered-rqn": 4500, "drqn": 4000, "ddqn": 5000, "dpqn": 5000, "dqn": 5000}
 """Episodes to convergence stated in Section 4.2 (DQN/DPQN: 'around 4500-5000')."""
-ORDER = ("layered-rqn", "drqn", "ddqn", "dpqn", "dqn", "oracle", "vo", "apf", "greedy")
-COLOURS = {"layered-rqn": "#d62728", "drqn": "#1f77b4", "ddqn": "#2ca02c", "dpqn": "#9467bd", "dqn": "#8c564b",
+ORDER = ("layered-rqn", "layered-rqn-paper", "drqn", "ddqn", "dpqn", "dqn", "oracle", "vo", "apf", "greedy")
+COLOURS = {"layered-rqn": "#d62728", "layered-rqn-paper": "#ff9896", "drqn": "#1f77b4", "ddqn": "#2ca02c",
+           "dpqn": "#9467bd", "dqn": "#8c564b",
            "oracle": "#000000", "vo": "#7f7f7f", "apf": "#bcbd22", "greedy": "#17becf"}
 
 
