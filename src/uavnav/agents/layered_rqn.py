@@ -273,7 +273,7 @@ class LayeredRQNAgent(Agent):
         the mean Huber over the valid frames (a sequence stops after an episode end).
         """
         c = self.config
-        net, target, opt = self.nets["avoid"], self.targets["avoid"], self.opts["avoid"]
+        net, target = self.nets["avoid"], self.targets["avoid"]
         starts = self.replay.sample_uniform(c.avoid_sequences, self.rng)
         slots, valid = self.sequence_slots(starts, c.avoid_unroll)
         d = self.replay.data
@@ -295,15 +295,24 @@ class LayeredRQNAgent(Agent):
         done = torch.from_numpy(np.ascontiguousarray(self.avoid_done(flat), dtype=np.float32).reshape(slots.shape))
         y = torch.from_numpy(d["r_avoid"][slots]) + c.avoid_gamma * (1.0 - done) * torch.stack(q2s, dim=1)
         m = torch.from_numpy(valid)
-        loss, err = td_loss(q_a[m], y[m], c.huber_delta)
+        stats, _ = self.descend("avoid", q_a[m], y[m])
+        stats["avoid/frames"] = float(m.sum())
+        return stats
+
+    def descend(self, name: str, q: torch.Tensor, y: torch.Tensor,
+                weights: np.ndarray | None = None) -> tuple[dict[str, float], torch.Tensor]:
+        """One clipped-loss gradient step of network ``name`` on Q and targets y; (stats, |TD errors|)."""
+        c = self.config
+        net, target, opt = self.nets[name], self.targets[name], self.opts[name]
+        loss, err = td_loss(q, y, c.huber_delta, None if weights is None else torch.from_numpy(weights))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         clip_grads(net.parameters(), c.grad_clip_norm)
         opt.step()
         soft_update(target, net, c.soft_update_keep)
         ae = err.abs()
-        return {"avoid/td_abs": float(ae.mean()), "avoid/clip_rate": float((ae > c.huber_delta).float().mean()),
-                "avoid/q_mean": float(q_a[m].detach().mean()), "avoid/frames": float(m.sum())}
+        return ({f"{name}/td_abs": float(ae.mean()), f"{name}/clip_rate": float((ae > c.huber_delta).float().mean()),
+                 f"{name}/q_mean": float(q.detach().mean())}, ae)
 
     def avoid_done(self, b: dict[str, np.ndarray]) -> np.ndarray:
         """Where the Avoid Network does not bootstrap: terminations, except reaching the target (by default)."""
@@ -346,7 +355,7 @@ class LayeredRQNAgent(Agent):
         """
         c = self.config
         gamma = c.gamma if gamma is None else gamma
-        net, target, opt = self.nets[name], self.targets[name], self.opts[name]
+        net, target = self.nets[name], self.targets[name]
         x = torch.from_numpy(b["x"])
         s = torch.from_numpy(b[f"s_{name}"])
         q_all, s_next = net.step(x, s)
@@ -361,17 +370,10 @@ class LayeredRQNAgent(Agent):
             d = torch.from_numpy(b["done"] if done is None else np.ascontiguousarray(done, dtype=np.float32))
             gm = torch.from_numpy(np.asarray(gamma, dtype=np.float32)) if isinstance(gamma, np.ndarray) else gamma
             y = torch.from_numpy(r) + gm * (1.0 - d) * q2
-        loss, err = td_loss(q, y, c.huber_delta, None if weights is None else torch.from_numpy(weights))
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        clip_grads(net.parameters(), c.grad_clip_norm)
-        opt.step()
-        soft_update(target, net, c.soft_update_keep)
-        ae = err.abs()
+        stats, ae = self.descend(name, q, y, weights)
         if slots is not None:
             self.replay.update_priorities(slots, ae.numpy())
-        return {f"{name}/td_abs": float(ae.mean()), f"{name}/clip_rate": float((ae > c.huber_delta).float().mean()),
-                f"{name}/q_mean": float(q.detach().mean())}
+        return stats
 
     def episode_stats(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         frames = np.maximum(self.ep_frames[idx], 1)
