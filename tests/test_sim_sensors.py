@@ -161,7 +161,11 @@ def test_obstacle_clearance_is_the_nearest_obstacle_surface_the_rangefinder_sees
     rng = np.random.default_rng(seed)
     uav = rng.uniform(5, 495, 2)
     obs = np.clip(uav + rng.uniform(-150, 150, (6, 2)), radius, 500 - radius)
+    inside = np.linalg.norm(obs - uav, axis=1) <= radius
     w = _place(uav, obs, radius)
+    if inside.any():                              # the UAV's centre inside a disc: no clearance at all
+        assert sensors.obstacle_clearance(w)[0] == 0.0
+        obs, w = obs[~inside], _place(uav, obs[~inside], radius)
     # without walls: the smallest per-sector obstacle reading (the sensor's own geometry), capped at the range
     per_sector = sensors.obstacle_distances(w.uav_pos_n2, w.obs_pos_nm2, w.obstacle_radius_m)[0]
     np.testing.assert_allclose(sensors.obstacle_clearance(w)[0], min(per_sector.min(), 100.0), atol=1e-9)
