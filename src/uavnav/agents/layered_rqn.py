@@ -327,20 +327,13 @@ class LayeredRQNAgent(Agent):
         sits N slots on; a window stops early where its episode ended (terminated or truncated) and
         where the next frame has not happened yet (the newest transitions get shorter windows).
         """
-        c, data, n, cap = self.config, self.replay.data, self.n_envs, self.replay.capacity
-        g = c.avoid_gamma
-        newer = (self.replay.ptr - 1 - slots) % cap      # transitions written after each slot
-        ret = data["r_avoid"][slots].astype(np.float64)
-        last = slots.copy()
-        disc = np.full(len(slots), g)
-        alive = ~data["ended"][slots]
-        for k in range(1, c.avoid_n_step):
-            nxt = (slots + k * n) % cap
-            alive &= k * n <= newer
-            ret = np.where(alive, ret + disc * data["r_avoid"][nxt], ret)
-            last = np.where(alive, nxt, last)
-            disc = np.where(alive, disc * g, disc)
-            alive &= ~data["ended"][nxt]
+        g = self.config.avoid_gamma
+        seq, valid = self.sequence_slots(slots, self.config.avoid_n_step)           # (B, n) each
+        powers = g ** np.arange(seq.shape[1])
+        ret = (valid * powers * self.replay.data["r_avoid"][seq]).sum(axis=1)
+        frames = valid.sum(axis=1)                                                   # >= 1: the first is valid
+        last = seq[np.arange(len(slots)), frames - 1]
+        disc = g ** frames
         return ret.astype(np.float32), self.replay.get(last), disc.astype(np.float32)
 
     def td_step(self, name: str, b: dict[str, np.ndarray], a: np.ndarray, r: np.ndarray,

@@ -105,7 +105,9 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
     if choice != "packed":
         if getattr(pol, "algo", None) != "layered-rqn":
             raise ValueError(f"--choice {choice} needs a Layered-RQN model (got {name})")
-        pol.force_choice = CHOICES.index(choice) - 1          # 0 = avoid, 1 = acquire (layered_rqn.AVOID/ACQUIRE)
+        from uavnav.agents.layered_rqn import ACQUIRE, AVOID
+
+        pol.force_choice = AVOID if choice == "avoid" else ACQUIRE
         name = f"{name}[{choice}]"
     t0 = time.perf_counter()
     eps = run_episodes(pol, scenario, mode=mode, episodes=episodes, seed=seed, num_envs=num_envs, **overrides)
