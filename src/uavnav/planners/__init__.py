@@ -2,6 +2,7 @@
 
 - ``greedy``: straight at the target (sensors only; dead-reckons the covered target).
 - ``apf``: artificial potential field on the rangefinder + attraction to the target (sensors only).
+- ``track``: Kalman tracks of rangefinder detections + velocity-obstacle search (sensors only).
 - ``vo``: velocity obstacles on ground-truth positions, velocities from consecutive frames.
 - ``oracle``: beam search against the simulator's exact future (clairvoyant upper bound).
 
@@ -17,10 +18,11 @@ from uavnav.planners.apf import APFPlanner
 from uavnav.planners.base import Policy, heading_index
 from uavnav.planners.greedy import GreedyPlanner
 from uavnav.planners.oracle import OraclePlanner
+from uavnav.planners.track import TrackPlanner
 from uavnav.planners.vo import VOPlanner
 from uavnav.sim.scenarios import Scenario, make_scenario
 
-PLANNERS = ("greedy", "apf", "vo", "oracle")
+PLANNERS = ("greedy", "apf", "track", "vo", "oracle")
 
 
 def make_planner(name: str, scenario: str | Scenario = "mixed", **kwargs: Any) -> Policy:
@@ -33,11 +35,15 @@ def make_planner(name: str, scenario: str | Scenario = "mixed", **kwargs: Any) -
     if name == "apf":
         return APFPlanner(diagonal=s.diagonal, uav_speed=s.uav_speed, sensor_range=s.sensor_range,
                           uav_radius=s.uav_radius, **kwargs)
+    if name == "track":
+        return TrackPlanner(diagonal=s.diagonal, uav_speed=s.uav_speed, uav_radius=s.uav_radius,
+                            obstacle_radius=s.obstacle_radius, size=s.size, sensor_range=s.sensor_range,
+                            drift_std=s.drift_std, **kwargs)
     if name == "vo":
         return VOPlanner(diagonal=s.diagonal, uav_speed=s.uav_speed, uav_radius=s.uav_radius, size=s.size,
                          **kwargs)
     return OraclePlanner(**kwargs)
 
 
-__all__ = ["PLANNERS", "make_planner", "Policy", "heading_index", "GreedyPlanner", "APFPlanner", "VOPlanner",
+__all__ = ["PLANNERS", "make_planner", "Policy", "heading_index", "GreedyPlanner", "APFPlanner", "VOPlanner", "TrackPlanner",
            "OraclePlanner"]

@@ -1,0 +1,332 @@
+"""`track`: a sensor-only tracking planner (what a UAV engineer would build by hand from the rangefinder).
+
+Uses the observation only (``uses_ground_truth = False``; it runs with ``world=None``). Per env:
+
+1. **Own position.** The UAV dead-reckons its position from the headings it commanded (it flies
+   exactly ``uav_speed`` a frame), in a world-fixed frame whose origin is its start. Its absolute
+   x (or y) is fixed the first time a wall shows its signature: the sector facing the wall reads the
+   perpendicular distance d and every other sector that sees it reads d * (its wall scale), e.g. d /
+   cos(11.25 deg) in both neighbours at 16 sectors. Once fixed, readings within ``wall_tol`` of the
+   wall's predicted distance are wall readings and are removed.
+2. **Detections.** The remaining sectors that read less than the range are grouped: circularly
+   adjacent sectors whose distances differ by less than ``group_tol`` are one disc. One sector: the
+   centre lies along the sector's centre ray, bearing uniform over the sector (std = width / sqrt(12)).
+   Two sectors: the disc straddles their shared edge, so its centre lies within asin(r / D) of that
+   edge (a much tighter bearing). The centre's range is the smallest reading plus the obstacle radius.
+3. **Tracks.** One constant-velocity Kalman filter per track in the world-fixed frame (state x, y,
+   vx, vy; process noise on the velocity of ``speed * drift_std + q_floor`` per frame, the drift's
+   turn rate; a prediction that crosses a known wall is mirrored like the world's reflection). A new
+   track starts at rest with velocity std ``birth_vel_std``. Association: nearest prediction in
+   Mahalanobis distance, greedily, within the gate ``gate`` (chi-square, 2 dof). A track missed in
+   more than ``max_misses`` consecutive frames, or predicted beyond the range, is dropped.
+4. **Plan.** ``vo``'s search on the tracks instead of the truth: each of the 16 headings is flown
+   straight for ``horizon`` frames against every track moving at its estimated velocity, checked by
+   the closest approach of the two segments like the world checks a collision, against a clearance
+   ``uav_radius + obstacle_radius + margin + min(widen * sigma_t, widen_cap)`` where sigma_t is the
+   track's predicted position std at that frame. A heading also fails when its next ``wall_frames``
+   steps touch a known wall. The UAV flies the clear heading closest to the (dead-reckoned) target
+   bearing, ties to its current heading; with none clear, the one with the smallest worst shortfall.
+
+The design and its measured results are in docs/reconstruction.md ("The sensor-only tracker").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from uavnav.planners.greedy import GreedyPlanner
+from uavnav.sim.world import NUM_HEADINGS, UNIT_HEADINGS, segment_closest_approach
+
+
+def wall_scale(num_sectors: int) -> np.ndarray:
+    """(4, S): distance to wall w seen in sector k = perpendicular distance * scale[w, k] (inf: unseen).
+
+    Walls in the order x = size, y = size, x = 0, y = 0 (outward normals at 0, 90, 180, 270 degrees).
+    """
+    width = 2.0 * np.pi / num_sectors
+    centres = width * np.arange(num_sectors)
+    normals = np.array([0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi])
+    diff = np.abs(np.arctan2(np.sin(normals[:, None] - centres[None]), np.cos(normals[:, None] - centres[None])))
+    off = np.maximum(diff - 0.5 * width, 0.0)
+    seen = off < 0.5 * np.pi - 1e-9
+    return np.where(seen, 1.0 / np.cos(np.where(seen, off, 0.0)), np.inf)
+
+
+@dataclass
+class _Env:
+    """One env's tracker: dead-reckoned position, absolute offset per axis, tracks."""
+
+    pos: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    origin: list = field(default_factory=lambda: [None, None])   # absolute coordinate of the start, per axis
+    x: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))      # (T, 4) track means
+    p: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))   # (T, 4, 4) covariances
+    misses: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    last: int = -1
+
+
+@dataclass
+class TrackState:
+    """Per env: the remembered target offset (N, 2) (greedy's) and each env's tracker."""
+
+    offset: np.ndarray
+    envs: list
+
+
+class TrackPlanner:
+    """Sensor-only obstacle tracking (Kalman filters on rangefinder detections) + velocity-obstacle search."""
+
+    name = "track"
+    uses_ground_truth = False
+    accepts_active = True
+
+    def __init__(self, diagonal: float = 500.0 * np.sqrt(2.0), uav_speed: float = 5.0, uav_radius: float = 3.0,
+                 obstacle_radius: float = 1.0, size: float = 500.0, sensor_range: float = 100.0,
+                 drift_std: float = 0.05, horizon: int = 5, margin: float = 1.5, widen: float = 2.0,
+                 widen_cap: float = 8.0, gate: float = 16.0, birth_vel_std: float = 15.0, q_floor: float = 0.3,
+                 range_std: float = 0.3, group_tol: float = 3.0, wall_tol: float = 0.3, max_misses: int = 1,
+                 wall_frames: int = 2) -> None:
+        for key, v in (("horizon", horizon), ("max_misses", max_misses), ("wall_frames", wall_frames)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (1 if key == "horizon" else 0):
+                raise ValueError(f"track: {key} must be an integer >= {1 if key == 'horizon' else 0}, got {v!r}")
+        for key, v in (("margin", margin), ("widen", widen), ("widen_cap", widen_cap), ("gate", gate),
+                       ("birth_vel_std", birth_vel_std), ("q_floor", q_floor), ("range_std", range_std),
+                       ("group_tol", group_tol), ("wall_tol", wall_tol), ("drift_std", drift_std)):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not np.isfinite(v) or v < 0:
+                raise ValueError(f"track: {key} must be a non-negative number, got {v!r}")
+        self.target = GreedyPlanner(diagonal=diagonal, uav_speed=uav_speed)
+        self.uav_speed, self.uav_radius, self.obstacle_radius = float(uav_speed), float(uav_radius), \
+            float(obstacle_radius)
+        self.size, self.range, self.drift_std = float(size), float(sensor_range), float(drift_std)
+        self.horizon, self.margin, self.widen, self.widen_cap = int(horizon), float(margin), float(widen), \
+            float(widen_cap)
+        self.gate, self.birth_vel_std, self.q_floor, self.range_std = float(gate), float(birth_vel_std), \
+            float(q_floor), float(range_std)
+        self.group_tol, self.wall_tol, self.max_misses, self.wall_frames = float(group_tol), float(wall_tol), \
+            int(max_misses), int(wall_frames)
+        self._tables: dict[int, tuple] = {}
+
+    # ------------------------------------------------------------ policy protocol
+    def initial_state(self, n: int) -> TrackState:
+        return TrackState(self.target.initial_state(n), [_Env() for _ in range(n)])
+
+    def reset_state(self, state: TrackState, mask_n: np.ndarray) -> TrackState:
+        mask = np.asarray(mask_n, dtype=bool)
+        envs = [(_Env() if mask[i] else e) for i, e in enumerate(state.envs)]
+        return TrackState(self.target.reset_state(state.offset, mask), envs)
+
+    def act(self, obs_n18: np.ndarray, state: TrackState, explore: bool = False, world=None, active=None):
+        obs = np.asarray(obs_n18, dtype=np.float64)
+        n, width = obs.shape
+        num_sectors = width - 2
+        if num_sectors < 4:
+            raise ValueError(f"track: observation width {width} is too small (num_sectors + 2, num_sectors >= 4)")
+        off = self.target.target_offset(obs_n18, state.offset)
+        want = np.arctan2(off[:, 1], off[:, 0]) / (2 * np.pi) * NUM_HEADINGS
+        rows = range(n) if active is None else np.flatnonzero(np.asarray(active, dtype=bool)[:n])
+        a = np.zeros(n, dtype=np.int64)
+        envs = list(state.envs)
+        for i in rows:
+            e = envs[i]
+            self._observe(e, obs[i, :num_sectors] * self.range, num_sectors)
+            a[i] = self._choose(e, float(want[i]))
+            e.last = int(a[i])
+            e.pos = e.pos + self.uav_speed * UNIT_HEADINGS[a[i]]
+            self._predict(e)
+        return a, TrackState(off - self.uav_speed * UNIT_HEADINGS[a], envs)
+
+    # ------------------------------------------------------------ geometry tables
+    def _table(self, s: int) -> tuple:
+        if s not in self._tables:
+            width = 2.0 * np.pi / s
+            centres = width * np.arange(s)
+            self._tables[s] = (width, centres, wall_scale(s))
+        return self._tables[s]
+
+    # ------------------------------------------------------------ sensing and tracking
+    def _fix_walls(self, e: _Env, r: np.ndarray, scale: np.ndarray) -> None:
+        """Fix an unknown absolute axis from a wall's signature in the readings."""
+        for w in range(4):
+            axis = w % 2
+            if e.origin[axis] is not None:
+                continue
+            k = int(np.argmin(scale[w]))
+            if r[k] >= self.range - 1e-6:
+                continue
+            d = r[k] / scale[w, k]
+            pred = np.where(np.isfinite(scale[w]), d * np.where(np.isfinite(scale[w]), scale[w], 0.0), np.inf)
+            seen = pred < self.range - 0.5
+            matches = seen & (np.abs(r - pred) < self.wall_tol)
+            if matches.sum() < 2 or np.any(r[seen] > pred[seen] + self.wall_tol):
+                continue
+            absolute = self.size - d if w < 2 else d
+            e.origin[axis] = absolute - e.pos[axis]
+
+    def _wall_pred(self, e: _Env, scale: np.ndarray) -> np.ndarray:
+        """Predicted wall distance per sector (inf where the wall's axis is not yet fixed)."""
+        out = np.full(scale.shape[1], np.inf)
+        for w in range(4):
+            axis = w % 2
+            if e.origin[axis] is None:
+                continue
+            a = e.origin[axis] + e.pos[axis]
+            perp = max(self.size - a, 0.0) if w < 2 else max(a, 0.0)
+            out = np.minimum(out, np.where(np.isfinite(scale[w]), perp * np.where(np.isfinite(scale[w]), scale[w], 0.0),
+                                           np.inf))
+        return out
+
+    def _detections(self, r: np.ndarray, obstacle: np.ndarray, s: int, width: float):
+        """Centres (D, 2) relative to the UAV and their covariances (D, 2, 2) from the obstacle sectors."""
+        ks = np.flatnonzero(obstacle)
+        if ks.size == 0:
+            return np.zeros((0, 2)), np.zeros((0, 2, 2))
+        groups: list[list[int]] = []
+        if ks.size == s:
+            groups = [[int(k)] for k in ks]
+        else:
+            start = int(np.flatnonzero(~obstacle)[0])               # walk the circle from a free sector
+            cur: list[int] = []
+            for j in range(1, s + 1):
+                k = (start + j) % s
+                if obstacle[k] and cur and abs(r[k] - r[cur[-1]]) < self.group_tol:
+                    cur.append(k)
+                elif obstacle[k]:
+                    if cur:
+                        groups.append(cur)
+                    cur = [k]
+                else:
+                    if cur:
+                        groups.append(cur)
+                    cur = []
+            if cur:
+                groups.append(cur)
+        zs, rs = [], []
+        for g in groups:
+            near = min(g, key=lambda k: r[k])
+            dist = r[near] + self.obstacle_radius
+            if len(g) == 2:
+                k0, k1 = g
+                # shared edge between consecutive sectors k0 and k1 (k1 = k0 + 1 mod s)
+                bearing = (k0 + 0.5) * width if (k0 + 1) % s == k1 else (k1 + 0.5) * width
+                half = math.asin(min(self.obstacle_radius / max(dist, 1e-9), 1.0))
+                sb = max(half, 1e-3) / math.sqrt(3.0)
+            else:
+                bearing = near * width
+                sb = width / math.sqrt(12.0)
+            c, sn = math.cos(bearing), math.sin(bearing)
+            rot = np.array([[c, -sn], [sn, c]])
+            cov = rot @ np.diag([self.range_std ** 2, (dist * sb) ** 2 + self.range_std ** 2]) @ rot.T
+            zs.append([dist * c, dist * sn])
+            rs.append(cov)
+        return np.array(zs), np.array(rs)
+
+    def _observe(self, e: _Env, r: np.ndarray, s: int) -> None:
+        width, _, scale = self._table(s)
+        self._fix_walls(e, r, scale)
+        wall = self._wall_pred(e, scale)
+        obstacle = (r < self.range - 1e-6) & (r < wall - self.wall_tol)
+        z_rel, rz = self._detections(r, obstacle, s, width)
+        z = z_rel + e.pos[None, :]
+        t, d = e.x.shape[0], z.shape[0]
+        used_t = np.zeros(t, dtype=bool)
+        used_d = np.zeros(d, dtype=bool)
+        if t and d:
+            nu = z[None, :, :] - e.x[:, None, :2]                                  # (T, D, 2)
+            sm = e.p[:, None, :2, :2] + rz[None]                                   # (T, D, 2, 2)
+            cost = np.einsum("tdi,tdij,tdj->td", nu, np.linalg.inv(sm), nu)
+            order = np.argsort(cost, axis=None)
+            for flat in order:
+                ti, di = divmod(int(flat), d)
+                if cost[ti, di] > self.gate:
+                    break
+                if used_t[ti] or used_d[di]:
+                    continue
+                used_t[ti] = used_d[di] = True
+                self._update(e, ti, z[di], rz[di])
+        e.misses = np.where(used_t, 0, e.misses + 1)
+        keep = e.misses <= self.max_misses
+        if d and (~used_d).any():
+            nb = int((~used_d).sum())
+            xb = np.zeros((nb, 4))
+            xb[:, :2] = z[~used_d]
+            pb = np.zeros((nb, 4, 4))
+            pb[:, :2, :2] = rz[~used_d]
+            pb[:, 2, 2] = pb[:, 3, 3] = self.birth_vel_std ** 2
+            e.x = np.concatenate([e.x[keep], xb])
+            e.p = np.concatenate([e.p[keep], pb])
+            e.misses = np.concatenate([e.misses[keep], np.zeros(nb, dtype=np.int64)])
+        else:
+            e.x, e.p, e.misses = e.x[keep], e.p[keep], e.misses[keep]
+
+    @staticmethod
+    def _update(e: _Env, ti: int, z: np.ndarray, rz: np.ndarray) -> None:
+        x, p = e.x[ti], e.p[ti]
+        s = p[:2, :2] + rz
+        k = p[:, :2] @ np.linalg.inv(s)                                            # (4, 2)
+        e.x[ti] = x + k @ (z - x[:2])
+        p = p - k @ p[:2, :]
+        e.p[ti] = 0.5 * (p + p.T)
+
+    def _predict(self, e: _Env) -> None:
+        """Advance every track one frame (constant velocity, drift noise, mirrored at known walls)."""
+        if e.x.shape[0] == 0:
+            return
+        f = np.eye(4)
+        f[0, 2] = f[1, 3] = 1.0
+        x = e.x @ f.T
+        p = f[None] @ e.p @ f.T[None]
+        speed = np.hypot(x[:, 2], x[:, 3])
+        qv = (speed * self.drift_std + self.q_floor) ** 2
+        p[:, 2, 2] += qv
+        p[:, 3, 3] += qv
+        lo, hi = self.obstacle_radius, self.size - self.obstacle_radius
+        for axis in (0, 1):
+            if e.origin[axis] is None:
+                continue
+            a = x[:, axis] + e.origin[axis]
+            over, under = a > hi, a < lo
+            flip = over | under
+            if flip.any():
+                a = np.where(over, 2 * hi - a, np.where(under, 2 * lo - a, a))
+                x[:, axis] = a - e.origin[axis]
+                x[flip, 2 + axis] *= -1.0
+        far = np.hypot(x[:, 0] - e.pos[0], x[:, 1] - e.pos[1]) > self.range + 2 * self.obstacle_radius + 25.0
+        e.x, e.p, e.misses = x[~far], p[~far], e.misses[~far]
+
+    # ------------------------------------------------------------ planning
+    def clearance(self, e: _Env) -> np.ndarray:
+        """Worst clearance (metres, negative = predicted contact) of each of the 16 headings over the tracks."""
+        t = e.x.shape[0]
+        if t == 0:
+            return np.full(NUM_HEADINGS, np.inf)
+        step = self.uav_speed * UNIT_HEADINGS                                       # (16, 2)
+        d0 = e.pos[None, None, :] - e.x[None, :, :2]                                # (1, T, 2)
+        dv = step[:, None, :] - e.x[None, :, 2:]                                    # (16, T, 2)
+        reach = self.uav_radius + self.obstacle_radius + self.margin
+        worst = np.full(NUM_HEADINGS, np.inf)
+        pv, pc, vv = e.p[:, 0, 0] + e.p[:, 1, 1], e.p[:, 0, 2] + e.p[:, 1, 3], e.p[:, 2, 2] + e.p[:, 3, 3]
+        for k in range(self.horizon):
+            var = pv + 2 * (k + 1) * pc + (k + 1) ** 2 * vv
+            sigma = np.sqrt(np.maximum(0.5 * var, 0.0))
+            widen = np.minimum(self.widen * sigma, self.widen_cap)                  # (T,)
+            ca = segment_closest_approach(d0 + k * dv, dv)                          # frame k+1's segments
+            worst = np.minimum(worst, (ca - reach - widen[None, :]).min(axis=1))
+        return worst
+
+    def _choose(self, e: _Env, want: float) -> int:
+        clear = self.clearance(e)
+        if self.wall_frames > 0:
+            ahead = e.pos[None, :] + self.wall_frames * self.uav_speed * UNIT_HEADINGS     # (16, 2)
+            for axis in (0, 1):
+                if e.origin[axis] is None:
+                    continue
+                a = ahead[:, axis] + e.origin[axis]
+                clear = np.where((a >= self.uav_radius) & (a <= self.size - self.uav_radius), clear, -1e9)
+        ks = np.arange(NUM_HEADINGS)
+        dist = np.abs(want - ks) % NUM_HEADINGS
+        dist = np.minimum(dist, NUM_HEADINGS - dist)
+        tie = np.where(ks == e.last, -1e-3, 0.0)
+        score = np.where(clear > 0.0, dist + tie, 1e6 - np.minimum(clear, 0.0) + 1e-3 * dist)
+        return int(np.argmin(score))

@@ -1,0 +1,94 @@
+"""The sensor-only tracker `track`: it never reads the world, its estimates match the truth, it dodges."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import uavnav  # noqa: F401
+from uavnav.eval import run_episodes
+from uavnav.planners import make_planner
+from uavnav.planners.track import TrackPlanner, wall_scale
+from uavnav.sim.sensors import wall_distances
+
+
+def _fly(planner, steps, seed, scenario="mixed", **overrides):
+    """Fly one env with world=None; yield (planner state, env) after each step."""
+    env = gym.make("uavnav/Airspace-v0", scenario=scenario, mode="validation", **overrides)
+    obs, _ = env.reset(seed=seed)
+    state = planner.reset_state(planner.initial_state(1), np.ones(1, dtype=bool))
+    for _ in range(steps):
+        a, state = planner.act(obs[None], state, world=None)
+        obs, _, term, trunc, _ = env.step(int(a[0]))
+        if term or trunc:
+            break
+        yield state, env, obs
+
+
+def test_track_flies_without_the_world():
+    p = make_planner("track", "mixed")
+    assert p.uses_ground_truth is False
+    frames = sum(1 for _ in _fly(p, 60, seed=3))
+    assert frames > 10
+
+
+def test_dead_reckoning_and_wall_fix_match_the_truth():
+    """After the walls have been seen, the tracker's absolute position is the UAV's true centre."""
+    p = make_planner("track", "mixed")
+    for state, env, _ in _fly(p, 40, seed=11):
+        e = state.envs[0]
+        truth = env.unwrapped.snapshot()["uav_pos"]
+        for axis in (0, 1):
+            if e.origin[axis] is not None:
+                assert abs(e.origin[axis] + e.pos[axis] - truth[axis]) < 0.5
+    # `mixed` starts in a corner square (walls within 100 m): both axes are fixed by then
+    assert None not in e.origin
+
+
+def test_wall_scale_matches_the_sensor():
+    """The tracker's wall model is the sensor's: predicted wall readings equal wall_distances."""
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(3, 497, (50, 2))
+    scale = wall_scale(16)
+    perp = np.stack([500 - pos[:, 0], 500 - pos[:, 1], pos[:, 0], pos[:, 1]], axis=1)
+    with np.errstate(invalid="ignore"):
+        pred = np.where(np.isfinite(scale)[None], perp[:, :, None] * np.where(np.isfinite(scale), scale, 0)[None],
+                        np.inf).min(axis=1)
+    np.testing.assert_allclose(pred, wall_distances(pos, 500.0), rtol=1e-12)
+
+
+def test_tracks_follow_constant_velocity_obstacles():
+    """With straight-moving obstacles every confirmed track sits near a true obstacle with its velocity."""
+    p = make_planner("track", "convergence")
+    checked = 0
+    for state, env, _ in _fly(p, 30, seed=5, scenario="convergence", motion="constant_velocity",
+                              obstacle_speed=10.0, num_obstacles=12):
+        e = state.envs[0]
+        snap = env.unwrapped.snapshot()
+        # tracks were predicted to this frame; in the tracker's frame (origin at the start)
+        q_next = snap["obstacle_pos"] - (snap["uav_pos"] - e.pos)
+        for x, cov, misses in zip(e.x, e.p, e.misses):
+            if cov[2, 2] > 4.0 or misses or np.hypot(*(x[:2] - e.pos)) > 100.0:   # unconfirmed, coasting, far
+                continue
+            j = np.argmin(np.hypot(*(q_next - x[:2]).T))
+            assert np.hypot(*(q_next[j] - x[:2])) < 5.0
+            assert np.hypot(*(snap["obstacle_vel"][j] - x[2:])) < 2.0
+            checked += 1
+    assert checked > 5
+
+
+def test_track_dodges_better_than_greedy():
+    greedy = run_episodes(make_planner("greedy", "mixed"), "mixed", "validation", 40, seed=9)
+    track = run_episodes(make_planner("track", "mixed"), "mixed", "validation", 40, seed=9)
+    sr_g = np.mean([r["success"] for r in greedy])
+    sr_t = np.mean([r["success"] for r in track])
+    assert sr_t >= sr_g + 0.15
+    assert sum(r["collisions"] for r in track) < 0.5 * sum(r["collisions"] for r in greedy)
+    assert all(r["reached"] for r in track)
+
+
+@pytest.mark.parametrize("kw", [{"horizon": 0}, {"margin": -1.0}, {"gate": float("nan")}, {"max_misses": 1.5}])
+def test_bad_settings_name_the_field(kw):
+    with pytest.raises(ValueError, match=next(iter(kw))):
+        TrackPlanner(**kw)
