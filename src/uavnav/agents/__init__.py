@@ -10,12 +10,18 @@
 
 Every agent implements the Policy protocol of ``uavnav.planners.base`` (``uses_ground_truth`` is
 False: it sees the 18 sensor numbers only). Torch is imported when an agent is built or loaded.
+
+The peers from the ecosystem (``PEER_ALGOS``: Stable-Baselines3 PPO, sb3-contrib RecurrentPPO and
+QR-DQN, the optional extra ``peers``) train with ``uavnav.agents.peers.train``; :func:`load` returns
+a peer model directory as a ``peers.PeerPolicy`` (that runs SB3's loader, which unpickles).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
+
+from uavnav.agents.peers import PEER_ALGOS
 
 ALGOS = ("dqn", "ddqn", "dpqn", "drqn", "layered-rqn")
 """The algorithm names, as ``--algo`` takes them."""
@@ -74,6 +80,9 @@ def load(path: str | Path, algo: str | None = None, **_internal: Any):
     ``meta.json``, and raises ValueError for a missing or corrupted file, an unknown format, or an
     ``algo`` other than the one requested. The agent has ``metadata`` (algo, scenario, seed,
     episodes, ...). Training state (targets, optimizer, replay) is not loaded: see ``train.run``.
+
+    A peer model directory (``PEER_ALGOS``) is loaded by ``uavnav.agents.peers.load`` instead: SB3's
+    loader, which unpickles parts of its zip.
     """
     from uavnav.agents import checkpoint as ckpt
     from uavnav.agents import config as C
@@ -83,6 +92,10 @@ def load(path: str | Path, algo: str | None = None, **_internal: Any):
     if "_files" in _internal:
         d, meta, files = Path(path), _internal["_meta"], _internal["_files"]
     else:
+        from uavnav.agents import peers
+
+        if peers.is_peer_dir(path):
+            return peers.load(path, algo=algo)
         d, meta, files = ckpt.read_model_dir(path)
     name = meta.get("algo")
     if name not in ALGOS:
@@ -120,4 +133,4 @@ def load(path: str | Path, algo: str | None = None, **_internal: Any):
     return agent
 
 
-__all__ = ["ALGOS", "make_agent", "make_config", "load", "agent_class"]
+__all__ = ["ALGOS", "PEER_ALGOS", "make_agent", "make_config", "load", "agent_class"]

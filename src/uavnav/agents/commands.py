@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from uavnav.agents import ALGOS
+from uavnav.agents import ALGOS, PEER_ALGOS
 
 
 def register(sub, bench_sub) -> None:
@@ -15,14 +15,16 @@ def register(sub, bench_sub) -> None:
                        description="Train one of the DRL agents on a scenario. Writes DIR/metrics.csv (a row per "
                                    "episode), DIR/config.toml and DIR/model/ (checkpoint); Ctrl-C saves a "
                                    "checkpoint, --resume continues it exactly.")
-    p.add_argument("--algo", required=True, help=f"one of: {', '.join(ALGOS)}")
+    p.add_argument("--algo", required=True, help=f"one of: {', '.join(ALGOS)}; peers (uavnav[peers]): "
+                   f"{', '.join(PEER_ALGOS)}")
     p.add_argument("--scenario", required=True, help="scenario name (convergence, mixed, fast) or a .toml file")
     p.add_argument("--episodes", type=positive_int, required=True, help="train until this many episodes have ended")
     p.add_argument("--seed", type=nonneg_int, default=0, help="run seed: env i is seeded seed*1000+i (default 0)")
     p.add_argument("--out", required=True, metavar="DIR", help="run directory (must not exist unless --resume)")
     p.add_argument("--config", metavar="FILE", help="TOML file of hyper-parameters (configs/algos/<algo>.toml)")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint in DIR/model/")
-    p.add_argument("--num-envs", type=positive_int, default=16, help="parallel envs in the batched env (default 16)")
+    p.add_argument("--num-envs", type=positive_int, default=None,
+                   help="parallel envs in the batched env (default 16; peers: their config's num_envs)")
     p.add_argument("--checkpoint-every", type=positive_int, default=100, metavar="K",
                    help="checkpoint every K episodes (default 100; always at the end and on Ctrl-C)")
     p.add_argument("--tensorboard", action="store_true", help="write TensorBoard scalars to DIR/tb/")
@@ -54,6 +56,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     """Handler of `uavnav train`."""
     from uavnav.cli import print_json
 
+    if args.algo in PEER_ALGOS:
+        return _cmd_train_peer(args)
     _check_algo(args.algo)
     from uavnav.sim.scenarios import make_scenario
 
@@ -66,7 +70,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         config = make_config(args.algo, args.config)   # a bad file or key fails before anything is written
     summary = run(algo=args.algo, scenario=args.scenario, episodes=args.episodes, seed=args.seed, out=args.out,
-                  config=config, resume=args.resume, num_envs=args.num_envs, checkpoint_every=args.checkpoint_every,
+                  config=config, resume=args.resume, num_envs=args.num_envs or 16,
+                  checkpoint_every=args.checkpoint_every,
                   tensorboard=args.tensorboard, progress=not args.no_progress)
     summary = {k: v for k, v in summary.items() if k not in ("rows", "agent")}
     if args.json:
@@ -75,6 +80,30 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"{summary['algo']} on {summary['scenario']}: {summary['episodes']} episodes, "
               f"success over the last 100 {summary['success_last_100']}, {summary['steps_per_s']} env-steps/s, "
               f"{summary['wall_s']} s; run directory {summary['out']}")
+    return 130 if summary["interrupted"] else 0
+
+
+def _cmd_train_peer(args: argparse.Namespace) -> int:
+    """`uavnav train --algo sb3-*`: a peer from the ecosystem (uavnav.agents.peers)."""
+    from uavnav.agents import peers
+    from uavnav.cli import print_json
+    from uavnav.sim.scenarios import make_scenario
+
+    if args.resume:
+        raise ValueError(f"--resume is not supported for {args.algo} (SB3 peers train in one go)")
+    make_scenario(args.scenario)                     # an unknown scenario fails before anything is written
+    config = peers.make_config(args.algo, args.config)   # so does a bad file or key (None: the defaults)
+    peers.sb3_class(args.algo)                       # and a missing extra
+    summary = peers.train(args.algo, args.scenario, episodes=args.episodes, seed=args.seed, out=args.out,
+                          config=config, num_envs=args.num_envs, checkpoint_every=args.checkpoint_every,
+                          tensorboard=args.tensorboard, progress=not args.no_progress)
+    summary = {k: v for k, v in summary.items() if k not in ("rows", "model")}
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"{summary['algo']} on {summary['scenario']}: {summary['episodes']} episodes, "
+              f"{summary['env_steps']} frames, success over the last 100 {summary['success_last_100']}, "
+              f"{summary['steps_per_s']} env-steps/s, {summary['wall_s']} s; run directory {summary['out']}")
     return 130 if summary["interrupted"] else 0
 
 
