@@ -201,3 +201,12 @@ def test_missing_extra_and_corrupted_zip(trained, monkeypatch):
         z.write_bytes(data)
     with pytest.raises(ValueError, match="holds a 'sb3-qrdqn' model, not 'sb3-ppo'"):
         agents.load(out, algo="sb3-ppo")
+    assert peers.load(out, scenario="convergence").obs_dim == 18
+    from uavnav.sim.scenarios import Scenario, make_scenario
+
+    if "num_sectors" in Scenario.__dataclass_fields__:       # a scenario of another observation width
+        with pytest.raises(ValueError, match="num_sectors=16"):
+            peers.load(out, scenario=make_scenario("convergence", num_sectors=8))
+    pol = peers.load(out)
+    with pytest.raises(ValueError, match="18 numbers"):
+        pol.act(np.zeros((2, 10), dtype=np.float32), pol.initial_state(2))

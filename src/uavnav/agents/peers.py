@@ -579,11 +579,13 @@ def is_peer_dir(path: str | Path) -> bool:
     return isinstance(meta, dict) and meta.get("format") == PEER_FORMAT
 
 
-def load(path: str | Path, algo: str | None = None) -> PeerPolicy:
+def load(path: str | Path, algo: str | None = None, scenario: Any = None) -> PeerPolicy:
     """The :class:`PeerPolicy` of a peer model directory (or a run directory holding ``model/``).
 
     Checks meta.json and the zip's sha256, then runs SB3's loader (it unpickles parts of the zip:
-    load only models you trust). ValueError for a missing extra, file or mismatch.
+    load only models you trust). ValueError for a missing extra, file or mismatch; with ``scenario``
+    (a name, TOML path, Scenario or env: what it will fly) also when its observation width differs from
+    the model's.
     """
     from uavnav.agents import checkpoint as ckpt
 
@@ -605,6 +607,17 @@ def load(path: str | Path, algo: str | None = None) -> PeerPolicy:
         obs_dim, stack = int(meta["obs_dim"]), int(meta["frame_stack"])
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{str(d)!r}: meta.json is incomplete ({e})") from None
+    if scenario is not None:
+        from uavnav.sim.scenarios import Scenario, make_scenario
+
+        if not isinstance(scenario, (str, Path, Scenario)):          # an env: the scenario it flies
+            scenario = getattr(getattr(scenario, "unwrapped", scenario), "scenario", scenario)
+        width = int(getattr(make_scenario(str(scenario) if isinstance(scenario, Path) else scenario),
+                            "num_sectors", 16)) + 2
+        if width != obs_dim:
+            raise ValueError(f"{str(d)!r}: the {name} model was trained on {obs_dim} observation numbers "
+                             f"(num_sectors={obs_dim - 2}) but the scenario gives {width} "
+                             f"(num_sectors={width - 2}); evaluate it on num_sectors={obs_dim - 2}")
     cls = sb3_class(name)
     model = cls.load(str(z), device="cpu")
     if tuple(model.observation_space.shape) != (obs_dim * stack,):
