@@ -45,5 +45,5 @@ def make_planner(name: str, scenario: str | Scenario = "mixed", **kwargs: Any) -
     return OraclePlanner(**kwargs)
 
 
-__all__ = ["PLANNERS", "make_planner", "Policy", "heading_index", "GreedyPlanner", "APFPlanner", "VOPlanner", "TrackPlanner",
-           "OraclePlanner"]
+__all__ = ["PLANNERS", "make_planner", "Policy", "heading_index", "GreedyPlanner", "APFPlanner", "VOPlanner",
+           "TrackPlanner", "OraclePlanner"]
