@@ -73,13 +73,15 @@ def make_agent(name: str, env_spec: Any = None, config: Any = None, seed: int = 
     return cls(EnvSpec.coerce(env_spec), cfg, seed=seed)
 
 
-def load(path: str | Path, algo: str | None = None, **_internal: Any):
+def load(path: str | Path, algo: str | None = None, scenario: Any = None, **_internal: Any):
     """Load an agent from a model directory (or a run directory holding ``model/``).
 
     Reads only JSON and safetensors (never unpickles), checks every file against the sha256 in
     ``meta.json``, and raises ValueError for a missing or corrupted file, an unknown format, or an
-    ``algo`` other than the one requested. The agent has ``metadata`` (algo, scenario, seed,
-    episodes, ...). Training state (targets, optimizer, replay) is not loaded: see ``train.run``.
+    ``algo`` other than the one requested. ``scenario`` (a name, TOML path, Scenario or env; optional):
+    the env it will fly; a ValueError naming ``num_sectors`` if its observation width differs from the
+    one the model was trained with (``env_spec.obs_dim`` in config.json). The agent has ``metadata``
+    (algo, scenario, seed, episodes, ...). Training state (targets, optimizer, replay) is not loaded: see ``train.run``.
 
     A peer model directory (``PEER_ALGOS``) is loaded by ``uavnav.agents.peers.load`` instead: SB3's
     loader, which unpickles parts of its zip.
@@ -110,6 +112,16 @@ def load(path: str | Path, algo: str | None = None, **_internal: Any):
         spec = EnvSpec.coerce(cj["env_spec"])
     except (KeyError, TypeError) as e:
         raise ValueError(f"{str(d)!r}: config.json is incomplete ({e})") from None
+    if scenario is not None:
+        from uavnav.agents.features import check_obs_width, env_obs_width
+        from uavnav.sim.scenarios import make_scenario
+
+        width = env_obs_width(scenario)
+        try:
+            check_obs_width(spec, width if width is not None else env_obs_width(make_scenario(scenario)),
+                            "the scenario")
+        except ValueError as e:
+            raise ValueError(f"{str(d)!r}: {e}") from None
     import torch
 
     threads = torch.get_num_threads()

@@ -30,7 +30,7 @@ import numpy as np
 
 from uavnav.agents import checkpoint as ckpt
 from uavnav.agents import config as C
-from uavnav.agents.features import EnvSpec, fly, network_input
+from uavnav.agents.features import OBS_DIM, EnvSpec, check_obs_width, fly, network_input
 
 
 class Agent:
@@ -150,13 +150,18 @@ class Agent:
         return out
 
     def act(self, obs: np.ndarray, state: dict, explore: bool = False, world: Any = None):
-        """Policy protocol: batched (N, 18) -> (int64 actions (N,), state); single (18,) -> (int, state)."""
+        """Policy protocol: batched (N, obs_dim) -> (int64 actions (N,), state); single (obs_dim,) -> (int, state).
+
+        obs_dim = num_sectors + 2 of the scenario the agent was built for (18 = the paper's).
+        """
         import torch
 
         x = np.asarray(obs, dtype=np.float32)
         single = x.ndim == 1
         if single:
             x = x[None]
+        if x.ndim == 2 and x.shape[1] != self.spec.obs_dim:
+            check_obs_width(self.spec, x.shape[1], "the observation")      # names num_sectors
         if x.ndim != 2 or x.shape[1] != self.spec.obs_dim:
             raise ValueError(f"obs must have shape ({self.spec.obs_dim},) or (N, {self.spec.obs_dim}), "
                              f"got {np.shape(obs)}")
@@ -174,7 +179,7 @@ class Agent:
         return self.rng.random(n) < eps
 
     def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
-        """(network input (N, 18), target offset now (N, 2)) with the target memory applied."""
+        """(network input (N, obs_dim), target offset now (N, 2)) with the target memory applied."""
         return network_input(obs, state["memory"], self.spec, self.config.target_memory)
 
     def remember(self, offset: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -261,7 +266,13 @@ class Agent:
         """
         from uavnav.agents.train import run
 
-        return run(self, scenario=scenario if scenario is not None else (self.spec.scenario or "convergence"),
+        if scenario is None:
+            scenario = self.spec.scenario or "convergence"
+            if self.spec.num_sectors != OBS_DIM - 2:      # the name alone would give the paper's 16 sectors
+                from uavnav.sim.scenarios import make_scenario
+
+                scenario = make_scenario(scenario, num_sectors=self.spec.num_sectors)
+        return run(self, scenario=scenario,
                    episodes=self.episodes + int(episodes), seed=self.seed if seed is None else seed,
                    num_envs=num_envs, out=out, **kwargs)
 

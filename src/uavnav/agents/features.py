@@ -1,7 +1,12 @@
-"""What an agent knows about its env, and how it turns the 18 sensor numbers into network input.
+"""What an agent knows about its env, and how it turns the sensor numbers into network input.
+
+The observation is ``num_sectors`` rangefinder readings then the target's distance and bearing
+(18 numbers at the paper's 16 sectors). An agent is built for one width, ``EnvSpec.obs_dim``, read
+from the scenario (``from_scenario``) and saved in its checkpoint; :func:`check_obs_width` raises a
+ValueError naming ``num_sectors`` when an env's observation has another width.
 
 ``target_memory`` (a config field, on by default for every algorithm): while the target is covered
-(GPS loss: obs[16] == -1) the two target features are replaced by the target dead-reckoned from its
+(GPS loss: target distance == -1) the two target features are replaced by the target dead-reckoned from its
 last seen offset and the UAV's own flown headings at its known speed, exactly as
 ``planners/greedy.py`` does. It uses only what the UAV knows (what it saw, what it commanded). Before
 the target was ever seen the covered features stay (-1, 0).
@@ -15,9 +20,11 @@ from typing import Any
 
 import numpy as np
 
+from uavnav.sim.sensors import NUM_SECTORS, obs_size, target_bearing_of, target_distance_of
 from uavnav.sim.world import NUM_HEADINGS, UNIT_HEADINGS
 
-OBS_DIM = NUM_HEADINGS + 2
+OBS_DIM = NUM_SECTORS + 2
+"""The observation width at the paper's 16 sectors (18)."""
 
 
 @dataclass(frozen=True)
@@ -25,13 +32,13 @@ class EnvSpec:
     """The numbers of the env an agent is built for (saved with the agent)."""
 
     obs_dim: int = OBS_DIM
-    """Observation size (16 rangefinder sectors + target distance + bearing)."""
+    """Observation size: num_sectors rangefinder readings + target distance + bearing (18 = the paper)."""
     n_actions: int = NUM_HEADINGS
     """Number of headings."""
     uav_speed: float = 5.0
     """Metres the UAV flies per frame (for dead reckoning)."""
     diagonal: float = 500.0 * math.sqrt(2.0)
-    """Airspace diagonal, metres (obs[16] = d_target / diagonal)."""
+    """Airspace diagonal, metres (obs[num_sectors] = d_target / diagonal)."""
     max_frames: int = 100
     """Training-mode frame limit (episode length bound, for per-episode buffers)."""
     scenario: str = ""
@@ -49,7 +56,7 @@ class EnvSpec:
         from uavnav.sim.scenarios import make_scenario
 
         s = make_scenario(scenario, **overrides)
-        return cls(uav_speed=float(s.uav_speed), diagonal=float(s.diagonal),
+        return cls(obs_dim=obs_size(s.num_sectors), uav_speed=float(s.uav_speed), diagonal=float(s.diagonal),
                    max_frames=int(s.max_frames_training), scenario=s.name,
                    sensor_range=float(s.sensor_range), alpha=float(s.alpha), beta=float(s.beta))
 
@@ -71,16 +78,46 @@ class EnvSpec:
             return cls.from_scenario(scen)
         return cls.from_scenario(spec)
 
+    @property
+    def num_sectors(self) -> int:
+        """Rangefinder sectors of the observation (obs_dim - 2; 16 = the paper)."""
+        return self.obs_dim - 2
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict."""
         return asdict(self)
 
 
+def check_obs_width(spec: EnvSpec, width: int, what: str = "the env") -> None:
+    """Raise ValueError unless observations of ``width`` numbers fit an agent built for ``spec``."""
+    width = int(width)
+    if width != spec.obs_dim:
+        raise ValueError(f"the agent was built for {spec.obs_dim} observation numbers (num_sectors={spec.num_sectors}) "
+                         f"but {what} gives {width} (num_sectors={width - 2}); use a scenario with "
+                         f"num_sectors={spec.num_sectors} or train a new agent")
+
+
+def env_obs_width(env: Any) -> int | None:
+    """The observation width of an env (single or vector), a Scenario, or None if it has none."""
+    from uavnav.sim.scenarios import Scenario
+
+    if isinstance(env, Scenario):
+        return obs_size(env.num_sectors)
+    space = getattr(env, "single_observation_space", None)
+    if space is None:
+        space = getattr(env, "observation_space", None)
+    shape = getattr(space, "shape", None)
+    if shape:
+        return int(shape[-1])
+    return None
+
+
 def seen_offset(obs_n18: np.ndarray, diagonal: float) -> tuple[np.ndarray, np.ndarray]:
     """(visible (N,), offset to the target in metres (N, 2), NaN where covered) from the sensors."""
-    visible = obs_n18[:, 16] >= 0.0
-    d = obs_n18[:, 16].astype(np.float64) * diagonal
-    b = obs_n18[:, 17].astype(np.float64) * np.pi
+    dist = target_distance_of(obs_n18)                     # the last two columns, whatever num_sectors is
+    visible = dist >= 0.0
+    d = dist.astype(np.float64) * diagonal
+    b = target_bearing_of(obs_n18).astype(np.float64) * np.pi
     off = np.stack([d * np.cos(b), d * np.sin(b)], axis=1)
     off[~visible] = np.nan
     return visible, off
@@ -88,7 +125,7 @@ def seen_offset(obs_n18: np.ndarray, diagonal: float) -> tuple[np.ndarray, np.nd
 
 def network_input(obs_n18: np.ndarray, memory_n2: np.ndarray, spec: EnvSpec,
                   target_memory: bool) -> tuple[np.ndarray, np.ndarray]:
-    """(float32 network input (N, 18), target offset now (N, 2), NaN if never seen).
+    """(float32 network input (N, obs_dim), target offset now (N, 2), NaN if never seen).
 
     ``memory_n2`` is the dead-reckoned offset carried in the agent's state (NaN: none yet).
     """
@@ -102,8 +139,8 @@ def network_input(obs_n18: np.ndarray, memory_n2: np.ndarray, spec: EnvSpec,
         return obs, offset
     x = obs.copy()
     o = offset[use]
-    x[use, 16] = np.minimum(np.hypot(o[:, 0], o[:, 1]) / spec.diagonal, 1.0)
-    x[use, 17] = np.arctan2(o[:, 1], o[:, 0]) / np.pi
+    x[use, -2] = np.minimum(np.hypot(o[:, 0], o[:, 1]) / spec.diagonal, 1.0)
+    x[use, -1] = np.arctan2(o[:, 1], o[:, 0]) / np.pi
     return x, offset
 
 

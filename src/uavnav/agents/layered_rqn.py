@@ -32,6 +32,7 @@ Packed transitions are sampled only once their window is complete (the newest (t
 from __future__ import annotations
 
 import copy
+import functools
 
 import numpy as np
 import torch
@@ -42,7 +43,7 @@ from uavnav.agents.nets import LSTMQ, HeadingLSTMQ, adam, clip_grads, soft_updat
 from uavnav.agents.replay import PrioritizedReplay, Replay
 
 AVOID, ACQUIRE = 0, 1
-NUM_SECTORS = 16
+NUM_SECTORS = 16   # the paper's; the agent uses its env's, self.spec.num_sectors
 NETS = ("avoid", "acquire", "packed")
 
 
@@ -57,8 +58,8 @@ class LayeredRQNAgent(Agent):
 
     def build(self) -> None:
         c, s = self.config, self.spec
-        d = self.in_dim = s.obs_dim + (NUM_SECTORS if c.sensor_delta else 0)
-        q_net = HeadingLSTMQ if c.heading_head else LSTMQ
+        d = self.in_dim = s.obs_dim + (s.num_sectors if c.sensor_delta else 0)
+        q_net = functools.partial(HeadingLSTMQ, num_sectors=s.num_sectors) if c.heading_head else LSTMQ
         self.nets = {
             "avoid": q_net(d, c.hidden, c.layers, s.n_actions),
             "acquire": q_net(d, c.hidden, c.layers, s.n_actions),
@@ -94,7 +95,7 @@ class LayeredRQNAgent(Agent):
     def blank_state(self, n: int) -> dict[str, np.ndarray]:
         st = {f"s_{k}": net.zero_state(n).numpy() for k, net in self.nets.items()}
         if self.config.sensor_delta:
-            st["prev_range"] = np.full((n, NUM_SECTORS), np.nan, dtype=np.float32)   # NaN: episode start
+            st["prev_range"] = np.full((n, self.spec.num_sectors), np.nan, dtype=np.float32)   # NaN: episode start
         return st
 
     def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -103,7 +104,7 @@ class LayeredRQNAgent(Agent):
         if not self.config.sensor_delta:
             return x, offset
         prev = state["prev_range"]
-        now = x[:, :NUM_SECTORS]
+        now = x[:, :self.spec.num_sectors]
         delta = np.where(np.isnan(prev), 0.0, now - prev).astype(np.float32)
         return np.concatenate([x, delta], axis=1), offset
 
@@ -136,7 +137,7 @@ class LayeredRQNAgent(Agent):
         rec.update({k: state[k] for k in nxt})
         nxt["memory"] = self.remember(offset, a)
         if self.config.sensor_delta:
-            nxt["prev_range"] = np.ascontiguousarray(x[:, :NUM_SECTORS])
+            nxt["prev_range"] = np.ascontiguousarray(x[:, :self.spec.num_sectors])
         return a, nxt, rec
 
     # ----------------------------------------------------------------------------- learning
@@ -176,8 +177,8 @@ class LayeredRQNAgent(Agent):
     def on_reset(self, obs: np.ndarray, mask: np.ndarray) -> None:
         if self.n_envs != len(mask):
             self._alloc(len(mask))
-        visible = obs[:, 16] >= 0
-        d = np.where(visible, obs[:, 16].astype(np.float64) * self.spec.diagonal, np.nan)
+        visible = obs[:, -2] >= 0     # target distance: the second-last column, whatever num_sectors is
+        d = np.where(visible, obs[:, -2].astype(np.float64) * self.spec.diagonal, np.nan)
         self.d_prev = np.where(mask, d, self.d_prev)
 
     def observe(self, rec, actions, reward, next_obs, terminated, truncated, info, state) -> None:

@@ -88,31 +88,40 @@ class HeadingLSTMQ(LSTMQ):
     z_a = (readings and changes rolled so that sector a comes first, target distance, cos and sin of
     the bearing relative to heading a): what makes a heading good or bad is learnt once for all 16
     (the sensor ring is symmetric under rotation), instead of 16 times from rare events.
+
+    ``num_sectors`` S (default: out_dim, the paper's 16 readings for 16 headings): with S readings
+    the ring is rolled so that sector round(a * S / out_dim) comes first for heading a (exact
+    rotation when S is a multiple of out_dim; the nearest sector otherwise).
     """
 
-    def __init__(self, in_dim: int, hidden: int, layers: int, out_dim: int, head_hidden: int = 64) -> None:
+    def __init__(self, in_dim: int, hidden: int, layers: int, out_dim: int, head_hidden: int = 64,
+                 num_sectors: int | None = None) -> None:
         super().__init__(in_dim, hidden, layers, out_dim)
         n = out_dim
-        if in_dim not in (n + 2, 2 * n + 2):
-            raise ValueError(f"HeadingLSTMQ needs {n + 2} or {2 * n + 2} inputs, got {in_dim}")
-        self.n, self.delta = n, in_dim == 2 * n + 2
-        z_dim = n * (2 if self.delta else 1) + 3
+        ns = n if num_sectors is None else int(num_sectors)
+        if in_dim not in (ns + 2, 2 * ns + 2):
+            raise ValueError(f"HeadingLSTMQ with num_sectors={ns} needs {ns + 2} or {2 * ns + 2} inputs, "
+                             f"got {in_dim}")
+        self.n, self.ns, self.delta = n, ns, in_dim == 2 * ns + 2
+        z_dim = ns * (2 if self.delta else 1) + 3
         self.head = nn.Linear(hidden, head_hidden)            # the h part of the first layer
         self.head_z = nn.Linear(z_dim, head_hidden, bias=False)
         self.head_out = nn.Linear(head_hidden, 1)
         k = torch.arange(n)
-        self.register_buffer("roll_idx", (k[:, None] + k[None, :]) % n, persistent=False)   # [a, j] = a + j
+        first = (2 * k * ns + n) // (2 * n)               # heading a's sector: round(a * ns / n) (= a at ns = n)
+        self.register_buffer("roll_idx", (first[:, None] + torch.arange(ns)[None, :]) % ns,
+                             persistent=False)             # [a, j] = first[a] + j
         self.register_buffer("angles", 2 * math.pi * k.float() / n, persistent=False)
 
     def local_view(self, x: torch.Tensor) -> torch.Tensor:
         """z (B, n, z_dim): the frame seen from each heading."""
-        n = self.n
-        parts = [x[:, :n][:, self.roll_idx]]
+        n, ns = self.n, self.ns
+        parts = [x[:, :ns][:, self.roll_idx]]
         if self.delta:
-            parts.append(x[:, n + 2:][:, self.roll_idx])
-        d = x[:, n:n + 1]
+            parts.append(x[:, ns + 2:][:, self.roll_idx])
+        d = x[:, ns:ns + 1]
         seen = (d >= 0).float()
-        rel = x[:, n + 1:n + 2] * math.pi - self.angles[None, :]              # bearing - heading (B, n)
+        rel = x[:, ns + 1:ns + 2] * math.pi - self.angles[None, :]            # bearing - heading (B, n)
         parts += [d[:, None].expand(-1, n, 1), (torch.cos(rel) * seen)[..., None], (torch.sin(rel) * seen)[..., None]]
         return torch.cat(parts, dim=2)
 

@@ -136,6 +136,7 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
     """
     from uavnav.agents import make_agent
     from uavnav.agents.base import torch_threads
+    from uavnav.agents.features import check_obs_width, env_obs_width
 
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
@@ -177,6 +178,9 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
     if env is None:
         env = make_env(scenario, num_envs)
     n = env.num_envs
+    width = env_obs_width(env)
+    if width is not None:
+        check_obs_width(agent.spec, width)          # e.g. resuming with another num_sectors
     columns = BASE_COLUMNS + tuple(agent.extra_columns) + ("wall_time",)
 
     if out_dir is not None:

@@ -54,17 +54,17 @@ class Airspace:
         self.max_frames = self.world.max_frames
 
     def reset(self, indices: np.ndarray) -> np.ndarray:
-        """Start new episodes in ``indices``; returns their observations (len(indices), 18)."""
+        """Start new episodes in ``indices``; returns their observations (len(indices), num_sectors + 2)."""
         idx = np.asarray(indices, dtype=np.int64)
         self.world.reset(idx)
         return sensors.observe(self.world, rows=idx)
 
     def observe(self) -> np.ndarray:
-        """Current (N, 18) observations."""
+        """Current (N, num_sectors + 2) observations."""
         return sensors.observe(self.world)
 
     def step(self, actions_n: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
-        """One frame everywhere: (obs (N,18), reward (N,), terminated (N,), truncated (N,), info)."""
+        """One frame everywhere: (obs (N, num_sectors + 2), reward (N,), terminated (N,), truncated (N,), info)."""
         s, w = self.scenario, self.world
         ev = w.step(actions_n)
         dist_n16 = sensors.range_distances(w)

@@ -15,9 +15,10 @@ from uavnav.sim.world import NUM_HEADINGS
 RENDER_MODES = ("human", "rgb_array")
 
 
-def observation_space() -> gym.spaces.Box:
-    """18 float32 numbers: 16 readings in [0, 1], target distance in [-1, 1] (-1: covered), bearing/pi."""
-    return gym.spaces.Box(low=-1.0, high=1.0, shape=(sensors.OBS_SIZE,), dtype=np.float32)
+def observation_space(num_sectors: int = sensors.NUM_SECTORS) -> gym.spaces.Box:
+    """num_sectors + 2 float32 numbers (18 at the paper's 16): the readings in [0, 1], then target
+    distance in [-1, 1] (-1: covered) and bearing/pi."""
+    return gym.spaces.Box(low=-1.0, high=1.0, shape=(sensors.obs_size(num_sectors),), dtype=np.float32)
 
 
 def check_render_mode(render_mode: str | None) -> None:
@@ -60,7 +61,7 @@ class AirspaceEnv(gym.Env):
         self.render_mode = render_mode
         self.show_rays = bool(show_rays)
         self.core = Airspace(self.scenario, 1, mode)
-        self.observation_space = observation_space()
+        self.observation_space = observation_space(self.scenario.num_sectors)
         self.action_space = gym.spaces.Discrete(NUM_HEADINGS)
         self._obs: np.ndarray | None = None
         self._done = True

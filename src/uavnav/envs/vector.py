@@ -5,7 +5,7 @@ Autoreset (``autoreset_mode``, Gymnasium's three modes):
   returns its first observation with reward 0 and terminated = truncated = False; the action for
   that env is ignored. Never store that transition in replay.
 - ``same_step``: an ended env is reset in the same step; the returned obs is the new episode's
-  first observation, the true last observation is ``info["final_obs"]`` ((N, 18) array, rows
+  first observation, the true last observation is ``info["final_obs"]`` ((N, num_sectors + 2) array, rows
   valid where ``info["_final_obs"]``), the ending step's info is ``info["final_info"]``.
 - ``disabled``: no autoreset; call ``reset(options={"reset_mask": mask})``.
 
@@ -73,7 +73,7 @@ class AirspaceVectorEnv(gym.vector.VectorEnv):
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
         self.metadata = dict(self.metadata, autoreset_mode=self.autoreset_mode)
         self.core = Airspace(self.scenario, num_envs, mode)
-        self.single_observation_space = observation_space()
+        self.single_observation_space = observation_space(self.scenario.num_sectors)
         self.single_action_space = gym.spaces.Discrete(NUM_HEADINGS)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)

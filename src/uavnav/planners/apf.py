@@ -8,6 +8,8 @@ sector k, ``c_k = max(d_k - uav_radius, c_min)`` the clearance it leaves the UAV
     F     = F_att + F_rep
 
 The UAV flies the heading nearest the direction of F (the attraction alone when F vanishes).
+With ``num_sectors`` S other than 16, u_k is sector k's centre direction and k_rep is scaled by
+16 / S, so the sum stays the same integral over the sensor ring (a wall pushes as hard at 32 sectors).
 Default gains (tuned on `mixed` training seeds, not on evaluation seeds): ``k_att = 1``,
 ``k_rep = 300`` m^2, influence distance ``d0 = 25`` m (from the UAV centre), ``c_min = 0.5`` m.
 Walls are in the rangefinder readings too, so the field also pushes the UAV off the boundary;
@@ -22,7 +24,8 @@ import numpy as np
 
 from uavnav.planners.base import heading_index
 from uavnav.planners.greedy import GreedyPlanner
-from uavnav.sim.world import NUM_HEADINGS, UNIT_HEADINGS
+from uavnav.sim.sensors import NUM_SECTORS, readings, sector_units
+from uavnav.sim.world import UNIT_HEADINGS
 
 
 class APFPlanner(GreedyPlanner):
@@ -48,11 +51,13 @@ class APFPlanner(GreedyPlanner):
 
     def force(self, obs_n18: np.ndarray, off_n2: np.ndarray) -> np.ndarray:
         """The resulting force (N, 2) for observations and target offsets."""
-        d = obs_n18[:, :NUM_HEADINGS].astype(np.float64) * self.sensor_range
+        d = readings(obs_n18).astype(np.float64) * self.sensor_range
+        ns = d.shape[1]                                   # num_sectors (16 = the paper)
+        k_rep = self.k_rep * (NUM_SECTORS / ns)           # the gains are per 22.5 degrees of sensor ring
         c = np.maximum(d - self.uav_radius, self.c_min)
         c0 = self.d0 - self.uav_radius
-        mag = np.where(d < self.d0, self.k_rep * (1.0 / c - 1.0 / c0) / (c * c), 0.0)      # (N, 16)
-        rep = -mag @ UNIT_HEADINGS
+        mag = np.where(d < self.d0, k_rep * (1.0 / c - 1.0 / c0) / (c * c), 0.0)           # (N, S)
+        rep = -mag @ (UNIT_HEADINGS if ns == NUM_SECTORS else sector_units(ns))
         norm = np.hypot(off_n2[:, 0], off_n2[:, 1])
         att = self.k_att * off_n2 / np.where(norm > 0, norm, 1.0)[:, None]
         return att + rep

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from uavnav.planners.base import heading_index
+from uavnav.sim.sensors import target_bearing_of, target_distance_of
 from uavnav.sim.world import UNIT_HEADINGS
 
 
@@ -34,9 +35,10 @@ class GreedyPlanner:
 
     def target_offset(self, obs_n18: np.ndarray, state: np.ndarray) -> np.ndarray:
         """Offset to the target: from the sensors when visible, else the dead-reckoned memory."""
-        d = obs_n18[:, 16].astype(np.float64) * self.diagonal
-        b = obs_n18[:, 17].astype(np.float64) * np.pi
-        visible = obs_n18[:, 16] >= 0.0
+        dist = target_distance_of(obs_n18)        # the last two columns, whatever num_sectors is
+        d = dist.astype(np.float64) * self.diagonal
+        b = target_bearing_of(obs_n18).astype(np.float64) * np.pi
+        visible = dist >= 0.0
         seen = np.stack([d * np.cos(b), d * np.sin(b)], axis=1)
         return np.where(visible[:, None], seen, np.nan_to_num(state))
 

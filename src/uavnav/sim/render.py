@@ -16,7 +16,7 @@ import numpy as np
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 import pygame  # noqa: E402
 
-from uavnav.sim.world import HEADINGS  # noqa: E402
+from uavnav.sim.sensors import sector_units  # noqa: E402
 
 BACKGROUND = (250, 250, 246)
 GRID = (232, 232, 226)
@@ -54,7 +54,11 @@ def _get_font() -> pygame.font.Font | None:
 def draw(snapshot: dict, trail: Sequence[np.ndarray] | np.ndarray | None = None,
          readings: np.ndarray | None = None, covered: bool = False, caption: str = "",
          scale: float = 1.0) -> pygame.Surface:
-    """Draw one snapshot (DESIGN.md keys) on a new surface of (size*scale)^2 pixels."""
+    """Draw one snapshot (DESIGN.md keys) on a new surface of (size*scale)^2 pixels.
+
+    ``readings``: the num_sectors normalised rangefinder readings (not the whole observation); one
+    ray is drawn per sector, along its centre 2*pi*k/num_sectors.
+    """
     size = snapshot["size"]
     px = int(round(size * scale))
     surf = pygame.Surface((px, px))
@@ -69,8 +73,10 @@ def draw(snapshot: dict, trail: Sequence[np.ndarray] | np.ndarray | None = None,
     uav = snapshot["uav_pos"]
     if readings is not None:
         rng = snapshot.get("sensor_range", 100.0)
-        for k, r in enumerate(np.asarray(readings)[:16]):
-            end = uav + rng * float(r) * np.array([np.cos(HEADINGS[k]), np.sin(HEADINGS[k])])
+        r_k = np.asarray(readings, dtype=np.float64).ravel()       # one ray per sector, any sector count
+        units = sector_units(len(r_k))
+        for k, r in enumerate(r_k):
+            end = uav + rng * float(r) * units[k]
             pygame.draw.line(surf, RAY, to_px(uav), to_px(end))
     tgt = snapshot["target_pos"]
     tr = max(int(round(snapshot["target_radius"] * scale)), 4)

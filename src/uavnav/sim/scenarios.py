@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -18,6 +19,8 @@ from typing import Any
 MOTIONS = ("random_drift", "constant_velocity")
 PLACEMENTS = ("uniform", "corners")
 MODES = ("training", "validation")
+MIN_SECTORS = 4
+"""The fewest rangefinder sectors a scenario may have (``num_sectors``)."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,9 @@ class Scenario:
     """The target is reached when the UAV's path in a frame passes within this distance, metres."""
     sensor_range: float = 100.0
     """Rangefinder range, metres; readings are distance / sensor_range, capped at 1."""
+    num_sectors: int = 16
+    """Rangefinder sectors (>= 4; 16 = the paper): sector k is centred on 2*pi*k/num_sectors, the observation
+    is num_sectors readings + target distance + bearing; the 16 action headings do not change."""
     sensor_noise_std: float = 0.0
     """Gaussian noise added to each normalised rangefinder reading (0 = exact)."""
     sensor_dropout: float = 0.0
@@ -179,6 +185,9 @@ def _validate(s: Scenario) -> None:
         raise ValueError(f"min_distance={s.min_distance} cannot fit in the airspace")
     _num("target_radius", s.target_radius, 0.0, lo_open=True)
     _num("sensor_range", s.sensor_range, 0.0, lo_open=True)
+    if (isinstance(s.num_sectors, bool) or not isinstance(s.num_sectors, numbers.Integral)
+            or s.num_sectors < MIN_SECTORS):
+        raise ValueError(f"num_sectors must be an integer >= {MIN_SECTORS} (16 = the paper), got {s.num_sectors!r}")
     _num("sensor_noise_std", s.sensor_noise_std, 0.0, 1.0)
     _num("sensor_dropout", s.sensor_dropout, 0.0, 1.0)
     _num("cover_target_from", s.cover_target_from, -1, integer=True)
@@ -211,6 +220,11 @@ def apply_overrides(base: Scenario, overrides: dict[str, Any]) -> Scenario:
                 raise ValueError(f"{key} must be a string, got {value!r}")
         elif key in ("num_obstacles", "cover_target_from", "max_frames_training", "max_frames_validation"):
             _num(key, value, integer=True)
+            value = int(value)
+        elif key == "num_sectors":   # like the other integer fields, 32.0 is 32; 4.5, '32' or True are errors
+            if (isinstance(value, bool) or not isinstance(value, (numbers.Integral, float))
+                    or not math.isfinite(value) or not float(value).is_integer()):
+                raise ValueError(f"num_sectors must be an integer >= {MIN_SECTORS} (16 = the paper), got {value!r}")
             value = int(value)
         else:
             _num(key, value)

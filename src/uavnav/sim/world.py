@@ -83,8 +83,9 @@ class World:
         self.obs_vel_nm2 = np.zeros((n, m, 2))
         self.frame_n = np.zeros(n, dtype=np.int64)
         self.drift_ntm = np.zeros((n, self.max_frames, m))
-        self.sensor_noise_nt16 = np.zeros((n, self.max_frames + 1, NUM_HEADINGS)) if s.sensor_noise_std > 0 else None
-        self.sensor_drop_nt16 = (np.zeros((n, self.max_frames + 1, NUM_HEADINGS), dtype=bool)
+        k = s.num_sectors    # the tapes are (N, T, num_sectors); "nt16" names the paper's default
+        self.sensor_noise_nt16 = np.zeros((n, self.max_frames + 1, k)) if s.sensor_noise_std > 0 else None
+        self.sensor_drop_nt16 = (np.zeros((n, self.max_frames + 1, k), dtype=bool)
                                  if s.sensor_dropout > 0 else None)
         self.collisions_n = np.zeros(n, dtype=np.int64)
         self.last_hit_nm = np.zeros((n, m), dtype=bool)
