@@ -27,7 +27,7 @@ def register(sub: Any, bench_sub: Any) -> None:
 
     r = sub.add_parser("render", help="fly one episode with a policy and write an animation")
     src = r.add_mutually_exclusive_group()
-    src.add_argument("--policy", default=None, help="planner: greedy, apf, vo, oracle (default greedy)")
+    src.add_argument("--policy", default=None, help="planner: greedy, apf, track, vo, oracle (default greedy)")
     src.add_argument("--model", default=None, help="a trained model directory (uavnav train --out DIR)")
     r.add_argument("--scenario", default="mixed", help="scenario name or TOML file")
     r.add_argument("--mode", default="validation", choices=["training", "validation"])
