@@ -27,10 +27,10 @@ PAPER_FIG8_40 = {"layered-rqn": 0.8, "drqn": 0.6, "ddqn": 0.2}
 """Success rates the paper states at 40 m/frame (8x the UAV's speed), Fig. 8."""
 PAPER_CONVERGENCE = {"layered-rqn": 4500, "drqn": 4000, "ddqn": 5000, "dpqn": 5000, "dqn": 5000}
 """Episodes to convergence stated in Section 4.2 (DQN/DPQN: 'around 4500-5000')."""
-ORDER = ("layered-rqn", "layered-rqn-paper", "drqn", "ddqn", "dpqn", "dqn", "oracle", "vo", "apf", "greedy")
+ORDER = ("layered-rqn", "layered-rqn-paper", "drqn", "ddqn", "dpqn", "dqn", "oracle", "vo", "track", "apf", "greedy")
 COLOURS = {"layered-rqn": "#d62728", "layered-rqn-paper": "#ff9896", "drqn": "#1f77b4", "ddqn": "#2ca02c",
            "dpqn": "#9467bd", "dqn": "#8c564b",
-           "oracle": "#000000", "vo": "#7f7f7f", "apf": "#bcbd22", "greedy": "#17becf"}
+           "oracle": "#000000", "vo": "#7f7f7f", "track": "#e377c2", "apf": "#bcbd22", "greedy": "#17becf"}
 
 
 def machine() -> str:
@@ -403,7 +403,7 @@ def _fig6_gif(exp: Experiment, methods: dict, out: Path) -> Path | None:
     from uavnav.planners import make_planner
     from uavnav.sim.render import save_animation
 
-    name = next((m for m in _order(methods) if m not in ("oracle", "vo", "apf", "greedy")), _order(methods)[0])
+    name = next((m for m in _order(methods) if m not in ("oracle", "vo", "track", "apf", "greedy")), _order(methods)[0])
     res = sorted(methods[name], key=lambda r: r["job"].get("train_seed") or 0)[0]
     job = res["job"]
     env = gym.make("uavnav/Airspace-v0", scenario=job["scenario"], mode=job["mode"], render_mode="rgb_array",
@@ -447,7 +447,7 @@ def render_fig8(exp: Experiment, train, evals, out: Path) -> str:
             for m in _order(pts):
                 xs = sorted(pts[m], key=lambda t: t[0])
                 ax.plot([x for x, _ in xs], [r[key] for _, r in xs], marker="o", ms=3, color=COLOURS.get(m),
-                        label=m, lw=1.4, ls="--" if m in ("oracle", "vo", "apf", "greedy") else "-")
+                        label=m, lw=1.4, ls="--" if m in ("oracle", "vo", "track", "apf", "greedy") else "-")
             ax.set_xlabel(xlabel)
             ax.set_ylabel(ylabel)
     axes[0, 2].legend(frameon=False, fontsize=7)
