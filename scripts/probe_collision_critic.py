@@ -71,6 +71,10 @@ class History:
         return self.buf.copy()
 
 
+CLIP = 20.0
+"""Teacher clearances are clipped to +-CLIP metres and scaled by it."""
+
+
 def collect(frames: int, horizon: int, stack: int, eps: float, seed: int, n: int = 64):
     env = gym.make_vec("uavnav/Airspace-v0", num_envs=n, vectorization_mode="vector_entry_point",
                        scenario="mixed", mode="training")
@@ -81,15 +85,18 @@ def collect(frames: int, horizon: int, stack: int, eps: float, seed: int, n: int
     hist = History(n, stack)
     prev = np.full(n, -1)
     rng = np.random.default_rng(seed)
-    feats, labels = [], []
+    feats, labels, teacher = [], [], []
     skip = np.zeros(n, dtype=bool)               # next_step autoreset: this step only resets
     while len(feats) * n < frames:
         f = hist.push(obs[:, :NUM_HEADINGS], prev)
         y = heading_clear(world, horizon)
         keep = ~skip
         feats.append(f[keep])
-        labels.append(y[keep])
         a, state = pol.act(obs, state)
+        # the teacher's clearance of each heading at this frame (metres, clipped and scaled)
+        yt = np.stack([np.clip(e.clear, -CLIP, CLIP) for e in state.envs]).astype(np.float32) / CLIP
+        labels.append(y[keep])
+        teacher.append(yt[keep])
         coin = rng.random(n) < eps
         a = np.where(coin, rng.integers(0, NUM_HEADINGS, n), a)
         obs, _, term, trunc, _ = env.step(a)
@@ -100,7 +107,7 @@ def collect(frames: int, horizon: int, stack: int, eps: float, seed: int, n: int
         ended = term | trunc
         prev = np.where(ended, -1, a)
         skip = ended
-    return np.concatenate(feats), np.concatenate(labels)
+    return np.concatenate(feats), np.concatenate(labels), np.concatenate(teacher)
 
 
 class SafetyPolicy:
@@ -109,8 +116,8 @@ class SafetyPolicy:
     name = "safety-net"
     uses_ground_truth = False
 
-    def __init__(self, net: SafetyNet, threshold: float) -> None:
-        self.net, self.threshold = net, threshold
+    def __init__(self, net: SafetyNet, threshold: float, logits: bool = True) -> None:
+        self.net, self.threshold, self.logits = net, threshold, logits
         self.target = GreedyPlanner()
 
     def initial_state(self, n):
@@ -126,7 +133,8 @@ class SafetyPolicy:
     def act(self, obs, state, explore=False, world=None):
         f = state["hist"].push(obs[:, :NUM_HEADINGS], state["prev"])
         with torch.no_grad():
-            p = torch.sigmoid(self.net(torch.from_numpy(f))).numpy()
+            out = self.net(torch.from_numpy(f))
+            p = (torch.sigmoid(out) if self.logits else (out > 0).float()).numpy()
         off = self.target.target_offset(obs, state["off"])
         want = np.arctan2(off[:, 1], off[:, 0]) / (2 * np.pi) * NUM_HEADINGS
         ks = np.arange(NUM_HEADINGS)
@@ -153,6 +161,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=5, help="evaluation seed (5: tuning, never reported)")
     ap.add_argument("--episodes", type=int, default=150)
     ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--target", choices=["truth", "track"], default="truth",
+                    help="truth: the simulator's safe/unsafe labels (BCE); track: distil track's clearances (Huber)")
     ap.add_argument("--cache", default=None, help="an .npz to keep the collected frames in (reused when it exists)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
@@ -161,12 +171,14 @@ def main() -> None:
     t0 = time.time()
     if a.cache and os.path.exists(a.cache):
         z = np.load(a.cache)
-        x, y, xv, yv = z["x"], z["y"], z["xv"], z["yv"]
+        x, y, yt, xv, yv, ytv = z["x"], z["y"], z["yt"], z["xv"], z["yv"], z["ytv"]
     else:
-        x, y = collect(a.frames, a.horizon, a.stack, a.eps, seed=1)
-        xv, yv = collect(20_000, a.horizon, a.stack, a.eps, seed=2)
+        x, y, yt = collect(a.frames, a.horizon, a.stack, a.eps, seed=1)
+        xv, yv, ytv = collect(20_000, a.horizon, a.stack, a.eps, seed=2)
         if a.cache:
-            np.savez(a.cache, x=x, y=y, xv=xv, yv=yv)
+            np.savez(a.cache, x=x, y=y, yt=yt, xv=xv, yv=yv, ytv=ytv)
+    if a.target == "track":
+        y, yv = yt, ytv
     t_collect = time.time() - t0
     net = SafetyNet(a.stack, a.hidden)
     opt = torch.optim.Adam(net.parameters(), lr=a.lr)
@@ -175,22 +187,29 @@ def main() -> None:
         perm = torch.randperm(len(xt))
         for i in range(0, len(xt), 512):
             idx = perm[i:i + 512]
-            w = 1.0 + (a.unsafe_weight - 1.0) * (1.0 - yt[idx])
-            loss = nn.functional.binary_cross_entropy_with_logits(net(xt[idx]), yt[idx], weight=w)
+            if a.target == "truth":
+                w = 1.0 + (a.unsafe_weight - 1.0) * (1.0 - yt[idx])
+                loss = nn.functional.binary_cross_entropy_with_logits(net(xt[idx]), yt[idx], weight=w)
+            else:
+                loss = nn.functional.smooth_l1_loss(net(xt[idx]), yt[idx], beta=0.1)
             opt.zero_grad()
             loss.backward()
             opt.step()
         with torch.no_grad():
-            pv = torch.sigmoid(net(torch.from_numpy(xv))).numpy()
-        unsafe = ~yv
+            pv = net(torch.from_numpy(xv)).numpy()
+        if a.target == "truth":
+            pv, unsafe = 1.0 / (1.0 + np.exp(-pv)), ~yv
+        else:                                     # safe = clearance > 0, i.e. scaled output > 0: threshold 0.5
+            pv, unsafe = (pv > 0).astype(np.float64), yv <= 0
         recall = float(((pv < a.threshold) & unsafe).sum() / max(unsafe.sum(), 1))
         false_alarm = float(((pv < a.threshold) & ~unsafe).sum() / max((~unsafe).sum(), 1))
         if not a.json:
             print(f"epoch {ep}: loss {float(loss.detach()):.4f} unsafe recall {recall:.3f} "
                   f"false alarms {false_alarm:.3f}")
     t_train = time.time() - t0 - t_collect
-    res = run_episodes(SafetyPolicy(net.eval(), a.threshold), "mixed", "validation", a.episodes, a.seed)
-    out = {"frames": int(len(x)), "unsafe_rate": float((~y).mean()), "unsafe_recall": recall,
+    pol = SafetyPolicy(net.eval(), a.threshold, a.target == "truth")
+    res = run_episodes(pol, "mixed", "validation", a.episodes, a.seed)
+    out = {"frames": int(len(x)), "unsafe_rate": float((y <= 0).mean()), "unsafe_recall": recall,
            "false_alarm": false_alarm, "success_rate": float(np.mean([r["success"] for r in res])),
            "collisions_mean": float(np.mean([r["collisions"] for r in res])),
            "timeouts": int(sum(r["timeout"] for r in res)), "collect_s": round(t_collect, 1),

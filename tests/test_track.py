@@ -92,3 +92,28 @@ def test_track_dodges_better_than_greedy():
 def test_bad_settings_name_the_field(kw):
     with pytest.raises(ValueError, match=next(iter(kw))):
         TrackPlanner(**kw)
+
+
+
+def test_teacher_mode_is_act_and_follows_other_headings():
+    """clearances() + advance(flown) equals act() when the flown headings are track's own; with other
+    headings flown, its dead reckoning still follows the true UAV."""
+    env = gym.make_vec("uavnav/Airspace-v0", num_envs=3, vectorization_mode="vector_entry_point",
+                       scenario="mixed", mode="validation")
+    obs, _ = env.reset(seed=21)
+    start = env.unwrapped.world.uav_pos_n2.copy()
+    a_pol, b_pol = make_planner("track", "mixed"), make_planner("track", "mixed")
+    sa, sb = a_pol.initial_state(3), b_pol.initial_state(3)
+    rng = np.random.default_rng(0)
+    for t in range(30):
+        clear = b_pol.clearances(obs, sb)
+        if t < 15:
+            flown, sa = a_pol.act(obs, sa)
+            np.testing.assert_array_equal(clear, np.stack([e.clear for e in sa.envs]))
+        else:
+            flown = rng.integers(0, 16, 3)
+        sb = b_pol.advance(obs, sb, flown)
+        obs, _, term, trunc, _ = env.step(flown)
+        assert not (term | trunc).any()
+        np.testing.assert_allclose(np.stack([e.pos for e in sb.envs]) + start, env.unwrapped.world.uav_pos_n2,
+                                   atol=1e-9)

@@ -65,6 +65,7 @@ class _Env:
     p: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))   # (T, 4, 4) covariances
     misses: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     last: int = -1
+    clear: np.ndarray | None = None      # the last frame's worst clearance per heading (m)
 
 
 @dataclass
@@ -118,11 +119,8 @@ class TrackPlanner:
         return TrackState(self.target.reset_state(state.offset, mask), envs)
 
     def act(self, obs_n18: np.ndarray, state: TrackState, explore: bool = False, world=None, active=None):
-        obs = np.asarray(obs_n18, dtype=np.float64)
-        n, width = obs.shape
-        num_sectors = width - 2
-        if num_sectors < 4:
-            raise ValueError(f"track: observation width {width} is too small (num_sectors + 2, num_sectors >= 4)")
+        obs, num_sectors = self._check(obs_n18)
+        n = obs.shape[0]
         off = self.target.target_offset(obs_n18, state.offset)
         want = np.arctan2(off[:, 1], off[:, 0]) / (2 * np.pi) * NUM_HEADINGS
         rows = range(n) if active is None else np.flatnonzero(np.asarray(active, dtype=bool)[:n])
@@ -130,12 +128,53 @@ class TrackPlanner:
         envs = list(state.envs)
         for i in rows:
             e = envs[i]
-            self._observe(e, obs[i, :num_sectors] * self.range, num_sectors)
-            a[i] = self._choose(e, float(want[i]))
-            e.last = int(a[i])
-            e.pos = e.pos + self.uav_speed * UNIT_HEADINGS[a[i]]
-            self._predict(e)
+            clear = self._assess(e, obs[i, :num_sectors] * self.range, num_sectors)
+            a[i] = self._pick(clear, float(want[i]), e.last)
+            self._advance(e, int(a[i]))
         return a, TrackState(off - self.uav_speed * UNIT_HEADINGS[a], envs)
+
+    def clearances(self, obs_n18: np.ndarray, state: TrackState) -> np.ndarray:
+        """Take in this frame's readings and return every heading's worst clearance (N, 16), metres.
+
+        Known walls count as -1e9. The tracks are not advanced: call :meth:`advance` with the headings
+        actually flown (a teacher for a learner that flies its own headings).
+        """
+        obs, num_sectors = self._check(obs_n18)
+        return np.stack([self._assess(e, obs[i, :num_sectors] * self.range, num_sectors)
+                         for i, e in enumerate(state.envs)])
+
+    def advance(self, obs_n18: np.ndarray, state: TrackState, actions_n: np.ndarray) -> TrackState:
+        """Dead-reckon the flown headings and predict every track one frame (after :meth:`clearances`)."""
+        actions_n = np.asarray(actions_n, dtype=np.int64)
+        off = self.target.target_offset(obs_n18, state.offset)
+        for e, a in zip(state.envs, actions_n):
+            self._advance(e, int(a))
+        return TrackState(off - self.uav_speed * UNIT_HEADINGS[actions_n], list(state.envs))
+
+    def _check(self, obs_n18: np.ndarray) -> tuple[np.ndarray, int]:
+        obs = np.asarray(obs_n18, dtype=np.float64)
+        if obs.ndim != 2 or obs.shape[1] - 2 < 4:
+            raise ValueError(f"track: observations must be (N, num_sectors + 2) with num_sectors >= 4, "
+                             f"got shape {obs.shape}")
+        return obs, obs.shape[1] - 2
+
+    def _assess(self, e: _Env, r: np.ndarray, num_sectors: int) -> np.ndarray:
+        self._observe(e, r, num_sectors)
+        clear = self.clearance(e)
+        if self.wall_frames > 0:
+            ahead = e.pos[None, :] + self.wall_frames * self.uav_speed * UNIT_HEADINGS     # (16, 2)
+            for axis in (0, 1):
+                if e.origin[axis] is None:
+                    continue
+                a = ahead[:, axis] + e.origin[axis]
+                clear = np.where((a >= self.uav_radius) & (a <= self.size - self.uav_radius), clear, -1e9)
+        e.clear = clear
+        return clear
+
+    def _advance(self, e: _Env, a: int) -> None:
+        e.last = a
+        e.pos = e.pos + self.uav_speed * UNIT_HEADINGS[a]
+        self._predict(e)
 
     # ------------------------------------------------------------ geometry tables
     def _table(self, s: int) -> tuple:
@@ -315,18 +354,12 @@ class TrackPlanner:
             worst = np.minimum(worst, (ca - reach - widen[None, :]).min(axis=1))
         return worst
 
-    def _choose(self, e: _Env, want: float) -> int:
-        clear = self.clearance(e)
-        if self.wall_frames > 0:
-            ahead = e.pos[None, :] + self.wall_frames * self.uav_speed * UNIT_HEADINGS     # (16, 2)
-            for axis in (0, 1):
-                if e.origin[axis] is None:
-                    continue
-                a = ahead[:, axis] + e.origin[axis]
-                clear = np.where((a >= self.uav_radius) & (a <= self.size - self.uav_radius), clear, -1e9)
+    @staticmethod
+    def _pick(clear: np.ndarray, want: float, last: int) -> int:
+        """The clear heading nearest the target bearing (ties: the last heading), else the least bad one."""
         ks = np.arange(NUM_HEADINGS)
         dist = np.abs(want - ks) % NUM_HEADINGS
         dist = np.minimum(dist, NUM_HEADINGS - dist)
-        tie = np.where(ks == e.last, -1e-3, 0.0)
+        tie = np.where(ks == last, -1e-3, 0.0)
         score = np.where(clear > 0.0, dist + tie, 1e6 - np.minimum(clear, 0.0) + 1e-3 * dist)
         return int(np.argmin(score))
