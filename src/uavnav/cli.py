@@ -6,6 +6,8 @@
     uavnav bench train    training throughput       (uavnav.agents.commands)
     uavnav evaluate       the paper's indicators    (uavnav.eval.commands)
     uavnav reproduce      the paper's experiments   (uavnav.experiments.commands)
+    uavnav export         a model as one ONNX file  (uavnav.deploy.commands)
+    uavnav bench act      act latency, torch vs ONNX (uavnav.deploy.commands)
 With ``--json`` the last line printed is one JSON object.
 """
 
@@ -18,7 +20,7 @@ import sys
 from typing import Any
 
 COMMAND_MODULES = ("uavnav.commands", "uavnav.agents.commands", "uavnav.eval.commands",
-                   "uavnav.experiments.commands")
+                   "uavnav.experiments.commands", "uavnav.deploy.commands")
 
 
 def print_json(obj: Any) -> None:

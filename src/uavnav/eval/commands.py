@@ -1,6 +1,6 @@
 """`uavnav evaluate`: the paper's indicators of a trained model or a planner.
 
-    uavnav evaluate (--model DIR | --policy {greedy,apf,vo,oracle}) --scenario NAME
+    uavnav evaluate (--model DIR | --policy {greedy,apf,vo,oracle} | --onnx FILE) --scenario NAME
                     [--mode validation|training] [--obstacles N] [--speed V]
                     --episodes N --seed S [--num-envs B] [--choice packed|avoid|acquire]
                     [--csv FILE] [--json]
@@ -48,6 +48,7 @@ def register(sub, bench_sub) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", metavar="DIR", help="a trained model directory (uavnav.agents.load)")
     p.add_argument("--policy", metavar="NAME", help=f"a planner: one of {', '.join(PLANNERS)}")
+    p.add_argument("--onnx", metavar="FILE", help="an exported policy (uavnav export), run by onnxruntime")
     p.add_argument("--scenario", required=True, help="convergence, mixed, fast or a .toml file")
     p.add_argument("--mode", default="validation", help=f"one of {', '.join(MODES)} (default validation)")
     p.add_argument("--obstacles", type=nonneg_int, default=None, help="override num_obstacles")
@@ -62,11 +63,15 @@ def register(sub, bench_sub) -> None:
     p.set_defaults(func=handle)
 
 
-def load_policy(model: str | None, policy: str | None, scenario) -> tuple[Any, str, dict]:
-    """(policy, its name, metadata) from exactly one of --model / --policy."""
-    if (model is None) == (policy is None):
-        raise ValueError("give exactly one of --model DIR or --policy NAME "
+def load_policy(model: str | None, policy: str | None, scenario, onnx: str | None = None) -> tuple[Any, str, dict]:
+    """(policy, its name, metadata) from exactly one of --model / --policy / --onnx."""
+    if sum(v is not None for v in (model, policy, onnx)) != 1:
+        raise ValueError("give exactly one of --model DIR, --policy NAME or --onnx FILE "
                          f"(policies: {', '.join(PLANNERS)})")
+    if onnx is not None:
+        from uavnav.deploy.policy import onnx_policy_for
+
+        return onnx_policy_for(onnx, scenario)
     if policy is not None:
         return make_planner(policy, scenario), policy, {}
     path = Path(model)
@@ -85,7 +90,8 @@ def load_policy(model: str | None, policy: str | None, scenario) -> tuple[Any, s
 
 def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "validation",
              obstacles: int | None = None, speed: float | None = None, episodes: int = 150, seed: int = 0,
-             num_envs: int | None = None, choice: str = "packed") -> tuple[dict[str, Any], list[dict]]:
+             num_envs: int | None = None, choice: str = "packed",
+             onnx: str | None = None) -> tuple[dict[str, Any], list[dict]]:
     """(summary, per-episode dicts) of one evaluation; the summary is what `--json` prints.
 
     ``choice`` (Layered-RQN models only): "packed" flies the Packed Network's choice, "avoid" or
@@ -101,7 +107,9 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
     if speed is not None:
         overrides["obstacle_speed"] = speed
     scen = make_scenario(scenario, **overrides)          # validates the name and the overrides
-    pol, name, meta = load_policy(model, policy, scen)
+    if onnx is not None and choice != "packed":
+        raise ValueError(f"--choice {choice} needs --model: an exported ONNX policy flies the Packed Network's choice")
+    pol, name, meta = load_policy(model, policy, scen, onnx=onnx)
     if choice != "packed":
         if getattr(pol, "algo", None) != "layered-rqn":
             raise ValueError(f"--choice {choice} needs a Layered-RQN model (got {name})")
@@ -122,6 +130,9 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
     if model is not None:
         summary["model"] = str(model)
         summary["model_metadata"] = meta
+    if onnx is not None:
+        summary["onnx"] = str(onnx)
+        summary["onnx_metadata"] = meta
     return summary, eps
 
 
@@ -167,7 +178,7 @@ def format_table(s: dict[str, Any]) -> str:
 def handle(args: argparse.Namespace) -> int:
     summary, eps = evaluate(args.model, args.policy, args.scenario, mode=args.mode, obstacles=args.obstacles,
                             speed=args.speed, episodes=args.episodes, seed=args.seed, num_envs=args.num_envs,
-                            choice=args.choice)
+                            choice=args.choice, onnx=args.onnx)
     if args.csv:
         write_csv(args.csv, eps)
         summary["csv"] = str(args.csv)

@@ -1,0 +1,163 @@
+"""`uavnav bench act`: per-step latency of the PyTorch agent's ``act`` and of its exported ONNX file.
+
+Both are timed through the Policy protocol, ``act(obs, state)`` -> (actions, next state), on the same
+recorded observations (the agent flying validation episodes of its training scenario), in the same
+process, interleaved in rounds so that machine load hits both alike:
+
+- batch 1: one env, every call timed alone (``perf_counter_ns``), p50 and p99 in microseconds;
+- batch 256: 256 envs, throughput in env-steps/s (and the per-call p50): keys ``torch_batch256_steps_per_s``,
+  ``onnx_batch256_steps_per_s``, ``batch256_ratio`` (onnx / torch throughput).
+
+Torch runs with ``torch.set_num_threads(config.torch_threads)`` (1 for every shipped model, as training
+runs it; ``torch_threads=`` / ``--torch-threads`` to change it), onnxruntime with one intra-op thread
+(``policy.session_options``). The garbage collector is paused during timed loops.
+``onnx_session_us_p50`` is the bare ``InferenceSession.run`` (no Python wrapper, no input checks): what a
+C++ caller would pay. ``loadavg_1min_at_start``: the machine's load when the run started (on a shared
+2-core box other jobs' preemptions show in the p99s).
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _record(agent: Any, scenario: str, n: int, frames: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(obs (frames, n, W), episode start (frames, n)) of the agent flying n validation envs."""
+    import gymnasium as gym
+
+    import uavnav  # noqa: F401  (registers the env)
+    from uavnav.envs import ENV_ID
+
+    env = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point", scenario=scenario,
+                       mode="validation")
+    try:
+        obs, _ = env.reset(seed=[seed * 1000 + i for i in range(n)])
+        state = agent.initial_state(n)
+        starts = np.ones(n, dtype=bool)
+        xs, ss = [], []
+        for _ in range(frames):
+            xs.append(obs.copy())
+            ss.append(starts.copy())
+            a, state = agent.act(obs, state)
+            obs, _, term, trunc, _ = env.step(a)
+            starts = np.asarray(term) | np.asarray(trunc)
+            state = agent.reset_state(state, starts)
+    finally:
+        env.close()
+    return np.stack(xs), np.stack(ss)
+
+
+def _time_calls(policy: Any, xs: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Nanoseconds of each ``policy.act`` over the recorded frames (state carried, reset at episode starts)."""
+    n = xs.shape[1]
+    state = policy.initial_state(n)
+    out = np.empty(len(xs), dtype=np.int64)
+    clock = time.perf_counter_ns
+    for t in range(len(xs)):
+        if starts[t].any():
+            state = policy.reset_state(state, starts[t])
+        x = xs[t] if n > 1 else xs[t, 0]
+        t0 = clock()
+        _, state = policy.act(x, state)
+        out[t] = clock() - t0
+    return out
+
+
+def _time_session(policy: Any, xs: np.ndarray) -> np.ndarray:
+    """Nanoseconds of the bare ``session.run`` at batch 1 (state carried, no checks)."""
+    state = policy.initial_state(1)
+    names = policy.output_names
+    nxt_idx = [(names.index(s["next"]), s["name"]) for s in policy.states]
+    run = policy.session.run
+    out = np.empty(len(xs), dtype=np.int64)
+    clock = time.perf_counter_ns
+    for t in range(len(xs)):
+        feed = {"obs": xs[t:t + 1], **state}
+        t0 = clock()
+        res = run(names, feed)
+        out[t] = clock() - t0
+        state = {k: res[i] for i, k in nxt_idx}
+    return out
+
+
+def bench_act(model: str | Path, onnx: str | Path | None = None, steps: int = 2000, batch: int = 256,
+              batch_steps: int = 40, rounds: int = 4, warmup: int = 100, seed: int = 0,
+              torch_threads: int | None = None) -> dict[str, Any]:
+    """The figures ``uavnav bench act --json`` prints (see the module docstring)."""
+    import onnxruntime as ort
+    import torch
+
+    from uavnav import agents
+    from uavnav.agents.base import torch_threads as set_threads
+    from uavnav.deploy.policy import OnnxPolicy
+
+    load0 = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
+    agent = agents.load(str(model))
+    set_threads(int(torch_threads) if torch_threads else int(getattr(agent.config, "torch_threads", 1)))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = onnx
+        if path is None:
+            from uavnav.deploy.export import export_onnx
+
+            path = Path(tmp) / "policy.onnx"
+            export_onnx(model, path, check=False)
+        pol = OnnxPolicy(path)
+        if pol.algo != agent.algo or pol.width != agent.spec.obs_dim:
+            raise ValueError(f"--onnx {str(path)!r} holds a {pol.algo} policy of width {pol.width}, "
+                             f"--model {str(model)!r} a {agent.algo} of width {agent.spec.obs_dim}")
+        scenario = agent.spec.scenario or "mixed"
+        xs1, st1 = _record(agent, scenario, 1, warmup + steps, seed)
+        xsb, stb = _record(agent, scenario, batch, batch_steps, seed + 1)
+        chunks = np.array_split(np.arange(warmup, warmup + steps), rounds)
+        lat: dict[str, list[np.ndarray]] = {"torch": [], "onnx": [], "session": []}
+        thr: dict[str, list[np.ndarray]] = {"torch": [], "onnx": []}
+        with torch.inference_mode():
+            _time_calls(agent, xs1[:warmup], st1[:warmup])
+            _time_calls(pol, xs1[:warmup], st1[:warmup])
+            _time_session(pol, xs1[:warmup, 0])
+        enabled = gc.isenabled()
+        gc.disable()
+        try:
+            for idx in chunks:
+                lat["torch"].append(_time_calls(agent, xs1[idx], st1[idx]))
+                lat["onnx"].append(_time_calls(pol, xs1[idx], st1[idx]))
+                lat["session"].append(_time_session(pol, xs1[idx, 0]))
+                thr["torch"].append(_time_calls(agent, xsb, stb))
+                thr["onnx"].append(_time_calls(pol, xsb, stb))
+        finally:
+            if enabled:
+                gc.enable()
+    us = {k: np.concatenate(v) / 1000.0 for k, v in lat.items()}
+    bt = {k: np.concatenate(v) / 1e9 for k, v in thr.items()}
+
+    def pct(a: np.ndarray, q: float) -> float:
+        return round(float(np.percentile(a, q)), 2)
+
+    out: dict[str, Any] = {
+        "algo": agent.algo, "model": str(model), "onnx": None if onnx is None else str(onnx),
+        "batch": 1, "steps": int(steps), "rounds": int(rounds),
+        "torch_us_p50": pct(us["torch"], 50), "torch_us_p99": pct(us["torch"], 99),
+        "onnx_us_p50": pct(us["onnx"], 50), "onnx_us_p99": pct(us["onnx"], 99),
+        "onnx_session_us_p50": pct(us["session"], 50), "onnx_session_us_p99": pct(us["session"], 99),
+        "throughput_batch": int(batch),
+        f"torch_batch{batch}_steps_per_s": round(batch * len(bt["torch"]) / float(bt["torch"].sum()), 1),
+        f"onnx_batch{batch}_steps_per_s": round(batch * len(bt["onnx"]) / float(bt["onnx"].sum()), 1),
+        f"torch_batch{batch}_us_p50": pct(bt["torch"] * 1e6, 50),
+        f"onnx_batch{batch}_us_p50": pct(bt["onnx"] * 1e6, 50),
+        "torch_threads": torch.get_num_threads(), "onnx_intra_op_threads": 1,
+        "versions": {"torch": torch.__version__, "onnxruntime": ort.__version__, "numpy": np.__version__},
+        "machine": f"{platform.machine()}, {platform.processor() or platform.system()}, {os.cpu_count()} CPUs",
+        "loadavg_1min_at_start": load0,
+    }
+    out["ratio"] = round(out["onnx_us_p50"] / out["torch_us_p50"], 3)
+    out[f"batch{batch}_ratio"] = round(out[f"onnx_batch{batch}_steps_per_s"]
+                                       / out[f"torch_batch{batch}_steps_per_s"], 3)
+    return out

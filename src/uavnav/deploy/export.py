@@ -1,0 +1,435 @@
+"""Export a trained agent's whole policy step (greedy) as one ONNX graph.
+
+The graph mirrors ``Agent.act(obs, state)`` with ``explore=False``, for a batch of B envs:
+
+inputs
+    obs        (B, W) float32   the raw sensor numbers (W = sectors + 2: readings / range, target
+                                distance / diagonal (-1 covered), target bearing / pi (0 covered))
+    memory     (B, 2) float64   dead-reckoned target offset in metres (NaN: target never seen yet)
+    DQN, DDQN, DPQN:
+    stack      (B, F, W) float32  the last F network inputs (F = frame_stack)
+    fresh      (B,) bool          True at an episode start (the stack is then filled with this frame)
+    DRQN:
+    s          (B, 2L, H) float32 LSTM state: rows 0..L-1 are h of each layer, L..2L-1 are c
+    Layered-RQN:
+    s_avoid, s_acquire (B, 2L, H), s_packed (B, 2Lp, Hp) float32   the three networks' LSTM states
+    prev_range (B, S) float32     the last frame's readings (NaN at an episode start; with sensor_delta)
+outputs
+    action     (B,) int64       heading index k: fly 2*pi*k/16 (greedy: argmax, first on ties)
+    q          (B, 16) float32  Q-values of the headings (Layered-RQN: of the network the choice picked)
+    Layered-RQN: choice (B,) int64 (0 avoid, 1 acquire), q_avoid, q_acquire (B, 16), q_packed (B, 2)
+    next_<name> for every state input <name>, same shape and dtype: feed it back on the next frame.
+
+What happens inside, in the agent's order: target dead reckoning while covered (``features.py``,
+in float64 like the agent), the readings' change (Layered-RQN ``sensor_delta``), the frame stack
+(DQN family) or the LSTM step(s), the argmax(es) and the Packed Network's choice, and the
+dead-reckoned target offset after flying the chosen heading.
+
+``metadata_props`` (all strings; JSON where structured): ``format`` (``uavnav-policy-step/1``),
+``algorithm``, ``uavnav_version``, ``training_scenario``, ``observation_width``,
+``observation_sectors``, ``observation_layout``, ``action_count``, ``action_headings``
+(``2*pi*k/16``), ``state`` (JSON list of {name, next, dtype, shape, initial}: the per-row
+``initial`` value is ``0``, ``"nan"`` or ``true``: a caller builds the episode-start state from it),
+``outputs``, ``env_spec``, ``source_model``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uavnav.deploy import FORMAT
+
+OPSET = 17
+SUPPORTED = ("dqn", "ddqn", "dpqn", "drqn", "layered-rqn")
+
+
+def _torch_modules():
+    """(torch, nn) imported lazily: this module is importable without torch."""
+    import torch
+    from torch import nn
+
+    return torch, nn
+
+
+def _onnx_lstm_layer():
+    """An autograd Function: one LSTM layer, one frame; in torch the cell of ``nets.LSTMQ.step``, in the
+    exported graph one ONNX ``LSTM`` node (its W, R, B in ONNX's gate order i, o, f, c)."""
+    import torch
+
+    class LSTMLayer(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx, x, h0, c0, w_ih, w_hh, b, W, R, B, hidden):  # noqa: N803 (ONNX's names)
+            gates = torch.addmm(b, x[0], w_ih.t()) + h0[0] @ w_hh.t()
+            i, f, g, o = gates.chunk(4, dim=1)
+            c = torch.sigmoid(f) * c0[0] + torch.sigmoid(i) * torch.tanh(g)
+            h = torch.sigmoid(o) * torch.tanh(c)
+            return h[None], c[None]
+
+        @staticmethod
+        def symbolic(g, x, h0, c0, w_ih, w_hh, b, W, R, B, hidden):  # noqa: N803
+            none = g.op("prim::Constant")
+            none.setType(torch._C.OptionalType.ofTensor())
+            _, yh, yc = g.op("LSTM", x, W, R, B, none, h0, c0, hidden_size_i=int(hidden), outputs=3)
+            return yh, yc
+
+    return LSTMLayer
+
+
+class _LSTMExport:
+    """The layers of an ``LSTMQ``'s ``nn.LSTM`` as (torch weights, ONNX W/R/B) for :func:`_onnx_lstm_layer`."""
+
+    def __init__(self, module, net, prefix: str) -> None:
+        import torch
+
+        lstm = net.lstm
+        self.layers, self.hidden = int(net.layers), int(net.hidden)
+        H = self.hidden
+        order = torch.cat([torch.arange(0, H), torch.arange(3 * H, 4 * H), torch.arange(H, 2 * H),
+                           torch.arange(2 * H, 3 * H)])        # torch i, f, g, o -> ONNX i, o, f, c
+        self.names = []
+        for k in range(self.layers):
+            w_ih, w_hh = getattr(lstm, f"weight_ih_l{k}").detach(), getattr(lstm, f"weight_hh_l{k}").detach()
+            b_ih, b_hh = getattr(lstm, f"bias_ih_l{k}").detach(), getattr(lstm, f"bias_hh_l{k}").detach()
+            tensors = {"w_ih": w_ih, "w_hh": w_hh, "b": b_ih + b_hh, "W": w_ih[order][None].contiguous(),
+                       "R": w_hh[order][None].contiguous(), "B": torch.cat([b_ih[order], b_hh[order]])[None]}
+            names = {}
+            for key, t in tensors.items():
+                names[key] = f"{prefix}_l{k}_{key}"
+                module.register_buffer(names[key], t.clone())
+            self.names.append(names)
+
+    def step(self, module, x3, state):
+        """(top layer h (1, B, H), next state (B, 2L, H)) from x3 (1, B, in) and state (B, 2L, H)."""
+        import torch
+
+        fn = module.lstm_fn
+        L = self.layers
+        parts = state.transpose(0, 1).split(1, dim=0)         # 2L tensors (1, B, H): h of each layer, then c
+        inp, hs, cs = x3, [], []
+        for k in range(L):
+            n = self.names[k]
+            b = {key: getattr(module, v) for key, v in n.items()}
+            h, c = fn.apply(inp, parts[k], parts[L + k], b["w_ih"], b["w_hh"], b["b"], b["W"], b["R"], b["B"],
+                            self.hidden)
+            hs.append(h)
+            cs.append(c)
+            inp = h
+        return inp, torch.cat(hs + cs, dim=0).transpose(0, 1)
+
+
+def build_step_module(agent: Any):
+    """(``nn.Module`` whose forward(obs, *state) is the agent's greedy policy step, its head output names).
+
+    Built for a lean graph at batch 1 (every ONNX node costs about a microsecond in onnxruntime): the
+    LSTMs as ONNX ``LSTM`` nodes, the heading heads' shared view of the frame computed once.
+    """
+    torch, nn = _torch_modules()
+    from uavnav.agents.nets import HeadingLSTMQ
+    from uavnav.sim.world import UNIT_HEADINGS
+
+    algo = getattr(agent, "algo", None)
+    if algo not in SUPPORTED:
+        raise ValueError(f"cannot export algorithm {algo!r}; exportable: {', '.join(SUPPORTED)}")
+    spec, cfg = agent.spec, agent.config
+    width = int(spec.obs_dim)
+    encoding = str(getattr(cfg, "bearing_encoding", "angle"))
+    if encoding not in ("angle", "cos_sin"):
+        raise ValueError(f"cannot export bearing_encoding={encoding!r}; exportable: angle, cos_sin")
+
+    class Step(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.register_buffer("unit", torch.from_numpy(np.ascontiguousarray(UNIT_HEADINGS, dtype=np.float64)))
+            self.register_buffer("scale", torch.tensor([[float(spec.diagonal), math.pi]], dtype=torch.float64))
+            self.register_buffer("phase", torch.tensor([[0.0, math.pi / 2]], dtype=torch.float64))
+            self.register_buffer("one", torch.ones((), dtype=torch.float32))
+            self.register_buffer("zero", torch.zeros((), dtype=torch.float32))
+            self.diag, self.speed = float(spec.diagonal), float(spec.uav_speed)
+            self.target_memory = bool(cfg.target_memory)
+            self.lstm_fn = _onnx_lstm_layer()
+
+        def preprocess(self, obs, memory):
+            """(network input (B, W) float32, target offset now (B, 2) float64): ``features.network_input``.
+
+            Written for few graph nodes: sin b as cos(b - pi/2), the bearing by the half-angle formula
+            atan2(y, x) = 2 atan(y / (r + x)) (well conditioned wherever it is used; onnxruntime has no
+            float64 Atan, so the angle is taken in float32: within ~1e-7 of the agent's float64 one).
+            """
+            tgt = obs[:, width - 2:]                                   # distance / diagonal, bearing / pi
+            db = tgt.double() * self.scale
+            d, b = db[:, :1], db[:, 1:]
+            visible = d >= 0.0
+            seen = d * torch.cos(b - self.phase)                       # (d cos b, d sin b)
+            offset = torch.where(visible, seen, memory)
+            if not self.target_memory:
+                return obs, offset
+            r = torch.sqrt((offset * offset).sum(dim=1, keepdim=True))
+            dist = torch.clamp(r / self.diag, max=1.0).float()
+            t = offset[:, 1:] / (r + offset[:, :1])
+            bear = torch.atan(t.float()) * (2.0 / math.pi)
+            bear = torch.where(torch.isnan(bear), self.one, bear)           # straight behind: y = 0, x < 0
+            keep = visible | torch.isnan(r)                          # seen now, or never seen: the sensors as they are
+            x_t = torch.where(keep, tgt, torch.cat([dist, bear], dim=1))
+            return torch.cat([obs[:, :width - 2], x_t], dim=1), offset
+
+        def encode(self, x):
+            """The baselines' ``bearing_encoding`` (``features.encode_bearing``): "angle" as is, "cos_sin" widened."""
+            if encoding == "angle":
+                return x
+            b = x[:, -1:].double() * math.pi
+            cs = torch.cat([torch.cos(b), torch.sin(b)], dim=1).float()
+            cs = torch.where(x[:, -2:-1] >= 0.0, cs, self.zero)
+            return torch.cat([x[:, :-1], cs], dim=1)
+
+        def fly(self, offset, action):
+            return offset - self.speed * self.unit[action]
+
+    if algo in ("dqn", "ddqn", "dpqn"):
+        class DQNStep(Step):
+            def __init__(self) -> None:
+                super().__init__()
+                self.q = agent.q
+
+            def forward(self, obs, memory, stack, fresh):
+                x, offset = self.preprocess(obs, memory)
+                x = self.encode(x)
+                x1 = x[:, None, :]
+                stacked = torch.where(fresh.reshape(-1, 1, 1), x1, torch.cat([stack[:, 1:], x1], dim=1))
+                q = self.q(stacked.reshape(stacked.shape[0], -1))
+                a = torch.argmax(q, dim=1)
+                return a, q, self.fly(offset, a), stacked, torch.logical_and(fresh, torch.logical_not(fresh))
+
+        return DQNStep(), ["action", "q"]
+    if algo == "drqn":
+        class DRQNStep(Step):
+            def __init__(self) -> None:
+                super().__init__()
+                self.q = agent.q
+                self.cell = _LSTMExport(self, agent.q, "q")
+
+            def forward(self, obs, memory, s):
+                x, offset = self.preprocess(obs, memory)
+                x = self.encode(x)
+                h, s2 = self.cell.step(self, x[None], s)
+                q = self.q.q_from(h[0], x)
+                a = torch.argmax(q, dim=1)
+                return a, q, self.fly(offset, a), s2
+
+        return DRQNStep(), ["action", "q"]
+
+    delta = bool(cfg.sensor_delta)
+    n_delta = int(agent.in_dim) - width if delta else 0
+
+    class LayeredStep(Step):
+        def __init__(self) -> None:
+            super().__init__()
+            self.avoid, self.acquire, self.packed = (agent.nets[k] for k in ("avoid", "acquire", "packed"))
+            self.cells = {k: _LSTMExport(self, agent.nets[k], k) for k in ("avoid", "acquire", "packed")}
+            self.shared_view = all(isinstance(n, HeadingLSTMQ) for n in (self.avoid, self.acquire))
+
+        def head(self, net, h, x, z):
+            if z is None:
+                return net.q_from(h, x)
+            hid = torch.relu(net.head(h)[:, None, :] + net.head_z(z))        # HeadingLSTMQ.q_from, z shared
+            return net.head_out(hid)[..., 0]
+
+        def forward(self, obs, memory, s_avoid, s_acquire, s_packed, *prev):
+            x, offset = self.preprocess(obs, memory)
+            if delta:
+                now = x[:, :n_delta]
+                change = torch.where(torch.isnan(prev[0]), self.zero, now - prev[0])
+                x = torch.cat([x, change], dim=1)
+            x3 = x[None]
+            z = self.avoid.local_view(x) if self.shared_view else None
+            h_v, s_v = self.cells["avoid"].step(self, x3, s_avoid)
+            h_q, s_q = self.cells["acquire"].step(self, x3, s_acquire)
+            h_p, s_p = self.cells["packed"].step(self, x3, s_packed)
+            q_v = self.head(self.avoid, h_v[0], x, z)
+            q_q = self.head(self.acquire, h_q[0], x, z)
+            q_p = self.packed.q_from(h_p[0], x)
+            choice = torch.argmax(q_p, dim=1)
+            is_avoid = (choice == 0)[:, None]
+            q = torch.where(is_avoid, q_v, q_q)
+            a = torch.argmax(q, dim=1)
+            out = (a, q, choice, q_v, q_q, q_p, self.fly(offset, a), s_v, s_q, s_p)
+            if delta:
+                out += (now,)
+            return out
+
+    return LayeredStep(), ["action", "q", "choice", "q_avoid", "q_acquire", "q_packed"]
+
+
+def _fill(row: np.ndarray) -> Any:
+    """The constant a state row starts at (0, "nan", True...); ValueError if the row is not constant."""
+    flat = np.asarray(row).reshape(-1)
+    if flat.dtype == np.bool_:
+        if not (flat == flat[0]).all():
+            raise ValueError("a boolean initial state is not constant")
+        return bool(flat[0])
+    if np.isnan(flat).all():
+        return "nan"
+    if not (flat == flat[0]).all():
+        raise ValueError("an initial state row is not constant")
+    return float(flat[0])
+
+
+def state_spec(agent: Any) -> list[dict[str, Any]]:
+    """The state inputs in graph order: {name, next, dtype, shape (per row: "batch" first), initial}."""
+    init = agent.initial_state(1)
+    out = []
+    for name, v in init.items():
+        v = np.asarray(v)
+        out.append({"name": name, "next": f"next_{name}", "dtype": str(v.dtype), "shape": ["batch", *v.shape[1:]],
+                    "initial": _fill(v[0])})
+    return out
+
+
+def _metadata(agent: Any, states: list[dict], outputs: list[str]) -> dict[str, str]:
+    import uavnav
+
+    spec = agent.spec
+    width = int(spec.obs_dim)
+    sectors = int(getattr(spec, "num_sectors", width - 2))
+    meta = dict(getattr(agent, "metadata", {}) or {})
+    source = {k: meta[k] for k in ("path", "seed", "episodes", "env_steps", "updates", "git_commit", "saved_at")
+              if k in meta}
+    layout = (f"obs[0:{sectors}]: rangefinder reading of sector k (centred on heading 2*pi*k/{sectors}, "
+              f"counter-clockwise from +x) / range {spec.sensor_range:g} m, 1 = nothing in range; "
+              f"obs[{sectors}]: target distance / {spec.diagonal:.6f} m (-1 while the target is covered); "
+              f"obs[{sectors + 1}]: target bearing / pi in [-1, 1] (0 while covered)")
+    return {
+        "format": FORMAT,
+        "algorithm": agent.algo,
+        "uavnav_version": uavnav.__version__,
+        "training_scenario": str(spec.scenario),
+        "observation_width": str(width),
+        "observation_sectors": str(sectors),
+        "observation_layout": layout,
+        "action_count": str(int(spec.n_actions)),
+        "action_headings": f"action k flies heading 2*pi*k/{int(spec.n_actions)} rad (counter-clockwise from +x) "
+                           f"at {spec.uav_speed:g} m/frame",
+        "state": json.dumps(states),
+        "outputs": json.dumps(outputs + [s["next"] for s in states]),
+        "env_spec": json.dumps(spec.to_dict(), sort_keys=True),
+        "source_model": json.dumps(source, sort_keys=True, default=str),
+    }
+
+
+def probe_batch(agent: Any, n: int = 8, seed: int = 0) -> np.ndarray:
+    """A batch of plausible observations (some with the target covered), for checks and tracing."""
+    rng = np.random.default_rng(seed)
+    w = int(agent.spec.obs_dim)
+    obs = np.empty((n, w), dtype=np.float32)
+    obs[:, :w - 2] = rng.uniform(0.05, 1.0, size=(n, w - 2))
+    obs[:, w - 2] = rng.uniform(0.05, 0.9, size=n)
+    obs[:, w - 1] = rng.uniform(-1.0, 1.0, size=n)
+    covered = np.arange(n) % 3 == 1
+    obs[covered, w - 2], obs[covered, w - 1] = -1.0, 0.0
+    return obs
+
+
+def export_onnx(model_dir: Any, out: Any, opset: int = OPSET, check: bool = True) -> dict[str, Any]:
+    """Export the model in ``model_dir`` (a model or run directory) to ``out`` (.onnx); returns a summary.
+
+    ``check``: run the file in onnxruntime beside the agent on a few frames (covered and visible
+    target, episode start and later) and raise RuntimeError if a heading or a Q-value (1e-4) differs.
+    """
+    try:
+        import onnx
+    except ImportError as e:
+        raise ValueError(f"export needs the onnx package (pip install 'uavnav[deploy]'): {e}") from None
+    torch, _ = _torch_modules()
+    from uavnav import agents
+
+    agent = agents.load(str(model_dir))
+    module, head_outputs = build_step_module(agent)
+    module.eval()
+    states = state_spec(agent)
+    n = 2
+    st = agent.initial_state(n)
+    args = (torch.from_numpy(probe_batch(agent, n)),) + tuple(torch.from_numpy(np.ascontiguousarray(st[s["name"]]))
+                                                             for s in states)
+    input_names = ["obs"] + [s["name"] for s in states]
+    output_names = head_outputs + [s["next"] for s in states]
+    dynamic = {name: {0: "batch"} for name in input_names + output_names}
+    out = Path(out)
+    if out.parent and not out.parent.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        raw = Path(tmp) / "step.onnx"
+        with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)      # the TorchScript exporter's deprecation notice
+            torch.onnx.export(module, args, str(raw), input_names=input_names, output_names=output_names,
+                              dynamic_axes=dynamic, opset_version=opset, dynamo=False, do_constant_folding=True)
+        model = onnx.load(str(raw))
+    model.doc_string = (f"uavnav {agent.algo} policy step (greedy): obs + state -> action, q, next state. "
+                        "See metadata_props.")
+    model.producer_name = "uavnav"
+    del model.metadata_props[:]
+    for k, v in _metadata(agent, states, head_outputs).items():
+        p = model.metadata_props.add()
+        p.key, p.value = k, v
+    onnx.checker.check_model(model)
+    tmp_out = out.with_name(out.name + ".tmp")
+    onnx.save(model, str(tmp_out))
+    tmp_out.replace(out)
+    summary: dict[str, Any] = {"out": str(out), "algorithm": agent.algo, "model": str(model_dir),
+                               "opset": opset, "bytes": out.stat().st_size, "inputs": input_names,
+                               "outputs": output_names, "state": states}
+    if check:
+        summary["check"] = check_against_agent(agent, out)
+    return summary
+
+
+def agent_q(agent: Any, obs: np.ndarray, state: dict) -> dict[str, np.ndarray]:
+    """The agent's own Q-values for ``obs`` and ``state`` (its code, not the graph): {"q", and per network}.
+
+    "q" is what the exported graph's ``q`` is: the Q of the headings (Layered-RQN: of the network the
+    Packed Network chose, its force_choice ignored).
+    """
+    import torch
+
+    x = np.asarray(obs, dtype=np.float32)
+    with torch.inference_mode():
+        xin, _ = agent.preprocess(x, state)
+        if agent.algo in ("dqn", "ddqn", "dpqn"):
+            flat = agent.stacked(xin, state).reshape(len(x), -1)
+            return {"q": agent.q(torch.from_numpy(flat)).numpy()}
+        if agent.algo == "drqn":
+            return {"q": agent.q.step(torch.from_numpy(xin), torch.from_numpy(state["s"]))[0].numpy()}
+        qs, _ = agent.q_values(xin, state)
+        qs = {k: v.numpy() for k, v in qs.items()}
+        choice = qs["packed"].argmax(axis=1)
+        q = np.where((choice == 0)[:, None], qs["avoid"], qs["acquire"])
+        return {"q": q, "choice": choice, "q_avoid": qs["avoid"], "q_acquire": qs["acquire"],
+                "q_packed": qs["packed"]}
+
+
+def check_against_agent(agent: Any, path: Any, frames: int = 6, n: int = 8, atol: float = 1e-4) -> dict[str, Any]:
+    """Fly ``frames`` synthetic frames of n envs through the agent and the file; RuntimeError on a mismatch."""
+    from uavnav.deploy.policy import OnnxPolicy
+
+    pol = OnnxPolicy(path)
+    st_a = agent.initial_state(n)
+    st_o = pol.initial_state(n)
+    worst = 0.0
+    for t in range(frames):
+        obs = probe_batch(agent, n, seed=t)
+        if t >= 2:      # the target covered from here on in half the envs: dead reckoning
+            obs[::2, -2], obs[::2, -1] = -1.0, 0.0
+        q_ref = agent_q(agent, obs, st_a)["q"]
+        a_ref, st_a = agent.act(obs, st_a)
+        a_onnx, st_o = pol.act(obs, st_o)
+        q_onnx = pol.last["q"]
+        worst = max(worst, float(np.abs(q_ref - q_onnx).max()))
+        if not np.array_equal(a_ref, a_onnx) or worst > atol:
+            raise RuntimeError(f"exported graph differs from the agent at probe frame {t}: actions "
+                               f"{a_ref.tolist()} vs {a_onnx.tolist()}, max |dQ| {worst:.3g}")
+    return {"frames": frames, "envs": n, "max_abs_q_diff": worst}

@@ -1,0 +1,314 @@
+"""Issue 11: a trained policy exported as one ONNX step, identical to the Python agent, runnable without torch.
+
+The full check (20 episodes for every shipped model) is ``scripts/check_onnx.py``; here every Layered-RQN
+model flies 20 full validation episodes on ``mixed`` (1000-frame limit, target covered from frame 100)
+and the baselines, which wander until the frame limit, fewer.
+
+"Same heading" is checked up to float32 ties: where the agent's own two best Q-values are within 1e-4
+(measured: 0 to 2 ulps apart), its choice is decided by its own rounding (the agent disagrees with
+itself between batch sizes there), and onnxruntime's kernels round differently from torch's.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("onnxruntime")
+pytest.importorskip("onnx")
+torch = pytest.importorskip("torch")
+
+from uavnav import agents  # noqa: E402
+from uavnav.deploy import FORMAT  # noqa: E402
+from uavnav.deploy.check import TIE, TOL_Q, SideBySide  # noqa: E402
+from uavnav.deploy.export import export_onnx, state_spec  # noqa: E402
+from uavnav.deploy.policy import OnnxPolicy  # noqa: E402
+from uavnav.eval.runner import run_episodes  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+MODELS = sorted(p.name for p in (ROOT / "models").iterdir() if (p / "meta.json").exists())
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """name -> path of the model's export (exported on first use)."""
+    d = tmp_path_factory.mktemp("onnx")
+    cache: dict[str, Path] = {}
+
+    def get(name: str) -> Path:
+        if name not in cache:
+            out = d / f"{name}.onnx"
+            res = export_onnx(ROOT / "models" / name, out)
+            assert res["check"]["max_abs_q_diff"] <= TOL_Q
+            cache[name] = out
+        return cache[name]
+
+    return get
+
+
+def test_every_shipped_model_is_covered():
+    assert len(MODELS) >= 10 and any(m.startswith("layered-rqn") for m in MODELS)
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_onnx_flies_like_the_agent(name, exported):
+    episodes = 20 if name.startswith("layered-rqn") else 3
+    agent = agents.load(ROOT / "models" / name)
+    sbs = SideBySide(agent, OnnxPolicy(exported(name)))
+    eps = run_episodes(sbs, "mixed", mode="validation", episodes=episodes, seed=0)
+    rep = sbs.report()
+    assert len(eps) == episodes and rep["frames"] == max(e["frames"] for e in eps)
+    assert rep["max_abs_q_diff"] <= TOL_Q, rep
+    assert rep["mismatches_not_ties"] == 0, rep           # any differing heading is a float32 tie of the agent
+    assert rep["heading_mismatches"] + rep["choice_mismatches"] <= max(1, rep["decisions"] // 1000), rep
+
+
+def _compare_evaluate(name: str, path: Path, episodes: int, seed: int) -> tuple[dict, dict, list, set]:
+    from uavnav.eval.commands import evaluate
+
+    by_model, eps_m = evaluate(str(ROOT / "models" / name), None, "mixed", episodes=episodes, seed=seed)
+    by_onnx, eps_o = evaluate(None, None, "mixed", episodes=episodes, seed=seed, onnx=str(path))
+    sbs = SideBySide(agents.load(ROOT / "models" / name), OnnxPolicy(path))
+    ties = sbs.episodes_with_mismatch(run_episodes(sbs, "mixed", mode="validation", episodes=episodes, seed=seed))
+    differ = [a["episode"] for a, b in zip(eps_m, eps_o) if a != b]
+    return by_model, by_onnx, differ, ties
+
+
+KEYS = ("episodes", "success_rate", "collisions_total", "collisions_mean", "mutations_mean", "path_length_mean",
+        "timeouts", "frames_mean", "out_of_bounds", "collisions_by_speed")
+
+
+@pytest.mark.parametrize("name,episodes,seed", [("layered-rqn-mixed", 20, 1), ("layered-rqn-mixed", 20, 0),
+                                                ("dqn-fast", 3, 0)])
+def test_evaluate_onnx_gives_the_model_metrics(name, episodes, seed, exported):
+    by_model, by_onnx, differ, ties = _compare_evaluate(name, exported(name), episodes, seed)
+    assert by_onnx["policy"] == by_model["policy"].replace("model:", "onnx:")
+    assert set(differ) <= ties                 # only an episode a float32 tie fell in may differ
+    if not ties:
+        assert {k: by_onnx[k] for k in KEYS} == {k: by_model[k] for k in KEYS}
+
+
+def test_evaluate_onnx_cli(exported, capsys):
+    from uavnav.cli import main
+
+    assert main(["evaluate", "--onnx", str(exported("layered-rqn-mixed")), "--scenario", "mixed",
+                 "--episodes", "3", "--seed", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["episodes"] == 3 and out["policy"] == "onnx:layered-rqn" and out["onnx_metadata"]["algorithm"]
+    for bad in (["--choice", "avoid"], ["--model", str(ROOT / "models" / "layered-rqn-mixed")]):
+        assert main(["evaluate", "--onnx", str(exported("layered-rqn-mixed")), "--scenario", "mixed",
+                     "--episodes", "1", "--seed", "0", *bad]) == 2
+
+
+@pytest.mark.parametrize("name", ["layered-rqn-mixed", "layered-rqn-paper-mixed", "dqn-mixed", "drqn-mixed"])
+def test_metadata_and_initial_state(name, exported):
+    agent = agents.load(ROOT / "models" / name)
+    pol = OnnxPolicy(exported(name))
+    meta = pol.metadata
+    assert meta["format"] == FORMAT and meta["algorithm"] == agent.algo
+    assert meta["training_scenario"] == agent.spec.scenario and meta["uavnav_version"]
+    assert int(meta["observation_width"]) == agent.spec.obs_dim == 18 and meta["observation_sectors"] == "16"
+    assert "2*pi*k/16" in meta["action_headings"] and meta["action_count"] == "16"
+    ins = [i.name for i in pol.session.get_inputs()]
+    outs = pol.output_names
+    assert ins[0] == "obs" and ins[1:] == list(agent.initial_state(1))
+    assert outs[:2] == ["action", "q"] and all(f"next_{k}" in outs for k in ins[1:])
+    assert ("choice" in outs) == (agent.algo == "layered-rqn")
+    assert json.loads(meta["state"]) == state_spec(agent)
+    a, o = agent.initial_state(3), pol.initial_state(3)
+    assert list(a) == list(o)
+    for k in a:
+        assert a[k].dtype == o[k].dtype and a[k].shape == o[k].shape
+        np.testing.assert_array_equal(a[k], o[k])          # NaN where the agent has NaN
+    mask = np.array([True, False, True])
+    _, st = pol.act(np.full((3, 18), 0.5, np.float32), o)
+    reset = pol.reset_state(st, mask)
+    for k in reset:
+        np.testing.assert_array_equal(reset[k][mask], o[k][mask])
+        np.testing.assert_array_equal(reset[k][~mask], st[k][~mask])
+
+
+def test_single_obs_and_batches(exported):
+    pol = OnnxPolicy(exported("drqn-mixed"))
+    obs = np.full(18, 0.5, np.float32)
+    a, st = pol.act(obs, pol.initial_state(1))
+    assert isinstance(a, int) and 0 <= a < 16
+    acts, st = pol.act(np.tile(obs, (5, 1)), pol.initial_state(5))
+    assert acts.dtype == np.int64 and acts.shape == (5,) and (acts == a).all()
+    assert st["s"].shape == (5, 4, 120) and pol.last["q"].shape == (5, 16)
+
+
+def test_bad_inputs(exported, tmp_path):
+    import onnx
+    from onnx import TensorProto, helper
+
+    with pytest.raises(ValueError, match="no such file"):
+        OnnxPolicy(tmp_path / "missing.onnx")
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"this is not a protobuf \x00\xff" * 10)
+    with pytest.raises(ValueError, match="not a loadable ONNX model"):
+        OnnxPolicy(junk)
+    # a valid ONNX model of another layout: no uavnav metadata
+    g = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "other",
+                          [helper.make_tensor_value_info("x", TensorProto.FLOAT, [None, 18])],
+                          [helper.make_tensor_value_info("y", TensorProto.FLOAT, [None, 18])])
+    other = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
+    onnx.save(other, tmp_path / "other.onnx")
+    with pytest.raises(ValueError, match="not a uavnav policy step.*format"):
+        OnnxPolicy(tmp_path / "other.onnx")
+    # ... with our metadata but not our inputs
+    src = OnnxPolicy(exported("dqn-mixed")).metadata
+    for k, v in src.items():
+        p = other.metadata_props.add()
+        p.key, p.value = k, v
+    onnx.save(other, tmp_path / "relabelled.onnx")
+    with pytest.raises(ValueError, match="lacks input.*obs.*memory"):
+        OnnxPolicy(tmp_path / "relabelled.onnx")
+
+    pol = OnnxPolicy(exported("layered-rqn-mixed"))
+    st = pol.initial_state(2)
+    with pytest.raises(ValueError, match=r"shape \(18,\) or \(N, 18\).*got \(2, 17\)"):
+        pol.act(np.zeros((2, 17), np.float32), st)
+    with pytest.raises(ValueError, match="got \\(2, 19\\)"):
+        pol.act(np.zeros((2, 19), np.float32), st)
+    obs = np.full((2, 18), 0.5, np.float32)
+    obs[1, 16] = np.nan
+    with pytest.raises(ValueError, match=r"non-finite.*\(1, 16\)"):
+        pol.act(obs, st)
+    obs[1, 16] = np.inf
+    with pytest.raises(ValueError, match="non-finite"):
+        pol.act(obs, st)
+    with pytest.raises(ValueError, match="is for 2 envs, obs for 3"):
+        pol.act(np.full((3, 18), 0.5, np.float32), st)
+    with pytest.raises(ValueError, match="state must be a dict with memory"):
+        pol.act(np.full((2, 18), 0.5, np.float32), {"memory": st["memory"]})
+    with pytest.raises(ValueError, match="greedy"):
+        pol.act(np.full((2, 18), 0.5, np.float32), st, explore=True)
+
+    from uavnav.cli import main
+
+    assert main(["evaluate", "--onnx", str(junk), "--scenario", "mixed", "--episodes", "1", "--seed", "0"]) == 2
+
+
+def test_fly_onnx_example_needs_no_torch(exported):
+    path = exported("layered-rqn-mixed")
+    code = ("import runpy, sys; sys.argv = ['fly_onnx.py', sys.argv[1], '--seed', '2']; "
+            "runpy.run_path(sys.argv[0].replace('fly_onnx.py', " + repr(str(ROOT / "examples" / "fly_onnx.py"))
+            + "), run_name='__main__'); print('TORCH', 'torch' in sys.modules)")
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    res = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=120,
+                         env=env, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.strip().splitlines()
+    assert lines[-1] == "TORCH False"
+    ep = json.loads(lines[-2])
+    assert ep["algorithm"] == "layered-rqn" and ep["frames"] > 0 and set(ep) >= {"collisions", "success", "reached"}
+    # the same episode through the Python agent
+    from uavnav.eval.runner import run_episodes as run
+
+    ref = run(agents.load(ROOT / "models" / "layered-rqn-mixed"), "mixed", episodes=1, seeds=[2])[0]
+    assert ref["frames"] == ep["frames"] and ref["collisions"] == ep["collisions"]
+
+
+def test_export_and_bench_cli(tmp_path, capsys):
+    from uavnav.cli import main
+    from uavnav.deploy.bench import bench_act
+
+    out = tmp_path / "sub" / "drqn.onnx"
+    assert main(["export", "--model", str(ROOT / "models" / "drqn-fast"), "--out", str(out), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out.exists() and res["algorithm"] == "drqn" and res["inputs"] == ["obs", "memory", "s"]
+    assert res["check"]["max_abs_q_diff"] <= TOL_Q
+    assert main(["export", "--model", str(tmp_path / "nope"), "--out", str(tmp_path / "x.onnx")]) == 2
+    b = bench_act(ROOT / "models" / "drqn-fast", onnx=out, steps=40, batch=8, batch_steps=3, rounds=2, warmup=5)
+    for k in ("torch_us_p50", "torch_us_p99", "onnx_us_p50", "onnx_us_p99", "ratio", "batch",
+              "torch_batch8_steps_per_s", "onnx_batch8_steps_per_s", "torch_threads"):
+        assert k in b, k
+    assert b["batch"] == 1 and b["ratio"] == pytest.approx(b["onnx_us_p50"] / b["torch_us_p50"], rel=1e-2)
+    with pytest.raises(ValueError, match="holds a drqn policy"):
+        bench_act(ROOT / "models" / "dqn-fast", onnx=out, steps=5)
+    parser_help = subprocess.run([sys.executable, "-m", "uavnav.cli", "bench", "act", "--help"], capture_output=True,
+                                 text=True, cwd=ROOT, timeout=60)
+    assert parser_help.returncode == 0 and "--onnx" in parser_help.stdout
+
+
+@pytest.mark.parametrize("algo,config,scenario", [
+    ("layered-rqn", {"sensor_delta": True, "heading_head": False}, {}),
+    ("layered-rqn", None, {"num_sectors": 8}),
+    ("dqn", None, {"num_sectors": 8}),
+    ("drqn", {"bearing_encoding": "cos_sin"}, {}),
+    ("ddqn", {"bearing_encoding": "cos_sin"}, {}),
+])
+def test_other_layouts_export(algo, config, scenario, tmp_path):
+    """Fresh (untrained) agents of other layouts: the width comes from the checkpoint, not a constant 18."""
+    from uavnav.agents import config as C
+    from uavnav.sim.scenarios import Scenario, make_scenario
+
+    if "num_sectors" in scenario and "num_sectors" not in Scenario.__dataclass_fields__:
+        pytest.skip("no num_sectors scenario field")
+    if config and "bearing_encoding" in config and "bearing_encoding" not in C.DQNConfig.__dataclass_fields__:
+        pytest.skip("no bearing_encoding config field")
+    scen = make_scenario("mixed", **scenario)
+    agent = agents.make_agent(algo, scen, config, seed=3)
+    agent.save(tmp_path / "m", weights_only=True)
+    res = export_onnx(tmp_path / "m", tmp_path / "p.onnx")          # raises if the graph differs from the agent
+    pol = OnnxPolicy(tmp_path / "p.onnx")
+    width = scen.num_sectors + 2
+    assert pol.width == width and res["check"]["max_abs_q_diff"] <= 1e-5
+    sbs = SideBySide(agent, pol)
+    run_episodes(sbs, scen, mode="validation", episodes=3, seed=0, num_envs=3)
+    rep = sbs.report()
+    assert rep["max_abs_q_diff"] <= 1e-5 and rep["mismatches_not_ties"] == 0, rep
+    if width != 18:
+        with pytest.raises(ValueError, match="num_sectors"):
+            from uavnav.deploy.policy import onnx_policy_for
+
+            onnx_policy_for(tmp_path / "p.onnx", make_scenario("mixed"))
+
+
+def test_tie_assumption_holds_for_the_agent_itself():
+    """The premise of the tie allowance: the Python agent's own Q-values change with the batch size (float32
+    rounding of other kernel paths) by about as much as the file's differ from them (measured: ~2e-5)."""
+    from uavnav.deploy.export import agent_q
+
+    agent = agents.load(ROOT / "models" / "layered-rqn-mixed")
+    worst = 0.0
+
+    class BatchOfOne(SideBySide):
+        def act(self, obs, state, explore=False, world=None):
+            nonlocal worst
+            ref = agent_q(self.agent, obs, state[0])["q"]
+            for i in range(0, len(obs), 5):
+                one = agent_q(self.agent, obs[i:i + 1], {k: v[i:i + 1] for k, v in state[0].items()})["q"][0]
+                worst = max(worst, float(np.abs(one - ref[i]).max()))
+            return super().act(obs, state, explore, world)
+
+    sbs = BatchOfOne(agent, _AgentAsOnnx(agent))
+    run_episodes(sbs, "mixed", mode="validation", episodes=10, seed=0)
+    assert worst <= TIE                         # batch 1 vs batch 10 rounding: within the tie allowance
+
+
+class _AgentAsOnnx:
+    """The agent behind OnnxPolicy's ``last`` interface (for the agent-vs-itself check)."""
+
+    def __init__(self, agent):
+        self.agent = agent
+        self.last: dict = {}
+
+    def initial_state(self, n):
+        return self.agent.initial_state(n)
+
+    def reset_state(self, state, mask):
+        return self.agent.reset_state(state, mask)
+
+    def act(self, obs, state, explore=False, world=None):
+        from uavnav.deploy.export import agent_q
+
+        self.last = agent_q(self.agent, obs, state)
+        return self.agent.act(obs, state)
