@@ -11,6 +11,7 @@ Evaluation (the Policy protocol of ``planners/base.py``)::
 Training (``train.py``), every vector-env step::
 
     actions, state, rec = agent.policy_step(obs, state, eps)     # batched inference, exploration
+    agent.label(rec, obs, actions, env)                          # dense labels from the world (Layered-RQN option)
     ... env.step(actions) ...
     agent.observe(rec, actions, reward, next_obs, terminated, truncated, info, state)   # replay
     stats = agent.update(ended)                                  # gradient step(s), if due
@@ -94,6 +95,9 @@ class Agent:
 
     def on_reset(self, obs: np.ndarray, mask: np.ndarray) -> None:
         """Envs where ``mask`` is True start a new episode with first observation ``obs[mask]``."""
+
+    def label(self, rec: dict, obs: np.ndarray, actions: np.ndarray, env: Any) -> None:
+        """Training only, before ``env.step(actions)``: add dense labels of this frame to ``rec`` (default none)."""
 
     def update(self, ended: np.ndarray) -> dict[str, float] | None:
         """Gradient step(s) if due; returns scalars for logging, or None."""

@@ -63,6 +63,8 @@ class DQNConfig(CommonConfig):
     """Observations stacked into the MLP input ("linearly stacking several obstacles states")."""
     double: bool = False
     """Double-DQN target: online argmax, target evaluation (True for DDQN)."""
+    bearing_encoding: str = "angle"
+    """Target bearing in the network input: "angle" (the sensor's bearing / pi) or "cos_sin" (cos b, sin b)."""
 
 
 @dataclass
@@ -103,6 +105,8 @@ class DRQNConfig(CommonConfig):
     """Longest training sequence, frames (paper: historical trajectories limited to 40)."""
     frames_per_update: int = 16
     """Collected frames per gradient step (the per-frame learners: one per step of 16 envs), spent at episode ends."""
+    bearing_encoding: str = "angle"
+    """Target bearing in the network input: "angle" (the sensor's bearing / pi) or "cos_sin" (cos b, sin b)."""
 
 
 @dataclass
@@ -163,6 +167,16 @@ class LayeredRQNConfig(CommonConfig):
     """Avoid and Acquire Networks score each heading with one shared head on the frame rolled to it (nets.py)."""
     sensor_delta: bool = True
     """Append the 16 rangefinder readings' change since the previous frame to every network's input (34 numbers)."""
+    history: int = 0
+    """Past frames appended to every network's input: their readings and the headings flown then (0: none)."""
+    avoid_critic: str = "td"
+    """Avoid Network's task: "td" (Q-learning on its reward), "truth" (heading safe: look-ahead), "track" (distil)."""
+    safety_horizon: int = 5
+    """Frames of holding a heading that the "truth" labels look ahead (the simulator's true future)."""
+    safety_unsafe_weight: float = 10.0
+    """Loss weight of "unsafe" labels in the "truth" critic's cross-entropy (they are rare)."""
+    safety_clip: float = 20.0
+    """The "track" critic learns track's clearance of each heading clipped to +-this many metres, divided by it."""
 
 
 CONFIG_CLASSES: dict[str, type[CommonConfig]] = {
@@ -178,13 +192,14 @@ CONFIG_CLASSES: dict[str, type[CommonConfig]] = {
 # ------------------------------------------------------------------------------------- validation
 _POSITIVE_INT = {"batch_size", "buffer_size", "train_every", "frame_stack", "beta_episodes", "hidden", "layers",
                  "seq_len", "packed_hidden", "packed_layers", "tau", "torch_threads", "frames_per_update",
-                 "avoid_n_step", "avoid_sequences"}
+                 "avoid_n_step", "avoid_sequences", "safety_horizon"}
 _UNIT = {"gamma", "avoid_gamma", "avoid_priority_alpha", "avoid_priority_beta",
          "packed_gamma", "soft_update_keep", "eps_start", "eps_final", "eps_decay",
          "beta_start"}
-_POSITIVE = {"lr", "reward_scale", "avoid_reward_scale", "lr_avoid", "lr_acquire", "lr_packed", "huber_delta"}
+_POSITIVE = {"lr", "reward_scale", "avoid_reward_scale", "lr_avoid", "lr_acquire", "lr_packed", "huber_delta",
+             "safety_unsafe_weight", "safety_clip"}
 _NONNEG = {"avoid_unroll", "grad_clip_norm", "zeta", "failure_punishment", "avoid_reward_offset", "alpha",
-           "priority_eps", "learning_starts"}
+           "priority_eps", "learning_starts", "history"}
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -241,6 +256,10 @@ def _convert(name: str, hint: Any, value: Any) -> Any:
 
 
 AVOID_PROXIMITY = ("sensors", "obstacles")
+AVOID_CRITICS = ("td", "truth", "track")
+"""Values of ``avoid_critic`` (see ``layered_rqn.py``)."""
+BEARING_ENCODINGS = ("angle", "cos_sin")
+"""Values of ``bearing_encoding`` (``features.BEARING_ENCODINGS``)."""
 
 
 def validate(cfg: CommonConfig) -> CommonConfig:
@@ -264,6 +283,17 @@ def validate(cfg: CommonConfig) -> CommonConfig:
     if isinstance(cfg, LayeredRQNConfig) and cfg.avoid_proximity not in AVOID_PROXIMITY:
         raise ValueError(f"config key 'avoid_proximity' must be one of {', '.join(AVOID_PROXIMITY)}, "
                          f"got {cfg.avoid_proximity!r}")
+    if isinstance(cfg, LayeredRQNConfig) and cfg.avoid_critic not in AVOID_CRITICS:
+        raise ValueError(f"config key 'avoid_critic' must be one of {', '.join(AVOID_CRITICS)}, "
+                         f"got {cfg.avoid_critic!r}")
+    if isinstance(cfg, LayeredRQNConfig) and cfg.avoid_critic != "td":
+        for key, off in (("avoid_n_step", 1), ("avoid_unroll", 0), ("avoid_prioritized", False)):
+            if getattr(cfg, key) != off:
+                raise ValueError(f"config key {key!r} only applies to avoid_critic = 'td' (the Avoid Network's "
+                                 f"TD updates); with avoid_critic = {cfg.avoid_critic!r} set it to {off!r}")
+    if isinstance(cfg, (DQNConfig, DRQNConfig)) and cfg.bearing_encoding not in BEARING_ENCODINGS:
+        raise ValueError(f"config key 'bearing_encoding' must be one of {', '.join(BEARING_ENCODINGS)}, "
+                         f"got {cfg.bearing_encoding!r}")
     if isinstance(cfg, DRQNConfig) and cfg.batch_size * cfg.seq_len > cfg.buffer_size:
         raise ValueError("buffer_size must hold at least batch_size * seq_len frames")
     return cfg
@@ -272,7 +302,9 @@ def validate(cfg: CommonConfig) -> CommonConfig:
 SAVED_BEFORE: dict[str, dict[str, Any]] = {
     "layered-rqn": {"avoid_unroll": 0, "avoid_sequences": 16,
                     "avoid_n_step": 1, "avoid_continuing": False, "avoid_proximity": "sensors",
-                    "avoid_prioritized": False, "heading_head": False, "sensor_delta": False},
+                    "avoid_prioritized": False, "heading_head": False, "sensor_delta": False,
+                    "history": 0, "avoid_critic": "td"},
+    **{algo: {"bearing_encoding": "angle"} for algo in ("dqn", "ddqn", "dpqn", "drqn")},
 }
 """Fields added after models were first saved, with the value those models were trained with: a saved
 config.json without them means these (never today's defaults, which would build a different network)."""

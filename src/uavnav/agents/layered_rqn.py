@@ -27,12 +27,27 @@ step from the state that step produced:
     (the Packed Network's gamma is ``packed_gamma`` = 0: its target is the lagging reward itself)
     target <- 0.95 * target + 0.05 * eval after each step.
 Packed transitions are sampled only once their window is complete (the newest (tau-1) * N are skipped).
+
+Our options for the Avoid Network (docs/reconstruction.md, section 9), ``avoid_critic``:
+    "td"     the above (the paper's).
+    "truth"  dense self-supervised labels: for every frame and heading k, y_k = 1 if holding k for
+             ``safety_horizon`` frames stays free of collisions and walls (the simulator's true future,
+             ``sim.lookahead.heading_clear``, computed at training time only). Q_v(x | s) are 16 logits,
+             trained by cross-entropy (unsafe labels weighted ``safety_unsafe_weight``) from the stored state.
+    "track"  distillation: y_k = the sensor-only ``track`` planner's clearance of heading k (metres, clipped
+             to +-safety_clip and divided by it), run alongside on the same readings and flown headings;
+             Q_v regresses it (Huber). The teacher sees only what the agent sees, so it is realisable.
+With "truth" or "track", a heading is safe when Q_v > 0, and the Avoid Network's action is the safe heading
+nearest the Acquire Network's (the least unsafe one when none is); the Packed Network still chooses.
+``history`` K > 0 appends the readings of the K previous frames and the K previous flown headings
+(one-hots) to every network's input (a one-step update from a stored state teaches the LSTM no memory).
 """
 
 from __future__ import annotations
 
 import copy
 import functools
+import math
 
 import numpy as np
 import torch
@@ -41,6 +56,7 @@ from uavnav.agents.base import Agent
 from uavnav.agents.config import LayeredRQNConfig
 from uavnav.agents.nets import LSTMQ, HeadingLSTMQ, adam, clip_grads, soft_update, td_loss
 from uavnav.agents.replay import PrioritizedReplay, Replay
+from uavnav.sim.world import NUM_HEADINGS
 
 AVOID, ACQUIRE = 0, 1
 NUM_SECTORS = 16   # the paper's; the agent uses its env's, self.spec.num_sectors
@@ -58,8 +74,10 @@ class LayeredRQNAgent(Agent):
 
     def build(self) -> None:
         c, s = self.config, self.spec
-        d = self.in_dim = s.obs_dim + (s.num_sectors if c.sensor_delta else 0)
-        q_net = functools.partial(HeadingLSTMQ, num_sectors=s.num_sectors) if c.heading_head else LSTMQ
+        d = self.in_dim = (s.obs_dim + (s.num_sectors if c.sensor_delta else 0)
+                           + c.history * (s.num_sectors + NUM_HEADINGS))
+        q_net = (functools.partial(HeadingLSTMQ, num_sectors=s.num_sectors, history=c.history) if c.heading_head
+                 else LSTMQ)
         self.nets = {
             "avoid": q_net(d, c.hidden, c.layers, s.n_actions),
             "acquire": q_net(d, c.hidden, c.layers, s.n_actions),
@@ -79,6 +97,8 @@ class LayeredRQNAgent(Agent):
                   "lag_d1": ((), np.float64), "lag_frames": ((), np.int64)}
         for k, net in self.nets.items():
             fields[f"s_{k}"] = ((2 * net.layers, net.hidden), np.float32)
+        if c.avoid_critic != "td":
+            fields["y_avoid"] = ((NUM_HEADINGS,), np.float32)        # the Avoid Network's dense labels
         # with avoid_prioritized the priorities are the Avoid Network's; the other two sample uniformly
         self.replay = (PrioritizedReplay(c.buffer_size, fields, alpha=c.avoid_priority_alpha, eps=1e-3)
                        if c.avoid_prioritized else Replay(c.buffer_size, fields))
@@ -90,23 +110,48 @@ class LayeredRQNAgent(Agent):
         self.ep_packed = np.zeros(0)       # lagging rewards of the running episode
         self.ep_avoid = np.zeros(0, dtype=np.int64)
         self.ep_frames = np.zeros(0, dtype=np.int64)
+        self.teacher = None
+        if c.avoid_critic == "track":
+            from uavnav.planners.track import TrackPlanner  # a peer of the agents: the teacher, training only
+
+            sc = self.spec
+            self.teacher = TrackPlanner(diagonal=sc.diagonal, uav_speed=sc.uav_speed, size=sc.diagonal / math.sqrt(2.0),
+                                        sensor_range=sc.sensor_range)
+        self.teacher_state = None
 
     # ------------------------------------------------------------------------------- acting
     def blank_state(self, n: int) -> dict[str, np.ndarray]:
         st = {f"s_{k}": net.zero_state(n).numpy() for k, net in self.nets.items()}
         if self.config.sensor_delta:
             st["prev_range"] = np.full((n, self.spec.num_sectors), np.nan, dtype=np.float32)   # NaN: episode start
+        if self.config.history:
+            k = self.config.history
+            st["hist_range"] = np.full((n, k, self.spec.num_sectors), np.nan, dtype=np.float32)   # newest first
+            st["hist_act"] = np.full((n, k), -1, dtype=np.int64)                                 # -1: none yet
         return st
 
     def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
         """The base input (N, 18), plus with ``sensor_delta`` the readings' change since the last frame (N, 34)."""
         x, offset = super().preprocess(obs, state)
-        if not self.config.sensor_delta:
+        c, ns = self.config, self.spec.num_sectors
+        now = x[:, :ns]
+        parts = [x]
+        if c.sensor_delta:
+            prev = state["prev_range"]
+            parts.append(np.where(np.isnan(prev), 0.0, now - prev).astype(np.float32))
+        if c.history:
+            past = state["hist_range"].copy()                               # (N, K, S); NaN before the start
+            for k in range(c.history):                                      # the episode's first frame stands in
+                older = now if k == 0 else past[:, k - 1]
+                past[:, k] = np.where(np.isnan(past[:, k]), older, past[:, k])
+            acts = state["hist_act"]
+            onehot = np.zeros((len(x), c.history, NUM_HEADINGS), dtype=np.float32)
+            ii, kk = np.nonzero(acts >= 0)
+            onehot[ii, kk, acts[ii, kk]] = 1.0
+            parts += [past.reshape(len(x), -1), onehot.reshape(len(x), -1)]
+        if len(parts) == 1:
             return x, offset
-        prev = state["prev_range"]
-        now = x[:, :self.spec.num_sectors]
-        delta = np.where(np.isnan(prev), 0.0, now - prev).astype(np.float32)
-        return np.concatenate([x, delta], axis=1), offset
+        return np.concatenate(parts, axis=1).astype(np.float32), offset
 
     def q_values(self, x: np.ndarray, state: dict) -> tuple[dict[str, torch.Tensor], dict[str, np.ndarray]]:
         """Q of each network for inputs x and their states, and the next states."""
@@ -129,7 +174,10 @@ class LayeredRQNAgent(Agent):
                 choice[coin] = self.rng.integers(0, 2, size=int(coin.sum()))
         if self.force_choice is not None:
             choice = np.full(n, int(self.force_choice), dtype=choice.dtype)
-        a = np.where(choice == AVOID, qs["avoid"].argmax(dim=1).numpy(), qs["acquire"].argmax(dim=1).numpy())
+        acquire = qs["acquire"].argmax(dim=1).numpy()
+        avoid = (qs["avoid"].argmax(dim=1).numpy() if self.config.avoid_critic == "td"
+                 else self.safe_heading(qs["avoid"].numpy(), acquire))
+        a = np.where(choice == AVOID, avoid, acquire)
         coin = self.explore_mask(n, eps)
         if coin.any():
             a[coin] = self.rng.integers(0, self.spec.n_actions, size=int(coin.sum()))
@@ -138,7 +186,35 @@ class LayeredRQNAgent(Agent):
         nxt["memory"] = self.remember(offset, a)
         if self.config.sensor_delta:
             nxt["prev_range"] = np.ascontiguousarray(x[:, :self.spec.num_sectors])
+        if self.config.history:
+            nxt["hist_range"] = np.concatenate([x[:, None, :self.spec.num_sectors], state["hist_range"][:, :-1]], 1)
+            nxt["hist_act"] = np.concatenate([a[:, None].astype(np.int64), state["hist_act"][:, :-1]], 1)
         return a, nxt, rec
+
+    @staticmethod
+    def safe_heading(safety_nk: np.ndarray, wanted_n: np.ndarray) -> np.ndarray:
+        """Per row, the heading nearest ``wanted`` among those with safety > 0, else the safest (N,)."""
+        ks = np.arange(safety_nk.shape[1])
+        steps = np.abs(ks[None, :] - np.asarray(wanted_n)[:, None]) % safety_nk.shape[1]
+        steps = np.minimum(steps, safety_nk.shape[1] - steps)
+        score = np.where(safety_nk > 0.0, steps, 1e6 - safety_nk)
+        return np.argmin(score, axis=1)
+
+    def label(self, rec: dict, obs: np.ndarray, actions: np.ndarray, env) -> None:
+        """Training only: put the Avoid Network's dense labels of this frame into ``rec`` (before env.step)."""
+        c = self.config
+        if c.avoid_critic == "truth":
+            from uavnav.sim.lookahead import heading_clear
+
+            world = env.unwrapped.world if hasattr(env, "unwrapped") else env.world
+            rec["y_avoid"] = heading_clear(world, c.safety_horizon).astype(np.float32)
+        elif c.avoid_critic == "track":
+            n = len(obs)
+            if self.teacher_state is None or len(self.teacher_state.envs) != n:
+                self.teacher_state = self.teacher.initial_state(n)
+            clear = self.teacher.clearances(obs, self.teacher_state)
+            self.teacher_state = self.teacher.advance(obs, self.teacher_state, actions)
+            rec["y_avoid"] = (np.clip(clear, -c.safety_clip, c.safety_clip) / c.safety_clip).astype(np.float32)
 
     # ----------------------------------------------------------------------------- learning
     def lag_reward(self, fail: np.ndarray, d0: np.ndarray, d1: np.ndarray, frames: np.ndarray) -> np.ndarray:
@@ -177,6 +253,8 @@ class LayeredRQNAgent(Agent):
     def on_reset(self, obs: np.ndarray, mask: np.ndarray) -> None:
         if self.n_envs != len(mask):
             self._alloc(len(mask))
+        if self.teacher is not None and self.teacher_state is not None and len(self.teacher_state.envs) == len(mask):
+            self.teacher_state = self.teacher.reset_state(self.teacher_state, mask)
         visible = obs[:, -2] >= 0     # target distance: the second-last column, whatever num_sectors is
         d = np.where(visible, obs[:, -2].astype(np.float64) * self.spec.diagonal, np.nan)
         self.d_prev = np.where(mask, d, self.d_prev)
@@ -196,7 +274,7 @@ class LayeredRQNAgent(Agent):
             "done": terminated.astype(np.float32), "ended": ended, "lag_fail": fail,
             "reached": np.asarray(info["reached"], dtype=np.float32), "lag_d0": self.d_prev.copy(),
             "lag_d1": d_now, "lag_frames": np.ones(n, dtype=np.int64),
-            **{k: rec[k] for k in ("s_avoid", "s_acquire", "s_packed")}})
+            **{k: rec[k] for k in ("s_avoid", "s_acquire", "s_packed", "y_avoid") if k in rec}})
         data = self.replay.data
         for k in range(len(self.lag_slots)):      # this frame also belongs to the open windows
             s = self.lag_slots[k]
@@ -235,7 +313,9 @@ class LayeredRQNAgent(Agent):
         else:
             slots = self.replay.sample_uniform(c.batch_size, self.rng)
         b = self.replay.get(slots)
-        if c.avoid_unroll > 0:
+        if c.avoid_critic != "td":
+            stats.update(self.safety_step(b))
+        elif c.avoid_unroll > 0:
             stats.update(self.unroll_step())
         elif c.avoid_n_step == 1:
             stats.update(self.td_step("avoid", b, b["a"], b["r_avoid"], c.avoid_gamma, done=self.avoid_done(b),
@@ -300,17 +380,39 @@ class LayeredRQNAgent(Agent):
         stats["avoid/frames"] = float(m.sum())
         return stats
 
-    def descend(self, name: str, q: torch.Tensor, y: torch.Tensor,
-                weights: np.ndarray | None = None) -> tuple[dict[str, float], torch.Tensor]:
-        """One clipped-loss gradient step of network ``name`` on Q and targets y; (stats, |TD errors|)."""
+    def safety_step(self, b: dict[str, np.ndarray]) -> dict[str, float]:
+        """One supervised Avoid step on the dense labels, one LSTM step from each stored state."""
+        c = self.config
+        out, _ = self.nets["avoid"].step(torch.from_numpy(b["x"]), torch.from_numpy(b["s_avoid"]))
+        y = torch.from_numpy(b["y_avoid"])
+        if c.avoid_critic == "truth":
+            w = 1.0 + (c.safety_unsafe_weight - 1.0) * (1.0 - y)
+            loss = torch.nn.functional.binary_cross_entropy_with_logits(out, y, weight=w)
+        else:
+            loss = torch.nn.functional.smooth_l1_loss(out, y, beta=0.1)
+        self.gradient_step("avoid", loss)
+        safe_true, safe_pred = y > (0.5 if c.avoid_critic == "truth" else 0.0), out.detach() > 0.0
+        unsafe = ~safe_true
+        return {"avoid/loss": float(loss.detach()),
+                "avoid/unsafe_recall": float((~safe_pred & unsafe).sum() / unsafe.sum().clamp(min=1)),
+                "avoid/false_alarm": float((~safe_pred & safe_true).sum() / safe_true.sum().clamp(min=1))}
+
+    def gradient_step(self, name: str, loss: torch.Tensor) -> None:
+        """Adam step of network ``name`` on ``loss`` (gradient-norm clip), then its target's soft update."""
         c = self.config
         net, target, opt = self.nets[name], self.targets[name], self.opts[name]
-        loss, err = td_loss(q, y, c.huber_delta, None if weights is None else torch.from_numpy(weights))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         clip_grads(net.parameters(), c.grad_clip_norm)
         opt.step()
         soft_update(target, net, c.soft_update_keep)
+
+    def descend(self, name: str, q: torch.Tensor, y: torch.Tensor,
+                weights: np.ndarray | None = None) -> tuple[dict[str, float], torch.Tensor]:
+        """One clipped-loss gradient step of network ``name`` on Q and targets y; (stats, |TD errors|)."""
+        c = self.config
+        loss, err = td_loss(q, y, c.huber_delta, None if weights is None else torch.from_numpy(weights))
+        self.gradient_step(name, loss)
         ae = err.abs()
         return ({f"{name}/td_abs": float(ae.mean()), f"{name}/clip_rate": float((ae > c.huber_delta).float().mean()),
                  f"{name}/q_mean": float(q.detach().mean())}, ae)

@@ -92,18 +92,26 @@ class HeadingLSTMQ(LSTMQ):
     ``num_sectors`` S (default: out_dim, the paper's 16 readings for 16 headings): with S readings
     the ring is rolled so that sector round(a * S / out_dim) comes first for heading a (exact
     rotation when S is a multiple of out_dim; the nearest sector otherwise).
+
+    ``history`` K > 0: the input also ends with the readings of the K previous frames (K x S, newest
+    first) and the K previous flown headings (K x 16 one-hots); both are rolled to heading a too (the
+    readings like the readings, the headings by a), so the head sees how the ring moved and how the
+    UAV moved, from each heading's point of view.
     """
 
     def __init__(self, in_dim: int, hidden: int, layers: int, out_dim: int, head_hidden: int = 64,
-                 num_sectors: int | None = None) -> None:
+                 num_sectors: int | None = None, history: int = 0) -> None:
         super().__init__(in_dim, hidden, layers, out_dim)
         n = out_dim
         ns = n if num_sectors is None else int(num_sectors)
-        if in_dim not in (ns + 2, 2 * ns + 2):
-            raise ValueError(f"HeadingLSTMQ with num_sectors={ns} needs {ns + 2} or {2 * ns + 2} inputs, "
-                             f"got {in_dim}")
-        self.n, self.ns, self.delta = n, ns, in_dim == 2 * ns + 2
-        z_dim = ns * (2 if self.delta else 1) + 3
+        self.history = int(history)
+        extra = self.history * (ns + n)                     # past readings and past flown headings (one-hot)
+        if in_dim - extra not in (ns + 2, 2 * ns + 2):
+            raise ValueError(f"HeadingLSTMQ with num_sectors={ns} and history={self.history} needs "
+                             f"{ns + 2 + extra} or {2 * ns + 2 + extra} inputs, got {in_dim}")
+        self.n, self.ns, self.delta = n, ns, in_dim - extra == 2 * ns + 2
+        self.base = in_dim - extra
+        z_dim = ns * (2 if self.delta else 1) + extra + 3
         self.head = nn.Linear(hidden, head_hidden)            # the h part of the first layer
         self.head_z = nn.Linear(z_dim, head_hidden, bias=False)
         self.head_out = nn.Linear(head_hidden, 1)
@@ -111,6 +119,7 @@ class HeadingLSTMQ(LSTMQ):
         first = (2 * k * ns + n) // (2 * n)               # heading a's sector: round(a * ns / n) (= a at ns = n)
         self.register_buffer("roll_idx", (first[:, None] + torch.arange(ns)[None, :]) % ns,
                              persistent=False)             # [a, j] = first[a] + j
+        self.register_buffer("act_idx", (k[:, None] + k[None, :]) % n, persistent=False)   # [a, j] = a + j
         self.register_buffer("angles", 2 * math.pi * k.float() / n, persistent=False)
 
     def local_view(self, x: torch.Tensor) -> torch.Tensor:
@@ -118,7 +127,14 @@ class HeadingLSTMQ(LSTMQ):
         n, ns = self.n, self.ns
         parts = [x[:, :ns][:, self.roll_idx]]
         if self.delta:
-            parts.append(x[:, ns + 2:][:, self.roll_idx])
+            parts.append(x[:, ns + 2:2 * ns + 2][:, self.roll_idx])
+        at = self.base
+        for _ in range(self.history):                      # past readings, rolled like the readings
+            parts.append(x[:, at:at + ns][:, self.roll_idx])
+            at += ns
+        for _ in range(self.history):                      # past flown headings, rolled by heading
+            parts.append(x[:, at:at + n][:, self.act_idx])
+            at += n
         d = x[:, ns:ns + 1]
         seen = (d >= 0).float()
         rel = x[:, ns + 1:ns + 2] * math.pi - self.angles[None, :]            # bearing - heading (B, n)

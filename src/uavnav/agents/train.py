@@ -239,6 +239,7 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
                 eps = agent.epsilon
                 with torch.no_grad():
                     actions, new_state, rec = agent.policy_step(obs, state, eps)
+                agent.label(rec, obs, actions, env)      # before the step: labels of the frame acted on
                 next_obs, reward, terminated, truncated, info = env.step(actions)
                 ended = terminated | truncated
                 true_next = next_obs

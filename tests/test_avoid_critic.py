@@ -1,0 +1,199 @@
+"""Layered-RQN's Avoid Network options: history input, dense look-ahead labels, the track teacher, the safe rule."""
+
+import numpy as np
+import pytest
+import torch
+
+from uavnav import agents
+from uavnav.agents import train
+from uavnav.agents.config import from_mapping
+from uavnav.agents.layered_rqn import LayeredRQNAgent
+from uavnav.planners import make_planner
+from uavnav.sim.lookahead import heading_clear
+from uavnav.sim.world import NUM_HEADINGS
+
+SMALL = {"hidden": 16, "packed_hidden": 8, "learning_starts": 64, "batch_size": 16, "buffer_size": 4096}
+
+
+def _drive(agent, env, steps, eps=0.3, seed=0, label=False):
+    """Act, label (optionally), store; like train.run's loop without the bookkeeping."""
+    obs, _ = env.reset(seed=seed)
+    n = env.num_envs
+    state = agent.initial_state(n)
+    agent.on_reset(obs, np.ones(n, bool))
+    log = []
+    for _ in range(steps):
+        with torch.no_grad():
+            a, new_state, rec = agent.policy_step(obs, state, eps)
+        if label:
+            agent.label(rec, obs, a, env)
+        nobs, r, term, trunc, info = env.step(a)
+        ended = term | trunc
+        true_next = nobs.copy()
+        if ended.any():
+            true_next[ended] = info["final_obs"][ended]
+        agent.observe(rec, a, r, true_next, term, trunc, info, new_state)
+        log.append({"obs": obs, "a": a, "ended": ended, "rec": rec})
+        new_state = agent.reset_state(new_state, ended)
+        agent.on_reset(nobs, ended)
+        obs, state = nobs, new_state
+    return log
+
+
+def test_heading_clear_matches_stepping_each_heading_by_hand():
+    env = train.make_env("mixed", 4)
+    env.reset(seed=3)
+    world = env.unwrapped.world
+    for _ in range(5):
+        world.step(np.zeros(4, dtype=np.int64) + 2)
+    labels = heading_clear(world, 4)
+    for i in range(4):
+        for k in range(NUM_HEADINGS):
+            w = world.select(i)
+            safe = True
+            for _ in range(4):
+                ev = w.step(np.array([k]))
+                if ev.collisions[0] > 0 or ev.out_of_bounds[0]:
+                    safe = False
+                    break
+                if ev.reached[0]:
+                    break
+            assert labels[i, k] == safe, (i, k)
+    assert world.frame_n.min() == 5           # the worlds themselves did not move
+
+
+def test_heading_clear_sees_a_head_on_obstacle():
+    env = train.make_env("convergence", 1)
+    env.reset(seed=0)
+    w = env.unwrapped.world
+    w.uav_pos_n2[0] = [250.0, 250.0]
+    w.target_pos_n2[0] = [250.0, 450.0]
+    w.obs_pos_nm2[0, :] = [480.0, 20.0]                # everything far away ...
+    w.obs_pos_nm2[0, 0] = [280.0, 250.0]              # ... but one obstacle 30 m east, coming west at 15 m/frame
+    w.obs_heading_nm[0, :] = -np.pi / 2
+    w.obs_heading_nm[0, 0] = np.pi
+    w.drift_ntm[:] = 0.0
+    lab = heading_clear(w, 2)[0]
+    assert not lab[0]                                  # east: closing 20 m/frame, contact within 2 frames
+    assert lab[8] and lab[4] and lab[12]               # west (closing 10 m/frame), north, south: clear
+
+
+def test_history_input_holds_the_past_readings_and_flown_headings():
+    agent = agents.make_agent("layered-rqn", "convergence", dict(SMALL, sensor_delta=True, history=2))
+    assert agent.in_dim == 34 + 2 * (16 + 16)
+    env = train.make_env("convergence", 3, max_frames_training=6)
+    log = _drive(agent, env, 25)
+    x = agent.replay.get(np.arange(agent.replay.size))["x"].reshape(25, 3, -1)
+    for t in range(25):
+        for i in range(3):
+            # frames back to this env's episode start
+            back = 0
+            while back < t and not log[t - back - 1]["ended"][i]:
+                back += 1
+            for k in (1, 2):
+                past = x[t, i, 34 + 16 * (k - 1):34 + 16 * k]
+                act = x[t, i, 66 + 16 * (k - 1):66 + 16 * k]
+                if k <= back:
+                    np.testing.assert_array_equal(past, log[t - k]["obs"][i, :16])
+                    assert act.sum() == 1 and act[log[t - k]["a"][i]] == 1
+                else:                          # before the episode: its first frame stands in, no heading
+                    np.testing.assert_array_equal(past, log[t - back]["obs"][i, :16])
+                    assert act.sum() == 0
+
+
+def test_heading_head_with_history_scores_a_rotated_frame_at_the_rotated_heading():
+    from uavnav.agents.nets import HeadingLSTMQ
+
+    torch.manual_seed(0)
+    n_in = 34 + 2 * 32
+    net = HeadingLSTMQ(n_in, 8, 1, 16, history=2)
+    with torch.no_grad():
+        net.head.weight.zero_()
+    rng = np.random.default_rng(1)
+    x = rng.random((4, n_in)).astype(np.float32)
+    x[:, 17] = rng.uniform(-1, 1, 4)
+    q = net.step(torch.from_numpy(x), net.zero_state(4))[0]
+    for k in (3, 9):
+        xr = x.copy()
+        for lo in (0, 18, 34, 50, 66, 82):
+            xr[:, lo:lo + 16] = np.roll(x[:, lo:lo + 16], k, axis=1)
+        xr[:, 17] = ((x[:, 17] * np.pi + 2 * np.pi * k / 16 + np.pi) % (2 * np.pi) - np.pi) / np.pi
+        qr = net.step(torch.from_numpy(xr), net.zero_state(4))[0]
+        torch.testing.assert_close(qr, torch.roll(q, k, dims=1), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="history=2"):
+        HeadingLSTMQ(34, 8, 1, 16, history=2)
+
+
+def test_safe_heading_is_the_nearest_safe_one_else_the_least_unsafe():
+    s = -np.ones((3, 16))
+    s[0, [3, 9]] = 1.0            # wanted 5: heading 3 is 2 steps away, 9 is 4
+    s[1, 15] = 0.2                # wanted 1: 15 is 2 steps away across 0
+    s[2] = -np.linspace(1, 2, 16)  # nothing safe: the least unsafe (heading 0)
+    np.testing.assert_array_equal(LayeredRQNAgent.safe_heading(s, np.array([5, 1, 7])), [3, 15, 0])
+
+
+@pytest.mark.parametrize("critic", ["truth", "track"])
+def test_dense_labels_are_stored_with_their_frame(critic):
+    agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic=critic, history=1))
+    env = train.make_env("mixed", 3, max_frames_training=12)
+    teacher, tstate = make_planner("track", "mixed"), None
+    obs, _ = env.reset(seed=5)
+    n = 3
+    state = agent.initial_state(n)
+    agent.on_reset(obs, np.ones(n, bool))
+    tstate = teacher.initial_state(n)
+    for _ in range(30):
+        with torch.no_grad():
+            a, new_state, rec = agent.policy_step(obs, state, 0.3)
+        if critic == "truth":
+            want = heading_clear(env.unwrapped.world, agent.config.safety_horizon).astype(np.float32)
+        else:
+            want = np.clip(teacher.clearances(obs, tstate), -20, 20) / 20
+            tstate = teacher.advance(obs, tstate, a)
+        agent.label(rec, obs, a, env)
+        np.testing.assert_allclose(rec["y_avoid"], want, rtol=1e-6)
+        nobs, r, term, trunc, info = env.step(a)
+        ended = term | trunc
+        true_next = nobs.copy()
+        if ended.any():
+            true_next[ended] = info["final_obs"][ended]
+        agent.observe(rec, a, r, true_next, term, trunc, info, new_state)
+        state = agent.reset_state(new_state, ended)
+        agent.on_reset(nobs, ended)
+        tstate = teacher.reset_state(tstate, ended)
+        obs = nobs
+    assert (agent.replay.get(np.arange(agent.replay.size))["y_avoid"] <= 0).any()
+    stats = agent.update(np.zeros(n, bool))
+    assert stats is not None and "avoid/loss" in stats and "avoid/unsafe_recall" in stats
+
+
+def test_the_truth_critic_learns_to_flag_a_dangerous_heading():
+    """A tiny known problem: heading k is unsafe exactly when its sector reads under 0.3 (an echo ahead).
+
+    After training on random frames, fresh frames are classified (safe: Q_v > 0) almost without error."""
+    agent = agents.make_agent("layered-rqn", "convergence", dict(SMALL, avoid_critic="truth", lr_avoid=3e-3,
+                                                                 safety_unsafe_weight=1.0))
+    rng = np.random.default_rng(0)
+
+    def batch(b):
+        x = rng.random((b, agent.in_dim)).astype(np.float32)
+        return x, (x[:, :16] >= 0.3).astype(np.float32)
+
+    s = agent.nets["avoid"].zero_state(128).numpy()
+    for _ in range(500):
+        x, y = batch(128)
+        agent.safety_step({"x": x, "s_avoid": s, "y_avoid": y})
+    x, y = batch(128)
+    with torch.no_grad():
+        out = agent.nets["avoid"].step(torch.from_numpy(x), torch.from_numpy(s))[0].numpy()
+    assert ((out > 0) == (y > 0.5)).mean() > 0.95
+
+
+def test_options_that_would_be_ignored_are_errors():
+    with pytest.raises(ValueError, match="avoid_critic"):
+        from_mapping("layered-rqn", {"avoid_critic": "oracle"})
+    for key, v in (("avoid_n_step", 3), ("avoid_unroll", 4), ("avoid_prioritized", True)):
+        with pytest.raises(ValueError, match=key):
+            from_mapping("layered-rqn", {"avoid_critic": "truth", key: v})
+    with pytest.raises(ValueError, match="history"):
+        from_mapping("layered-rqn", {"history": -1})
