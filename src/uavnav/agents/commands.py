@@ -27,6 +27,12 @@ def register(sub, bench_sub) -> None:
                    help="parallel envs in the batched env (default 16; peers: their config's num_envs)")
     p.add_argument("--checkpoint-every", type=positive_int, default=100, metavar="K",
                    help="checkpoint every K episodes (default 100; always at the end and on Ctrl-C)")
+    p.add_argument("--eval-every", type=nonneg_int, default=0, metavar="K",
+                   help="every K episodes (and at the end) evaluate the greedy policy on validation episodes of "
+                        "the training scenario and append a row to DIR/evals.csv (default 0: never)")
+    p.add_argument("--eval-episodes", type=positive_int, default=150, metavar="N",
+                   help="episodes per periodic evaluation (default 150, the Table 3 protocol)")
+    p.add_argument("--eval-seed", type=nonneg_int, default=0, help="evaluation seed of the periodic evaluations")
     p.add_argument("--tensorboard", action="store_true", help="write TensorBoard scalars to DIR/tb/")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
@@ -69,10 +75,14 @@ def cmd_train(args: argparse.Namespace) -> int:
         from uavnav.agents import make_config
 
         config = make_config(args.algo, args.config)   # a bad file or key fails before anything is written
+    evaluate = None
+    if args.eval_every:
+        evaluate = periodic_evaluation(args.scenario, args.eval_episodes, args.eval_seed)
     summary = run(algo=args.algo, scenario=args.scenario, episodes=args.episodes, seed=args.seed, out=args.out,
                   config=config, resume=args.resume, num_envs=args.num_envs or 16,
                   checkpoint_every=args.checkpoint_every,
-                  tensorboard=args.tensorboard, progress=not args.no_progress)
+                  tensorboard=args.tensorboard, progress=not args.no_progress,
+                  evaluate=evaluate, eval_every=args.eval_every)
     summary = {k: v for k, v in summary.items() if k not in ("rows", "agent")}
     if args.json:
         print_json(summary)
@@ -81,6 +91,19 @@ def cmd_train(args: argparse.Namespace) -> int:
               f"success over the last 100 {summary['success_last_100']}, {summary['steps_per_s']} env-steps/s, "
               f"{summary['wall_s']} s; run directory {summary['out']}")
     return 130 if summary["interrupted"] else 0
+
+
+def periodic_evaluation(scenario: str, episodes: int, seed: int):
+    """An ``evaluate(agent)`` for ``train.run``: SR, collisions and timeouts on validation episodes."""
+    from uavnav.eval.runner import run_episodes
+
+    def evaluate(agent) -> dict:
+        res = run_episodes(agent, scenario, "validation", episodes, seed)
+        return {"success_rate": round(sum(r["success"] for r in res) / len(res), 4),
+                "collisions_mean": round(sum(r["collisions"] for r in res) / len(res), 4),
+                "timeouts": int(sum(r["timeout"] for r in res))}
+
+    return evaluate
 
 
 def _cmd_train_peer(args: argparse.Namespace) -> int:

@@ -125,7 +125,8 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
         seed: int = 0, out: str | Path | None = None, config: Any = None, resume: bool = False,
         num_envs: int = 16, checkpoint_every: int = 100, tensorboard: bool = False, progress: bool = False,
         env: Any = None, stop: Callable[[dict], bool] | None = None, max_env_steps: int | None = None,
-        log: Callable[[str], None] | None = None) -> dict[str, Any]:
+        log: Callable[[str], None] | None = None, evaluate: Callable[[Any], dict] | None = None,
+        eval_every: int = 0) -> dict[str, Any]:
     """Train until ``episodes`` episodes have finished; returns a summary (``rows``: the per-episode dicts).
 
     Either pass a built ``agent`` or an ``algo`` (with an optional ``config``: a config object, a dict
@@ -133,6 +134,9 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
     it must not exist yet unless ``resume``. ``env``: an env to use instead of the native one (tests);
     ``stop(progress)`` is polled after every step (like Ctrl-C: checkpoint and return);
     ``max_env_steps``: stop after that many frames (benchmarks; no checkpoint).
+    ``evaluate(agent) -> dict`` is called every ``eval_every`` episodes (and at the end); each result, with
+    ``episode``, ``env_steps``, ``wall_time`` and ``train_wall_time`` (the run's wall time less the time spent
+    evaluating), is a row of ``DIR/evals.csv`` and of the summary's ``evals``.
     """
     from uavnav.agents import make_agent
     from uavnav.agents.base import torch_threads
@@ -148,6 +152,8 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
                          f"(training seeds stay below the evaluation seeds), got {seed!r}")
     if checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    if isinstance(eval_every, bool) or not isinstance(eval_every, int) or eval_every < 0:
+        raise ValueError(f"eval_every must be a non-negative integer, got {eval_every!r}")
     out_dir = None if out is None else Path(out)
     run_json: dict[str, Any] | None = None
     run_arrays: dict[str, np.ndarray] | None = None
@@ -221,6 +227,21 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
     interrupted = False
     last_ckpt = episodes_done
     last_post = 0.0
+    last_eval = episodes_done
+    evals: list[dict[str, Any]] = []
+    eval_wall = float(run_json.get("eval_wall_time", 0.0)) if run_json is not None else 0.0
+
+    def run_eval() -> None:
+        nonlocal eval_wall
+        t_eval = time.perf_counter()
+        res = evaluate(agent)
+        eval_wall += time.perf_counter() - t_eval
+        row = {"episode": episodes_done, "env_steps": int(agent.env_steps), "wall_time": round(wall(), 3),
+               "train_wall_time": round(wall() - eval_wall, 3), **res}
+        evals.append(row)
+        if out_dir is not None:
+            _append_csv(out_dir / "evals.csv", row)
+        log(f"evaluation at episode {episodes_done}: " + ", ".join(f"{k} {v}" for k, v in res.items()))
 
     def wall() -> float:
         return wall_before + time.perf_counter() - t0
@@ -229,7 +250,8 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
         if out_dir is None:
             return
         metrics.flush(force=True)
-        _save_run(out_dir, agent, env, obs, state, acc, episodes_done, wall(), seed, scen_name, n, episodes)
+        _save_run(out_dir, agent, env, obs, state, acc, episodes_done, wall(), seed, scen_name, n, episodes,
+                  eval_wall)
 
     import torch
 
@@ -305,11 +327,17 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
                 if episodes_done // checkpoint_every > last_ckpt // checkpoint_every and episodes_done < episodes:
                     save()
                     last_ckpt = episodes_done
+                if (evaluate is not None and eval_every and episodes_done // eval_every > last_eval // eval_every
+                        and episodes_done < episodes):
+                    run_eval()
+                    last_eval = episodes_done
                 if intr.flag or (stop is not None and stop({"episodes": episodes_done, "env_steps": agent.env_steps})):
                     interrupted = True
                     break
                 if max_env_steps is not None and agent.env_steps - steps_at_start >= max_env_steps:
                     break
+            if evaluate is not None and not interrupted and episodes_done > last_eval:
+                run_eval()
             if max_env_steps is None or interrupted:
                 save()
     finally:
@@ -332,11 +360,23 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
         "steps_per_s": round(frames / elapsed, 1) if elapsed > 0 else None,
         "success_last_100": float(np.mean([r["success"] for r in last])) if last else None,
         "return_last_100": float(np.mean([r["return"] for r in last])) if last else None,
-        "out": None if out_dir is None else str(out_dir), "rows": rows, "agent": agent,
+        "out": None if out_dir is None else str(out_dir), "rows": rows, "agent": agent, "evals": evals,
     }
 
 
 # ----------------------------------------------------------------------------------- helpers
+def _append_csv(path: Path, row: dict[str, Any]) -> None:
+    """Append one row to a CSV (header first if the file is new), flushed to disk."""
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            w.writeheader()
+        w.writerow(row)
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def _write_config_toml(path: Path, agent, scenario: str, episodes: int, seed: int, n: int, every: int) -> None:
     header = (f"uavnav train --algo {agent.algo} --scenario {scenario} --episodes {episodes} --seed {seed} "
               f"--num-envs {n} --checkpoint-every {every}\nThe algorithm's full config; "
@@ -347,7 +387,7 @@ def _write_config_toml(path: Path, agent, scenario: str, episodes: int, seed: in
 
 
 def _save_run(out_dir: Path, agent, env, obs, state, acc, episodes_done: int, wall: float, seed: int,
-              scenario: str, n: int, episodes: int) -> None:
+              scenario: str, n: int, episodes: int, eval_wall: float = 0.0) -> None:
     from uavnav.envs.vector import vector_state
 
     env_arrays, env_meta = vector_state(env.unwrapped if hasattr(env, "unwrapped") else env)
@@ -355,7 +395,8 @@ def _save_run(out_dir: Path, agent, env, obs, state, acc, episodes_done: int, wa
     arrays["obs"] = obs
     arrays.update({f"act.{k}": v for k, v in state.items()})
     arrays.update({f"acc.{k}": v for k, v in acc.items()})
-    run_json = {"episodes_done": episodes_done, "wall_time": wall, "seed": seed, "scenario": scenario,
+    run_json = {"episodes_done": episodes_done, "wall_time": wall, "eval_wall_time": eval_wall, "seed": seed,
+                "scenario": scenario,
                 "num_envs": n, "episodes_target": episodes, "env": env_meta, "state_keys": sorted(state)}
     agent.save(out_dir / "model", extra_files={"run.safetensors": arrays, "run.json": run_json},
                extra_meta={"episodes": episodes_done, "num_envs": n})
