@@ -13,7 +13,8 @@ runs it; ``torch_threads=`` / ``--torch-threads`` to change it), onnxruntime wit
 (``policy.session_options``). The garbage collector is paused during timed loops.
 ``onnx_session_us_p50`` is the bare ``InferenceSession.run`` (no Python wrapper, no input checks): what a
 C++ caller would pay. ``loadavg_1min_at_start``: the machine's load when the run started (on a shared
-2-core box other jobs' preemptions show in the p99s).
+2-core box other jobs' preemptions show in the p99s); ``realtime=True`` (``--realtime``) times both under
+SCHED_FIFO, as a flight stack runs its control loop, so that they do not (``scheduler`` says which ran).
 """
 
 from __future__ import annotations
@@ -88,9 +89,19 @@ def _time_session(policy: Any, xs: np.ndarray) -> np.ndarray:
     return out
 
 
+def _realtime_on() -> str:
+    """Run this process under SCHED_FIFO (priority 1) if allowed, as an onboard flight stack would run its
+    policy; returns the scheduler in force. Other jobs on the machine then cannot preempt the timed calls."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        return "SCHED_FIFO"
+    except (AttributeError, OSError):
+        return "SCHED_OTHER (SCHED_FIFO not permitted)"
+
+
 def bench_act(model: str | Path, onnx: str | Path | None = None, steps: int = 2000, batch: int = 256,
               batch_steps: int = 40, rounds: int = 4, warmup: int = 100, seed: int = 0,
-              torch_threads: int | None = None) -> dict[str, Any]:
+              torch_threads: int | None = None, realtime: bool = False) -> dict[str, Any]:
     """The figures ``uavnav bench act --json`` prints (see the module docstring)."""
     import onnxruntime as ort
     import torch
@@ -125,6 +136,7 @@ def bench_act(model: str | Path, onnx: str | Path | None = None, steps: int = 20
             _time_session(pol, xs1[:warmup, 0])
         enabled = gc.isenabled()
         gc.disable()
+        sched = _realtime_on() if realtime else "SCHED_OTHER"
         try:
             for idx in chunks:
                 lat["torch"].append(_time_calls(agent, xs1[idx], st1[idx]))
@@ -133,6 +145,8 @@ def bench_act(model: str | Path, onnx: str | Path | None = None, steps: int = 20
                 thr["torch"].append(_time_calls(agent, xsb, stb))
                 thr["onnx"].append(_time_calls(pol, xsb, stb))
         finally:
+            if sched == "SCHED_FIFO":
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
             if enabled:
                 gc.enable()
     us = {k: np.concatenate(v) / 1000.0 for k, v in lat.items()}
@@ -155,7 +169,7 @@ def bench_act(model: str | Path, onnx: str | Path | None = None, steps: int = 20
         "torch_threads": torch.get_num_threads(), "onnx_intra_op_threads": 1,
         "versions": {"torch": torch.__version__, "onnxruntime": ort.__version__, "numpy": np.__version__},
         "machine": f"{platform.machine()}, {platform.processor() or platform.system()}, {os.cpu_count()} CPUs",
-        "loadavg_1min_at_start": load0,
+        "loadavg_1min_at_start": load0, "scheduler": sched,
     }
     out["ratio"] = round(out["onnx_us_p50"] / out["torch_us_p50"], 3)
     out[f"batch{batch}_ratio"] = round(out[f"onnx_batch{batch}_steps_per_s"]

@@ -32,6 +32,8 @@ def register(sub, bench_sub) -> None:
     b.add_argument("--seed", type=nonneg_int, default=0)
     b.add_argument("--torch-threads", type=positive_int, default=None,
                    help="torch.set_num_threads for the agent (default: the model's config.torch_threads, 1)")
+    b.add_argument("--realtime", action="store_true",
+                   help="time both under SCHED_FIFO (if permitted), so that other jobs cannot preempt the calls")
     b.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     b.set_defaults(func=cmd_bench_act)
 
@@ -58,7 +60,8 @@ def cmd_bench_act(args: argparse.Namespace) -> int:
     from uavnav.cli import print_json
     from uavnav.deploy.bench import bench_act
 
-    res = bench_act(args.model, onnx=args.onnx, steps=args.steps, seed=args.seed, torch_threads=args.torch_threads)
+    res = bench_act(args.model, onnx=args.onnx, steps=args.steps, seed=args.seed, torch_threads=args.torch_threads,
+                    realtime=args.realtime)
     if args.json:
         print_json(res)
     else:
