@@ -339,7 +339,8 @@ def export_onnx(model_dir: Any, out: Any, opset: int = OPSET, check: bool = True
     """Export the model in ``model_dir`` (a model or run directory) to ``out`` (.onnx); returns a summary.
 
     ``check``: run the file in onnxruntime beside the agent on a few frames (covered and visible
-    target, episode start and later) and raise RuntimeError if a heading or a Q-value (1e-4) differs.
+    target, episode start and later) and raise RuntimeError if a Q-value differs by more than 1e-4 or
+    a heading differs where the agent's own two best Q-values are further apart than that.
     """
     try:
         import onnx
@@ -429,7 +430,11 @@ def check_against_agent(agent: Any, path: Any, frames: int = 6, n: int = 8, atol
         a_onnx, st_o = pol.act(obs, st_o)
         q_onnx = pol.last["q"]
         worst = max(worst, float(np.abs(q_ref - q_onnx).max()))
-        if not np.array_equal(a_ref, a_onnx) or worst > atol:
+        top2 = np.sort(q_ref, axis=1)[:, -2:]
+        real = (a_ref != a_onnx) & (top2[:, 1] - top2[:, 0] > atol)      # not a float32 tie of the agent's
+        if real.any() or worst > atol:
             raise RuntimeError(f"exported graph differs from the agent at probe frame {t}: actions "
                                f"{a_ref.tolist()} vs {a_onnx.tolist()}, max |dQ| {worst:.3g}")
+        if (a_ref != a_onnx).any():       # follow the agent past a tie
+            st_o = {k: np.array(st_a[k]) for k in st_o}
     return {"frames": frames, "envs": n, "max_abs_q_diff": worst}
