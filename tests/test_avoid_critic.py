@@ -197,3 +197,31 @@ def test_options_that_would_be_ignored_are_errors():
             from_mapping("layered-rqn", {"avoid_critic": "truth", key: v})
     with pytest.raises(ValueError, match="history"):
         from_mapping("layered-rqn", {"history": -1})
+
+
+@pytest.mark.parametrize("critic", ["truth", "track"])
+def test_resume_with_a_dense_critic_is_identical_episode_for_episode(critic, tmp_path):
+    """The track teacher's tracks travel in the checkpoint: a cut and resumed run equals an uncut one."""
+    from pathlib import Path
+
+    from safetensors.numpy import load_file
+
+    kw = dict(algo="layered-rqn", scenario="mixed", episodes=10, seed=2, num_envs=3, checkpoint_every=4,
+              config=dict(SMALL, avoid_critic=critic, history=2))
+    env_kw = {"max_frames_training": 30}
+    full = train.run(out=tmp_path / "full", env=train.make_env("mixed", 3, **env_kw), **kw)
+    part = train.run(out=tmp_path / "cut", env=train.make_env("mixed", 3, **env_kw),
+                     stop=lambda p: p["env_steps"] >= 100, **kw)
+    assert part["interrupted"] and 0 < part["episodes"] < 10
+    rest = train.run(out=tmp_path / "cut", resume=True, env=train.make_env("mixed", 3, **env_kw), **kw)
+    assert rest["episodes"] == full["episodes"] == 10
+
+    def rows(p):
+        lines = Path(p).read_text().splitlines()
+        w = lines[0].split(",").index("wall_time")
+        return [",".join(x for i, x in enumerate(line.split(",")) if i != w) for line in lines[1:]]
+
+    assert rows(tmp_path / "full" / "metrics.csv") == rows(tmp_path / "cut" / "metrics.csv")
+    wa = load_file(str(tmp_path / "full" / "model" / "weights.safetensors"))
+    wb = load_file(str(tmp_path / "cut" / "model" / "weights.safetensors"))
+    assert all(np.array_equal(wa[k], wb[k]) for k in wa)
