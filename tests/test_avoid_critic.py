@@ -225,3 +225,13 @@ def test_resume_with_a_dense_critic_is_identical_episode_for_episode(critic, tmp
     wa = load_file(str(tmp_path / "full" / "model" / "weights.safetensors"))
     wb = load_file(str(tmp_path / "cut" / "model" / "weights.safetensors"))
     assert all(np.array_equal(wa[k], wb[k]) for k in wa)
+
+
+def test_export_names_the_options_it_cannot_export_yet(tmp_path):
+    pytest.importorskip("onnx")
+    from uavnav.deploy.export import export_onnx
+
+    agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic="truth", history=1))
+    agent.save(tmp_path / "m", weights_only=True)
+    with pytest.raises(ValueError, match="history"):
+        export_onnx(tmp_path / "m", tmp_path / "m.onnx")

@@ -224,6 +224,10 @@ def build_step_module(agent: Any):
 
         return DRQNStep(), ["action", "q"]
 
+    for key, plain in (("history", 0), ("avoid_critic", "td")):
+        if getattr(cfg, key, plain) != plain:
+            raise ValueError(f"cannot export a Layered-RQN trained with {key}={getattr(cfg, key)!r} yet; "
+                             f"exportable: {key}={plain!r}")
     delta = bool(cfg.sensor_delta)
     n_delta = int(agent.in_dim) - width if delta else 0
 
