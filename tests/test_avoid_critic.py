@@ -235,3 +235,23 @@ def test_export_names_the_options_it_cannot_export_yet(tmp_path):
     agent.save(tmp_path / "m", weights_only=True)
     with pytest.raises(ValueError, match="history"):
         export_onnx(tmp_path / "m", tmp_path / "m.onnx")
+
+
+def test_a_one_frame_safety_unroll_is_the_one_step_safety_update():
+    import copy
+
+    base = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic="truth", avoid_unroll=1,
+                                                          avoid_sequences=16))
+    _drive(base, train.make_env("mixed", 3, max_frames_training=20), 30, label=True)
+    a, b = copy.deepcopy(base), copy.deepcopy(base)
+    slots = a.replay.sample_uniform(16, copy.deepcopy(a.rng))   # the starts b's unroll will draw
+    a.safety_step(a.replay.get(slots))
+    b.safety_unroll_step()
+    for (k, pa), pb in zip(a.nets["avoid"].state_dict().items(), b.nets["avoid"].state_dict().values()):
+        torch.testing.assert_close(pa, pb, rtol=1e-6, atol=1e-7, msg=k)
+    # and a longer unroll differs (gradients through time)
+    c = copy.deepcopy(base)
+    c.config = from_mapping("layered-rqn", dict(SMALL, avoid_critic="truth", avoid_unroll=4, avoid_sequences=16))
+    c.safety_unroll_step()
+    assert not all(torch.equal(x, y) for x, y in zip(c.nets["avoid"].state_dict().values(),
+                                                     b.nets["avoid"].state_dict().values()))

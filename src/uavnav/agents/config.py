@@ -65,6 +65,8 @@ class DQNConfig(CommonConfig):
     """Double-DQN target: online argmax, target evaluation (True for DDQN)."""
     bearing_encoding: str = "angle"
     """Target bearing in the network input: "angle" (the sensor's bearing / pi) or "cos_sin" (cos b, sin b)."""
+    proximity: str = "sensors"
+    """Closeness term of the learning reward: "sensors" (the env's, walls included) or "obstacles" (d_obstacle)."""
 
 
 @dataclass
@@ -107,6 +109,8 @@ class DRQNConfig(CommonConfig):
     """Collected frames per gradient step (the per-frame learners: one per step of 16 envs), spent at episode ends."""
     bearing_encoding: str = "angle"
     """Target bearing in the network input: "angle" (the sensor's bearing / pi) or "cos_sin" (cos b, sin b)."""
+    proximity: str = "sensors"
+    """Closeness term of the learning reward: "sensors" (the env's, walls included) or "obstacles" (d_obstacle)."""
 
 
 @dataclass
@@ -287,10 +291,12 @@ def validate(cfg: CommonConfig) -> CommonConfig:
         raise ValueError(f"config key 'avoid_critic' must be one of {', '.join(AVOID_CRITICS)}, "
                          f"got {cfg.avoid_critic!r}")
     if isinstance(cfg, LayeredRQNConfig) and cfg.avoid_critic != "td":
-        for key, off in (("avoid_n_step", 1), ("avoid_unroll", 0), ("avoid_prioritized", False)):
+        for key, off in (("avoid_n_step", 1), ("avoid_prioritized", False)):
             if getattr(cfg, key) != off:
                 raise ValueError(f"config key {key!r} only applies to avoid_critic = 'td' (the Avoid Network's "
                                  f"TD updates); with avoid_critic = {cfg.avoid_critic!r} set it to {off!r}")
+    if isinstance(cfg, (DQNConfig, DRQNConfig)) and cfg.proximity not in AVOID_PROXIMITY:
+        raise ValueError(f"config key 'proximity' must be one of {', '.join(AVOID_PROXIMITY)}, got {cfg.proximity!r}")
     if isinstance(cfg, (DQNConfig, DRQNConfig)) and cfg.bearing_encoding not in BEARING_ENCODINGS:
         raise ValueError(f"config key 'bearing_encoding' must be one of {', '.join(BEARING_ENCODINGS)}, "
                          f"got {cfg.bearing_encoding!r}")
@@ -304,7 +310,7 @@ SAVED_BEFORE: dict[str, dict[str, Any]] = {
                     "avoid_n_step": 1, "avoid_continuing": False, "avoid_proximity": "sensors",
                     "avoid_prioritized": False, "heading_head": False, "sensor_delta": False,
                     "history": 0, "avoid_critic": "td"},
-    **{algo: {"bearing_encoding": "angle"} for algo in ("dqn", "ddqn", "dpqn", "drqn")},
+    **{algo: {"bearing_encoding": "angle", "proximity": "sensors"} for algo in ("dqn", "ddqn", "dpqn", "drqn")},
 }
 """Fields added after models were first saved, with the value those models were trained with: a saved
 config.json without them means these (never today's defaults, which would build a different network)."""

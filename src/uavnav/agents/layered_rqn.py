@@ -313,7 +313,9 @@ class LayeredRQNAgent(Agent):
         else:
             slots = self.replay.sample_uniform(c.batch_size, self.rng)
         b = self.replay.get(slots)
-        if c.avoid_critic != "td":
+        if c.avoid_critic != "td" and c.avoid_unroll > 0:
+            stats.update(self.safety_unroll_step())
+        elif c.avoid_critic != "td":
             stats.update(self.safety_step(b))
         elif c.avoid_unroll > 0:
             stats.update(self.unroll_step())
@@ -380,11 +382,33 @@ class LayeredRQNAgent(Agent):
         stats["avoid/frames"] = float(m.sum())
         return stats
 
+    def safety_unroll_step(self) -> dict[str, float]:
+        """One supervised Avoid step on sequences of up to ``avoid_unroll`` frames of one env, unrolled from the
+        first frame's stored state with gradients through time (the LSTM is taught to remember)."""
+        c = self.config
+        net = self.nets["avoid"]
+        starts = self.replay.sample_uniform(c.avoid_sequences, self.rng)
+        slots, valid = self.sequence_slots(starts, c.avoid_unroll)
+        d = self.replay.data
+        x = torch.from_numpy(d["x"][slots])                              # (B, L, in)
+        s = torch.from_numpy(d["s_avoid"][starts])
+        outs = []
+        for k in range(c.avoid_unroll):
+            q, s = net.step(x[:, k], s)
+            outs.append(q)
+        m = torch.from_numpy(valid)
+        stats = self.safety_loss_step(torch.stack(outs, dim=1)[m], torch.from_numpy(d["y_avoid"][slots])[m])
+        stats["avoid/frames"] = float(m.sum())
+        return stats
+
     def safety_step(self, b: dict[str, np.ndarray]) -> dict[str, float]:
         """One supervised Avoid step on the dense labels, one LSTM step from each stored state."""
-        c = self.config
         out, _ = self.nets["avoid"].step(torch.from_numpy(b["x"]), torch.from_numpy(b["s_avoid"]))
-        y = torch.from_numpy(b["y_avoid"])
+        return self.safety_loss_step(out, torch.from_numpy(b["y_avoid"]))
+
+    def safety_loss_step(self, out: torch.Tensor, y: torch.Tensor) -> dict[str, float]:
+        """The dense critic's loss on outputs (B, 16) and labels (B, 16), one gradient step; its stats."""
+        c = self.config
         if c.avoid_critic == "truth":
             w = 1.0 + (c.safety_unsafe_weight - 1.0) * (1.0 - y)
             loss = torch.nn.functional.binary_cross_entropy_with_logits(out, y, weight=w)
