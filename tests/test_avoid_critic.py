@@ -255,3 +255,52 @@ def test_a_one_frame_safety_unroll_is_the_one_step_safety_update():
     c.safety_unroll_step()
     assert not all(torch.equal(x, y) for x, y in zip(c.nets["avoid"].state_dict().values(),
                                                      b.nets["avoid"].state_dict().values()))
+
+
+def test_tracker_front_end_input_is_tracks_clearances_and_replays_as_acted():
+    """With tracker_input the last 16 inputs are track's clearances of the frame (scaled), the front end's
+    tracks travel in the acting state (reset per env), and the stored next input is the next frame's input."""
+    agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic="truth", tracker_input=True))
+    env = train.make_env("mixed", 3, max_frames_training=15)
+    teacher = make_planner("track", "mixed")
+    obs, _ = env.reset(seed=8)
+    state = agent.initial_state(3)
+    agent.on_reset(obs, np.ones(3, bool))
+    tstate = teacher.initial_state(3)
+    xs, x2s = [], []
+    for _ in range(40):
+        with torch.no_grad():
+            a, new_state, rec = agent.policy_step(obs, state, 0.3)
+        want = np.clip(teacher.clearances(obs, tstate), -20, 20) / 20
+        np.testing.assert_allclose(rec["x"][:, -16:], want, rtol=1e-6)
+        tstate = teacher.advance(obs, tstate, a)
+        nobs, r, term, trunc, info = env.step(a)
+        ended = term | trunc
+        true_next = nobs.copy()
+        if ended.any():
+            true_next[ended] = info["final_obs"][ended]
+        xs.append(rec["x"])
+        x2s.append(agent.next_input(true_next, new_state))
+        state = agent.reset_state(new_state, ended)
+        tstate = teacher.reset_state(tstate, ended)
+        agent.on_reset(nobs, ended)
+        obs = nobs
+        x2s[-1] = (x2s[-1], ended)
+    for t in range(39):
+        x2, ended = x2s[t]
+        cont = ~ended
+        np.testing.assert_allclose(x2[cont], xs[t + 1][cont], rtol=1e-6)
+
+
+def test_pack_and_unpack_keep_the_tracks():
+    env = train.make_env("mixed", 2)
+    obs, _ = env.reset(seed=4)
+    p = make_planner("track", "mixed")
+    st = p.initial_state(2)
+    for _ in range(20):
+        a, st = p.act(obs, st)
+        obs, *_ = env.step(a)
+    back = p.unpack(p.pack(st, 32))
+    np.testing.assert_array_equal(p.clearances(obs, back), p.clearances(obs, st))
+    small = p.unpack(p.pack(st, 1))
+    assert all(e.x.shape[0] <= 1 for e in small.envs)

@@ -179,6 +179,10 @@ class LayeredRQNConfig(CommonConfig):
     """Frames of holding a heading that the "truth" labels look ahead (the simulator's true future)."""
     safety_unsafe_weight: float = 10.0
     """Loss weight of "unsafe" labels in the "truth" critic's cross-entropy (they are rare)."""
+    tracker_input: bool = False
+    """Append track's clearance of each heading (clipped, scaled like safety_clip) to every network's input."""
+    tracker_tracks: int = 32
+    """Tracks the tracker front end keeps per env in the acting state (the nearest ones)."""
     safety_clip: float = 20.0
     """The "track" critic learns track's clearance of each heading clipped to +-this many metres, divided by it."""
 
@@ -196,7 +200,7 @@ CONFIG_CLASSES: dict[str, type[CommonConfig]] = {
 # ------------------------------------------------------------------------------------- validation
 _POSITIVE_INT = {"batch_size", "buffer_size", "train_every", "frame_stack", "beta_episodes", "hidden", "layers",
                  "seq_len", "packed_hidden", "packed_layers", "tau", "torch_threads", "frames_per_update",
-                 "avoid_n_step", "avoid_sequences", "safety_horizon"}
+                 "avoid_n_step", "avoid_sequences", "safety_horizon", "tracker_tracks"}
 _UNIT = {"gamma", "avoid_gamma", "avoid_priority_alpha", "avoid_priority_beta",
          "packed_gamma", "soft_update_keep", "eps_start", "eps_final", "eps_decay",
          "beta_start"}
@@ -309,7 +313,7 @@ SAVED_BEFORE: dict[str, dict[str, Any]] = {
     "layered-rqn": {"avoid_unroll": 0, "avoid_sequences": 16,
                     "avoid_n_step": 1, "avoid_continuing": False, "avoid_proximity": "sensors",
                     "avoid_prioritized": False, "heading_head": False, "sensor_delta": False,
-                    "history": 0, "avoid_critic": "td"},
+                    "history": 0, "avoid_critic": "td", "tracker_input": False},
     **{algo: {"bearing_encoding": "angle", "proximity": "sensors"} for algo in ("dqn", "ddqn", "dpqn", "drqn")},
 }
 """Fields added after models were first saved, with the value those models were trained with: a saved

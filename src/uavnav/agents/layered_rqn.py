@@ -75,9 +75,10 @@ class LayeredRQNAgent(Agent):
     def build(self) -> None:
         c, s = self.config, self.spec
         d = self.in_dim = (s.obs_dim + (s.num_sectors if c.sensor_delta else 0)
-                           + c.history * (s.num_sectors + NUM_HEADINGS))
-        q_net = (functools.partial(HeadingLSTMQ, num_sectors=s.num_sectors, history=c.history) if c.heading_head
-                 else LSTMQ)
+                           + c.history * (s.num_sectors + NUM_HEADINGS) + (NUM_HEADINGS if c.tracker_input else 0))
+        q_net = (functools.partial(HeadingLSTMQ, num_sectors=s.num_sectors, history=c.history,
+                                   heading_rings=int(c.tracker_input)) if c.heading_head else LSTMQ)
+        self.front = self.make_tracker() if c.tracker_input else None   # the hand-built front end (acting too)
         self.nets = {
             "avoid": q_net(d, c.hidden, c.layers, s.n_actions),
             "acquire": q_net(d, c.hidden, c.layers, s.n_actions),
@@ -110,14 +111,16 @@ class LayeredRQNAgent(Agent):
         self.ep_packed = np.zeros(0)       # lagging rewards of the running episode
         self.ep_avoid = np.zeros(0, dtype=np.int64)
         self.ep_frames = np.zeros(0, dtype=np.int64)
-        self.teacher = None
-        if c.avoid_critic == "track":
-            from uavnav.planners.track import TrackPlanner  # a peer of the agents: the teacher, training only
-
-            sc = self.spec
-            self.teacher = TrackPlanner(diagonal=sc.diagonal, uav_speed=sc.uav_speed, size=sc.diagonal / math.sqrt(2.0),
-                                        sensor_range=sc.sensor_range)
+        self.teacher = self.make_tracker() if c.avoid_critic == "track" else None   # training only
         self.teacher_state = None
+
+    def make_tracker(self):
+        """A ``track`` planner for this agent's geometry (a peer of the agents: a teacher or a front end)."""
+        from uavnav.planners.track import TrackPlanner
+
+        sc = self.spec
+        return TrackPlanner(diagonal=sc.diagonal, uav_speed=sc.uav_speed, size=sc.diagonal / math.sqrt(2.0),
+                            sensor_range=sc.sensor_range)
 
     # ------------------------------------------------------------------------------- acting
     def blank_state(self, n: int) -> dict[str, np.ndarray]:
@@ -128,6 +131,8 @@ class LayeredRQNAgent(Agent):
             k = self.config.history
             st["hist_range"] = np.full((n, k, self.spec.num_sectors), np.nan, dtype=np.float32)   # newest first
             st["hist_act"] = np.full((n, k), -1, dtype=np.int64)                                 # -1: none yet
+        if self.config.tracker_input:
+            st.update(self.front.pack(self.front.initial_state(n), self.config.tracker_tracks))
         return st
 
     def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -149,6 +154,10 @@ class LayeredRQNAgent(Agent):
             ii, kk = np.nonzero(acts >= 0)
             onehot[ii, kk, acts[ii, kk]] = 1.0
             parts += [past.reshape(len(x), -1), onehot.reshape(len(x), -1)]
+        if c.tracker_input:      # the front end takes in this frame (on a copy of the carried tracks)
+            self._front_after = self.front.unpack(state)
+            clear = self.front.clearances(obs, self._front_after)
+            parts.append((np.clip(clear, -c.safety_clip, c.safety_clip) / c.safety_clip).astype(np.float32))
         if len(parts) == 1:
             return x, offset
         return np.concatenate(parts, axis=1).astype(np.float32), offset
@@ -189,6 +198,8 @@ class LayeredRQNAgent(Agent):
         if self.config.history:
             nxt["hist_range"] = np.concatenate([x[:, None, :self.spec.num_sectors], state["hist_range"][:, :-1]], 1)
             nxt["hist_act"] = np.concatenate([a[:, None].astype(np.int64), state["hist_act"][:, :-1]], 1)
+        if self.config.tracker_input:
+            nxt.update(self.front.pack(self.front.advance(obs, self._front_after, a), self.config.tracker_tracks))
         return a, nxt, rec
 
     @staticmethod

@@ -96,18 +96,21 @@ class HeadingLSTMQ(LSTMQ):
     ``history`` K > 0: the input also ends with the readings of the K previous frames (K x S, newest
     first) and the K previous flown headings (K x 16 one-hots); both are rolled to heading a too (the
     readings like the readings, the headings by a), so the head sees how the ring moved and how the
-    UAV moved, from each heading's point of view.
+    UAV moved, from each heading's point of view. ``heading_rings`` R > 0: then R more 16-wide rings
+    indexed by heading (e.g. a tracker's clearance of each heading), rolled by heading.
     """
 
     def __init__(self, in_dim: int, hidden: int, layers: int, out_dim: int, head_hidden: int = 64,
-                 num_sectors: int | None = None, history: int = 0) -> None:
+                 num_sectors: int | None = None, history: int = 0, heading_rings: int = 0) -> None:
         super().__init__(in_dim, hidden, layers, out_dim)
         n = out_dim
         ns = n if num_sectors is None else int(num_sectors)
         self.history = int(history)
-        extra = self.history * (ns + n)                     # past readings and past flown headings (one-hot)
+        self.rings = int(heading_rings)
+        extra = self.history * (ns + n) + self.rings * n    # past readings, past flown headings, heading rings
         if in_dim - extra not in (ns + 2, 2 * ns + 2):
-            raise ValueError(f"HeadingLSTMQ with num_sectors={ns} and history={self.history} needs "
+            raise ValueError(f"HeadingLSTMQ with num_sectors={ns}, history={self.history} and "
+                             f"heading_rings={self.rings} needs "
                              f"{ns + 2 + extra} or {2 * ns + 2 + extra} inputs, got {in_dim}")
         self.n, self.ns, self.delta = n, ns, in_dim - extra == 2 * ns + 2
         self.base = in_dim - extra
@@ -132,7 +135,7 @@ class HeadingLSTMQ(LSTMQ):
         for _ in range(self.history):                      # past readings, rolled like the readings
             parts.append(x[:, at:at + ns][:, self.roll_idx])
             at += ns
-        for _ in range(self.history):                      # past flown headings, rolled by heading
+        for _ in range(self.history + self.rings):         # past flown headings and rings, rolled by heading
             parts.append(x[:, at:at + n][:, self.act_idx])
             at += n
         d = x[:, ns:ns + 1]

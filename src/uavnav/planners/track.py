@@ -207,6 +207,36 @@ class TrackPlanner:
                              misses=np.array(arrays["misses"][lo:end], dtype=np.int64), last=int(arrays["last"][i])))
         return TrackState(np.array(arrays["offset"], dtype=np.float64), envs)
 
+    @staticmethod
+    def pack(state: TrackState, max_tracks: int) -> dict[str, np.ndarray]:
+        """The state as fixed-size arrays with one row per env (at most ``max_tracks`` tracks each, the nearest
+        kept): what an agent carries in its acting state. Empty track slots have ``misses`` = -1."""
+        n, t = len(state.envs), int(max_tracks)
+        x, p = np.zeros((n, t, 4)), np.zeros((n, t, 4, 4))
+        misses = np.full((n, t), -1, dtype=np.int64)
+        for i, e in enumerate(state.envs):
+            keep = np.argsort(np.hypot(e.x[:, 0] - e.pos[0], e.x[:, 1] - e.pos[1]), kind="stable")[:t]
+            k = len(keep)
+            x[i, :k], p[i, :k], misses[i, :k] = e.x[keep], e.p[keep], e.misses[keep]
+        return {"trk_offset": np.asarray(state.offset, dtype=np.float64).copy(),
+                "trk_pos": np.array([e.pos for e in state.envs], dtype=np.float64).reshape(n, 2),
+                "trk_origin": np.array([[np.nan if o is None else o for o in e.origin] for e in state.envs],
+                                       dtype=np.float64).reshape(n, 2),
+                "trk_last": np.array([e.last for e in state.envs], dtype=np.int64), "trk_x": x, "trk_p": p,
+                "trk_misses": misses}
+
+    @staticmethod
+    def unpack(arrays: dict[str, np.ndarray]) -> TrackState:
+        """Inverse of :meth:`pack` (new objects: the arrays are never changed)."""
+        envs = []
+        for i in range(len(arrays["trk_last"])):
+            used = arrays["trk_misses"][i] >= 0
+            envs.append(_Env(pos=np.array(arrays["trk_pos"][i], dtype=np.float64),
+                             origin=[None if np.isnan(v) else float(v) for v in arrays["trk_origin"][i]],
+                             x=np.array(arrays["trk_x"][i][used]), p=np.array(arrays["trk_p"][i][used]),
+                             misses=np.array(arrays["trk_misses"][i][used]), last=int(arrays["trk_last"][i])))
+        return TrackState(np.array(arrays["trk_offset"], dtype=np.float64), envs)
+
     # ------------------------------------------------------------ geometry tables
     def _table(self, s: int) -> tuple:
         if s not in self._tables:
