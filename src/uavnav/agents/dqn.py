@@ -10,7 +10,7 @@ Learning (every ``train_every`` vector steps, once ``learning_starts`` transitio
 ``terminated`` is collision / boundary / target: a time-limit end (truncated) still bootstraps, from
 the true last observation (``info["final_obs"]``), never from the next episode's first one.
 The reward is the env's reward (reward_avoid + reward_acquire), as for any end-to-end learner.
-DDQN and DPQN subclass this and change only ``td_target`` / sampling.
+``double`` switches to the double target (DDQN's default); DPQN changes only the sampling.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import torch
 
 from uavnav.agents.base import Agent
 from uavnav.agents.config import DQNConfig
+from uavnav.agents.features import encode_bearing, input_width, learning_reward
 from uavnav.agents.nets import MLPQ, adam, clip_grads, soft_update, td_loss
 from uavnav.agents.replay import Replay
 
@@ -34,7 +35,8 @@ class DQNAgent(Agent):
 
     def build(self) -> None:
         c, s = self.config, self.spec
-        self.in_dim = s.obs_dim * c.frame_stack
+        self.frame_dim = input_width(s.obs_dim, c.bearing_encoding)
+        self.in_dim = self.frame_dim * c.frame_stack
         self.q = MLPQ(self.in_dim, c.hidden, s.n_actions)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
 
@@ -55,8 +57,13 @@ class DQNAgent(Agent):
 
     # ------------------------------------------------------------------------------- acting
     def blank_state(self, n: int) -> dict[str, np.ndarray]:
-        return {"stack": np.zeros((n, self.config.frame_stack, self.spec.obs_dim), dtype=np.float32),
+        return {"stack": np.zeros((n, self.config.frame_stack, self.frame_dim), dtype=np.float32),
                 "fresh": np.ones(n, dtype=bool)}
+
+    def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
+        """The shared network input (target memory applied) with the bearing encoded (``bearing_encoding``)."""
+        x, offset = super().preprocess(obs, state)
+        return encode_bearing(x, self.config.bearing_encoding), offset
 
     def stacked(self, x: np.ndarray, state: dict) -> np.ndarray:
         """The frame stack with ``x`` pushed in (filled with ``x`` at an episode start)."""
@@ -82,7 +89,8 @@ class DQNAgent(Agent):
     def observe(self, rec, actions, reward, next_obs, terminated, truncated, info, state) -> None:
         n = len(actions)
         x2 = self.stacked(self.next_input(next_obs, state), state).reshape(n, -1)
-        r = (reward * self.config.reward_scale).astype(np.float32)
+        r = (learning_reward(reward, info, self.spec, self.config.proximity)
+             * self.config.reward_scale).astype(np.float32)
         self.replay.add({"x": rec["x"], "a": actions, "r": r, "x2": x2, "done": terminated.astype(np.float32)})
         self.env_steps += n
 
@@ -96,9 +104,13 @@ class DQNAgent(Agent):
         return stats
 
     def td_target(self, r: torch.Tensor, x2: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
-        """y = r + gamma * (1 - done) * max_a' Q_target(x2, a')."""
+        """y = r + gamma * (1 - done) * max_a' Q_target(x2, a'); with ``double``: Q_target(x2, argmax_a' Q(x2, a'))."""
         with torch.no_grad():
-            q2 = self.q_target(x2).max(dim=1).values
+            if self.config.double:
+                a_star = self.q(x2).argmax(dim=1, keepdim=True)
+                q2 = self.q_target(x2).gather(1, a_star)[:, 0]
+            else:
+                q2 = self.q_target(x2).max(dim=1).values
         return r + self.config.gamma * (1.0 - done) * q2
 
     def learn_batch(self, b: dict[str, np.ndarray], weights: np.ndarray | None = None):

@@ -26,6 +26,7 @@ import torch
 
 from uavnav.agents.base import Agent
 from uavnav.agents.config import DRQNConfig
+from uavnav.agents.features import encode_bearing, input_width, learning_reward
 from uavnav.agents.nets import LSTMQ, adam, clip_grads, soft_update
 from uavnav.agents.replay import EpisodeReplay
 
@@ -38,9 +39,9 @@ class DRQNAgent(Agent):
 
     def build(self) -> None:
         c, s = self.config, self.spec
-        self.q = LSTMQ(s.obs_dim, c.hidden, c.layers, s.n_actions)
+        d = input_width(s.obs_dim, c.bearing_encoding)
+        self.q = LSTMQ(d, c.hidden, c.layers, s.n_actions)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
-        d = s.obs_dim
         self.fields = {"x": ((d,), np.float32), "a": ((), np.int64), "r": ((), np.float32),
                        "x2": ((d,), np.float32), "done": ((), np.float32)}
 
@@ -54,6 +55,11 @@ class DRQNAgent(Agent):
     # ------------------------------------------------------------------------------- acting
     def blank_state(self, n: int) -> dict[str, np.ndarray]:
         return {"s": self.q.zero_state(n).numpy()}
+
+    def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
+        """The shared network input (target memory applied) with the bearing encoded (``bearing_encoding``)."""
+        x, offset = super().preprocess(obs, state)
+        return encode_bearing(x, self.config.bearing_encoding), offset
 
     def policy_step(self, obs: np.ndarray, state: dict, eps: float):
         x, offset = self.preprocess(obs, state)
@@ -80,7 +86,8 @@ class DRQNAgent(Agent):
         self._ensure_stage(n, int(self.stage_len.max(initial=0)) + 1)
         rows = np.arange(n)
         t = self.stage_len
-        step = {"x": rec["x"], "a": actions, "r": (reward * self.config.reward_scale).astype(np.float32),
+        r = learning_reward(reward, info, self.spec, self.config.proximity) * self.config.reward_scale
+        step = {"x": rec["x"], "a": actions, "r": r.astype(np.float32),
                 "x2": self.next_input(next_obs, state), "done": terminated.astype(np.float32)}
         for k, v in step.items():
             self.stage[k][rows, t] = v

@@ -144,6 +144,54 @@ def network_input(obs_n18: np.ndarray, memory_n2: np.ndarray, spec: EnvSpec,
     return x, offset
 
 
+BEARING_ENCODINGS = ("angle", "cos_sin")
+"""How the baselines' network input carries the target bearing (``bearing_encoding``, DQN family and DRQN):
+"angle" = the sensor's bearing / pi (jumps from +1 to -1 at +-pi), "cos_sin" = (cos b, sin b) in its place
+(continuous; one number wider; (0, 0) while the target was never seen)."""
+
+
+def input_width(obs_dim: int, bearing_encoding: str = "angle") -> int:
+    """Network input width of one frame under ``bearing_encoding`` (obs_dim, or obs_dim + 1 for cos_sin)."""
+    return int(obs_dim) + (1 if bearing_encoding == "cos_sin" else 0)
+
+
+def encode_bearing(x_n: np.ndarray, bearing_encoding: str = "angle") -> np.ndarray:
+    """The network input ``x_n`` (N, obs_dim) with the bearing (last column, angle / pi) encoded.
+
+    "angle": unchanged. "cos_sin": (N, obs_dim + 1), the last column replaced by cos b and sin b, both 0
+    where the target distance column is negative (covered and never seen).
+    """
+    if bearing_encoding == "angle":
+        return x_n
+    if bearing_encoding != "cos_sin":
+        raise ValueError(f"bearing_encoding must be one of {', '.join(BEARING_ENCODINGS)}, got {bearing_encoding!r}")
+    x = np.asarray(x_n, dtype=np.float32)
+    b = x[:, -1].astype(np.float64) * np.pi
+    known = x[:, -2] >= 0.0
+    cs = np.where(known[:, None], np.stack([np.cos(b), np.sin(b)], axis=1), 0.0).astype(np.float32)
+    return np.concatenate([x[:, :-1], cs], axis=1)
+
+
+PROXIMITIES = ("sensors", "obstacles")
+"""Closeness term of the baselines' learning reward (``proximity``): "sensors" = the env's reward as it is (the
+nearest reading, walls included), "obstacles" = the same term on the nearest obstacle surface (``d_obstacle``),
+walls keeping only their boundary penalty (as Layered-RQN's ``avoid_proximity``)."""
+
+
+def learning_reward(reward_n: np.ndarray, info: dict, spec: EnvSpec, proximity: str = "sensors") -> np.ndarray:
+    """The env's reward with its closeness term measured as ``proximity`` says (float64, (N,))."""
+    r = np.asarray(reward_n, dtype=np.float64)
+    if proximity == "sensors":
+        return r
+    if proximity != "obstacles":
+        raise ValueError(f"proximity must be one of {', '.join(PROXIMITIES)}, got {proximity!r}")
+
+    def closeness(d: Any) -> np.ndarray:
+        return spec.alpha * (1.0 - np.minimum(np.asarray(d, dtype=np.float64) / spec.sensor_range, 1.0)) ** spec.beta
+
+    return r + closeness(info["d_min"]) - closeness(info["d_obstacle"])
+
+
 def fly(offset_n2: np.ndarray, actions_n: np.ndarray, spec: EnvSpec) -> np.ndarray:
     """The target offset after flying ``actions_n`` for one frame (dead reckoning)."""
     return offset_n2 - spec.uav_speed * UNIT_HEADINGS[np.asarray(actions_n, dtype=np.int64)]
