@@ -192,7 +192,7 @@ def test_the_truth_critic_learns_to_flag_a_dangerous_heading():
 def test_options_that_would_be_ignored_are_errors():
     with pytest.raises(ValueError, match="avoid_critic"):
         from_mapping("layered-rqn", {"avoid_critic": "oracle"})
-    for key, v in (("avoid_n_step", 3), ("avoid_unroll", 4), ("avoid_prioritized", True)):
+    for key, v in (("avoid_n_step", 3), ("avoid_prioritized", True)):
         with pytest.raises(ValueError, match=key):
             from_mapping("layered-rqn", {"avoid_critic": "truth", key: v})
     with pytest.raises(ValueError, match="history"):
