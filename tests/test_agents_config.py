@@ -23,14 +23,14 @@ def test_paper_hyper_parameters_are_the_defaults():
     lay = C.LayeredRQNConfig()
     assert (lay.hidden, lay.layers, lay.lr_avoid, lay.lr_acquire, lay.lr_packed) == (120, 2, 1e-3, 1e-3, 1e-4)
     assert (lay.gamma, lay.eps_start, lay.soft_update_keep, lay.tau, lay.zeta) == (0.99, 0.3, 0.95, 3, 0.5)
-    for algo in agents.ALGOS:
-        c = C.config_class(algo)()
+    for algo in agents.ALGOS:      # the baselines' paper settings are their -paper.toml (reconstruction, section 10)
+        c = C.config_class(algo)() if algo == "layered-rqn" else C.load_toml(algo, f"configs/algos/{algo}-paper.toml")
         assert (c.gamma, c.eps_start, c.eps_decay, c.soft_update_keep, c.buffer_size) == (0.99, 0.3, 1e-3, 0.95, 8100)
-    drqn = C.DRQNConfig()
+    drqn = C.load_toml("drqn", "configs/algos/drqn-paper.toml")
     assert (drqn.hidden, drqn.layers, drqn.seq_len, drqn.lr) == (120, 2, 40, 1e-3)
     # MLP baselines have about the parameters of one 2 x 120 LSTM Q-network
-    lstm = agents.make_agent("drqn", "convergence")
-    mlp = agents.make_agent("dqn", "convergence")
+    lstm = agents.make_agent("drqn", "convergence", drqn)
+    mlp = agents.make_agent("dqn", "convergence", C.load_toml("dqn", "configs/algos/dqn-paper.toml"))
     ratio = num_params(mlp.q) / num_params(lstm.q)
     assert 0.8 < ratio < 1.25, ratio
     # the paper's Layered-RQN (configs/algos/layered-rqn-paper.toml): 18 inputs, plain heads, DRQN's size

@@ -15,11 +15,14 @@ from uavnav.agents import toy, train
 from uavnav.agents.layered_rqn import ACQUIRE, AVOID
 
 FAST = dict(learning_starts=200, eps_start=0.5, eps_decay=0.005, eps_final=0.05, buffer_size=5000)
+# the toy's reward_avoid is its own term and its last two numbers are no target distance and bearing: the
+# baselines learn from the toy's reward and numbers as they are
+TOY = dict(proximity="sensors", bearing_encoding="angle")
 CONFIGS = {
-    "dqn": dict(FAST, hidden=[64, 64], batch_size=32),
-    "ddqn": dict(FAST, hidden=[64, 64], batch_size=32),
-    "dpqn": dict(FAST, hidden=[64, 64], batch_size=32),
-    "drqn": dict(FAST, hidden=48, batch_size=16, seq_len=12, frames_per_update=2),
+    "dqn": dict(FAST, **TOY, hidden=[64, 64], batch_size=32),
+    "ddqn": dict(FAST, **TOY, hidden=[64, 64], batch_size=32),
+    "dpqn": dict(FAST, **TOY, hidden=[64, 64], batch_size=32),
+    "drqn": dict(FAST, **TOY, hidden=48, batch_size=16, seq_len=12, frames_per_update=2),
     # the toy's reward_avoid is its own term (no obstacle distances to rebuild it from), and its 18 numbers
     # are no sensor ring (a rolled view of them means nothing): the heading-shared head is off
     "layered-rqn": dict(FAST, hidden=48, packed_hidden=32, batch_size=32, lr_packed=1e-3, avoid_proximity="sensors",

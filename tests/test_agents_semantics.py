@@ -10,10 +10,13 @@ from uavnav.agents import train
 from uavnav.agents.features import EnvSpec
 from uavnav.agents.layered_rqn import AVOID
 
-SMALL = {"dqn": {"hidden": [32, 32], "frame_stack": 1, "learning_starts": 64, "batch_size": 16},
-         "ddqn": {"hidden": [32, 32], "frame_stack": 1, "learning_starts": 64, "batch_size": 16},
-         "dpqn": {"hidden": [32, 32], "frame_stack": 1, "learning_starts": 64, "batch_size": 16},
-         "drqn": {"hidden": 16, "learning_starts": 64, "batch_size": 4, "seq_len": 8},
+# the baselines see the bearing as the sensor gives it (bearing / pi) here, so that these tests can compare the
+# network input with the observation; the cos_sin encoding of our defaults is tested in test_baselines.py
+ANGLE = {"bearing_encoding": "angle"}
+SMALL = {"dqn": {"hidden": [32, 32], "frame_stack": 1, "learning_starts": 64, "batch_size": 16, **ANGLE},
+         "ddqn": {"hidden": [32, 32], "frame_stack": 1, "learning_starts": 64, "batch_size": 16, **ANGLE},
+         "dpqn": {"hidden": [32, 32], "frame_stack": 1, "learning_starts": 64, "batch_size": 16, **ANGLE},
+         "drqn": {"hidden": 16, "learning_starts": 64, "batch_size": 4, "seq_len": 8, **ANGLE},
          "layered-rqn": {"hidden": 16, "packed_hidden": 8, "learning_starts": 64, "batch_size": 16}}
 
 
@@ -63,7 +66,7 @@ def test_ddqn_target_differs_from_dqn_exactly_where_argmaxes_disagree():
     x2[:, 0] = torch.tensor([0, 1, 2, 3, 0])
     r = torch.tensor([1.0, 1.0, 1.0, 1.0, 1.0])
     done = torch.tensor([0.0, 0.0, 0.0, 0.0, 1.0])
-    g = 0.99
+    g = dqn.config.gamma
     y_dqn = dqn.td_target(r, x2, done)
     y_ddqn = ddqn.td_target(r, x2, done)
     # DQN: max of the target; DDQN: the target at the eval argmax (row 0: a*=1, row 3: a*=1)
@@ -248,7 +251,7 @@ def test_reset_state_zeroes_exactly_the_masked_envs(algo):
 
 
 def test_frame_stack_starts_filled_with_the_first_observation():
-    agent = agents.make_agent("dqn", "convergence", {"frame_stack": 3, "hidden": [8]})
+    agent = agents.make_agent("dqn", "convergence", {"frame_stack": 3, "hidden": [8], **ANGLE})
     o1 = np.full((2, 18), 0.1, np.float32)
     o2 = np.full((2, 18), 0.2, np.float32)
     _, st = agent.act(o1, agent.initial_state(2))

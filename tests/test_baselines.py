@@ -134,3 +134,50 @@ def test_the_paper_variant_is_the_paper(algo):
     assert (paper.gamma, paper.eps_start, paper.eps_decay, paper.soft_update_keep, paper.buffer_size,
             paper.lr, paper.reward_scale) == (0.99, 0.3, 1e-3, 0.95, 8100, 1e-3, 1.0)
     assert (paper.bearing_encoding, paper.proximity) == ("angle", "sensors")
+
+
+# ------------------------------------------------------------------- learning the no-obstacle airspace
+EMPTY = dict(num_obstacles=0)
+SMALL = {"dqn": {"hidden": [64, 64]}, "ddqn": {"hidden": [64, 64]}, "dpqn": {"hidden": [64, 64]},
+         "drqn": {"hidden": 32, "seq_len": 20}}
+"""Our defaults with smaller networks (the task is easy) and a faster schedule: a test, not a benchmark."""
+FAST = dict(learning_starts=500, eps_decay=0.01, eps_final=0.05)
+
+
+def _sr(policy, episodes=40):
+    from uavnav.eval.runner import run_episodes
+
+    rs = run_episodes(policy, scenario="convergence", mode="validation", episodes=episodes, seed=3,
+                      max_frames_validation=200, **EMPTY)
+    return float(np.mean([r["success"] for r in rs]))
+
+
+class _Random:
+    name = "random"
+    uses_ground_truth = False
+
+    def __init__(self):
+        self.rng = np.random.default_rng(0)
+
+    def initial_state(self, n):
+        return {"n": np.zeros(n)}
+
+    def reset_state(self, state, mask):
+        return state
+
+    def act(self, obs, state, explore=False, world=None):
+        return self.rng.integers(0, 16, size=len(obs)), state
+
+
+@pytest.mark.parametrize("algo", BASELINES)
+def test_each_baseline_learns_to_fly_straight_to_the_target_without_obstacles(algo):
+    from uavnav.sim.scenarios import make_scenario
+
+    scen = make_scenario("convergence", **EMPTY)
+    agent = agents.make_agent(algo, scen, dict(SMALL[algo], **FAST), seed=0)
+    train.run(agent, scenario=scen, episodes=300, seed=0, log=lambda m: None)
+    learned, random = _sr(agent), _sr(_Random())
+    assert random < 0.1, random                       # a random walk does not find a 5 m target in 200 frames
+    # the optimum (greedy flight) reaches every one; ours reach 0.975-1.0 on training seeds 0 and 1, the paper's
+    # settings (configs/algos/<algo>-paper.toml, same budget) 0.0-0.8
+    assert learned >= 0.9, learned

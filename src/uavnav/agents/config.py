@@ -51,9 +51,18 @@ class CommonConfig:
 
 @dataclass
 class DQNConfig(CommonConfig):
-    """DQN (Mnih et al. 2015): MLP Q-network over stacked frames, uniform replay, target network."""
+    """DQN (Mnih et al. 2015): MLP Q-network over stacked frames, uniform replay, target network.
 
-    lr: float = 1e-3
+    Our defaults; the paper's settings are ``configs/algos/dqn-paper.toml`` (docs/reconstruction.md, section 10).
+    """
+
+    gamma: float = 0.9
+    """Discount factor (paper: 0.99; ours: 0.9, docs/reconstruction.md, section 10)."""
+    soft_update_keep: float = 0.995
+    """Soft update ratio: after each gradient step target <- keep * target + (1 - keep) * eval (paper: 0.95)."""
+    reward_scale: float = 0.1
+    """Rewards are multiplied by this before learning (paper: 1; a positive scale changes no greedy policy)."""
+    lr: float = 3e-4
     """Adam learning rate (paper: 0.001, the rate of the Avoid and Acquire Networks)."""
     train_every: int = 1
     """Vector-env steps (each = num_envs frames) between gradient steps."""
@@ -63,9 +72,9 @@ class DQNConfig(CommonConfig):
     """Observations stacked into the MLP input ("linearly stacking several obstacles states")."""
     double: bool = False
     """Double-DQN target: online argmax, target evaluation (True for DDQN)."""
-    bearing_encoding: str = "angle"
-    """Target bearing in the network input: "angle" (the sensor's bearing / pi) or "cos_sin" (cos b, sin b)."""
-    proximity: str = "sensors"
+    bearing_encoding: str = "cos_sin"
+    """Target bearing in the network input: "angle" (bearing / pi, the paper's) or "cos_sin" (cos b, sin b)."""
+    proximity: str = "obstacles"
     """Closeness term of the learning reward: "sensors" (the env's, walls included) or "obstacles" (d_obstacle)."""
 
 
@@ -93,9 +102,18 @@ class DPQNConfig(DQNConfig):
 
 @dataclass
 class DRQNConfig(CommonConfig):
-    """DRQN (Hausknecht & Stone 2015): LSTM Q-network trained at episode ends on sequences from a zero state."""
+    """DRQN (Hausknecht & Stone 2015): LSTM Q-network trained at episode ends on sequences from a zero state.
 
-    lr: float = 1e-3
+    Our defaults; the paper's settings are ``configs/algos/drqn-paper.toml`` (docs/reconstruction.md, section 10).
+    """
+
+    gamma: float = 0.9
+    """Discount factor (paper: 0.99; ours: 0.9, docs/reconstruction.md, section 10)."""
+    soft_update_keep: float = 0.995
+    """Soft update ratio: after each gradient step target <- keep * target + (1 - keep) * eval (paper: 0.95)."""
+    reward_scale: float = 0.1
+    """Rewards are multiplied by this before learning (paper: 1; a positive scale changes no greedy policy)."""
+    lr: float = 3e-4
     """Adam learning rate (paper: 0.001, the rate of the Avoid and Acquire Networks)."""
     batch_size: int = 16
     """Sequences per gradient step."""
@@ -107,9 +125,9 @@ class DRQNConfig(CommonConfig):
     """Longest training sequence, frames (paper: historical trajectories limited to 40)."""
     frames_per_update: int = 16
     """Collected frames per gradient step (the per-frame learners: one per step of 16 envs), spent at episode ends."""
-    bearing_encoding: str = "angle"
-    """Target bearing in the network input: "angle" (the sensor's bearing / pi) or "cos_sin" (cos b, sin b)."""
-    proximity: str = "sensors"
+    bearing_encoding: str = "cos_sin"
+    """Target bearing in the network input: "angle" (bearing / pi, the paper's) or "cos_sin" (cos b, sin b)."""
+    proximity: str = "obstacles"
     """Closeness term of the learning reward: "sensors" (the env's, walls included) or "obstacles" (d_obstacle)."""
 
 
