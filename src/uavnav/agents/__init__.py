@@ -97,7 +97,7 @@ def load(path: str | Path, algo: str | None = None, scenario: Any = None, **_int
         from uavnav.agents import peers
 
         if peers.is_peer_dir(path):
-            return peers.load(path, algo=algo)
+            return peers.load(path, algo=algo, scenario=scenario)
         d, meta, files = ckpt.read_model_dir(path)
     name = meta.get("algo")
     if name not in ALGOS:
