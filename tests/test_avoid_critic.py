@@ -304,3 +304,28 @@ def test_pack_and_unpack_keep_the_tracks():
     np.testing.assert_array_equal(p.clearances(obs, back), p.clearances(obs, st))
     small = p.unpack(p.pack(st, 1))
     assert all(e.x.shape[0] <= 1 for e in small.envs)
+
+
+def test_packed_sees_the_avoid_verdict_on_the_acquire_heading_and_replays_it():
+    agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic="truth", packed_sees_avoid=True))
+    assert agent.nets["packed"].lstm.input_size == agent.in_dim + 2
+    env = train.make_env("mixed", 3, max_frames_training=15)
+    obs, _ = env.reset(seed=2)
+    state = agent.initial_state(3)
+    agent.on_reset(obs, np.ones(3, bool))
+    with torch.no_grad():
+        x, _ = agent.preprocess(obs, state)
+        qs, _ = agent.q_values(x, state)
+        a, new_state, rec = agent.policy_step(obs, state, 0.0)
+    acq = qs["acquire"].argmax(dim=1).numpy()
+    verdict = np.tanh(qs["avoid"].numpy()[np.arange(3), acq])
+    np.testing.assert_allclose(rec["x_packed"][:, -2], verdict, rtol=1e-6)
+    np.testing.assert_allclose(rec["x_packed"][:, -1], np.tanh(qs["avoid"].numpy().max(axis=1)), rtol=1e-6)
+    log = _drive(agent, env, 30, label=True)
+    d = agent.replay.get(np.arange(agent.replay.size))
+    with torch.no_grad():
+        q_rep, _ = agent.nets["packed"].step(torch.from_numpy(d["x_packed"]), torch.from_numpy(d["s_packed"]))
+    assert q_rep.shape == (90, 2) and len(log) == 30
+    assert agent.update(np.zeros(3, bool)) is not None          # the packed TD step runs on x_packed
+    with pytest.raises(ValueError, match="packed_gamma"):
+        from_mapping("layered-rqn", {"packed_sees_avoid": True, "packed_gamma": 0.5})

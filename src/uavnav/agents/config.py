@@ -197,6 +197,8 @@ class LayeredRQNConfig(CommonConfig):
     """Frames of holding a heading that the "truth" labels look ahead (the simulator's true future)."""
     safety_unsafe_weight: float = 10.0
     """Loss weight of "unsafe" labels in the "truth" critic's cross-entropy (they are rare)."""
+    packed_sees_avoid: bool = False
+    """The Packed Network also sees the Avoid Network's verdict on the Acquire Network's heading (2 inputs)."""
     tracker_input: bool = False
     """Append track's clearance of each heading (clipped, scaled like safety_clip) to every network's input."""
     tracker_tracks: int = 32
@@ -309,6 +311,9 @@ def validate(cfg: CommonConfig) -> CommonConfig:
     if isinstance(cfg, LayeredRQNConfig) and cfg.avoid_proximity not in AVOID_PROXIMITY:
         raise ValueError(f"config key 'avoid_proximity' must be one of {', '.join(AVOID_PROXIMITY)}, "
                          f"got {cfg.avoid_proximity!r}")
+    if isinstance(cfg, LayeredRQNConfig) and cfg.packed_sees_avoid and cfg.packed_gamma != 0.0:
+        raise ValueError("config key 'packed_sees_avoid' needs packed_gamma = 0 (the Packed Network's target is "
+                         f"then the lagging reward itself), got packed_gamma = {cfg.packed_gamma}")
     if isinstance(cfg, LayeredRQNConfig) and cfg.avoid_critic not in AVOID_CRITICS:
         raise ValueError(f"config key 'avoid_critic' must be one of {', '.join(AVOID_CRITICS)}, "
                          f"got {cfg.avoid_critic!r}")
@@ -331,7 +336,7 @@ SAVED_BEFORE: dict[str, dict[str, Any]] = {
     "layered-rqn": {"avoid_unroll": 0, "avoid_sequences": 16,
                     "avoid_n_step": 1, "avoid_continuing": False, "avoid_proximity": "sensors",
                     "avoid_prioritized": False, "heading_head": False, "sensor_delta": False,
-                    "history": 0, "avoid_critic": "td", "tracker_input": False},
+                    "history": 0, "avoid_critic": "td", "tracker_input": False, "packed_sees_avoid": False},
     **{algo: {"bearing_encoding": "angle", "proximity": "sensors"} for algo in ("dqn", "ddqn", "dpqn", "drqn")},
 }
 """Fields added after models were first saved, with the value those models were trained with: a saved

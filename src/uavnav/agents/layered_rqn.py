@@ -82,7 +82,7 @@ class LayeredRQNAgent(Agent):
         self.nets = {
             "avoid": q_net(d, c.hidden, c.layers, s.n_actions),
             "acquire": q_net(d, c.hidden, c.layers, s.n_actions),
-            "packed": LSTMQ(d, c.packed_hidden, c.packed_layers, 2),
+            "packed": LSTMQ(d + (2 if c.packed_sees_avoid else 0), c.packed_hidden, c.packed_layers, 2),
         }
         self.targets = {k: copy.deepcopy(v).requires_grad_(False) for k, v in self.nets.items()}
 
@@ -92,6 +92,7 @@ class LayeredRQNAgent(Agent):
         self.opts = {k: adam(v.parameters(), lrs[k]) for k, v in self.nets.items()}
         d = self.in_dim
         fields = {"x": ((d,), np.float32), "x2": ((d,), np.float32), "a": ((), np.int64),
+                  **({"x_packed": ((d + 2,), np.float32)} if c.packed_sees_avoid else {}),
                   "choice": ((), np.int64), "r_avoid": ((), np.float32), "r_acquire": ((), np.float32),
                   "done": ((), np.float32), "ended": ((), np.bool_), "reached": ((), np.float32),
                   "lag_fail": ((), np.bool_), "lag_d0": ((), np.float64),
@@ -167,10 +168,22 @@ class LayeredRQNAgent(Agent):
         xt = torch.from_numpy(x)
         qs, nxt = {}, {}
         for k, net in self.nets.items():
-            q, s2 = net.step(xt, torch.from_numpy(state[f"s_{k}"]))
+            if k == "packed" and self.config.packed_sees_avoid:
+                xt_p = torch.from_numpy(self.packed_input(x, qs["avoid"], qs["acquire"]))
+                q, s2 = net.step(xt_p, torch.from_numpy(state[f"s_{k}"]))
+            else:
+                q, s2 = net.step(xt, torch.from_numpy(state[f"s_{k}"]))
             qs[k] = q
             nxt[f"s_{k}"] = s2.numpy()
         return qs, nxt
+
+    @staticmethod
+    def packed_input(x: np.ndarray, q_avoid: torch.Tensor, q_acquire: torch.Tensor) -> np.ndarray:
+        """The Packed Network's input with ``packed_sees_avoid``: x, then tanh of the Avoid Network's output at
+        the Acquire Network's heading (its verdict on what acquiring would fly) and tanh of its best output."""
+        at = q_avoid.gather(1, q_acquire.argmax(dim=1, keepdim=True))[:, 0]
+        extra = torch.stack([torch.tanh(at), torch.tanh(q_avoid.max(dim=1).values)], dim=1)
+        return np.concatenate([x, extra.detach().numpy().astype(np.float32)], axis=1)
 
     def policy_step(self, obs: np.ndarray, state: dict, eps: float):
         x, offset = self.preprocess(obs, state)
@@ -191,6 +204,8 @@ class LayeredRQNAgent(Agent):
         if coin.any():
             a[coin] = self.rng.integers(0, self.spec.n_actions, size=int(coin.sum()))
         rec = {"x": x, "choice": choice}
+        if self.config.packed_sees_avoid:
+            rec["x_packed"] = self.packed_input(x, qs["avoid"], qs["acquire"])
         rec.update({k: state[k] for k in nxt})
         nxt["memory"] = self.remember(offset, a)
         if self.config.sensor_delta:
@@ -285,7 +300,7 @@ class LayeredRQNAgent(Agent):
             "done": terminated.astype(np.float32), "ended": ended, "lag_fail": fail,
             "reached": np.asarray(info["reached"], dtype=np.float32), "lag_d0": self.d_prev.copy(),
             "lag_d1": d_now, "lag_frames": np.ones(n, dtype=np.int64),
-            **{k: rec[k] for k in ("s_avoid", "s_acquire", "s_packed", "y_avoid") if k in rec}})
+            **{k: rec[k] for k in ("s_avoid", "s_acquire", "s_packed", "y_avoid", "x_packed") if k in rec}})
         data = self.replay.data
         for k in range(len(self.lag_slots)):      # this frame also belongs to the open windows
             s = self.lag_slots[k]
@@ -487,13 +502,15 @@ class LayeredRQNAgent(Agent):
         c = self.config
         gamma = c.gamma if gamma is None else gamma
         net, target = self.nets[name], self.targets[name]
-        x = torch.from_numpy(b["x"])
+        x = torch.from_numpy(b["x_packed"] if name == "packed" and "x_packed" in b else b["x"])
         s = torch.from_numpy(b[f"s_{name}"])
         q_all, s_next = net.step(x, s)
         q = q_all.gather(1, torch.from_numpy(a)[:, None])[:, 0]
         with torch.no_grad():
             if last is None:
                 x2, s2 = torch.from_numpy(b["x2"]), s_next.detach()
+                if x2.shape[1] != x.shape[1]:       # packed_sees_avoid (packed_gamma = 0: the bootstrap is void)
+                    x2 = torch.nn.functional.pad(x2, (0, x.shape[1] - x2.shape[1]))
             else:
                 x2 = torch.from_numpy(last["x2"])
                 s2 = net.step(torch.from_numpy(last["x"]), torch.from_numpy(last[f"s_{name}"]))[1]

@@ -224,7 +224,7 @@ def build_step_module(agent: Any):
 
         return DRQNStep(), ["action", "q"]
 
-    for key, plain in (("history", 0), ("avoid_critic", "td"), ("tracker_input", False)):
+    for key, plain in (("history", 0), ("avoid_critic", "td"), ("tracker_input", False), ("packed_sees_avoid", False)):
         if getattr(cfg, key, plain) != plain:
             raise ValueError(f"cannot export a Layered-RQN trained with {key}={getattr(cfg, key)!r} yet; "
                              f"exportable: {key}={plain!r}")
