@@ -152,7 +152,7 @@ def demo(args: argparse.Namespace) -> int:
         entries.append(("layered-rqn (shipped)", str(model), None))
     else:
         print(f"note: no model at {model}; showing the planners only", file=sys.stderr)
-    entries += [("greedy", None, "greedy"), ("vo", None, "vo")]
+    entries += [("greedy", None, "greedy"), ("track", None, "track"), ("vo", None, "vo")]
     for label, m, p in entries:
         print(f"evaluating {label} on mixed, {args.episodes} episodes ...", file=sys.stderr, flush=True)
         s, _ = evaluate(m, p, "mixed", "validation", episodes=args.episodes, seed=0)
