@@ -290,22 +290,28 @@ BEARING_ENCODINGS = ("angle", "cos_sin")
 """Values of ``bearing_encoding`` (``features.BEARING_ENCODINGS``)."""
 
 
-def validate(cfg: CommonConfig) -> CommonConfig:
-    """Check every value's range; raise ValueError naming the field."""
+def check_ranges(cfg: Any, positive_int: set[str] = _POSITIVE_INT, unit: set[str] = _UNIT,
+                 positive: set[str] = _POSITIVE, nonneg: set[str] = _NONNEG) -> None:
+    """Check each field named in a set against its range (tuples: non-empty, positive); ValueError naming it."""
     for f in fields(cfg):
         v = getattr(cfg, f.name)
         if isinstance(v, tuple):
             if not v or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in v):
                 raise ValueError(f"config key {f.name!r} must be a non-empty list of positive integers, got {v!r}")
             continue
-        if f.name in _POSITIVE_INT and v < 1:
+        if f.name in positive_int and v < 1:
             raise ValueError(f"config key {f.name!r} must be >= 1, got {v!r}")
-        if f.name in _UNIT and not 0.0 <= v <= 1.0:
+        if f.name in unit and not 0.0 <= v <= 1.0:
             raise ValueError(f"config key {f.name!r} must be in [0, 1], got {v!r}")
-        if f.name in _POSITIVE and not v > 0.0:
+        if f.name in positive and not v > 0.0:
             raise ValueError(f"config key {f.name!r} must be > 0, got {v!r}")
-        if f.name in _NONNEG and v < 0:
+        if f.name in nonneg and v < 0:
             raise ValueError(f"config key {f.name!r} must be >= 0, got {v!r}")
+
+
+def validate(cfg: CommonConfig) -> CommonConfig:
+    """Check every value's range; raise ValueError naming the field."""
+    check_ranges(cfg)
     if cfg.eps_final > cfg.eps_start:
         raise ValueError(f"eps_final ({cfg.eps_final}) must be <= eps_start ({cfg.eps_start})")
     if isinstance(cfg, LayeredRQNConfig) and cfg.avoid_proximity not in AVOID_PROXIMITY:

@@ -42,6 +42,8 @@ from typing import Any
 
 import numpy as np
 
+from uavnav.agents import config as C
+
 PEER_ALGOS = ("sb3-ppo", "sb3-recurrent-ppo", "sb3-qrdqn")
 """The peers' names, as ``--algo`` takes them."""
 PEER_FORMAT = "uavnav-sb3-peer/1"
@@ -192,20 +194,7 @@ def _check_algo(algo: str) -> None:
 
 def validate(cfg: PeerConfig) -> PeerConfig:
     """Check every value's range and the combinations that could never learn; ValueError naming the fields."""
-    for f in fields(cfg):
-        v = getattr(cfg, f.name)
-        if isinstance(v, tuple):
-            if not v or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in v):
-                raise ValueError(f"config key {f.name!r} must be a non-empty list of positive integers, got {v!r}")
-            continue
-        if f.name in _POSITIVE_INT and v < 1:
-            raise ValueError(f"config key {f.name!r} must be >= 1, got {v!r}")
-        if f.name in _UNIT and not 0.0 <= v <= 1.0:
-            raise ValueError(f"config key {f.name!r} must be in [0, 1], got {v!r}")
-        if f.name in _POSITIVE and not v > 0.0:
-            raise ValueError(f"config key {f.name!r} must be > 0, got {v!r}")
-        if f.name in _NONNEG and v < 0:
-            raise ValueError(f"config key {f.name!r} must be >= 0, got {v!r}")
+    C.check_ranges(cfg, _POSITIVE_INT, _UNIT, _POSITIVE, _NONNEG)
     if isinstance(cfg, (SB3PPOConfig, SB3RecurrentPPOConfig)):
         rollout = cfg.n_steps * cfg.num_envs
         if cfg.batch_size < 2 or cfg.batch_size > rollout:
