@@ -547,7 +547,8 @@ class LayeredRQNAgent(Agent):
         arrays.update({"lag.slots": self.lag_slots, "lag.d_prev": self.d_prev, "ep.packed": self.ep_packed,
                        "ep.avoid": self.ep_avoid, "ep.frames": self.ep_frames})
         if self.teacher is not None and self.teacher_state is not None:     # the track teacher's tracks
-            arrays.update({f"teacher.{k}": v for k, v in self.teacher.state_arrays(self.teacher_state).items()})
+            most = max([e.x.shape[0] for e in self.teacher_state.envs] + [1])
+            arrays.update({f"teacher.{k}": v for k, v in self.teacher.pack(self.teacher_state, most).items()})
         return arrays, dict(meta, vec_steps=self.vec_steps, n_envs=self.n_envs)
 
     def load_replay_state(self, arrays, meta) -> None:
@@ -557,7 +558,7 @@ class LayeredRQNAgent(Agent):
         self.d_prev = np.array(arrays["lag.d_prev"], dtype=np.float64)
         self.ep_packed = np.array(arrays["ep.packed"], dtype=np.float64)
         self.ep_avoid = np.array(arrays["ep.avoid"], dtype=np.int64)
-        if self.teacher is not None and "teacher.counts" in arrays:
-            self.teacher_state = self.teacher.state_from_arrays(
+        if self.teacher is not None and "teacher.trk_last" in arrays:
+            self.teacher_state = self.teacher.unpack(
                 {k[len("teacher."):]: v for k, v in arrays.items() if k.startswith("teacher.")})
         self.ep_frames = np.array(arrays["ep.frames"], dtype=np.int64)

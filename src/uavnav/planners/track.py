@@ -178,44 +178,17 @@ class TrackPlanner:
 
     # ------------------------------------------------------------ checkpoints
     @staticmethod
-    def state_arrays(state: TrackState) -> dict[str, np.ndarray]:
-        """The whole state as flat numeric arrays (for a safetensors checkpoint; tracks concatenated)."""
-        envs = state.envs
-        counts = np.array([e.x.shape[0] for e in envs], dtype=np.int64)
-        return {"offset": np.asarray(state.offset, dtype=np.float64),
-                "pos": np.array([e.pos for e in envs], dtype=np.float64).reshape(-1, 2),
-                "origin": np.array([[np.nan if o is None else o for o in e.origin] for e in envs],
-                                   dtype=np.float64).reshape(-1, 2),
-                "last": np.array([e.last for e in envs], dtype=np.int64),
-                "counts": counts,
-                "x": np.concatenate([e.x for e in envs]).reshape(-1, 4) if envs else np.zeros((0, 4)),
-                "p": np.concatenate([e.p for e in envs]).reshape(-1, 4, 4) if envs else np.zeros((0, 4, 4)),
-                "misses": np.concatenate([e.misses for e in envs]).astype(np.int64) if envs else np.zeros(0, np.int64)}
-
-    @staticmethod
-    def state_from_arrays(arrays: dict[str, np.ndarray]) -> TrackState:
-        """Inverse of :meth:`state_arrays`."""
-        counts = np.asarray(arrays["counts"], dtype=np.int64)
-        ends = np.cumsum(counts)
-        envs = []
-        for i, (c, end) in enumerate(zip(counts, ends)):
-            lo = int(end - c)
-            origin = [None if np.isnan(v) else float(v) for v in arrays["origin"][i]]
-            envs.append(_Env(pos=np.array(arrays["pos"][i], dtype=np.float64), origin=origin,
-                             x=np.array(arrays["x"][lo:end], dtype=np.float64),
-                             p=np.array(arrays["p"][lo:end], dtype=np.float64),
-                             misses=np.array(arrays["misses"][lo:end], dtype=np.int64), last=int(arrays["last"][i])))
-        return TrackState(np.array(arrays["offset"], dtype=np.float64), envs)
-
-    @staticmethod
     def pack(state: TrackState, max_tracks: int) -> dict[str, np.ndarray]:
         """The state as fixed-size arrays with one row per env (at most ``max_tracks`` tracks each, the nearest
-        kept): what an agent carries in its acting state. Empty track slots have ``misses`` = -1."""
+        kept, in their order): an agent's acting state or a checkpoint. Empty track slots have ``misses`` = -1;
+        with ``max_tracks`` >= every env's track count, :meth:`unpack` gives the state back exactly."""
         n, t = len(state.envs), int(max_tracks)
         x, p = np.zeros((n, t, 4)), np.zeros((n, t, 4, 4))
         misses = np.full((n, t), -1, dtype=np.int64)
         for i, e in enumerate(state.envs):
-            keep = np.argsort(np.hypot(e.x[:, 0] - e.pos[0], e.x[:, 1] - e.pos[1]), kind="stable")[:t]
+            keep = np.arange(e.x.shape[0])
+            if len(keep) > t:
+                keep = np.sort(np.argsort(np.hypot(e.x[:, 0] - e.pos[0], e.x[:, 1] - e.pos[1]), kind="stable")[:t])
             k = len(keep)
             x[i, :k], p[i, :k], misses[i, :k] = e.x[keep], e.p[keep], e.misses[keep]
         return {"trk_offset": np.asarray(state.offset, dtype=np.float64).copy(),
