@@ -137,6 +137,8 @@ class LayeredRQNConfig(CommonConfig):
 
     train_every: int = 1
     """Vector-env steps (each = num_envs frames) between gradient steps."""
+    buffer_size: int = 100_000
+    """Replay capacity in transitions (paper: 8100; the Avoid Network's dense labels are supervised data)."""
     lr_avoid: float = 1e-3
     """Adam learning rate of the Avoid Network (paper: 0.001)."""
     lr_acquire: float = 1e-3
@@ -163,7 +165,7 @@ class LayeredRQNConfig(CommonConfig):
     """Added to reward_avoid for the Avoid Network (4 = alpha keeps a terminal collision from looking cheap)."""
     avoid_reward_scale: float = 0.1
     """The Avoid Network's rewards (offset included) are multiplied by this, instead of by reward_scale."""
-    explore_choice: bool = True
+    explore_choice: bool = False
     """Explore the Packed Network's choice with its own epsilon coin (besides the heading's coin)."""
     avoid_gamma: float = 0.95
     """Discount of the Avoid Network (paper: 0.99 for all; avoiding is a task of a few frames)."""
@@ -191,7 +193,7 @@ class LayeredRQNConfig(CommonConfig):
     """Append the 16 rangefinder readings' change since the previous frame to every network's input (34 numbers)."""
     history: int = 0
     """Past frames appended to every network's input: their readings and the headings flown then (0: none)."""
-    avoid_critic: str = "td"
+    avoid_critic: str = "truth"
     """Avoid Network's task: "td" (Q-learning on its reward), "truth" (heading safe: look-ahead), "track" (distil)."""
     safety_horizon: int = 5
     """Frames of holding a heading that the "truth" labels look ahead (the simulator's true future)."""
@@ -199,12 +201,14 @@ class LayeredRQNConfig(CommonConfig):
     """Loss weight of "unsafe" labels in the "truth" critic's cross-entropy (they are rare)."""
     packed_sees_avoid: bool = False
     """The Packed Network also sees the Avoid Network's verdict on the Acquire Network's heading (2 inputs)."""
-    tracker_input: bool = False
+    tracker_input: bool = True
     """Append track's clearance of each heading (clipped, scaled like safety_clip) to every network's input."""
     tracker_tracks: int = 32
     """Tracks the tracker front end keeps per env in the acting state (the nearest ones)."""
     safety_clip: float = 20.0
     """The "track" critic learns track's clearance of each heading clipped to +-this many metres, divided by it."""
+    fusion: str = "verdict"
+    """Who picks the heading: "packed" (the Packed Network, the paper) or "verdict" (Acquire's unless Avoid objects)."""
 
 
 CONFIG_CLASSES: dict[str, type[CommonConfig]] = {
@@ -285,6 +289,7 @@ def _convert(name: str, hint: Any, value: Any) -> Any:
 
 AVOID_PROXIMITY = ("sensors", "obstacles")
 AVOID_CRITICS = ("td", "truth", "track")
+FUSIONS = ("packed", "verdict")
 """Values of ``avoid_critic`` (see ``layered_rqn.py``)."""
 BEARING_ENCODINGS = ("angle", "cos_sin")
 """Values of ``bearing_encoding`` (``features.BEARING_ENCODINGS``)."""
@@ -328,6 +333,8 @@ def validate(cfg: CommonConfig) -> CommonConfig:
             if getattr(cfg, key) != off:
                 raise ValueError(f"config key {key!r} only applies to avoid_critic = 'td' (the Avoid Network's "
                                  f"TD updates); with avoid_critic = {cfg.avoid_critic!r} set it to {off!r}")
+    if isinstance(cfg, LayeredRQNConfig):
+        _check_fusion(cfg)
     if isinstance(cfg, (DQNConfig, DRQNConfig)) and cfg.proximity not in AVOID_PROXIMITY:
         raise ValueError(f"config key 'proximity' must be one of {', '.join(AVOID_PROXIMITY)}, got {cfg.proximity!r}")
     if isinstance(cfg, (DQNConfig, DRQNConfig)) and cfg.bearing_encoding not in BEARING_ENCODINGS:
@@ -338,11 +345,27 @@ def validate(cfg: CommonConfig) -> CommonConfig:
     return cfg
 
 
+def _check_fusion(cfg: LayeredRQNConfig) -> None:
+    """``fusion`` and the fields it makes meaningless (an error naming both, never silently ignored)."""
+    if cfg.fusion not in FUSIONS:
+        raise ValueError(f"config key 'fusion' must be one of {', '.join(FUSIONS)}, got {cfg.fusion!r}")
+    if cfg.fusion != "verdict":
+        return
+    if cfg.avoid_critic == "td":
+        raise ValueError("config key 'fusion' = 'verdict' needs a dense avoid_critic ('truth' or 'track': the "
+                         "verdict is the Avoid Network's safety of a heading), got avoid_critic = 'td'")
+    for key, off in (("packed_sees_avoid", False), ("explore_choice", False)):
+        if getattr(cfg, key) != off:
+            raise ValueError(f"config key {key!r} only applies to the Packed Network's choice (fusion = 'packed'); "
+                             f"with fusion = 'verdict' set it to {str(off).lower()}")
+
+
 SAVED_BEFORE: dict[str, dict[str, Any]] = {
     "layered-rqn": {"avoid_unroll": 0, "avoid_sequences": 16,
                     "avoid_n_step": 1, "avoid_continuing": False, "avoid_proximity": "sensors",
                     "avoid_prioritized": False, "heading_head": False, "sensor_delta": False,
-                    "history": 0, "avoid_critic": "td", "tracker_input": False, "packed_sees_avoid": False},
+                    "history": 0, "avoid_critic": "td", "tracker_input": False, "packed_sees_avoid": False,
+                    "fusion": "packed"},
     **{algo: {"bearing_encoding": "angle", "proximity": "sensors"} for algo in ("dqn", "ddqn", "dpqn", "drqn")},
 }
 """Fields added after models were first saved, with the value those models were trained with: a saved

@@ -38,7 +38,10 @@ Our options for the Avoid Network (docs/reconstruction.md, section 9), ``avoid_c
              to +-safety_clip and divided by it), run alongside on the same readings and flown headings;
              Q_v regresses it (Huber). The teacher sees only what the agent sees, so it is realisable.
 With "truth" or "track", a heading is safe when Q_v > 0, and the Avoid Network's action is the safe heading
-nearest the Acquire Network's (the least unsafe one when none is); the Packed Network still chooses.
+nearest the Acquire Network's (the least unsafe one when none is); the Packed Network still chooses, unless
+``fusion`` = "verdict": then c_t = acquire if Q_v(Acquire's heading) > 0 else avoid, so the agent flies the
+Acquire Network's heading unless the Avoid Network finds it unsafe (section 9 of docs/reconstruction.md: the
+Packed Network lost a fifth of the Avoid Network's successes); the Packed Network is then not trained.
 ``history`` K > 0 appends the readings of the K previous frames and the K previous flown headings
 (one-hots) to every network's input (a one-step update from a stored state teaches the LSTM no memory).
 """
@@ -189,16 +192,20 @@ class LayeredRQNAgent(Agent):
         x, offset = self.preprocess(obs, state)
         n = len(x)
         qs, nxt = self.q_values(x, state)
-        choice = qs["packed"].argmax(dim=1).numpy()
-        if self.config.explore_choice:
-            coin = self.explore_mask(n, eps)
-            if coin.any():
-                choice[coin] = self.rng.integers(0, 2, size=int(coin.sum()))
-        if self.force_choice is not None:
-            choice = np.full(n, int(self.force_choice), dtype=choice.dtype)
         acquire = qs["acquire"].argmax(dim=1).numpy()
         avoid = (qs["avoid"].argmax(dim=1).numpy() if self.config.avoid_critic == "td"
                  else self.safe_heading(qs["avoid"].numpy(), acquire))
+        if self.config.fusion == "verdict":     # acquire unless the Avoid Network finds that heading unsafe
+            verdict = qs["avoid"].gather(1, torch.from_numpy(acquire)[:, None])[:, 0].numpy()
+            choice = np.where(verdict > 0.0, ACQUIRE, AVOID).astype(np.int64)
+        else:
+            choice = qs["packed"].argmax(dim=1).numpy()
+            if self.config.explore_choice:
+                coin = self.explore_mask(n, eps)
+                if coin.any():
+                    choice[coin] = self.rng.integers(0, 2, size=int(coin.sum()))
+        if self.force_choice is not None:
+            choice = np.full(n, int(self.force_choice), dtype=choice.dtype)
         a = np.where(choice == AVOID, avoid, acquire)
         coin = self.explore_mask(n, eps)
         if coin.any():
@@ -355,9 +362,10 @@ class LayeredRQNAgent(Agent):
         if c.avoid_prioritized:      # the Acquire Network keeps its own uniform batch
             b = self.replay.get(self.replay.sample_uniform(c.batch_size, self.rng))
         stats.update(self.td_step("acquire", b, b["a"], b["r_acquire"]))
-        bp = self.replay.get(self.replay.sample_uniform(c.batch_size, self.rng, exclude_newest=skip))
-        r_p = self.lag_reward(bp["lag_fail"], bp["lag_d0"], bp["lag_d1"], bp["lag_frames"])
-        stats.update(self.td_step("packed", bp, bp["choice"], r_p, c.packed_gamma))
+        if c.fusion == "packed":      # with "verdict" the Packed Network chooses nothing and is not trained
+            bp = self.replay.get(self.replay.sample_uniform(c.batch_size, self.rng, exclude_newest=skip))
+            r_p = self.lag_reward(bp["lag_fail"], bp["lag_d0"], bp["lag_d1"], bp["lag_frames"])
+            stats.update(self.td_step("packed", bp, bp["choice"], r_p, c.packed_gamma))
         self.updates += 1
         return stats
 

@@ -59,6 +59,8 @@ def plan(exp: Experiment, runs: Path) -> tuple[list[dict], list[dict]]:
                 job = {"kind": "train", "algo": algo, "scenario": t.scenario, "seed": seed,
                        "episodes": t.episodes, "num_envs": t.num_envs, "dir": str(d),
                        "label": f"train {algo} s{seed}"}
+                if t.eval_every:
+                    job.update(eval_every=t.eval_every, eval_episodes=t.eval_episodes, eval_seed=t.eval_seed)
                 if config is not None:      # a variant: "algo" is its name, the file says what it trains
                     job.update(config=str(config), base_algo=variant_algo(algo, config))
                 trains.append(job)
@@ -116,6 +118,9 @@ def _train(job: dict) -> dict:
         argv += ["--config", job["config"]]
     if job.get("num_envs"):
         argv += ["--num-envs", str(job["num_envs"])]
+    if job.get("eval_every"):
+        argv += ["--eval-every", str(job["eval_every"]), "--eval-episodes", str(job["eval_episodes"]),
+                 "--eval-seed", str(job["eval_seed"])]
     if d.exists():
         if (d / "model").is_dir():
             argv.append("--resume")

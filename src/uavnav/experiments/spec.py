@@ -50,6 +50,12 @@ class TrainSpec:
     """Worlds stepped together while training (0: the algorithm's default)."""
     variants: dict = field(default_factory=dict)
     """Named variants trained beside ``algos``: {name = "configs/algos/X.toml"} (the file's ``algo`` key)."""
+    eval_every: int = 0
+    """Validation evaluations every this many training episodes into the run's evals.csv (0: none)."""
+    eval_episodes: int = 150
+    """Episodes of each evaluation during training."""
+    eval_seed: int = 0
+    """Evaluation seed of the evaluations during training (they select nothing: the last model is the one used)."""
 
 
 @dataclass(frozen=True)
@@ -149,6 +155,9 @@ def _validate(exp: Experiment) -> None:
         make_scenario(exp.train.scenario)
         if exp.train.episodes < 1:
             raise ValueError(f"{exp.name}: train.episodes must be >= 1")
+        if exp.train.eval_every < 0 or exp.train.eval_episodes < 1:
+            raise ValueError(f"{exp.name}: train.eval_every must be >= 0 and train.eval_episodes >= 1, got "
+                             f"{exp.train.eval_every} and {exp.train.eval_episodes}")
     if exp.evaluate is not None:
         ev = exp.evaluate
         for p in ev.policies:
