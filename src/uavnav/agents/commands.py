@@ -114,6 +114,8 @@ def _cmd_train_peer(args: argparse.Namespace) -> int:
 
     if args.resume:
         raise ValueError(f"--resume is not supported for {args.algo} (SB3 peers train in one go)")
+    if args.eval_every:
+        raise ValueError(f"--eval-every is not supported for {args.algo} (SB3 trains it; evaluate its model after)")
     make_scenario(args.scenario)                     # an unknown scenario fails before anything is written
     config = peers.make_config(args.algo, args.config)   # so does a bad file or key (None: the defaults)
     peers.sb3_class(args.algo)                       # and a missing extra

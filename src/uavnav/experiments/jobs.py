@@ -52,14 +52,15 @@ def plan(exp: Experiment, runs: Path) -> tuple[list[dict], list[dict]]:
     models: list[tuple[str, int, str]] = []
     if exp.train is not None:
         t = exp.train
-        named = [(algo, None) for algo in t.algos] + list(t.variants.items())
-        for algo, config in named:
-            for seed in t.seeds:
+        named = [(algo, None, t.seeds) for algo in t.algos] + [(a, c, t.seeds) for a, c in t.variants.items()]
+        named += [(peer, None, t.peer_seeds or t.seeds) for peer in t.peers]
+        for algo, config, seeds in named:
+            for seed in seeds:
                 d = train_dir(runs, algo, t.scenario, seed, t.episodes, t.num_envs)
                 job = {"kind": "train", "algo": algo, "scenario": t.scenario, "seed": seed,
                        "episodes": t.episodes, "num_envs": t.num_envs, "dir": str(d),
                        "label": f"train {algo} s{seed}"}
-                if t.eval_every:
+                if t.eval_every and algo not in t.peers:     # SB3 peers train in one go, unevaluated
                     job.update(eval_every=t.eval_every, eval_episodes=t.eval_episodes, eval_seed=t.eval_seed)
                 if config is not None:      # a variant: "algo" is its name, the file says what it trains
                     job.update(config=str(config), base_algo=variant_algo(algo, config))
@@ -121,8 +122,10 @@ def _train(job: dict) -> dict:
     if job.get("eval_every"):
         argv += ["--eval-every", str(job["eval_every"]), "--eval-episodes", str(job["eval_episodes"]),
                  "--eval-seed", str(job["eval_seed"])]
+    from uavnav.agents import PEER_ALGOS
+
     if d.exists():
-        if (d / "model").is_dir():
+        if (d / "model").is_dir() and job["algo"] not in PEER_ALGOS:     # peers cannot resume: they start again
             argv.append("--resume")
         else:
             shutil.rmtree(d)

@@ -27,9 +27,12 @@ PAPER_FIG8_40 = {"layered-rqn": 0.8, "drqn": 0.6, "ddqn": 0.2}
 """Success rates the paper states at 40 m/frame (8x the UAV's speed), Fig. 8."""
 PAPER_CONVERGENCE = {"layered-rqn": 4500, "drqn": 4000, "ddqn": 5000, "dpqn": 5000, "dqn": 5000}
 """Episodes to convergence stated in Section 4.2 (DQN/DPQN: 'around 4500-5000')."""
-ORDER = ("layered-rqn", "layered-rqn-paper", "drqn", "ddqn", "dpqn", "dqn", "oracle", "vo", "track", "apf", "greedy")
-COLOURS = {"layered-rqn": "#d62728", "layered-rqn-paper": "#ff9896", "drqn": "#1f77b4", "ddqn": "#2ca02c",
-           "dpqn": "#9467bd", "dqn": "#8c564b",
+ORDER = ("layered-rqn", "layered-rqn-paper", "drqn", "drqn-paper", "ddqn", "ddqn-paper", "dpqn", "dpqn-paper",
+         "dqn", "dqn-paper", "sb3-recurrent-ppo", "sb3-ppo", "sb3-qrdqn", "oracle", "vo", "track", "apf", "greedy")
+COLOURS = {"layered-rqn": "#d62728", "layered-rqn-paper": "#ff9896", "drqn": "#1f77b4", "drqn-paper": "#aec7e8",
+           "ddqn": "#2ca02c", "ddqn-paper": "#98df8a", "dpqn": "#9467bd", "dpqn-paper": "#c5b0d5",
+           "dqn": "#8c564b", "dqn-paper": "#c49c94",
+           "sb3-recurrent-ppo": "#ff7f0e", "sb3-ppo": "#ffbb78", "sb3-qrdqn": "#dbdb8d",
            "oracle": "#000000", "vo": "#7f7f7f", "track": "#e377c2", "apf": "#bcbd22", "greedy": "#17becf"}
 
 
@@ -256,7 +259,75 @@ def render_table3(exp: Experiment, train, evals, out: Path) -> str:
     if gallery:
         protocol += (f"\nFailure gallery (the worst episodes of {gallery[1]}, zoomed on the UAV around its first "
                      f"collision or its last frame): ![failures](results/{gallery[0].name})\n")
-    return "\n".join(lines) + protocol
+    return "\n".join(lines) + protocol + training_budget(train) + render_eval_curves(train, out / "table3_curve.png")
+
+
+def training_budget(train) -> str:
+    """One line: every learner's training episodes and frames per run (mean over its seeds)."""
+    frames: dict[str, list[float]] = defaultdict(list)
+    episodes: dict[str, int] = {}
+    for job, res in train:
+        rows = read_metrics(res.get("dir", job.get("dir", "")))
+        if rows:
+            frames[job["algo"]].append(sum(r["frames"] for r in rows))
+            episodes[job["algo"]] = len(rows)
+    if not frames:
+        return ""
+    parts = [f"{m} {episodes[m]} episodes, {np.mean(frames[m]) / 1e3:.0f}k frames" for m in _order(frames)]
+    return ("\nTraining budget per run (frames: mean over its seeds; every learner, peers included, stops after the "
+            "same number of training episodes): " + "; ".join(parts) + ".\n")
+
+
+def read_evals(run_dir: str | Path) -> list[dict[str, float]]:
+    """A training run's evals.csv (periodic evaluations during training) as float rows; [] if it has none."""
+    p = Path(run_dir) / "evals.csv"
+    if not p.is_file():
+        return []
+    with open(p, newline="") as f:
+        return [{k: _num(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def time_to(rows: list[dict[str, float]], sr: float) -> float | None:
+    """Training wall time (evaluations excluded) of the first periodic evaluation with SR >= ``sr``; None if none."""
+    for r in rows:
+        if r["success_rate"] >= sr:
+            return r["train_wall_time"]
+    return None
+
+
+def render_eval_curves(train, path: Path, mark: float = 0.8) -> str:
+    """SR of the periodic evaluations during training against training wall time, one line per run."""
+    runs: dict[str, list[tuple[int, list[dict]]]] = defaultdict(list)
+    for job, res in train:
+        rows = read_evals(res.get("dir", job.get("dir", "")))
+        if rows:
+            runs[job["algo"]].append((job["seed"], rows))
+    if not runs:
+        return ""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    lines = [f"| method | seed | wall time to SR >= {mark} (training only, s) | episodes then | SR of the last "
+             "evaluation | evaluations |", "| --- | --- | --- | --- | --- | --- |"]
+    for m in _order(runs):
+        for i, (seed, rows) in enumerate(sorted(runs[m])):
+            t = [r["train_wall_time"] / 60 for r in rows]
+            ax.plot(t, [r["success_rate"] for r in rows], "o-", ms=3, color=COLOURS.get(m), alpha=0.85,
+                    label=m if i == 0 else None)
+            hit = time_to(rows, mark)
+            ep = next((int(r["episode"]) for r in rows if r["success_rate"] >= mark), None)
+            lines.append(f"| {m} | {seed} | {'not reached' if hit is None else f'{hit:.0f}'} | "
+                         f"{'-' if ep is None else ep} | {rows[-1]['success_rate']:.2f} | {len(rows)} |")
+    ax.axhline(mark, color="k", lw=0.8, ls="--")
+    ax.set_xlabel("training wall time on this machine, evaluations excluded (min)")
+    ax.set_ylabel("SR, Table 3 protocol")
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return (f"\nDuring training (`train.eval_every`): every run was evaluated on the same protocol at fixed episode "
+            f"counts; the evaluations choose nothing (the last model is the one reported above). Machine: {machine()}."
+            f"\n\n![curves](results/{path.name})\n\n" + "\n".join(lines) + "\n")
 
 
 def render_failures(methods: dict[str, list[dict]], out: Path, worst: int = 3) -> tuple[Path, str] | None:

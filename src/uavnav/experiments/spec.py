@@ -50,6 +50,10 @@ class TrainSpec:
     """Worlds stepped together while training (0: the algorithm's default)."""
     variants: dict = field(default_factory=dict)
     """Named variants trained beside ``algos``: {name = "configs/algos/X.toml"} (the file's ``algo`` key)."""
+    peers: tuple[str, ...] = ()
+    """Peers from the ecosystem trained beside ``algos`` on the same frame budget (sb3-*: needs ``.[peers]``)."""
+    peer_seeds: tuple[int, ...] = ()
+    """Training seeds of the peers (empty: ``seeds``)."""
     eval_every: int = 0
     """Validation evaluations every this many training episodes into the run's evals.csv (0: none)."""
     eval_episodes: int = 150
@@ -152,6 +156,11 @@ def _validate(exp: Experiment) -> None:
                 raise ValueError(f"{exp.name}: train.algos: unknown algorithm {a!r}; allowed: {', '.join(ALGOS)}")
         for name, path in exp.train.variants.items():
             variant_algo(name, path, where=f"{exp.name}: train.variants")
+        from uavnav.agents import PEER_ALGOS
+
+        for a in exp.train.peers:
+            if a not in PEER_ALGOS:
+                raise ValueError(f"{exp.name}: train.peers: unknown peer {a!r}; allowed: {', '.join(PEER_ALGOS)}")
         make_scenario(exp.train.scenario)
         if exp.train.episodes < 1:
             raise ValueError(f"{exp.name}: train.episodes must be >= 1")
