@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 import typing
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -207,6 +206,8 @@ class LayeredRQNConfig(CommonConfig):
     """Tracks the tracker front end keeps per env in the acting state (the nearest ones)."""
     safety_clip: float = 20.0
     """The "track" critic learns track's clearance of each heading clipped to +-this many metres, divided by it."""
+    tracker_veto: bool = True
+    """With tracker_input: a heading is safe only if the front end's clearance is > 0 too (it vetoes the verdict)."""
     fusion: str = "verdict"
     """Who picks the heading: "packed" (the Packed Network, the paper) or "verdict" (Acquire's unless Avoid objects)."""
 
@@ -335,18 +336,57 @@ def validate(cfg: CommonConfig) -> CommonConfig:
                                  f"TD updates); with avoid_critic = {cfg.avoid_critic!r} set it to {off!r}")
     if isinstance(cfg, LayeredRQNConfig):
         _check_fusion(cfg)
+        _check_avoid_updates(cfg)
     if isinstance(cfg, (DQNConfig, DRQNConfig)) and cfg.proximity not in AVOID_PROXIMITY:
         raise ValueError(f"config key 'proximity' must be one of {', '.join(AVOID_PROXIMITY)}, got {cfg.proximity!r}")
     if isinstance(cfg, (DQNConfig, DRQNConfig)) and cfg.bearing_encoding not in BEARING_ENCODINGS:
         raise ValueError(f"config key 'bearing_encoding' must be one of {', '.join(BEARING_ENCODINGS)}, "
                          f"got {cfg.bearing_encoding!r}")
+    if cfg.batch_size > cfg.buffer_size:
+        raise ValueError(f"config key 'batch_size' ({cfg.batch_size}) must be at most buffer_size "
+                         f"({cfg.buffer_size}): a batch is drawn from the replay, which never holds more than "
+                         "buffer_size transitions")
     if isinstance(cfg, DRQNConfig) and cfg.batch_size * cfg.seq_len > cfg.buffer_size:
-        raise ValueError("buffer_size must hold at least batch_size * seq_len frames")
+        raise ValueError(f"buffer_size ({cfg.buffer_size}) must hold at least batch_size * seq_len frames "
+                         f"({cfg.batch_size} * {cfg.seq_len} = {cfg.batch_size * cfg.seq_len})")
     return cfg
+
+
+def _default(cls: type, name: str) -> Any:
+    """The default value of field ``name`` of dataclass ``cls``."""
+    return next(f.default for f in fields(cls) if f.name == name)
+
+
+def _check_avoid_updates(cfg: LayeredRQNConfig) -> None:
+    """The Avoid Network's update options that another option makes void (layered_rqn.py ``update``): an error
+    naming both fields, never silently ignored. Only settings the defaults never produce are refused."""
+    if cfg.avoid_unroll > 0:
+        # update() takes the unrolled path first: uniform sequences, no IS weights, no priority updates, 1-step TD
+        if cfg.avoid_prioritized:
+            raise ValueError(f"config key 'avoid_prioritized' = true does nothing with avoid_unroll = "
+                             f"{cfg.avoid_unroll}: the unrolled Avoid updates sample their sequences uniformly "
+                             "(no importance weights, no priority updates); set avoid_prioritized = false or "
+                             "avoid_unroll = 0")
+        if cfg.avoid_n_step != 1:
+            raise ValueError(f"config key 'avoid_n_step' = {cfg.avoid_n_step} does nothing with avoid_unroll = "
+                             f"{cfg.avoid_unroll}: the unrolled Avoid updates bootstrap one frame ahead; set "
+                             "avoid_n_step = 1 or avoid_unroll = 0")
+    elif cfg.avoid_sequences != _default(LayeredRQNConfig, "avoid_sequences"):
+        raise ValueError(f"config key 'avoid_sequences' = {cfg.avoid_sequences} only applies with avoid_unroll > 0 "
+                         "(the sequences of the unrolled Avoid updates); with avoid_unroll = 0 leave it at "
+                         f"{_default(LayeredRQNConfig, 'avoid_sequences')}")
+    if cfg.avoid_continuing and not cfg.avoid_bootstrap_at_target:
+        raise ValueError("config key 'avoid_bootstrap_at_target' = false does nothing with avoid_continuing = true "
+                         "(the Avoid Network then bootstraps through every termination); set avoid_continuing = "
+                         "false or avoid_bootstrap_at_target = true")
 
 
 def _check_fusion(cfg: LayeredRQNConfig) -> None:
     """``fusion`` and the fields it makes meaningless (an error naming both, never silently ignored)."""
+    if cfg.tracker_veto and not (cfg.tracker_input and cfg.avoid_critic != "td"):
+        raise ValueError("config key 'tracker_veto' needs tracker_input = true and a dense avoid_critic ('truth' or "
+                         f"'track'), got tracker_input = {str(cfg.tracker_input).lower()}, avoid_critic = "
+                         f"{cfg.avoid_critic!r}; set tracker_veto = false")
     if cfg.fusion not in FUSIONS:
         raise ValueError(f"config key 'fusion' must be one of {', '.join(FUSIONS)}, got {cfg.fusion!r}")
     if cfg.fusion != "verdict":
@@ -365,7 +405,7 @@ SAVED_BEFORE: dict[str, dict[str, Any]] = {
                     "avoid_n_step": 1, "avoid_continuing": False, "avoid_proximity": "sensors",
                     "avoid_prioritized": False, "heading_head": False, "sensor_delta": False,
                     "history": 0, "avoid_critic": "td", "tracker_input": False, "packed_sees_avoid": False,
-                    "fusion": "packed"},
+                    "fusion": "packed", "tracker_veto": False},
     **{algo: {"bearing_encoding": "angle", "proximity": "sensors"} for algo in ("dqn", "ddqn", "dpqn", "drqn")},
 }
 """Fields added after models were first saved, with the value those models were trained with: a saved
@@ -403,14 +443,10 @@ def config_class(algo: str) -> type[CommonConfig]:
 
 def load_toml(algo: str, path: str | Path) -> CommonConfig:
     """Read a TOML config file for ``algo`` (keys at the top level; an optional ``algo = "..."`` must match)."""
+    from uavnav.sim.scenarios import read_toml
+
     p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"config file {str(p)!r} does not exist")
-    try:
-        with p.open("rb") as f:
-            data = tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"config file {str(p)!r} is not valid TOML: {e}") from e
+    data = read_toml(p, "config file")
     try:
         return from_mapping(algo, data)
     except ValueError as e:

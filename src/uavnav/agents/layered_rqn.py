@@ -42,6 +42,8 @@ nearest the Acquire Network's (the least unsafe one when none is); the Packed Ne
 ``fusion`` = "verdict": then c_t = acquire if Q_v(Acquire's heading) > 0 else avoid, so the agent flies the
 Acquire Network's heading unless the Avoid Network finds it unsafe (section 9 of docs/reconstruction.md: the
 Packed Network lost a fifth of the Avoid Network's successes); the Packed Network is then not trained.
+``tracker_veto`` (with ``tracker_input``): a heading is safe only if the front end's clearance of it is > 0
+as well as Q_v > 0 (the hand-built tracker can veto the learnt verdict, never overrule an objection).
 ``history`` K > 0 appends the readings of the K previous frames and the K previous flown headings
 (one-hots) to every network's input (a one-step update from a stored state teaches the LSTM no memory).
 """
@@ -193,11 +195,13 @@ class LayeredRQNAgent(Agent):
         n = len(x)
         qs, nxt = self.q_values(x, state)
         acquire = qs["acquire"].argmax(dim=1).numpy()
+        safety = qs["avoid"].numpy()
+        if self.config.tracker_veto:
+            safety = self.veto(safety, x[:, -NUM_HEADINGS:])
         avoid = (qs["avoid"].argmax(dim=1).numpy() if self.config.avoid_critic == "td"
-                 else self.safe_heading(qs["avoid"].numpy(), acquire))
+                 else self.safe_heading(safety, acquire))
         if self.config.fusion == "verdict":     # acquire unless the Avoid Network finds that heading unsafe
-            verdict = qs["avoid"].gather(1, torch.from_numpy(acquire)[:, None])[:, 0].numpy()
-            choice = np.where(verdict > 0.0, ACQUIRE, AVOID).astype(np.int64)
+            choice = np.where(safety[np.arange(n), acquire] > 0.0, ACQUIRE, AVOID).astype(np.int64)
         else:
             choice = qs["packed"].argmax(dim=1).numpy()
             if self.config.explore_choice:
@@ -223,6 +227,13 @@ class LayeredRQNAgent(Agent):
         if self.config.tracker_input:
             nxt.update(self.front.pack(self.front.advance(obs, self._front_after, a), self.config.tracker_tracks))
         return a, nxt, rec
+
+    @staticmethod
+    def veto(safety_nk: np.ndarray, clear_nk: np.ndarray) -> np.ndarray:
+        """``tracker_veto``: headings whose front-end clearance (scaled, the input's last 16) is <= 0 become
+        unsafe (< 0), ranked by that clearance; the others keep the Avoid Network's safety (N, 16)."""
+        blocked = np.minimum(safety_nk, 0.0) + (np.minimum(clear_nk, 0.0) - 1e-3)
+        return np.where(clear_nk > 0.0, safety_nk, blocked)
 
     @staticmethod
     def safe_heading(safety_nk: np.ndarray, wanted_n: np.ndarray) -> np.ndarray:
