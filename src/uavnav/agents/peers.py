@@ -34,7 +34,6 @@ import dataclasses
 import json
 import sys
 import time
-import tomllib
 import typing
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -254,14 +253,10 @@ def make_config(algo: str, config: Any = None) -> PeerConfig:
     if isinstance(config, dict):
         return from_mapping(algo, config)
     if isinstance(config, (str, Path)):
+        from uavnav.sim.scenarios import read_toml
+
         p = Path(config)
-        if not p.is_file():
-            raise ValueError(f"config file {str(p)!r} does not exist")
-        try:
-            with p.open("rb") as f:
-                data = tomllib.load(f)
-        except tomllib.TOMLDecodeError as e:
-            raise ValueError(f"config file {str(p)!r} is not valid TOML: {e}") from e
+        data = read_toml(p, "config file")
         try:
             return from_mapping(algo, data)
         except ValueError as e:

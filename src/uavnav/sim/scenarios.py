@@ -9,6 +9,7 @@ out of range raises ``ValueError`` naming the field and what is allowed.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import numbers
 import tomllib
@@ -21,6 +22,14 @@ PLACEMENTS = ("uniform", "corners")
 MODES = ("training", "validation")
 MIN_SECTORS = 4
 """The fewest rangefinder sectors a scenario may have (``num_sectors``)."""
+PLACEMENT_ROUNDS, PLACEMENT_BATCH = 10_000, 64
+"""World placement draws up to PLACEMENT_ROUNDS batches of PLACEMENT_BATCH start/target pairs per reset."""
+MIN_PLACEMENT_FRACTION = 1e-4
+"""The least fraction of drawn start/target pairs that may satisfy min_distance..max_distance: at 1e-4 the
+PLACEMENT_ROUNDS * PLACEMENT_BATCH = 640,000 pairs of a reset all miss with probability exp(-64)."""
+POSITION_STEPS = 1000
+"""Every length of a scenario (uav_radius, uav_speed, obstacle_radius, target_radius) must span at least this
+many float64 steps at the airspace's far wall (positions are float64: 0.1% precision or better)."""
 
 
 @dataclass(frozen=True)
@@ -157,6 +166,10 @@ def _num(name: str, v: Any, lo: float | None = None, hi: float | None = None,
 def _validate(s: Scenario) -> None:
     _num("size", s.size, 50.0, lo_open=False)
     _num("uav_radius", s.uav_radius, 0.0, lo_open=True)
+    if s.uav_radius > s.size / 4:
+        raise ValueError(f"uav_radius={s.uav_radius!r} leaves no room in the airspace: the start keeps margin >= "
+                         f"uav_radius from the walls and margin <= size/4, so uav_radius must be <= size/4 = "
+                         f"{s.size / 4:g} (size={s.size:g})")
     _num("uav_speed", s.uav_speed, 0.0, lo_open=True)
     _num("num_obstacles", s.num_obstacles, 0, 1000, integer=True)
     if not isinstance(s.obstacle_speeds, tuple) or len(s.obstacle_speeds) == 0:
@@ -164,6 +177,10 @@ def _validate(s: Scenario) -> None:
     for v in s.obstacle_speeds:
         _num("obstacle_speeds", v, 0.0, 200.0)
     _num("obstacle_radius", s.obstacle_radius, 0.0, lo_open=True)
+    if s.obstacle_radius >= s.size / 2:
+        raise ValueError(f"obstacle_radius={s.obstacle_radius!r} leaves no room in the airspace: obstacle centres "
+                         f"move in [obstacle_radius, size - obstacle_radius], so it must be < size/2 = "
+                         f"{s.size / 2:g} (size={s.size:g})")
     check_choice("motion", s.motion, MOTIONS)
     _num("drift_std", s.drift_std, 0.0, 10.0)
     _num("spawn_clear_start", s.spawn_clear_start, 0.0, s.size / 2)
@@ -181,8 +198,15 @@ def _validate(s: Scenario) -> None:
         if s.min_distance > longest:
             raise ValueError(f"min_distance={s.min_distance} exceeds the longest corner-to-corner "
                              f"distance {longest:.1f}")
+        shortest = math.hypot(s.size - 2 * s.corner_size, s.size - 2 * s.corner_size)
+        if s.max_distance < shortest:
+            raise ValueError(f"max_distance={s.max_distance:g} is shorter than the shortest corner-to-corner "
+                             f"distance {shortest:.6g} (placement='corners': (size - 2 * corner_size) * sqrt(2), "
+                             f"size={s.size:g}, corner_size={s.corner_size:g}); raise max_distance or corner_size, "
+                             "or lower size")
     elif s.min_distance > (s.size - 2 * s.margin) * math.sqrt(2):
         raise ValueError(f"min_distance={s.min_distance} cannot fit in the airspace")
+    _check_placement(s)
     _num("target_radius", s.target_radius, 0.0, lo_open=True)
     _num("sensor_range", s.sensor_range, 0.0, lo_open=True)
     if (isinstance(s.num_sectors, bool) or not isinstance(s.num_sectors, numbers.Integral)
@@ -195,6 +219,77 @@ def _validate(s: Scenario) -> None:
     _num("max_frames_validation", s.max_frames_validation, 1, 1_000_000, integer=True)
     for k in ("alpha", "beta", "rho", "sigma", "collision_penalty", "boundary_penalty", "reach_bonus"):
         _num(k, getattr(s, k), 0.0)
+    _check_precision(s)
+
+
+def _axis_gap_cdf(placement: str, size: float, margin: float, corner_size: float):
+    """(CDF, lo, hi) of the distance along one axis between a start and a target as the world draws them.
+
+    'uniform': |a - b| with a, b ~ U[margin, size - margin] (density 2 (L - x) / L^2 on [0, L]);
+    'corners': size - u - v with u, v ~ U[margin, corner_size] (triangular on [size - 2c, size - 2m]).
+    """
+    if placement == "uniform":
+        span = size - 2 * margin
+
+        def cdf(x: float) -> float:
+            z = min(max(x / span, 0.0), 1.0)
+            return z * (2.0 - z)
+
+        return cdf, 0.0, span
+    w = corner_size - margin
+    lo = size - 2 * corner_size
+
+    def cdf(x: float) -> float:
+        t = min(max((x - lo) / w, 0.0), 2.0)
+        return t * t / 2.0 if t <= 1.0 else 1.0 - (2.0 - t) ** 2 / 2.0
+
+    return cdf, lo, lo + 2 * w
+
+
+def placement_fraction(s: Scenario) -> float:
+    """Fraction of the start/target pairs the world draws that lie min_distance..max_distance apart."""
+    return _placement_fraction(s.placement, s.size, s.margin, s.corner_size, s.min_distance, s.max_distance)
+
+
+@functools.lru_cache(maxsize=256)
+def _placement_fraction(placement: str, size: float, margin: float, corner_size: float, min_distance: float,
+                        max_distance: float, steps: int = 256) -> float:
+    cdf, lo, hi = _axis_gap_cdf(placement, size, margin, corner_size)
+    longest = math.hypot(hi, hi)
+    dmin, dmax = min(min_distance, longest), min(max_distance, longest)
+    top = min(hi, dmax)
+    if top < lo:
+        return 0.0
+    total = 0.0
+    edges = [lo + (top - lo) * k / steps for k in range(steps + 1)]
+    for x0, x1 in zip(edges, edges[1:]):        # P(x0 <= X < x1) * P(dmin <= |(x, Y)| <= dmax) at the midpoint
+        x = 0.5 * (x0 + x1)
+        y_hi = math.sqrt(max(dmax * dmax - x * x, 0.0))
+        y_lo = math.sqrt(dmin * dmin - x * x) if dmin > x else -1.0
+        total += (cdf(x1) - cdf(x0)) * (cdf(y_hi) - cdf(y_lo))
+    return total
+
+
+def _check_placement(s: Scenario) -> None:
+    q = placement_fraction(s)
+    if q < MIN_PLACEMENT_FRACTION:
+        raise ValueError(f"min_distance={s.min_distance:g} and max_distance={s.max_distance:g} leave almost no room "
+                         f"for the start and the target: only a fraction {q:.3g} of the pairs that placement="
+                         f"{s.placement!r} draws (size={s.size:g}, margin={s.margin:g}"
+                         + (f", corner_size={s.corner_size:g}" if s.placement == "corners" else "")
+                         + f") are that far apart, and a reset draws at most {PLACEMENT_ROUNDS * PLACEMENT_BATCH:,} "
+                         f"pairs (it needs a fraction >= {MIN_PLACEMENT_FRACTION:g}); widen the distance range "
+                         "or change size")
+
+
+def _check_precision(s: Scenario) -> None:
+    step = math.ulp(s.size)
+    for key in ("uav_radius", "uav_speed", "obstacle_radius", "target_radius"):
+        v = getattr(s, key)
+        if v < POSITION_STEPS * step:
+            raise ValueError(f"size={s.size:g} is too large for {key}={v:g}: positions are float64, which near "
+                             f"{s.size:g} m are {step:.3g} m apart, and {key} must span at least {POSITION_STEPS} "
+                             f"such steps (>= {POSITION_STEPS * step:.3g} m); lower size or raise {key}")
 
 
 def apply_overrides(base: Scenario, overrides: dict[str, Any]) -> Scenario:
@@ -254,14 +349,28 @@ def make_scenario(name: str | Scenario = "mixed", **overrides: Any) -> Scenario:
 
 def load_toml(path: str | Path) -> dict[str, Any]:
     """Read a TOML file into a dict, with a clear error for a missing or malformed file."""
+    return read_toml(path, "scenario file")
+
+
+def read_toml(path: str | Path, what: str = "file") -> dict[str, Any]:
+    """Read a TOML file into a dict; ValueError naming ``what`` and the path if it is missing, a directory,
+    unreadable, not UTF-8 text or not valid TOML."""
     p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{what} {str(p)!r} is a directory, not a file")
+    if not p.exists():
+        raise ValueError(f"{what} {str(p)!r} does not exist")
     if not p.is_file():
-        raise ValueError(f"scenario file {str(p)!r} does not exist")
+        raise ValueError(f"{what} {str(p)!r} is not a regular file")
     try:
         with p.open("rb") as f:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"scenario file {str(p)!r} is not valid TOML: {e}") from e
+        raise ValueError(f"{what} {str(p)!r} is not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{what} {str(p)!r} is not valid TOML: not UTF-8 text (byte {e.start}: {e.reason})") from None
+    except OSError as e:
+        raise ValueError(f"{what} {str(p)!r} cannot be read: {e.strerror or e}") from None
 
 
-__all__ = ["Scenario", "PRESETS", "make_scenario", "apply_overrides", "check_choice"]
+__all__ = ["Scenario", "PRESETS", "make_scenario", "apply_overrides", "check_choice", "read_toml"]

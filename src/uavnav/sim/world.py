@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from uavnav.sim.scenarios import MODES, Scenario, check_choice
+from uavnav.sim.scenarios import MODES, PLACEMENT_BATCH, PLACEMENT_ROUNDS, Scenario, check_choice
 
 NUM_HEADINGS = 16
 HEADINGS = 2.0 * np.pi * np.arange(NUM_HEADINGS) / NUM_HEADINGS
@@ -134,15 +134,15 @@ class World:
     def _draw_start_target(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         s = self.scenario
         lo, hi = s.margin, s.size - s.margin
-        for _ in range(10_000):
+        for _ in range(PLACEMENT_ROUNDS):      # the scenario checks that enough of these pairs fit
             if s.placement == "uniform":
-                a = rng.uniform(lo, hi, (64, 2))
-                b = rng.uniform(lo, hi, (64, 2))
+                a = rng.uniform(lo, hi, (PLACEMENT_BATCH, 2))
+                b = rng.uniform(lo, hi, (PLACEMENT_BATCH, 2))
             else:
                 corner = int(rng.integers(4))
                 bits = np.array([corner & 1, corner >> 1])
-                a = self._in_corner(rng, bits, 64)
-                b = self._in_corner(rng, 1 - bits, 64)
+                a = self._in_corner(rng, bits, PLACEMENT_BATCH)
+                b = self._in_corner(rng, 1 - bits, PLACEMENT_BATCH)
             d = np.hypot(*(b - a).T)
             ok = np.flatnonzero((d >= s.min_distance) & (d <= s.max_distance))
             if ok.size:
