@@ -19,13 +19,21 @@ def test_every_field_has_a_docstring_and_the_shipped_toml_is_the_default(algo):
     assert C.to_dict(cfg) == C.to_dict(cls())
 
 
-def test_paper_hyper_parameters_are_the_defaults():
-    lay = C.LayeredRQNConfig()
-    assert (lay.hidden, lay.layers, lay.lr_avoid, lay.lr_acquire, lay.lr_packed) == (120, 2, 1e-3, 1e-3, 1e-4)
-    assert (lay.gamma, lay.eps_start, lay.soft_update_keep, lay.tau, lay.zeta) == (0.99, 0.3, 0.95, 3, 0.5)
-    for algo in agents.ALGOS:      # the baselines' paper settings are their -paper.toml (reconstruction, section 10)
-        c = C.config_class(algo)() if algo == "layered-rqn" else C.load_toml(algo, f"configs/algos/{algo}-paper.toml")
+def test_paper_hyper_parameters_are_the_paper_configs():
+    # every algorithm's paper settings are its -paper.toml (reconstruction, sections 8 and 10)
+    paper = C.load_toml("layered-rqn", "configs/algos/layered-rqn-paper.toml")
+    default = C.LayeredRQNConfig()
+    for lay in (paper, default):      # our defaults keep the paper's sizes, rates and schedule
+        assert (lay.hidden, lay.layers, lay.lr_avoid, lay.lr_acquire, lay.lr_packed) == (120, 2, 1e-3, 1e-3, 1e-4)
+        assert (lay.gamma, lay.eps_start, lay.soft_update_keep, lay.tau, lay.zeta) == (0.99, 0.3, 0.95, 3, 0.5)
+    for algo in agents.ALGOS:
+        c = C.load_toml(algo, f"configs/algos/{algo}-paper.toml")
         assert (c.gamma, c.eps_start, c.eps_decay, c.soft_update_keep, c.buffer_size) == (0.99, 0.3, 1e-3, 0.95, 8100)
+    # the paper's Avoid TD updates and Packed Network choosing (exploring its choice); ours are section 9's
+    section9 = ("avoid_critic", "tracker_input", "fusion", "explore_choice")
+    assert [getattr(paper, k) for k in section9] == ["td", False, "packed", True]
+    assert [getattr(default, k) for k in section9] == ["truth", True, "verdict", False]
+    assert default.buffer_size == 100_000
     drqn = C.load_toml("drqn", "configs/algos/drqn-paper.toml")
     assert (drqn.hidden, drqn.layers, drqn.seq_len, drqn.lr) == (120, 2, 40, 1e-3)
     # MLP baselines have about the parameters of one 2 x 120 LSTM Q-network
@@ -34,16 +42,17 @@ def test_paper_hyper_parameters_are_the_defaults():
     ratio = num_params(mlp.q) / num_params(lstm.q)
     assert 0.8 < ratio < 1.25, ratio
     # the paper's Layered-RQN (configs/algos/layered-rqn-paper.toml): 18 inputs, plain heads, DRQN's size
-    paper = C.load_toml("layered-rqn", "configs/algos/layered-rqn-paper.toml")
     layered = agents.make_agent("layered-rqn", "convergence", paper)
     assert num_params(layered.nets["avoid"]) == num_params(lstm.q)
     assert [net.lstm.input_size for net in layered.nets.values()] == [18, 18, 18]
     assert [net.head.out_features for net in layered.nets.values()] == [16, 16, 2]
     assert not (paper.heading_head or paper.sensor_delta or paper.avoid_continuing)
     assert (paper.avoid_gamma, paper.avoid_proximity, paper.avoid_reward_offset) == (0.99, "sensors", 4.0)
-    # our defaults: the readings' change as 16 more inputs, heading-shared heads on Avoid and Acquire
+    # our defaults: the readings' change and track's clearance of each heading as 16 + 16 more inputs,
+    # heading-shared heads on Avoid and Acquire
     ours = agents.make_agent("layered-rqn", "convergence")
-    assert [net.lstm.input_size for net in ours.nets.values()] == [34, 34, 34]
+    assert ours.in_dim == 18 + 16 + 16
+    assert [net.lstm.input_size for net in ours.nets.values()] == [50, 50, 50]
     assert [type(net).__name__ for net in ours.nets.values()] == ["HeadingLSTMQ", "HeadingLSTMQ", "LSTMQ"]
 
 

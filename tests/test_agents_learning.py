@@ -9,6 +9,7 @@ the training loop included, is what ``uavnav train`` runs.
 import numpy as np
 import pytest
 import torch
+from lrqn_configs import TD_MACHINERY
 
 from uavnav import agents
 from uavnav.agents import toy, train
@@ -24,9 +25,11 @@ CONFIGS = {
     "dpqn": dict(FAST, **TOY, hidden=[64, 64], batch_size=32),
     "drqn": dict(FAST, **TOY, hidden=48, batch_size=16, seq_len=12, frames_per_update=2),
     # the toy's reward_avoid is its own term (no obstacle distances to rebuild it from), and its 18 numbers
-    # are no sensor ring (a rolled view of them means nothing): the heading-shared head is off
-    "layered-rqn": dict(FAST, hidden=48, packed_hidden=32, batch_size=32, lr_packed=1e-3, avoid_proximity="sensors",
-                        heading_head=False),
+    # are no sensor ring (a rolled view of them means nothing): the heading-shared head is off. The paper's
+    # machinery: the Avoid Network learns by TD on that reward and the Packed Network chooses (the toy has no
+    # simulator to look ahead in and no sensor ring to track)
+    "layered-rqn": dict(FAST, **TD_MACHINERY, hidden=48, packed_hidden=32, batch_size=32, lr_packed=1e-3,
+                        avoid_proximity="sensors", heading_head=False),
 }
 EPISODES = {"dqn": 600, "ddqn": 600, "dpqn": 600, "drqn": 500, "layered-rqn": 500}
 

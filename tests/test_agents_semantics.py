@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from lrqn_configs import TD_MACHINERY
 from torch import nn
 
 from uavnav import agents
@@ -18,6 +19,9 @@ SMALL = {"dqn": {"hidden": [32, 32], "frame_stack": 1, "learning_starts": 64, "b
          "dpqn": {"hidden": [32, 32], "frame_stack": 1, "learning_starts": 64, "batch_size": 16, **ANGLE},
          "drqn": {"hidden": 16, "learning_starts": 64, "batch_size": 4, "seq_len": 8, **ANGLE},
          "layered-rqn": {"hidden": 16, "packed_hidden": 8, "learning_starts": 64, "batch_size": 16}}
+# the paper's machinery (Avoid TD updates on its reward, the Packed Network choosing): the tests of those updates,
+# and of stored-state replay with a bare acting loop (no look-ahead labels), use it; the rest use our defaults
+SMALL_TD = dict(SMALL["layered-rqn"], **TD_MACHINERY)
 
 
 class Recorder:
@@ -108,7 +112,7 @@ def test_replay_gets_true_last_obs_never_the_autoreset_and_bootstraps_only_throu
 
 
 def test_td_targets_bootstrap_through_truncation_not_termination():
-    agent = agents.make_agent("layered-rqn", "convergence", SMALL["layered-rqn"])
+    agent = agents.make_agent("layered-rqn", "convergence", SMALL_TD)
     rng = np.random.default_rng(0)
     n = 6
     d = agent.in_dim
@@ -162,7 +166,7 @@ def _drive(agent, env, steps, eps=0.3, seed=0):
 
 
 def test_q_from_a_replayed_stored_state_equals_the_online_q():
-    agent = agents.make_agent("layered-rqn", "convergence", dict(SMALL["layered-rqn"], buffer_size=4096))
+    agent = agents.make_agent("layered-rqn", "convergence", dict(SMALL_TD, buffer_size=4096))
     env = train.make_env("convergence", 3, max_frames_training=12)
     online, starts = _drive(agent, env, 40)
     d = agent.replay.get(np.arange(agent.replay.size))
@@ -301,7 +305,8 @@ def test_exploration_coin_is_independent_per_env():
     a, _, _ = agent.policy_step(obs, agent.initial_state(64), 0.5)
     changed = a != greedy
     assert 0 < changed.sum() < 64                 # some envs explored, others did not: one coin each
-    lay = agents.make_agent("layered-rqn", "convergence", SMALL["layered-rqn"])
+    lay = agents.make_agent("layered-rqn", "convergence",      # the Packed Network's choice has its own coin
+                            dict(SMALL["layered-rqn"], fusion="packed", explore_choice=True))
     with torch.no_grad():
         _, _, rec = lay.policy_step(obs, lay.initial_state(64), 1.0)
     assert 0 < (rec["choice"] == AVOID).sum() < 64
@@ -309,7 +314,7 @@ def test_exploration_coin_is_independent_per_env():
 
 def test_lagging_reward_windows_by_hand():
     """tau = 3: the choice at t is judged over frames t, t+1, t+2 (fewer if the episode ends)."""
-    agent = agents.make_agent("layered-rqn", "convergence", dict(SMALL["layered-rqn"], buffer_size=64,
+    agent = agents.make_agent("layered-rqn", "convergence", dict(SMALL_TD, buffer_size=64,
                                                                  sensor_delta=False))   # 18-number records
     n = 2
     agent.on_reset(np.array([[0.5] * 16 + [100 / agent.spec.diagonal, 0.0]] * n, np.float32), np.ones(n, bool))
@@ -348,8 +353,8 @@ def test_lagging_reward_windows_by_hand():
 
 @pytest.mark.parametrize("bootstrap", [True, False])
 def test_avoid_network_bootstraps_through_reaching_the_target_only_when_configured(bootstrap):
-    ag = agents.make_agent("layered-rqn", config={"learning_starts": 1, "batch_size": 16, "buffer_size": 64,
-                                                   "avoid_bootstrap_at_target": bootstrap,
+    ag = agents.make_agent("layered-rqn", config={**TD_MACHINERY, "learning_starts": 1, "batch_size": 16,
+                                                   "buffer_size": 64, "avoid_bootstrap_at_target": bootstrap,
                                                    "avoid_continuing": False, "sensor_delta": False})
     n = 4
     ag._alloc(n)
@@ -409,7 +414,7 @@ def test_dpqn_importance_weights_act_inside_the_huber_loss_it_optimises():
 
 def test_sensor_delta_input_is_the_readings_change_zero_at_episode_starts_and_replayed_as_acted():
     agent = agents.make_agent("layered-rqn", "convergence",
-                              dict(SMALL["layered-rqn"], buffer_size=4096, sensor_delta=True))
+                              dict(SMALL_TD, buffer_size=4096, sensor_delta=True))
     assert all(net.lstm.input_size == 34 for net in agent.nets.values())
     env = train.make_env("convergence", 3, max_frames_training=7)
     log = Recorder(env)
@@ -438,7 +443,7 @@ def test_sensor_delta_input_is_the_readings_change_zero_at_episode_starts_and_re
 def test_n_step_avoid_returns_match_a_per_env_walk_and_stop_at_episode_ends():
     n, steps, nstep, g = 3, 40, 4, 0.9
     agent = agents.make_agent("layered-rqn", "convergence",
-                              dict(SMALL["layered-rqn"], buffer_size=4096, avoid_n_step=nstep, avoid_gamma=g))
+                              dict(SMALL_TD, buffer_size=4096, avoid_n_step=nstep, avoid_gamma=g))
     env = train.make_env("convergence", n, max_frames_training=6)
     _drive(agent, env, steps)
     d = agent.replay.data
@@ -466,7 +471,7 @@ def test_n_step_avoid_returns_match_a_per_env_walk_and_stop_at_episode_ends():
 
 def test_n_step_update_bootstraps_from_the_window_end_with_its_discount():
     agent = agents.make_agent("layered-rqn", "convergence",
-                              dict(SMALL["layered-rqn"], buffer_size=4096, avoid_n_step=3, learning_starts=32))
+                              dict(SMALL_TD, buffer_size=4096, avoid_n_step=3, learning_starts=32))
     env = train.make_env("convergence", 2, max_frames_training=9)
     _drive(agent, env, 40)
     seen = []
@@ -490,7 +495,7 @@ def test_n_step_update_bootstraps_from_the_window_end_with_its_discount():
 
 def test_obstacle_only_avoid_reward_is_the_scenario_formula_on_the_nearest_obstacle():
     agent = agents.make_agent("layered-rqn", "convergence",
-                              dict(SMALL["layered-rqn"], buffer_size=4096, avoid_proximity="obstacles"))
+                              dict(SMALL_TD, buffer_size=4096, avoid_proximity="obstacles"))
     env = train.make_env("convergence", 4, max_frames_training=30)
     obs, _ = env.reset(seed=3)
     scen = env.unwrapped.scenario
@@ -542,7 +547,7 @@ def test_prioritized_avoid_batches_weight_the_loss_and_write_back_avoid_td_error
     import copy
 
     agent = agents.make_agent("layered-rqn", "convergence",
-                              dict(SMALL["layered-rqn"], buffer_size=4096, learning_starts=32, avoid_prioritized=True))
+                              dict(SMALL_TD, buffer_size=4096, learning_starts=32, avoid_prioritized=True))
     env = train.make_env("convergence", 2, max_frames_training=9)
     _drive(agent, env, 40)
     before = {k: copy.deepcopy(agent.nets[k]) for k in ("avoid",)}
@@ -578,7 +583,7 @@ def test_prioritized_avoid_batches_weight_the_loss_and_write_back_avoid_td_error
 def test_unroll_sequences_follow_one_env_and_stop_after_an_episode_end():
     n, steps, L = 3, 30, 5
     agent = agents.make_agent("layered-rqn", "convergence",
-                              dict(SMALL["layered-rqn"], buffer_size=4096, avoid_unroll=L))
+                              dict(SMALL_TD, buffer_size=4096, avoid_unroll=L))
     _drive(agent, train.make_env("convergence", n, max_frames_training=6), steps)
     ended = agent.replay.data["ended"]
     starts = np.arange(steps * n)
@@ -603,7 +608,7 @@ def test_a_one_frame_unroll_is_the_one_step_stored_state_update():
     import copy
 
     agent = agents.make_agent("layered-rqn", "convergence",
-                              dict(SMALL["layered-rqn"], buffer_size=4096, avoid_unroll=1, avoid_sequences=16))
+                              dict(SMALL_TD, buffer_size=4096, avoid_unroll=1, avoid_sequences=16))
     _drive(agent, train.make_env("convergence", 2, max_frames_training=9), 40)
     other = copy.deepcopy(agent)
     before = copy.deepcopy(agent.nets["avoid"])

@@ -1,4 +1,5 @@
-"""Layered-RQN's Avoid Network options: history input, dense look-ahead labels, the track teacher, the safe rule."""
+"""Layered-RQN's Avoid Network options: history input, dense look-ahead labels, the track teacher, the safe rule,
+and the fusion by the Avoid Network's verdict."""
 
 import numpy as np
 import pytest
@@ -7,7 +8,7 @@ import torch
 from uavnav import agents
 from uavnav.agents import train
 from uavnav.agents.config import from_mapping
-from uavnav.agents.layered_rqn import LayeredRQNAgent
+from uavnav.agents.layered_rqn import ACQUIRE, AVOID, LayeredRQNAgent
 from uavnav.planners import make_planner
 from uavnav.sim.lookahead import heading_clear
 from uavnav.sim.world import NUM_HEADINGS
@@ -79,10 +80,11 @@ def test_heading_clear_sees_a_head_on_obstacle():
 
 
 def test_history_input_holds_the_past_readings_and_flown_headings():
-    agent = agents.make_agent("layered-rqn", "convergence", dict(SMALL, sensor_delta=True, history=2))
+    agent = agents.make_agent("layered-rqn", "convergence", dict(SMALL, sensor_delta=True, history=2,
+                                                                 tracker_input=False))
     assert agent.in_dim == 34 + 2 * (16 + 16)
     env = train.make_env("convergence", 3, max_frames_training=6)
-    log = _drive(agent, env, 25)
+    log = _drive(agent, env, 25, label=True)
     x = agent.replay.get(np.arange(agent.replay.size))["x"].reshape(25, 3, -1)
     for t in range(25):
         for i in range(3):
@@ -307,7 +309,8 @@ def test_pack_and_unpack_keep_the_tracks():
 
 
 def test_packed_sees_the_avoid_verdict_on_the_acquire_heading_and_replays_it():
-    agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic="truth", packed_sees_avoid=True))
+    agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic="truth", fusion="packed",
+                                                           packed_sees_avoid=True))
     assert agent.nets["packed"].lstm.input_size == agent.in_dim + 2
     env = train.make_env("mixed", 3, max_frames_training=15)
     obs, _ = env.reset(seed=2)
@@ -328,4 +331,72 @@ def test_packed_sees_the_avoid_verdict_on_the_acquire_heading_and_replays_it():
     assert q_rep.shape == (90, 2) and len(log) == 30
     assert agent.update(np.zeros(3, bool)) is not None          # the packed TD step runs on x_packed
     with pytest.raises(ValueError, match="packed_gamma"):
-        from_mapping("layered-rqn", {"packed_sees_avoid": True, "packed_gamma": 0.5})
+        from_mapping("layered-rqn", {"fusion": "packed", "packed_sees_avoid": True, "packed_gamma": 0.5})
+
+
+def _split_verdicts(agent, obs, state):
+    """Shift the Avoid Network's output (its head's last bias, shared by all headings) so that the Acquire
+    Network's heading is unsafe in about half of these frames: an untrained Avoid Network finds all safe."""
+    with torch.no_grad():
+        x, _ = agent.preprocess(obs, state)
+        qs, _ = agent.q_values(x, state)
+        at = qs["avoid"].gather(1, qs["acquire"].argmax(dim=1, keepdim=True))[:, 0].numpy()
+        agent.nets["avoid"].head_out.bias -= float(np.median(at))
+
+
+def test_verdict_fusion_flies_the_acquire_heading_unless_the_avoid_network_finds_it_unsafe():
+    agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic="truth", fusion="verdict"))
+    n = 16
+    env = train.make_env("mixed", n, max_frames_training=20)
+    obs, _ = env.reset(seed=6)
+    state = agent.initial_state(n)
+    agent.on_reset(obs, np.ones(n, bool))
+    _split_verdicts(agent, obs, state)
+    chosen, turned = {ACQUIRE: 0, AVOID: 0}, 0
+    for _ in range(15):
+        with torch.no_grad():
+            x, _ = agent.preprocess(obs, state)
+            qs, _ = agent.q_values(x, state)
+            a, new_state, rec = agent.policy_step(obs, state, 0.0)
+            _, _, rec_explore = agent.policy_step(obs, state, 1.0)
+        q_avoid, acquire = qs["avoid"].numpy(), qs["acquire"].argmax(dim=1).numpy()
+        safe = q_avoid[np.arange(n), acquire] > 0.0          # the Avoid Network's verdict on Acquire's heading
+        np.testing.assert_array_equal(rec["choice"], np.where(safe, ACQUIRE, AVOID))
+        np.testing.assert_array_equal(a[safe], acquire[safe])
+        np.testing.assert_array_equal(a[~safe], LayeredRQNAgent.safe_heading(q_avoid, acquire)[~safe])
+        np.testing.assert_array_equal(rec_explore["choice"], rec["choice"])     # no coin on the verdict
+        chosen[ACQUIRE] += int(safe.sum())
+        chosen[AVOID] += int((~safe).sum())
+        turned += int((a[~safe] != acquire[~safe]).sum())
+        obs, _, term, trunc, _ = env.step(a)
+        ended = term | trunc
+        state = agent.reset_state(new_state, ended)
+        agent.on_reset(obs, ended)
+    assert chosen[ACQUIRE] > 0 and chosen[AVOID] > 0 and turned > 0      # both branches, and headings that differ
+
+
+@pytest.mark.parametrize("fusion", ["verdict", "packed"])
+def test_the_packed_network_is_trained_only_when_it_chooses(fusion):
+    import copy
+
+    agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic="truth", fusion=fusion))
+    _drive(agent, train.make_env("mixed", 3, max_frames_training=20), 30, label=True)
+    before = {k: copy.deepcopy(net.state_dict()) for k, net in agent.nets.items()}
+    stats = agent.update(np.zeros(3, bool))
+    assert stats is not None and agent.updates == 1
+    changed = {k: any(not torch.equal(v, agent.nets[k].state_dict()[name]) for name, v in before[k].items())
+               for k in before}
+    assert changed == {"avoid": True, "acquire": True, "packed": fusion == "packed"}
+    assert any(k.startswith("packed/") for k in stats) == (fusion == "packed")
+
+
+def test_fusion_is_checked_and_the_options_it_would_ignore_are_errors():
+    with pytest.raises(ValueError, match="'fusion' must be one of packed, verdict"):
+        from_mapping("layered-rqn", {"fusion": "bogus"})
+    with pytest.raises(ValueError, match="'fusion'.*avoid_critic"):     # the verdict needs a dense critic
+        from_mapping("layered-rqn", {"fusion": "verdict", "avoid_critic": "td"})
+    assert from_mapping("layered-rqn", {"fusion": "packed", "avoid_critic": "td"}).avoid_critic == "td"
+    for key in ("packed_sees_avoid", "explore_choice"):      # options of the Packed Network's choice
+        with pytest.raises(ValueError, match=key):
+            from_mapping("layered-rqn", {"fusion": "verdict", key: True})
+        assert getattr(from_mapping("layered-rqn", {"fusion": "packed", key: True}), key) is True

@@ -9,6 +9,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from lrqn_configs import TD_MACHINERY
 
 import uavnav  # noqa: F401
 from uavnav.cli import main
@@ -266,23 +267,38 @@ def test_collisions_by_speed_add_up_per_episode_and_name_only_the_scenario_class
     assert all(set(e["collisions_by_speed"]) <= {"40"} for e in eps)
 
 
-def test_choice_flies_one_layered_rqn_sub_network_and_is_refused_for_others(tmp_path):
+@pytest.mark.parametrize("base", [TD_MACHINERY, {}], ids=["paper-machinery", "ours"])
+def test_choice_flies_one_layered_rqn_sub_network_and_is_refused_for_others(base, tmp_path):
     import torch
 
     from uavnav import agents
-    from uavnav.agents.layered_rqn import ACQUIRE, AVOID
+    from uavnav.agents.layered_rqn import ACQUIRE, AVOID, LayeredRQNAgent
     from uavnav.eval.commands import evaluate
 
-    agent = agents.make_agent("layered-rqn", "mixed", {"hidden": 16, "packed_hidden": 8})
+    agent = agents.make_agent("layered-rqn", "mixed", dict(base, hidden=16, packed_hidden=8))
     obs = np.random.default_rng(0).random((6, 18)).astype(np.float32)
-    for forced, net in ((AVOID, "avoid"), (ACQUIRE, "acquire")):
+    with torch.no_grad():       # shift the Avoid Network's output: half the Acquire Network's headings unsafe
+        st = agent.initial_state(6)
+        x, _ = agent.preprocess(obs, st)
+        qs, _ = agent.q_values(x, st)
+        at = qs["avoid"].gather(1, qs["acquire"].argmax(dim=1, keepdim=True))[:, 0].numpy()
+        agent.nets["avoid"].head_out.bias -= float(np.median(at))
+    flown = {}
+    for forced in (AVOID, ACQUIRE):
         agent.force_choice = forced
         st = agent.initial_state(6)
         a, _ = agent.act(obs, st)
         x, _ = agent.preprocess(obs, st)
         with torch.no_grad():
-            q = agent.nets[net].step(torch.from_numpy(x), torch.from_numpy(st[f"s_{net}"]))[0]
-        np.testing.assert_array_equal(a, q.argmax(dim=1).numpy())
+            q = {k: agent.nets[k].step(torch.from_numpy(x), torch.from_numpy(st[f"s_{k}"]))[0].numpy()
+                 for k in ("avoid", "acquire")}
+        acquire = q["acquire"].argmax(axis=1)
+        # the Avoid Network's heading: its best Q (TD critic), else its safe heading nearest the Acquire Network's
+        avoid = (q["avoid"].argmax(axis=1) if agent.config.avoid_critic == "td"
+                 else LayeredRQNAgent.safe_heading(q["avoid"], acquire))
+        np.testing.assert_array_equal(a, avoid if forced == AVOID else acquire)
+        flown[forced] = a
+    assert (flown[AVOID] != flown[ACQUIRE]).any()          # the two sub-networks fly differently here
     agent.save(tmp_path / "m")
     s, _ = evaluate(str(tmp_path / "m"), None, "mixed", episodes=2, seed=0, choice="avoid")
     assert s["choice"] == "avoid" and s["policy"].endswith("[avoid]")

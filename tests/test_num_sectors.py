@@ -161,13 +161,14 @@ def test_agents_build_their_input_from_the_scenario_and_check_it_on_load(algo, t
 def test_layered_rqn_input_and_heading_head_follow_num_sectors():
     from uavnav.agents import make_agent
 
-    ours = make_agent("layered-rqn", make_scenario("mixed", num_sectors=32))     # heading head + sensor delta
-    assert ours.in_dim == 34 + 32 and ours.nets["avoid"].ns == 32
+    # heading head, sensor delta (one per sector) and the tracker's clearances (one per heading)
+    ours = make_agent("layered-rqn", make_scenario("mixed", num_sectors=32))
+    assert ours.in_dim == 34 + 32 + 16 and ours.nets["avoid"].ns == 32
     paper = make_agent("layered-rqn", make_scenario("mixed", num_sectors=32),
                        config="configs/algos/layered-rqn-paper.toml")
     assert paper.in_dim == 34
     odd = make_agent("layered-rqn", make_scenario("mixed", num_sectors=20))
-    assert odd.in_dim == 22 + 20
+    assert odd.in_dim == 22 + 20 + 16
     s = odd.initial_state(2)
     a, s = odd.act(np.random.default_rng(0).random((2, 22)).astype(np.float32), s)
     assert s["prev_range"].shape == (2, 20)
