@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import numpy as np
@@ -96,3 +97,34 @@ def test_a_binary_toml_file_and_a_directory_are_errors_naming_the_file(tmp_path,
     with pytest.raises(ValueError, match="scenario file .*dir.toml' is a directory, not a file"):
         make_scenario(str(tmp_path / "dir.toml"))
     assert not (tmp_path / "o").exists()
+
+
+# ------------------------------------------------------------------------------------ configs
+@pytest.mark.parametrize("values, both", [
+    (dict(TD, avoid_unroll=4, avoid_prioritized=True),
+     ("avoid_prioritized", "avoid_unroll")),
+    (dict(TD, avoid_unroll=4, avoid_n_step=3),
+     ("avoid_n_step", "avoid_unroll")),
+    ({"avoid_sequences": 32}, ("avoid_sequences", "avoid_unroll")),
+    ({"avoid_bootstrap_at_target": False}, ("avoid_bootstrap_at_target", "avoid_continuing")),
+    ({"batch_size": 64, "buffer_size": 32}, ("batch_size", "buffer_size")),
+])
+def test_layered_rqn_options_that_would_do_nothing_are_errors_naming_both(values, both):
+    with pytest.raises(ValueError) as e:
+        C.from_mapping("layered-rqn", values)
+    assert all(k in str(e.value) for k in both), str(e.value)
+
+
+def test_the_shipped_configs_and_models_still_validate():
+    for f in sorted((ROOT / "configs" / "algos").glob("*.toml")):
+        algo = f.stem.removesuffix("-paper")
+        if algo in C.CONFIG_CLASSES:
+            C.load_toml(algo, f)
+    for algo in C.CONFIG_CLASSES:
+        C.config_class(algo)()
+    C.from_mapping("layered-rqn", {"avoid_unroll": 4, "avoid_sequences": 8})    # the sequences of an unroll
+    C.from_mapping("layered-rqn", dict(TD, avoid_continuing=False, avoid_bootstrap_at_target=False))
+    C.from_mapping("layered-rqn", dict(TD, avoid_prioritized=True, avoid_n_step=3))     # without an unroll
+    for meta in sorted((ROOT / "models").glob("*/config.json")):
+        d = json.loads(meta.read_text())
+        C.saved_config(d["algo"], d["config"])
