@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from uavnav.agents import config as C
-from uavnav.cli import main
+from uavnav.cli import build_parser, main
 from uavnav.sim.scenarios import PRESETS, make_scenario, placement_fraction
 from uavnav.sim.world import World
 
@@ -43,6 +46,28 @@ def _one_line_error(err: str) -> str:
 def _csv_rows(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
+
+
+# ----------------------------------------------------------------------------------------------- demo
+def test_demo_with_a_model_given_that_does_not_exist_is_an_error(tmp_path, capsys):
+    assert main(["demo", "--model", str(tmp_path / "missing"), "--episodes", "1",
+                 "--out", str(tmp_path / "d.gif")]) == 2
+    line = _one_line_error(capsys.readouterr().err)
+    assert "--model" in line and "missing" in line and "does not exist" in line
+    assert not (tmp_path / "d.gif").exists()
+
+
+# -------------------------------------------------------------------------------------------- pipe
+def test_a_broken_pipe_exits_quietly():
+    r, w = os.pipe()
+    os.close(r)                                   # the reader (`| head`) has already gone
+    try:
+        p = subprocess.run([sys.executable, "-m", "uavnav.cli", "evaluate", "--policy", "greedy", "--scenario",
+                            "convergence", "--episodes", "1", "--seed", "0"], stdout=w, stderr=subprocess.PIPE,
+                           text=True, timeout=300, env=dict(os.environ, OMP_NUM_THREADS="1"))
+    finally:
+        os.close(w)
+    assert p.returncode == 1 and "Traceback" not in p.stderr and "BrokenPipe" not in p.stderr, p.stderr
 
 
 # ------------------------------------------------------------------------------------------- scenarios
@@ -97,6 +122,32 @@ def test_a_binary_toml_file_and_a_directory_are_errors_naming_the_file(tmp_path,
     with pytest.raises(ValueError, match="scenario file .*dir.toml' is a directory, not a file"):
         make_scenario(str(tmp_path / "dir.toml"))
     assert not (tmp_path / "o").exists()
+
+
+# ------------------------------------------------------------------------------------------ CLI help
+def _subparser(*names: str):
+    import argparse
+
+    p = build_parser()
+    for name in names:
+        action = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+        p = action.choices[name]
+    return p
+
+
+def test_help_texts_are_plain_and_every_command_has_a_description():
+    text = _subparser("evaluate").format_help()
+    assert "``" not in text and ":func:" not in text and "--obstacles overrides num_obstacles" in text
+    for names in (("render",), ("demo",), ("bench", "env"), ("train",), ("evaluate",), ("reproduce",)):
+        assert _subparser(*names).description, names
+    for names in (("bench", "train"), ("train",)):
+        assert "`" not in _subparser(*names).format_help()
+
+
+def test_bench_env_without_json_prints_a_summary_only(capsys):
+    assert main(["bench", "env", "--num-envs", "2", "--steps", "2"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1 and "env-steps/s" in out[0] and not out[0].startswith("{")
 
 
 # ------------------------------------------------------------------------------------ configs

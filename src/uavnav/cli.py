@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
+import re
 import sys
 from typing import Any
 
@@ -48,6 +50,31 @@ nonneg_int = _int_at_least(0, "non-negative")
 """argparse type: an integer >= 0."""
 
 
+def plain(text: str | None) -> str | None:
+    """Help text without reST markup: ``x``, `x` and :role:`x` become x."""
+    if text is None:
+        return None
+    text = re.sub(r":[a-z]+:`([^`]+)`", r"\1", text)
+    text = re.sub(r"``([^`]+)``", r"\1", text)
+    return re.sub(r"`([^`]+)`", r"\1", text)
+
+
+def _plain_help(parser: argparse.ArgumentParser) -> None:
+    """Make every help text of ``parser`` and its subcommands plain; a subcommand without a description gets
+    its one-line help as one."""
+    parser.description = plain(parser.description)
+    for action in parser._actions:
+        action.help = plain(action.help)
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {a.dest: a.help for a in action._choices_actions}
+            for name, sub in action.choices.items():
+                if sub.description is None and helps.get(name):
+                    sub.description = helps[name][0].upper() + helps[name][1:] + "."
+                _plain_help(sub)
+            for a in action._choices_actions:
+                a.help = plain(a.help)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The full parser, with every area's subcommands registered."""
     parser = argparse.ArgumentParser(prog="uavnav", description="UAV navigation among fast drifting obstacles")
@@ -62,7 +89,25 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         mod.register(sub, bench_sub)
+    _plain_help(parser)
     return parser
+
+
+def _os_error(e: OSError) -> str:
+    """One line for an OSError: the path(s) and what failed."""
+    if e.filename is not None and e.strerror:
+        where = str(e.filename) + (f" -> {e.filename2}" if e.filename2 is not None else "")
+        return f"{where}: {e.strerror}"
+    return str(e)
+
+
+def _stdout_to_devnull() -> None:
+    """After a broken pipe: point stdout at /dev/null so that flushing it at exit raises nothing more."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):    # no real file descriptor (e.g. captured by a test)
+        pass
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,9 +116,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         rc = args.func(args)
+        sys.stdout.flush()                # a closed pipe shows here, not at exit
+    except BrokenPipeError:               # e.g. `uavnav evaluate ... | head`: the reader has gone; exit quietly
+        _stdout_to_devnull()
+        return 1
     except ValueError as e:
         print(f"uavnav: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:                  # a full disk, a read-only folder, ...: one line naming the path
+        print(f"uavnav: error: {_os_error(e)}", file=sys.stderr)
+        return 1
     except RuntimeError as e:
         if type(e).__name__ != "JobsFailed":
             raise

@@ -15,7 +15,10 @@ from uavnav.cli import nonneg_int, positive_int, print_json
 
 def register(sub: Any, bench_sub: Any) -> None:
     """Add `bench env` and `render` to the command line."""
-    p = bench_sub.add_parser("env", help="native batched env vs Gymnasium SyncVectorEnv, same run")
+    p = bench_sub.add_parser("env", help="native batched env vs Gymnasium SyncVectorEnv, same run",
+                             description="Step N worlds with random headings in the native batched env and in "
+                                         "Gymnasium's SyncVectorEnv over N single envs, in the same run, and "
+                                         "print both env-steps/s and their ratio (--json: one JSON object).")
     p.add_argument("--num-envs", type=positive_int, default=256, help="worlds stepped together (N)")
     p.add_argument("--steps", type=positive_int, default=200, help="vector steps timed for each env")
     p.add_argument("--scenario", default="mixed", help="scenario name or TOML file")
@@ -25,7 +28,9 @@ def register(sub: Any, bench_sub: Any) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     p.set_defaults(func=bench_env)
 
-    r = sub.add_parser("render", help="fly one episode with a policy and write an animation")
+    r = sub.add_parser("render", help="fly one episode with a policy and write an animation",
+                       description="Fly one episode of a scenario with a planner (--policy) or a trained model "
+                                   "(--model) and write it as an animation (GIF, or MP4 with ffmpeg).")
     src = r.add_mutually_exclusive_group()
     src.add_argument("--policy", default=None, help="planner: greedy, apf, track, vo, oracle (default greedy)")
     src.add_argument("--model", default=None, help="a trained model directory (uavnav train --out DIR)")
@@ -90,7 +95,8 @@ def bench_env(args: argparse.Namespace) -> int:
         print(f"native batched: {out['batched_steps_per_s']:,.0f} env-steps/s   "
               f"SyncVectorEnv: {out['sync_vector_steps_per_s']:,.0f} env-steps/s   ratio {out['ratio']}x "
               f"(N={n}, {steps} steps, {out['num_obstacles']} obstacles)")
-    print_json(out)
+    else:
+        print_json(out)
     return 0
 
 

@@ -6,10 +6,11 @@
                     [--csv FILE] [--json]
 
 ``--obstacles`` overrides ``num_obstacles``, ``--speed`` sets a single obstacle speed class
-(``obstacle_speed``). With ``--json`` the last line printed is one JSON object (see
-:func:`evaluate`); without it a table. ``--csv`` writes one row per episode. ``collisions_by_speed`` counts the
-collision events by the speed class of the obstacle hit. ``--choice avoid`` (or ``acquire``) flies a
-Layered-RQN model's sub-network alone, to see what each network learnt.
+(``obstacle_speed``). With ``--json`` the last line printed is one JSON object (the summary of
+:func:`uavnav.eval.commands.evaluate`); without it a table. ``--csv`` writes one row per episode.
+``collisions_by_speed`` counts the collision events by the speed class of the obstacle hit.
+``--choice avoid`` (or ``acquire``) flies a Layered-RQN model's sub-network alone, to see what each
+network learnt.
 """
 
 from __future__ import annotations

@@ -150,6 +150,9 @@ def demo(args: argparse.Namespace) -> int:
     entries: list[tuple[str, str | None, str | None]] = []
     if model.is_dir():
         entries.append(("layered-rqn (shipped)", str(model), None))
+    elif args.model != str(ROOT / "models" / "layered-rqn-mixed"):    # given on the command line: an error
+        raise ValueError(f"--model {args.model!r} is not a model directory"
+                         + (" (it is a file)" if model.exists() else " (it does not exist)"))
     else:
         print(f"note: no model at {model}; showing the planners only", file=sys.stderr)
     entries += [("greedy", None, "greedy"), ("track", None, "track"), ("vo", None, "vo")]
