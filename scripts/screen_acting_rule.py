@@ -1,0 +1,83 @@
+"""Which part of the acting rule limits a trained Layered-RQN with the tracker front end? (eval only)
+
+Flies one trained model (``--model``, a run of our defaults) on ``mixed`` (validation mode, Table 3's
+protocol) with the rule that picks its heading changed, one variant after the other, on the same episodes:
+
+    base           the model's own rule (the Avoid Network's safety, the Acquire Network's heading wanted)
+    threshold=T    a heading is safe when the Avoid Network's logit is > T instead of > 0
+    greedy         the wanted heading is the (remembered) target bearing instead of the Acquire Network's
+    veto           a heading is also unsafe where the front end's clearance is <= 0 (``tracker_veto``)
+    trackrule      safety = the front end's clearance > 1.5 m alone (no learnt safety; ``track``'s margin)
+    greedy+trackrule
+
+    python scripts/screen_acting_rule.py --model DIR --seed 5 --episodes 150 base veto threshold=1 greedy trackrule
+
+Prints one JSON line per variant. Tune on seeds you never report (docs/reconstruction.md, section 9).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+
+from uavnav import agents
+from uavnav.agents import config as C
+from uavnav.agents.layered_rqn import LayeredRQNAgent
+from uavnav.eval.metrics import summarize
+from uavnav.eval.runner import run_episodes
+from uavnav.planners.base import heading_index
+from uavnav.sim.world import NUM_HEADINGS
+
+VARIANTS = ("base", "greedy", "veto", "trackrule", "greedy+trackrule")
+
+
+def flown(model: str, variant: str) -> LayeredRQNAgent:
+    """The model with its acting rule changed to ``variant``."""
+    agent = agents.load(model)
+    if not isinstance(agent, LayeredRQNAgent) or not agent.config.tracker_input:
+        raise SystemExit(f"--model {model}: needs a Layered-RQN model trained with tracker_input = true")
+    agent.config = C.merged(agent.config, tracker_veto=variant == "veto")
+    threshold = float(variant.split("=", 1)[1]) if variant.startswith("threshold=") else 0.0
+    parts = set(variant.split("+"))
+    ns = agent.spec.num_sectors
+    plain = LayeredRQNAgent.q_values
+
+    def q_values(self, x: np.ndarray, state: dict):
+        qs, nxt = plain(self, x, state)
+        clear = torch.from_numpy(np.ascontiguousarray(x[:, -NUM_HEADINGS:]))   # the front end's clearance / 20
+        if "greedy" in parts:
+            h = heading_index(x[:, ns + 1].astype(np.float64) * np.pi)
+            qs["acquire"] = torch.nn.functional.one_hot(torch.from_numpy(np.asarray(h)), NUM_HEADINGS).float()
+        if "trackrule" in parts:
+            qs["avoid"] = clear - 1.5 / agent.config.safety_clip
+        qs["avoid"] = qs["avoid"] - threshold
+        return qs, nxt
+
+    agent.q_values = q_values.__get__(agent)
+    return agent
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--model", required=True)
+    p.add_argument("--seed", type=int, default=5)
+    p.add_argument("--episodes", type=int, default=150)
+    p.add_argument("variants", nargs="+")
+    args = p.parse_args()
+    for v in args.variants:
+        if v not in VARIANTS and not v.startswith("threshold="):
+            raise SystemExit(f"unknown variant {v!r}; choose from {', '.join(VARIANTS)} or threshold=T")
+    for v in args.variants:
+        s = summarize(run_episodes(flown(args.model, v), "mixed", mode="validation", episodes=args.episodes,
+                                   seed=args.seed))
+        print(json.dumps({"variant": v, "seed": args.seed, "episodes": args.episodes,
+                          "success_rate": round(s["success_rate"], 3),
+                          "collisions_mean": round(s["collisions_mean"], 3),
+                          "out_of_bounds": s["out_of_bounds"], "timeouts": s["timeouts"]}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
