@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import errno
 import json
 import os
 import subprocess
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 
 from uavnav.agents import config as C
+from uavnav.agents import train
 from uavnav.cli import build_parser, main
 from uavnav.sim.scenarios import PRESETS, make_scenario, placement_fraction
 from uavnav.sim.world import World
@@ -57,6 +59,102 @@ def test_demo_with_a_model_given_that_does_not_exist_is_an_error(tmp_path, capsy
     assert not (tmp_path / "d.gif").exists()
 
 
+# ------------------------------------------------------------------------------------- I/O failures
+def test_a_full_disk_at_the_first_checkpoint_is_one_line_and_a_retry_works(tmp_path, capsys, monkeypatch):
+    import safetensors.numpy
+    from safetensors import SafetensorError
+
+    def full(*a, **k):
+        raise SafetensorError("Error while serializing: I/O error: No space left on device (os error 28)")
+
+    monkeypatch.setattr(safetensors.numpy, "save_file", full)
+    out = tmp_path / "run"
+    assert main(_train_argv(tmp_path, out)) == 1
+    line = _one_line_error(capsys.readouterr().err)
+    assert "No space left on device" in line and "weights.safetensors" in line and str(out) in line
+    assert not out.exists()                   # the failed start left nothing that blocks a retry
+    monkeypatch.undo()
+    assert main(_train_argv(tmp_path, out)) == 0
+    assert len(_csv_rows(out / "metrics.csv")) == 3 and (out / "model" / "meta.json").is_file()
+
+
+def test_a_failed_start_in_an_existing_empty_folder_keeps_the_folder_empty(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "run"
+    out.mkdir()
+
+    def denied(out_dir, *a, **k):         # metrics.csv and config.toml are written by then
+        raise PermissionError(errno.EACCES, "Permission denied", str(out_dir / "model"))
+
+    monkeypatch.setattr(train, "_save_run", denied)
+    assert main(_train_argv(tmp_path, out)) == 1
+    line = _one_line_error(capsys.readouterr().err)
+    assert line == f"uavnav: error: {out / 'model'}: Permission denied"
+    assert out.is_dir() and list(out.iterdir()) == []
+
+
+def test_a_failure_after_a_checkpoint_keeps_the_run_resumable(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "run"
+    assert main(_train_argv(tmp_path, out)) == 0
+    before = _csv_rows(out / "metrics.csv")
+    real = train._save_run
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device", str(out / "model"))
+
+    monkeypatch.setattr(train, "_save_run", full)
+    assert main(_train_argv(tmp_path, out, 6, "--resume")) == 1
+    assert "No space left on device" in _one_line_error(capsys.readouterr().err)
+    assert (out / "model" / "meta.json").is_file()            # the earlier checkpoint is still there
+    monkeypatch.setattr(train, "_save_run", real)
+    assert main(_train_argv(tmp_path, out, 6, "--resume")) == 0
+    rows = _csv_rows(out / "metrics.csv")
+    assert [int(r["episode"]) for r in rows] == [1, 2, 3, 4, 5, 6] and rows[:3] == before
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root writes into read-only folders")
+def test_training_into_a_read_only_folder_is_one_line(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        assert main(_train_argv(tmp_path, ro / "run")) == 1
+        line = _one_line_error(capsys.readouterr().err)
+        assert str(ro / "run") in line and "Permission denied" in line
+        assert main(_train_argv(tmp_path, ro)) == 1
+        assert str(ro) in _one_line_error(capsys.readouterr().err)
+    finally:
+        ro.chmod(0o755)
+
+
+def test_a_second_training_into_one_folder_fails_at_once(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from uavnav.agents.train import RunLock\n"
+                               f"with RunLock({str(out)!r}):\n    print('locked', flush=True); sys.stdin.read()"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        assert main(_train_argv(tmp_path, out)) == 2
+        line = _one_line_error(capsys.readouterr().err)
+        assert str(out) in line and "in use by another training" in line and f"pid {holder.pid}" in line
+        assert [p.name for p in out.iterdir()] == [train.LOCK_NAME]     # nothing of the other run touched
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=60)
+    assert list(out.iterdir()) == []            # the holder removed its lock file
+    assert main(_train_argv(tmp_path, out)) == 0
+    assert not (out / train.LOCK_NAME).exists()
+
+
+def test_a_stale_lock_file_of_a_killed_run_does_not_block(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / train.LOCK_NAME).write_text("999999\n")     # what a SIGKILLed run leaves: the file, not the lock
+    assert main(_train_argv(tmp_path, out)) == 0
+    assert not (out / train.LOCK_NAME).exists() and len(_csv_rows(out / "metrics.csv")) == 3
+
+
 # -------------------------------------------------------------------------------------------- pipe
 def test_a_broken_pipe_exits_quietly():
     r, w = os.pipe()
@@ -68,6 +166,37 @@ def test_a_broken_pipe_exits_quietly():
     finally:
         os.close(w)
     assert p.returncode == 1 and "Traceback" not in p.stderr and "BrokenPipe" not in p.stderr, p.stderr
+
+
+# --------------------------------------------------------------------------------------------- resume
+def test_resume_summary_counts_the_whole_run(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(_train_argv(tmp_path, out, 3)) == 0
+    capsys.readouterr()
+    assert main(_train_argv(tmp_path, out, 6, "--resume", "--json")) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    rows = _csv_rows(out / "metrics.csv")
+    assert len(rows) == 6
+    assert summary["return_last_100"] == pytest.approx(np.mean([float(r["return"]) for r in rows]))
+    assert summary["success_last_100"] == pytest.approx(np.mean([int(r["success"]) for r in rows]))
+
+
+@pytest.mark.parametrize("damage", ["missing", "short"])
+def test_resume_refuses_a_missing_or_short_metrics_csv(damage, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(_train_argv(tmp_path, out, 3)) == 0
+    path = out / "metrics.csv"
+    if damage == "missing":
+        path.unlink()
+    else:
+        path.write_text("".join(path.read_text().splitlines(keepends=True)[:-1]))    # drop episode 3
+    snap = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    capsys.readouterr()
+    assert main(_train_argv(tmp_path, out, 6, "--resume")) == 2
+    line = _one_line_error(capsys.readouterr().err)
+    assert str(path) in line and "3 episodes" in line
+    assert ("missing" in line) if damage == "missing" else ("has 2 episode rows" in line)
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == snap      # nothing changed
 
 
 # ------------------------------------------------------------------------------------------- scenarios
@@ -179,3 +308,16 @@ def test_the_shipped_configs_and_models_still_validate():
     for meta in sorted((ROOT / "models").glob("*/config.json")):
         d = json.loads(meta.read_text())
         C.saved_config(d["algo"], d["config"])
+
+
+# ------------------------------------------------------------------------------------------ budget
+@pytest.mark.parametrize("values, match", [
+    ({"learning_starts": 600, "buffer_size": 500}, "'learning_starts' \\(600\\) is beyond buffer_size \\(500\\)"),
+    ({"learning_starts": 450, "buffer_size": 1000}, "'learning_starts' \\(450\\) is beyond the most frames "
+                                                    "--episodes 2 can take with 2 envs of at most 100 frames"),
+])
+def test_a_run_that_could_never_learn_is_refused_before_anything_is_written(values, match, tmp_path):
+    with pytest.raises(ValueError, match=match):
+        train.run(algo="dqn", scenario="convergence", episodes=2, num_envs=2, out=tmp_path / "run",
+                  config=dict(TINY, **values))
+    assert not (tmp_path / "run").exists()

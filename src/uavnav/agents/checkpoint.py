@@ -104,7 +104,11 @@ def read_json(path: Path) -> Any:
 
 
 def write_arrays(path: Path, arrays: dict[str, Any]) -> None:
-    """Write numpy arrays / torch tensors to a safetensors file (contiguous copies) and fsync."""
+    """Write numpy arrays / torch tensors to a safetensors file (contiguous copies) and fsync.
+
+    A failed write (a full disk, a read-only directory) is an OSError naming the file, whichever library raised.
+    """
+    from safetensors import SafetensorError
     from safetensors.numpy import save_file
 
     out = {}
@@ -112,7 +116,10 @@ def write_arrays(path: Path, arrays: dict[str, Any]) -> None:
         if hasattr(v, "detach"):
             v = v.detach().cpu().numpy()
         out[k] = np.ascontiguousarray(v)
-    save_file(out, str(path))
+    try:
+        save_file(out, str(path))
+    except SafetensorError as e:          # its I/O errors are not OSErrors
+        raise OSError(f"cannot write checkpoint file {str(path)!r}: {e}") from None
     with open(path, "rb+") as f:
         os.fsync(f.fileno())
 

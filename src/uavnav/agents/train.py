@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -78,15 +79,28 @@ class Metrics:
     def __init__(self, path: Path | None, columns: tuple[str, ...], keep_rows: int | None) -> None:
         self.path, self.columns = path, columns
         self.rows: list[dict[str, Any]] = []
+        self.tail: list[tuple[bool, float]] = []
+        """(success, return) of the last (up to 100) rows kept from before a resume, oldest first."""
         self._f = None
         self._last_flush = time.monotonic()
         if path is None:
             return
+        if keep_rows is not None and keep_rows > 0 and not path.exists():
+            raise ValueError(f"cannot resume: {str(path)!r} is missing, and the checkpoint in model/ has "
+                             f"{keep_rows} episodes; restore the file or start a new run")
         if keep_rows is not None and path.exists():          # resume: drop rows after the checkpoint
             with open(path, newline="") as f:
                 lines = list(csv.reader(f))
             if not lines or tuple(lines[0]) != columns:
                 raise ValueError(f"{str(path)!r} does not have the columns this run writes")
+            kept = lines[1: keep_rows + 1]
+            if len(kept) < keep_rows or (kept and kept[-1][0] != str(keep_rows)):
+                last = kept[-1][0] if kept else "none"
+                raise ValueError(f"cannot resume: {str(path)!r} has {len(lines) - 1} episode rows (last episode "
+                                 f"{last}), fewer than the {keep_rows} episodes of the checkpoint in model/; "
+                                 "restore the file or start a new run")
+            i_success, i_return = columns.index("success"), columns.index("return")
+            self.tail = [(row[i_success] in ("1", "True"), float(row[i_return])) for row in kept[-100:]]
             with open(path, "w", newline="") as f:
                 csv.writer(f).writerows(lines[: keep_rows + 1])
             self._f = open(path, "a", newline="")
@@ -131,18 +145,17 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
 
     Either pass a built ``agent`` or an ``algo`` (with an optional ``config``: a config object, a dict
     or a TOML path). ``out``: the run directory (``metrics.csv``, ``config.toml``, ``model/``, ``tb/``);
-    it must not exist yet unless ``resume``. ``env``: an env to use instead of the native one (tests);
-    ``stop(progress)`` is polled after every step (like Ctrl-C: checkpoint and return);
+    it must not exist yet (or be empty) unless ``resume``. ``env``: an env to use instead of the native one
+    (tests); ``stop(progress)`` is polled after every step (like Ctrl-C: checkpoint and return);
     ``max_env_steps``: stop after that many frames (benchmarks; no checkpoint).
     ``evaluate(agent) -> dict`` is called every ``eval_every`` episodes (and at the end); each result, with
     ``episode``, ``env_steps``, ``wall_time`` and ``train_wall_time`` (the run's wall time less the time spent
     evaluating), is a row of ``DIR/evals.csv`` and of the summary's ``evals``.
-    """
-    from uavnav.agents import make_agent
-    from uavnav.agents.base import torch_threads
-    from uavnav.agents.features import check_obs_width, env_obs_width
 
-    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    The run directory is locked for the whole run (:class:`RunLock`: a second run into it is a ValueError at
+    once). A new run that fails (an OSError such as a full disk, or any other exception) before its first
+    checkpoint leaves no files behind, so that it never blocks a retry; a resumed run's files are kept.
+    """
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -154,23 +167,56 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
     if isinstance(eval_every, bool) or not isinstance(eval_every, int) or eval_every < 0:
         raise ValueError(f"eval_every must be a non-negative integer, got {eval_every!r}")
-    out_dir = None if out is None else Path(out)
+    kw = dict(algo=algo, scenario=scenario, episodes=episodes, seed=seed, config=config, resume=resume,
+              num_envs=num_envs, checkpoint_every=checkpoint_every, tensorboard=tensorboard, progress=progress,
+              env=env, stop=stop, max_env_steps=max_env_steps, log=log, evaluate=evaluate, eval_every=eval_every)
+    if out is None:
+        if resume:
+            raise ValueError("--resume needs a run directory (--out)")
+        return _train(agent, out_dir=None, **kw)
+    out_dir = Path(out)
+    if resume and not _has_checkpoint(out_dir):
+        raise ValueError(f"nothing to resume in {str(out_dir)!r}: it has no model/ checkpoint")
+    if not resume and out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"--out {str(out_dir)!r} exists and is not a directory")
+    created = not out_dir.exists()
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with RunLock(out_dir):
+            if not resume and any(p.name != LOCK_NAME for p in out_dir.iterdir()):
+                raise ValueError(f"run directory {str(out_dir)!r} already exists and is not empty; "
+                                 "pass --resume to continue it, or choose another --out")
+            try:
+                return _train(agent, out_dir=out_dir, **kw)
+            except BaseException:
+                if not resume and not _has_checkpoint(out_dir):
+                    _clear_failed_start(out_dir)      # a new run with no checkpoint: nothing to keep
+                raise
+    except BaseException:
+        if created:
+            _rmdir_if_empty(out_dir)
+        raise
+
+
+def _train(agent: Any, *, algo: str | None, scenario: Any, episodes: int, seed: int, out_dir: Path | None,
+           config: Any, resume: bool, num_envs: int, checkpoint_every: int, tensorboard: bool, progress: bool,
+           env: Any, stop: Callable[[dict], bool] | None, max_env_steps: int | None,
+           log: Callable[[str], None] | None, evaluate: Callable[[Any], dict] | None,
+           eval_every: int) -> dict[str, Any]:
+    """The body of :func:`run` (arguments checked, ``out_dir`` locked and checked by it)."""
+    from uavnav.agents import make_agent
+    from uavnav.agents.base import torch_threads
+    from uavnav.agents.features import check_obs_width, env_obs_width
+
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     run_json: dict[str, Any] | None = None
     run_arrays: dict[str, np.ndarray] | None = None
     scen_name = scenario if isinstance(scenario, str) else getattr(scenario, "name", str(scenario))
 
     if resume:
-        if out_dir is None:
-            raise ValueError("--resume needs a run directory (--out)")
-        if not (out_dir / "model").exists() and not (out_dir / "model.old").exists():
-            raise ValueError(f"nothing to resume in {str(out_dir)!r}: it has no model/ checkpoint")
+        assert out_dir is not None
         agent, run_json, run_arrays = _load_run(out_dir, algo, scen_name, seed, num_envs, config)
     else:
-        if out_dir is not None and out_dir.exists() and not out_dir.is_dir():
-            raise ValueError(f"--out {str(out_dir)!r} exists and is not a directory")
-        if out_dir is not None and out_dir.exists() and any(out_dir.iterdir()):
-            raise ValueError(f"run directory {str(out_dir)!r} already exists and is not empty; "
-                             "pass --resume to continue it, or choose another --out")
         if agent is None:
             if algo is None:
                 raise ValueError("give an agent or an algo")
@@ -187,6 +233,8 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
     width = env_obs_width(env)
     if width is not None:
         check_obs_width(agent.spec, width)          # e.g. resuming with another num_sectors
+    if run_json is None:
+        check_budget(agent.config, episodes, n, _max_frames(env, agent))
     columns = BASE_COLUMNS + tuple(agent.extra_columns) + ("wall_time",)
 
     if out_dir is not None:
@@ -217,7 +265,7 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
         episodes_done = int(run_json["episodes_done"])
         wall_before = float(run_json["wall_time"])
 
-    recent: deque = deque(maxlen=100)
+    recent: deque = deque(metrics.tail, maxlen=100)     # the whole run's last 100 episodes, a resume's included
     tb = _tensorboard(out_dir) if tensorboard and out_dir is not None else None
     bar = _progress(progress, episodes, episodes_done)
     t0 = time.perf_counter()
@@ -349,7 +397,8 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
     elapsed = time.perf_counter() - t0
     frames = agent.env_steps - steps_at_start
     rows = metrics.rows
-    last = rows[-100:]
+    last = [{"success": sc, "return": r} for sc, r in metrics.tail] + rows
+    last = last[-100:]
     if interrupted and out_dir is not None:
         log(f"interrupted after {episodes_done} episodes; checkpoint saved to {str(out_dir / 'model')!r} "
             f"(continue with --resume)")
@@ -365,6 +414,117 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
 
 
 # ----------------------------------------------------------------------------------- helpers
+LOCK_NAME = ".uavnav-train.lock"
+"""The lock file :class:`RunLock` holds in a run directory while a run writes it (removed at the end)."""
+
+
+class RunLock:
+    """An exclusive lock on a run directory: ``fcntl.flock`` on ``DIR/.uavnav-train.lock``, held while a run
+    writes the directory. A second lock on it fails at once with a ValueError naming the directory (and the
+    holder's pid). The kernel releases the lock of a process that dies, so a stale file never blocks a run;
+    where ``fcntl`` does not exist (Windows) nothing is locked."""
+
+    def __init__(self, directory: str | Path) -> None:
+        self.dir = Path(directory)
+        self.path = self.dir / LOCK_NAME
+        self.fd: int | None = None
+
+    def __enter__(self) -> RunLock:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - Windows
+            return self
+        while True:
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as e:
+                raise OSError(f"cannot write in run directory {str(self.dir)!r}: {e.strerror or e}") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                holder = os.read(fd, 32).decode(errors="replace").strip()
+                os.close(fd)
+                raise ValueError(f"run directory {str(self.dir)!r} is in use by another training"
+                                 + (f" (pid {holder})" if holder.isdigit() else "")
+                                 + "; wait for it to end, or choose another --out") from None
+            try:              # the previous holder may have removed the file between our open and flock
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                self.fd = fd
+                try:
+                    os.ftruncate(fd, 0)
+                    os.write(fd, f"{os.getpid()}\n".encode())
+                except OSError:   # a full disk: the lock holds all the same
+                    pass
+                return self
+            os.close(fd)
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.fd is not None:
+            try:
+                os.unlink(self.path)
+            except OSError:
+                pass
+            os.close(self.fd)
+            self.fd = None
+
+
+def _has_checkpoint(out_dir: Path) -> bool:
+    return (out_dir / "model").exists() or (out_dir / "model.old").exists()
+
+
+def _clear_failed_start(out_dir: Path) -> None:
+    """Remove what a new run wrote into ``out_dir`` (it was empty when the run started), the lock aside."""
+    for p in out_dir.iterdir():
+        if p.name == LOCK_NAME:
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            try:
+                p.unlink()
+            except OSError:
+                pass
+
+
+def _rmdir_if_empty(d: Path) -> None:
+    try:
+        d.rmdir()
+    except OSError:
+        pass
+
+
+def _max_frames(env: Any, agent: Any) -> int | None:
+    """The frame limit of the training env's episodes (the agent's spec where the env does not say)."""
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    t = getattr(getattr(base, "world", None), "max_frames", None)
+    return t if t is not None else getattr(getattr(agent, "spec", None), "max_frames", None)
+
+
+def check_budget(cfg: Any, episodes: int, num_envs: int, max_frames: int | None) -> None:
+    """ValueError naming the fields if a new run of ``episodes`` episodes could never take a gradient step.
+
+    The replay never holds more than ``buffer_size`` transitions, nor more than the run's frames: at most
+    ``(episodes + num_envs) * max_frames`` (each env ends an episode every max_frames frames at the latest).
+    """
+    starts = getattr(cfg, "learning_starts", None)
+    buffer = getattr(cfg, "buffer_size", None)
+    if starts is None or buffer is None:
+        return
+    if starts > buffer:
+        raise ValueError(f"config key 'learning_starts' ({starts}) is beyond buffer_size ({buffer}): the replay "
+                         "never holds more than buffer_size transitions, so no gradient step would ever happen")
+    need = max(starts, getattr(cfg, "batch_size", 0))
+    if max_frames is not None and need > (episodes + num_envs) * max_frames:
+        horizon = (episodes + num_envs) * max_frames
+        what = "learning_starts" if starts >= need else "batch_size"
+        raise ValueError(f"config key {what!r} ({need}) is beyond the most frames --episodes {episodes} can take "
+                         f"with {num_envs} envs of at most {max_frames} frames ((episodes + num_envs) * max_frames "
+                         f"= {horizon}): no gradient step would ever happen; lower {what} or train more episodes")
+
+
 def _append_csv(path: Path, row: dict[str, Any]) -> None:
     """Append one row to a CSV (header first if the file is new), flushed to disk."""
     new = not path.exists()
@@ -451,4 +611,4 @@ def _progress(enabled: bool, total: int, initial: int):
                 mininterval=0.5, file=sys.stderr)
 
 
-__all__ = ["run", "make_env", "BASE_COLUMNS", "SEED_STRIDE"]
+__all__ = ["run", "make_env", "BASE_COLUMNS", "SEED_STRIDE", "RunLock", "check_budget"]
