@@ -226,6 +226,7 @@ def test_a_model_saved_before_the_avoid_options_loads_as_it_was_trained(tmp_path
     back = agents.load(d)
     assert not (back.config.heading_head or back.config.sensor_delta or back.config.avoid_continuing)
     assert back.config.avoid_proximity == "sensors" and back.in_dim == 18
-    assert (back.config.avoid_critic, back.config.tracker_input, back.config.fusion) == ("td", False, "packed")
+    c = back.config
+    assert (c.avoid_critic, c.tracker_input, c.tracker_veto, c.fusion) == ("td", False, False, "packed")
     obs = np.random.default_rng(0).random((5, 18)).astype(np.float32)
     np.testing.assert_array_equal(back.act(obs, back.initial_state(5))[0], old.act(obs, old.initial_state(5))[0])

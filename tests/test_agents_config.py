@@ -30,9 +30,9 @@ def test_paper_hyper_parameters_are_the_paper_configs():
         c = C.load_toml(algo, f"configs/algos/{algo}-paper.toml")
         assert (c.gamma, c.eps_start, c.eps_decay, c.soft_update_keep, c.buffer_size) == (0.99, 0.3, 1e-3, 0.95, 8100)
     # the paper's Avoid TD updates and Packed Network choosing (exploring its choice); ours are section 9's
-    section9 = ("avoid_critic", "tracker_input", "fusion", "explore_choice")
-    assert [getattr(paper, k) for k in section9] == ["td", False, "packed", True]
-    assert [getattr(default, k) for k in section9] == ["truth", True, "verdict", False]
+    section9 = ("avoid_critic", "tracker_input", "tracker_veto", "fusion", "explore_choice")
+    assert [getattr(paper, k) for k in section9] == ["td", False, False, "packed", True]
+    assert [getattr(default, k) for k in section9] == ["truth", True, True, "verdict", False]
     assert default.buffer_size == 100_000
     drqn = C.load_toml("drqn", "configs/algos/drqn-paper.toml")
     assert (drqn.hidden, drqn.layers, drqn.seq_len, drqn.lr) == (120, 2, 40, 1e-3)

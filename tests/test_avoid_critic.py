@@ -81,7 +81,7 @@ def test_heading_clear_sees_a_head_on_obstacle():
 
 def test_history_input_holds_the_past_readings_and_flown_headings():
     agent = agents.make_agent("layered-rqn", "convergence", dict(SMALL, sensor_delta=True, history=2,
-                                                                 tracker_input=False))
+                                                                 tracker_input=False, tracker_veto=False))
     assert agent.in_dim == 34 + 2 * (16 + 16)
     env = train.make_env("convergence", 3, max_frames_training=6)
     log = _drive(agent, env, 25, label=True)
@@ -345,7 +345,9 @@ def _split_verdicts(agent, obs, state):
 
 
 def test_verdict_fusion_flies_the_acquire_heading_unless_the_avoid_network_finds_it_unsafe():
-    agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic="truth", fusion="verdict"))
+    # the Avoid Network's verdict alone (the tracker's veto on it is off)
+    agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic="truth", fusion="verdict",
+                                                           tracker_veto=False))
     n = 16
     env = train.make_env("mixed", n, max_frames_training=20)
     obs, _ = env.reset(seed=6)
@@ -393,9 +395,10 @@ def test_the_packed_network_is_trained_only_when_it_chooses(fusion):
 def test_fusion_is_checked_and_the_options_it_would_ignore_are_errors():
     with pytest.raises(ValueError, match="'fusion' must be one of packed, verdict"):
         from_mapping("layered-rqn", {"fusion": "bogus"})
+    no_veto = {"tracker_veto": False}          # (the tracker's veto, on by default, needs a dense critic too)
     with pytest.raises(ValueError, match="'fusion'.*avoid_critic"):     # the verdict needs a dense critic
-        from_mapping("layered-rqn", {"fusion": "verdict", "avoid_critic": "td"})
-    assert from_mapping("layered-rqn", {"fusion": "packed", "avoid_critic": "td"}).avoid_critic == "td"
+        from_mapping("layered-rqn", {**no_veto, "fusion": "verdict", "avoid_critic": "td"})
+    assert from_mapping("layered-rqn", {**no_veto, "fusion": "packed", "avoid_critic": "td"}).avoid_critic == "td"
     for key in ("packed_sees_avoid", "explore_choice"):      # options of the Packed Network's choice
         with pytest.raises(ValueError, match=key):
             from_mapping("layered-rqn", {"fusion": "verdict", key: True})

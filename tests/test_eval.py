@@ -294,8 +294,10 @@ def test_choice_flies_one_layered_rqn_sub_network_and_is_refused_for_others(base
                  for k in ("avoid", "acquire")}
         acquire = q["acquire"].argmax(axis=1)
         # the Avoid Network's heading: its best Q (TD critic), else its safe heading nearest the Acquire Network's
+        # (with the tracker's veto: safe by the front end's clearance, the input's last 16, too)
+        safety = LayeredRQNAgent.veto(q["avoid"], x[:, -16:]) if agent.config.tracker_veto else q["avoid"]
         avoid = (q["avoid"].argmax(axis=1) if agent.config.avoid_critic == "td"
-                 else LayeredRQNAgent.safe_heading(q["avoid"], acquire))
+                 else LayeredRQNAgent.safe_heading(safety, acquire))
         np.testing.assert_array_equal(a, avoid if forced == AVOID else acquire)
         flown[forced] = a
     assert (flown[AVOID] != flown[ACQUIRE]).any()          # the two sub-networks fly differently here
