@@ -40,7 +40,15 @@ def main(argv: list[str] | None = None) -> int:
 
     models = args.models or sorted(str(p) for p in (ROOT / "models").iterdir() if (p / "meta.json").exists())
     results, ok = [], True
+    from uavnav import agents
+    from uavnav.deploy.export import unsupported
+
     for m in models:
+        reason = unsupported(agents.load(m))
+        if reason:                              # not a failure of the export: a model it cannot hold yet
+            print(f"skip  {Path(m).name:<24} {reason}", flush=True)
+            results.append({"model": m, "skipped": reason})
+            continue
         t0 = time.perf_counter()
         r = check_model(m, scenario=args.scenario, episodes=args.episodes, seed=args.seed)
         r["wall_s"] = round(time.perf_counter() - t0, 1)

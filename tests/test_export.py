@@ -27,12 +27,17 @@ torch = pytest.importorskip("torch")
 from uavnav import agents  # noqa: E402
 from uavnav.deploy import FORMAT  # noqa: E402
 from uavnav.deploy.check import TIE, TOL_Q, SideBySide  # noqa: E402
-from uavnav.deploy.export import export_onnx, state_spec  # noqa: E402
+from uavnav.deploy.export import export_onnx, state_spec, unsupported  # noqa: E402
 from uavnav.deploy.policy import OnnxPolicy  # noqa: E402
 from uavnav.eval.runner import run_episodes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 MODELS = sorted(p.name for p in (ROOT / "models").iterdir() if (p / "meta.json").exists())
+EXPORTABLE = [m for m in MODELS if unsupported(agents.load(ROOT / "models" / m)) is None]
+"""Shipped models the ONNX step holds (our default Layered-RQN's tracker front end is numpy code, not yet a graph)."""
+LRQN = "layered-rqn-paper-mixed"
+"""The shipped Layered-RQN that exports: the paper's agent (three LSTM networks and the Packed Network's choice)."""
+TD = {"avoid_critic": "td", "tracker_input": False, "tracker_veto": False, "fusion": "packed", "explore_choice": True}
 
 
 @pytest.fixture(scope="module")
@@ -52,11 +57,15 @@ def exported(tmp_path_factory):
     return get
 
 
-def test_every_shipped_model_is_covered():
-    assert len(MODELS) >= 10 and any(m.startswith("layered-rqn") for m in MODELS)
+def test_every_shipped_model_is_covered(tmp_path):
+    assert len(EXPORTABLE) >= 9 and LRQN in EXPORTABLE
+    for name in sorted(set(MODELS) - set(EXPORTABLE)):     # the others: a clear error naming the option
+        with pytest.raises(ValueError, match="cannot export a Layered-RQN trained with tracker_input=True"):
+            export_onnx(ROOT / "models" / name, tmp_path / f"{name}.onnx")
+        assert not (tmp_path / f"{name}.onnx").exists()
 
 
-@pytest.mark.parametrize("name", MODELS)
+@pytest.mark.parametrize("name", EXPORTABLE)
 def test_onnx_flies_like_the_agent(name, exported):
     episodes = 20 if name.startswith("layered-rqn") else 3
     agent = agents.load(ROOT / "models" / name)
@@ -84,7 +93,7 @@ KEYS = ("episodes", "success_rate", "collisions_total", "collisions_mean", "muta
         "timeouts", "frames_mean", "out_of_bounds", "collisions_by_speed")
 
 
-@pytest.mark.parametrize("name,episodes,seed", [("layered-rqn-mixed", 20, 1), ("layered-rqn-mixed", 20, 0),
+@pytest.mark.parametrize("name,episodes,seed", [(LRQN, 20, 1), (LRQN, 20, 0),
                                                 ("dqn-fast", 3, 0)])
 def test_evaluate_onnx_gives_the_model_metrics(name, episodes, seed, exported):
     by_model, by_onnx, differ, ties = _compare_evaluate(name, exported(name), episodes, seed)
@@ -97,16 +106,16 @@ def test_evaluate_onnx_gives_the_model_metrics(name, episodes, seed, exported):
 def test_evaluate_onnx_cli(exported, capsys):
     from uavnav.cli import main
 
-    assert main(["evaluate", "--onnx", str(exported("layered-rqn-mixed")), "--scenario", "mixed",
+    assert main(["evaluate", "--onnx", str(exported(LRQN)), "--scenario", "mixed",
                  "--episodes", "3", "--seed", "1", "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["episodes"] == 3 and out["policy"] == "onnx:layered-rqn" and out["onnx_metadata"]["algorithm"]
-    for bad in (["--choice", "avoid"], ["--model", str(ROOT / "models" / "layered-rqn-mixed")]):
-        assert main(["evaluate", "--onnx", str(exported("layered-rqn-mixed")), "--scenario", "mixed",
+    for bad in (["--choice", "avoid"], ["--model", str(ROOT / "models" / LRQN)]):
+        assert main(["evaluate", "--onnx", str(exported(LRQN)), "--scenario", "mixed",
                      "--episodes", "1", "--seed", "0", *bad]) == 2
 
 
-@pytest.mark.parametrize("name", ["layered-rqn-mixed", "layered-rqn-paper-mixed", "dqn-mixed", "drqn-mixed"])
+@pytest.mark.parametrize("name", [LRQN, "dqn-mixed", "drqn-mixed", "ddqn-fast"])
 def test_metadata_and_initial_state(name, exported):
     agent = agents.load(ROOT / "models" / name)
     pol = OnnxPolicy(exported(name))
@@ -171,7 +180,7 @@ def test_bad_inputs(exported, tmp_path):
     with pytest.raises(ValueError, match="lacks input.*obs.*memory"):
         OnnxPolicy(tmp_path / "relabelled.onnx")
 
-    pol = OnnxPolicy(exported("layered-rqn-mixed"))
+    pol = OnnxPolicy(exported(LRQN))
     st = pol.initial_state(2)
     with pytest.raises(ValueError, match=r"shape \(18,\) or \(N, 18\).*got \(2, 17\)"):
         pol.act(np.zeros((2, 17), np.float32), st)
@@ -197,7 +206,7 @@ def test_bad_inputs(exported, tmp_path):
 
 
 def test_fly_onnx_example_needs_no_torch(exported):
-    path = exported("layered-rqn-mixed")
+    path = exported(LRQN)
     code = ("import runpy, sys; sys.argv = ['fly_onnx.py', sys.argv[1], '--seed', '2']; "
             "runpy.run_path(sys.argv[0].replace('fly_onnx.py', " + repr(str(ROOT / "examples" / "fly_onnx.py"))
             + "), run_name='__main__'); print('TORCH', 'torch' in sys.modules)")
@@ -212,7 +221,7 @@ def test_fly_onnx_example_needs_no_torch(exported):
     # the same episode through the Python agent
     from uavnav.eval.runner import run_episodes as run
 
-    ref = run(agents.load(ROOT / "models" / "layered-rqn-mixed"), "mixed", episodes=1, seeds=[2])[0]
+    ref = run(agents.load(ROOT / "models" / LRQN), "mixed", episodes=1, seeds=[2])[0]
     assert ref["frames"] == ep["frames"] and ref["collisions"] == ep["collisions"]
 
 
@@ -239,8 +248,8 @@ def test_export_and_bench_cli(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("algo,config,scenario", [
-    ("layered-rqn", {"sensor_delta": True, "heading_head": False}, {}),
-    ("layered-rqn", None, {"num_sectors": 8}),
+    ("layered-rqn", dict(TD, sensor_delta=True, heading_head=False), {}),
+    ("layered-rqn", TD, {"num_sectors": 8}),
     ("dqn", None, {"num_sectors": 8}),
     ("drqn", {"bearing_encoding": "cos_sin"}, {}),
     ("ddqn", {"bearing_encoding": "cos_sin"}, {}),
@@ -277,7 +286,7 @@ def test_tie_assumption_holds_for_the_agent_itself():
     rounding of other kernel paths) by about as much as the file's differ from them (measured: ~2e-5)."""
     from uavnav.deploy.export import agent_q
 
-    agent = agents.load(ROOT / "models" / "layered-rqn-mixed")
+    agent = agents.load(ROOT / "models" / LRQN)
     worst = 0.0
 
     class BatchOfOne(SideBySide):

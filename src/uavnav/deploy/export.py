@@ -124,6 +124,25 @@ class _LSTMExport:
         return inp, torch.cat(hs + cs, dim=0).transpose(0, 1)
 
 
+LAYERED_PLAIN = (("history", 0), ("avoid_critic", "td"), ("tracker_input", False), ("tracker_veto", False),
+                 ("packed_sees_avoid", False), ("fusion", "packed"))
+"""Layered-RQN options the ONNX step does not hold yet, with their exportable value (the tracker front end
+of our defaults is numpy code: its Kalman tracks and data association are not in the graph)."""
+
+
+def unsupported(agent: Any) -> str | None:
+    """Why ``agent`` cannot be exported (an error message naming the option), or None if it can."""
+    algo = getattr(agent, "algo", None)
+    if algo not in SUPPORTED:
+        return f"cannot export algorithm {algo!r}; exportable: {', '.join(SUPPORTED)}"
+    if algo == "layered-rqn":
+        for key, plain in LAYERED_PLAIN:
+            if getattr(agent.config, key, plain) != plain:
+                return (f"cannot export a Layered-RQN trained with {key}={getattr(agent.config, key)!r} yet; "
+                        f"exportable: {key}={plain!r} (e.g. configs/algos/layered-rqn-paper.toml)")
+    return None
+
+
 def build_step_module(agent: Any):
     """(``nn.Module`` whose forward(obs, *state) is the agent's greedy policy step, its head output names).
 
@@ -224,10 +243,9 @@ def build_step_module(agent: Any):
 
         return DRQNStep(), ["action", "q"]
 
-    for key, plain in (("history", 0), ("avoid_critic", "td"), ("tracker_input", False), ("packed_sees_avoid", False)):
-        if getattr(cfg, key, plain) != plain:
-            raise ValueError(f"cannot export a Layered-RQN trained with {key}={getattr(cfg, key)!r} yet; "
-                             f"exportable: {key}={plain!r}")
+    reason = unsupported(agent)
+    if reason:
+        raise ValueError(reason)
     delta = bool(cfg.sensor_delta)
     n_delta = int(agent.in_dim) - width if delta else 0
 
