@@ -155,6 +155,24 @@ def test_a_stale_lock_file_of_a_killed_run_does_not_block(tmp_path):
     assert not (out / train.LOCK_NAME).exists() and len(_csv_rows(out / "metrics.csv")) == 3
 
 
+def test_the_folder_of_a_run_killed_before_its_first_episode_is_reused(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()       # what SIGKILL leaves: config.toml, a header-only metrics.csv, the lock file, a temp model
+    (out / "config.toml").write_text("algo = 'dqn'\n")
+    (out / "metrics.csv").write_text(",".join(train.BASE_COLUMNS) + ",wall_time\n")
+    (out / train.LOCK_NAME).write_text("999999\n")
+    (out / ".model.tmp-999999").mkdir()
+    assert main(_train_argv(tmp_path, out)) == 0
+    assert "reusing" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["config.toml", "metrics.csv", "model"]
+    # a killed run's finished episodes are kept: its folder is refused, not reused
+    (out / "model").rename(tmp_path / "elsewhere")
+    assert main(_train_argv(tmp_path, out)) == 2
+    line = _one_line_error(capsys.readouterr().err)
+    assert "holds a run that ended without a checkpoint (3 episodes in metrics.csv)" in line
+    assert len(_csv_rows(out / "metrics.csv")) == 3
+
+
 # -------------------------------------------------------------------------------------------- pipe
 def test_a_broken_pipe_exits_quietly():
     r, w = os.pipe()

@@ -183,7 +183,16 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         with RunLock(out_dir):
+            if not resume and _killed_start(out_dir):
+                (log or (lambda msg: print(msg, file=sys.stderr, flush=True)))(
+                    f"note: reusing {str(out_dir)!r}: the run started there ended before its first episode")
+                _clear_failed_start(out_dir)
             if not resume and any(p.name != LOCK_NAME for p in out_dir.iterdir()):
+                if (out_dir / "config.toml").is_file() and not _has_checkpoint(out_dir):
+                    raise ValueError(f"run directory {str(out_dir)!r} holds a run that ended without a checkpoint "
+                                     f"({_rows_in(out_dir / 'metrics.csv')} episodes in metrics.csv), which "
+                                     "--resume cannot continue; remove the directory to start over, or choose "
+                                     "another --out")
                 raise ValueError(f"run directory {str(out_dir)!r} already exists and is not empty; "
                                  "pass --resume to continue it, or choose another --out")
             try:
@@ -473,6 +482,30 @@ class RunLock:
 
 def _has_checkpoint(out_dir: Path) -> bool:
     return (out_dir / "model").exists() or (out_dir / "model.old").exists()
+
+
+RUN_FILES = frozenset({"config.toml", "config.toml.tmp", "metrics.csv", "evals.csv", "tb", LOCK_NAME})
+"""What a run writes into its directory besides the checkpoint (model/, model.old, .model.tmp-PID)."""
+
+
+def _killed_start(out_dir: Path) -> bool:
+    """Whether ``out_dir`` (locked by us) holds only what a run killed before its first episode leaves: no
+    checkpoint, no other files, a metrics.csv without rows. Such a directory can be reused for a new run."""
+    if _has_checkpoint(out_dir):
+        return False
+    names = {p.name for p in out_dir.iterdir()}
+    if ("config.toml" not in names or "evals.csv" in names
+            or any(n not in RUN_FILES and not n.startswith(".model.tmp-") for n in names)):
+        return False
+    return _rows_in(out_dir / "metrics.csv") == 0
+
+
+def _rows_in(path: Path) -> int:
+    """Rows of a CSV file after its header (0 if it does not exist)."""
+    if not path.is_file():
+        return 0
+    with open(path, newline="") as f:
+        return max(sum(1 for _ in csv.reader(f)) - 1, 0)
 
 
 def _clear_failed_start(out_dir: Path) -> None:
