@@ -14,6 +14,8 @@ ROOT = Path(__file__).resolve().parents[3]
 NAMES = ("fig5", "table2", "fig6", "fig7", "table3", "fig8", "smoke", "models")
 MODEL_SOURCES = ("table3", "fig8")
 """Shipped models are the seed-0 runs of these experiments' training grids (mixed and fast)."""
+SHIPPED = ("dqn", "ddqn", "dpqn", "drqn", "layered-rqn", "layered-rqn-paper")
+"""Which of those runs are shipped: our algorithms and the paper's Layered-RQN (not the peers or other variants)."""
 
 
 def register(sub: Any, bench_sub: Any) -> None:
@@ -115,7 +117,7 @@ def _ship_models(args: argparse.Namespace, runs: Path) -> int:
     for name in MODEL_SOURCES:
         exp = spec.load(name, quick=args.quick)
         trains, _ = plan(exp, runs)
-        jobs += [j for j in trains if j["seed"] == 0]
+        jobs += [j for j in trains if j["seed"] == 0 and j["algo"] in SHIPPED]
     done = _execute(jobs, args, "models: training")
     dest_root = Path(args.out) if args.out else ROOT / "models" / ("quick" if args.quick else "")
     shipped = []
