@@ -290,8 +290,9 @@ def _convert(name: str, hint: Any, value: Any) -> Any:
 
 AVOID_PROXIMITY = ("sensors", "obstacles")
 AVOID_CRITICS = ("td", "truth", "track")
-FUSIONS = ("packed", "verdict")
 """Values of ``avoid_critic`` (see ``layered_rqn.py``)."""
+FUSIONS = ("packed", "verdict")
+"""Values of ``fusion``: the Packed Network's choice (the paper) or the Avoid Network's verdict."""
 BEARING_ENCODINGS = ("angle", "cos_sin")
 """Values of ``bearing_encoding`` (``features.BEARING_ENCODINGS``)."""
 
