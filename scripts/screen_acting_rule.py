@@ -3,14 +3,15 @@
 Flies one trained model (``--model``, a run of our defaults) on ``mixed`` (validation mode, Table 3's
 protocol) with the rule that picks its heading changed, one variant after the other, on the same episodes:
 
-    base           the model's own rule (the Avoid Network's safety, the Acquire Network's heading wanted)
+    base           the learnt verdict alone: the Avoid Network's safety (no veto), the Acquire Network's heading
     threshold=T    a heading is safe when the Avoid Network's logit is > T instead of > 0
     greedy         the wanted heading is the (remembered) target bearing instead of the Acquire Network's
     veto           a heading is also unsafe where the front end's clearance is <= 0 (``tracker_veto``)
     trackrule      safety = the front end's clearance > 1.5 m alone (no learnt safety; ``track``'s margin)
-    greedy+trackrule
+    A+B            both changes, e.g. greedy+trackrule, veto+threshold=1
 
     python scripts/screen_acting_rule.py --model DIR --seed 5 --episodes 150 base veto threshold=1 greedy trackrule
+    python scripts/screen_acting_rule.py --model DIR --scenario fast --speed 40 --seed 5 base veto
 
 Prints one JSON line per variant. Tune on seeds you never report (docs/reconstruction.md, section 9).
 """
@@ -31,7 +32,7 @@ from uavnav.eval.runner import run_episodes
 from uavnav.planners.base import heading_index
 from uavnav.sim.world import NUM_HEADINGS
 
-VARIANTS = ("base", "greedy", "veto", "trackrule", "greedy+trackrule")
+PARTS = ("base", "greedy", "veto", "trackrule")
 
 
 def flown(model: str, variant: str) -> LayeredRQNAgent:
@@ -39,9 +40,9 @@ def flown(model: str, variant: str) -> LayeredRQNAgent:
     agent = agents.load(model)
     if not isinstance(agent, LayeredRQNAgent) or not agent.config.tracker_input:
         raise SystemExit(f"--model {model}: needs a Layered-RQN model trained with tracker_input = true")
-    agent.config = C.merged(agent.config, tracker_veto=variant == "veto")
-    threshold = float(variant.split("=", 1)[1]) if variant.startswith("threshold=") else 0.0
     parts = set(variant.split("+"))
+    agent.config = C.merged(agent.config, tracker_veto="veto" in parts)
+    threshold = sum(float(p.split("=", 1)[1]) for p in parts if p.startswith("threshold="))
     ns = agent.spec.num_sectors
     plain = LayeredRQNAgent.q_values
 
@@ -65,15 +66,20 @@ def main() -> None:
     p.add_argument("--model", required=True)
     p.add_argument("--seed", type=int, default=5)
     p.add_argument("--episodes", type=int, default=150)
+    p.add_argument("--scenario", default="mixed")
+    p.add_argument("--speed", type=float, default=None, help="one obstacle speed class (m/frame), as evaluate --speed")
     p.add_argument("variants", nargs="+")
     args = p.parse_args()
     for v in args.variants:
-        if v not in VARIANTS and not v.startswith("threshold="):
-            raise SystemExit(f"unknown variant {v!r}; choose from {', '.join(VARIANTS)} or threshold=T")
+        bad = [p for p in v.split("+") if p not in PARTS and not p.startswith("threshold=")]
+        if bad:
+            raise SystemExit(f"unknown variant part {bad[0]!r}; combine {', '.join(PARTS)} and threshold=T with +")
+    extra = {} if args.speed is None else {"obstacle_speed": args.speed}
     for v in args.variants:
-        s = summarize(run_episodes(flown(args.model, v), "mixed", mode="validation", episodes=args.episodes,
-                                   seed=args.seed))
-        print(json.dumps({"variant": v, "seed": args.seed, "episodes": args.episodes,
+        s = summarize(run_episodes(flown(args.model, v), args.scenario, mode="validation", episodes=args.episodes,
+                                   seed=args.seed, **extra))
+        print(json.dumps({"variant": v, "scenario": args.scenario, "speed": args.speed, "seed": args.seed,
+                          "episodes": args.episodes,
                           "success_rate": round(s["success_rate"], 3),
                           "collisions_mean": round(s["collisions_mean"], 3),
                           "out_of_bounds": s["out_of_bounds"], "timeouts": s["timeouts"]}), flush=True)

@@ -27,10 +27,10 @@ from __future__ import annotations
 
 import tomllib
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 from typing import Any
 
-CONFIG_DIR = Path(__file__).resolve().parents[3] / "configs" / "experiments"
+from uavnav import paths
+
 REPORTS = ("fig5", "table2", "fig6", "fig7", "table3", "fig8", "smoke")
 
 
@@ -50,6 +50,8 @@ class TrainSpec:
     """Worlds stepped together while training (0: the algorithm's default)."""
     variants: dict = field(default_factory=dict)
     """Named variants trained beside ``algos``: {name = "configs/algos/X.toml"} (the file's ``algo`` key)."""
+    variant_seeds: tuple[int, ...] = ()
+    """Training seeds of the variants (empty: ``seeds``)."""
     peers: tuple[str, ...] = ()
     """Peers from the ecosystem trained beside ``algos`` on the same frame budget (sb3-*: needs ``.[peers]``)."""
     peer_seeds: tuple[int, ...] = ()
@@ -133,7 +135,7 @@ def variant_algo(name: str, path: Any, where: str = "train.variants") -> str:
     if not isinstance(path, str):
         raise ValueError(f"{where}.{name} must be the path of an algorithm TOML file, got {path!r}")
     try:
-        algo = tomllib.loads(Path(path).read_text()).get("algo")
+        algo = tomllib.loads(paths.resolve(path).read_text()).get("algo")
     except (OSError, tomllib.TOMLDecodeError) as e:
         raise ValueError(f"{where}.{name}: cannot read {path!r}: {e}") from None
     if algo not in ALGOS:
@@ -206,11 +208,11 @@ def parse(data: dict, quick: bool = False, where: str = "experiment") -> Experim
 
 def load(name_or_path: str, quick: bool = False) -> Experiment:
     """Load configs/experiments/<name>.toml (or a path to a TOML file)."""
-    p = Path(name_or_path)
+    p = paths.resolve(name_or_path)
     if p.suffix != ".toml":
-        p = CONFIG_DIR / f"{name_or_path}.toml"
+        p = paths.experiments_dir() / f"{name_or_path}.toml"
         if not p.is_file():
-            known = sorted(q.stem for q in CONFIG_DIR.glob("*.toml"))
+            known = paths.experiment_names()
             raise ValueError(f"unknown experiment {name_or_path!r}; choose one of {', '.join(known)}")
     if not p.is_file():
         raise ValueError(f"experiment file {str(p)!r} does not exist")
