@@ -78,7 +78,8 @@ def load(path: str | Path, algo: str | None = None, scenario: Any = None, **_int
 
     Reads only JSON and safetensors (never unpickles), checks every file against the sha256 in
     ``meta.json``, and raises ValueError for a missing or corrupted file, an unknown format, or an
-    ``algo`` other than the one requested. ``scenario`` (a name, TOML path, Scenario or env; optional):
+    ``algo`` other than the one requested. A relative ``models/NAME`` missing from the current directory is
+    the shipped model (:func:`uavnav.paths.resolve`). ``scenario`` (a name, TOML path, Scenario or env; optional):
     the env it will fly; a ValueError naming ``num_sectors`` if its observation width differs from the
     one the model was trained with (``env_spec.obs_dim`` in config.json). The agent has ``metadata``
     (algo, scenario, seed, episodes, ...). Training state (targets, optimizer, replay) is not loaded: see ``train.run``.
@@ -95,7 +96,9 @@ def load(path: str | Path, algo: str | None = None, scenario: Any = None, **_int
         d, meta, files = Path(path), _internal["_meta"], _internal["_files"]
     else:
         from uavnav.agents import peers
+        from uavnav.paths import resolve
 
+        path = resolve(path)                # models/NAME: the shipped model, from any directory
         if peers.is_peer_dir(path):
             return peers.load(path, algo=algo, scenario=scenario)
         d, meta, files = ckpt.read_model_dir(path)

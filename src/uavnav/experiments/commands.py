@@ -10,7 +10,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[3]
+from uavnav import paths
+
+ROOT = paths.work_root()
+"""Where runs/ and docs/results/ go by default: the checkout, or the current directory when installed."""
 NAMES = ("fig5", "table2", "fig6", "fig7", "table3", "fig8", "smoke", "models")
 MODEL_SOURCES = ("table3", "fig8")
 """Shipped models are the seed-0 runs of these experiments' training grids (mixed and fast)."""
@@ -38,7 +41,8 @@ def register(sub: Any, bench_sub: Any) -> None:
 
     d = sub.add_parser("demo", help="the main job: the shipped Layered-RQN on the Table 3 protocol, and demo.gif")
     d.add_argument("--episodes", type=positive_int, default=150, help="evaluation episodes (Table 3: 150)")
-    d.add_argument("--model", default=str(ROOT / "models" / "layered-rqn-mixed"), help="model directory")
+    d.add_argument("--model", default=str(paths.model_dir("layered-rqn-mixed")),
+                   help="model directory (default: the shipped models/layered-rqn-mixed)")
     d.add_argument("--out", default="demo.gif", help="animation of the first episode")
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=demo)
@@ -152,7 +156,7 @@ def demo(args: argparse.Namespace) -> int:
     entries: list[tuple[str, str | None, str | None]] = []
     if model.is_dir():
         entries.append(("layered-rqn (shipped)", str(model), None))
-    elif args.model != str(ROOT / "models" / "layered-rqn-mixed"):    # given on the command line: an error
+    elif args.model != str(paths.model_dir("layered-rqn-mixed")):    # given on the command line: an error
         raise ValueError(f"--model {args.model!r} is not a model directory"
                          + (" (it is a file)" if model.exists() else " (it does not exist)"))
     else:

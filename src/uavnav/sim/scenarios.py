@@ -354,8 +354,11 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 
 def read_toml(path: str | Path, what: str = "file") -> dict[str, Any]:
     """Read a TOML file into a dict; ValueError naming ``what`` and the path if it is missing, a directory,
-    unreadable, not UTF-8 text or not valid TOML."""
-    p = Path(path)
+    unreadable, not UTF-8 text or not valid TOML. A relative ``configs/...`` path missing from the current
+    directory is looked up in uavnav's data folder (:func:`uavnav.paths.resolve`)."""
+    from uavnav.paths import resolve
+
+    p = resolve(path)
     if p.is_dir():
         raise ValueError(f"{what} {str(p)!r} is a directory, not a file")
     if not p.exists():
