@@ -39,6 +39,9 @@ def test_every_shipped_experiment_file_parses_full_and_quick(name):
     ({"name": "table3", "train": {"algos": ["dqn"], "variants": {"dqn": "configs/algos/dqn.toml"}}}, "algorithm's"),
     ({"name": "table3", "train": {"variants": {"x": "configs/algos/none.toml"}}}, "cannot read"),
     ({"name": "table3", "train": {"variants": {"x": 3}}}, "path"),
+    ({"name": "table3", "train": {"peers": ["sb3-a2c"]}}, "train.peers.*sb3-a2c.*sb3-ppo"),
+    ({"name": "table3", "train": {"peers": ["dqn"]}}, "train.peers.*'dqn'"),
+    ({"name": "table3", "train": {"eval_every": 10, "eval_episodes": 0}}, "eval_episodes"),
 ])
 def test_bad_experiment_specs_name_the_field(data, match):
     with pytest.raises(ValueError, match=match):
@@ -53,13 +56,20 @@ def test_unknown_experiment_name_lists_the_known_ones():
 def test_plan_covers_the_grid(tmp_path):
     exp = spec.load("table3")
     trains, evals = jobs.plan(exp, tmp_path)
-    assert len(trains) == (len(exp.train.algos) + len(exp.train.variants)) * len(exp.train.seeds)
+    t = exp.train
+    assert len(trains) == (len(t.algos) * len(t.seeds) + len(t.variants) * len(t.variant_seeds or t.seeds)
+                           + len(t.peers) * len(t.peer_seeds or t.seeds))
     assert len(evals) == len(exp.evaluate.policies) + len(trains)
     assert len({j["result"] for j in evals}) == len(evals)          # distinct cache entries
+    peers = [j for j in trains if j["algo"] in t.peers]
+    assert peers and all("eval_every" not in j for j in peers)       # SB3 trains in one go, unevaluated
+    ours = [j for j in trains if j["algo"] not in t.peers]
+    assert all(j["eval_every"] == t.eval_every > 0 for j in ours)
     fig8 = spec.load("fig8")
     _, e8 = jobs.plan(fig8, tmp_path)
-    assert len(e8) == len(fig8.evaluate.settings) * (len(fig8.evaluate.policies)
-                                                     + len(fig8.train.algos) * len(fig8.train.seeds))
+    f = fig8.train
+    assert len(e8) == len(fig8.evaluate.settings) * (len(fig8.evaluate.policies) + len(f.algos) * len(f.seeds)
+                                                     + len(f.peers) * len(f.peer_seeds or f.seeds))
     # the same training run is shared by experiments that need it
     t6, _ = jobs.plan(spec.load("fig7"), tmp_path)
     assert {j["dir"] for j in t6} <= {j["dir"] for j in trains}
@@ -78,7 +88,7 @@ def test_a_variant_trains_its_config_file_beside_the_plain_algorithms(tmp_path):
     for job in trains:
         jobs.run_job(job)
     ours, paper = (agents.load(Path(j["dir"]) / "model") for j in trains)
-    assert ours.in_dim == 34 and paper.in_dim == 18 and not paper.config.heading_head
+    assert ours.in_dim == 50 and paper.in_dim == 18 and not paper.config.heading_head
 
 
 def test_job_key_is_stable_and_sensitive():

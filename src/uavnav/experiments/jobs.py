@@ -52,7 +52,8 @@ def plan(exp: Experiment, runs: Path) -> tuple[list[dict], list[dict]]:
     models: list[tuple[str, int, str]] = []
     if exp.train is not None:
         t = exp.train
-        named = [(algo, None, t.seeds) for algo in t.algos] + [(a, c, t.variant_seeds or t.seeds) for a, c in t.variants.items()]
+        named = [(algo, None, t.seeds) for algo in t.algos]
+        named += [(a, c, t.variant_seeds or t.seeds) for a, c in t.variants.items()]
         named += [(peer, None, t.peer_seeds or t.seeds) for peer in t.peers]
         for algo, config, seeds in named:
             for seed in seeds:
