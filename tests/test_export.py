@@ -60,7 +60,7 @@ def exported(tmp_path_factory):
 def test_every_shipped_model_is_covered(tmp_path):
     assert len(EXPORTABLE) >= 9 and LRQN in EXPORTABLE
     for name in sorted(set(MODELS) - set(EXPORTABLE)):     # the others: a clear error naming the option
-        with pytest.raises(ValueError, match="cannot export a Layered-RQN trained with tracker_input=True"):
+        with pytest.raises(ValueError, match="cannot export a Layered-RQN trained with (avoid_critic|tracker_input)"):
             export_onnx(ROOT / "models" / name, tmp_path / f"{name}.onnx")
         assert not (tmp_path / f"{name}.onnx").exists()
 
