@@ -62,12 +62,12 @@ def read_metrics(run_dir: str | Path) -> list[dict[str, float]]:
     p = Path(run_dir) / "metrics.csv"
     if not p.is_file():
         raise ValueError(f"{p} does not exist (training did not finish?)")
-    with p.open() as f:
-        rows = list(csv.DictReader(f))
-    out = []
-    for r in rows:
-        out.append({k: _num(v) for k, v in r.items()})
-    return out
+    return _rows(p)
+
+
+def _rows(path: Path) -> list[dict[str, float]]:
+    with path.open(newline="") as f:
+        return [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
 def _num(v: str) -> float:
@@ -281,18 +281,12 @@ def training_budget(train) -> str:
 def read_evals(run_dir: str | Path) -> list[dict[str, float]]:
     """A training run's evals.csv (periodic evaluations during training) as float rows; [] if it has none."""
     p = Path(run_dir) / "evals.csv"
-    if not p.is_file():
-        return []
-    with open(p, newline="") as f:
-        return [{k: _num(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    return _rows(p) if p.is_file() else []
 
 
-def time_to(rows: list[dict[str, float]], sr: float) -> float | None:
-    """Training wall time (evaluations excluded) of the first periodic evaluation with SR >= ``sr``; None if none."""
-    for r in rows:
-        if r["success_rate"] >= sr:
-            return r["train_wall_time"]
-    return None
+def first_reaching(rows: list[dict[str, float]], sr: float) -> dict[str, float] | None:
+    """The first periodic evaluation with SR >= ``sr`` (its ``train_wall_time`` excludes evaluations); None if none."""
+    return next((r for r in rows if r["success_rate"] >= sr), None)
 
 
 def render_eval_curves(train, path: Path, mark: float = 0.8) -> str:
@@ -313,10 +307,9 @@ def render_eval_curves(train, path: Path, mark: float = 0.8) -> str:
             t = [r["train_wall_time"] / 60 for r in rows]
             ax.plot(t, [r["success_rate"] for r in rows], "o-", ms=3, color=COLOURS.get(m), alpha=0.85,
                     label=m if i == 0 else None)
-            hit = time_to(rows, mark)
-            ep = next((int(r["episode"]) for r in rows if r["success_rate"] >= mark), None)
-            lines.append(f"| {m} | {seed} | {'not reached' if hit is None else f'{hit:.0f}'} | "
-                         f"{'-' if ep is None else ep} | {rows[-1]['success_rate']:.2f} | {len(rows)} |")
+            hit = first_reaching(rows, mark)
+            when = "not reached | -" if hit is None else f"{hit['train_wall_time']:.0f} | {int(hit['episode'])}"
+            lines.append(f"| {m} | {seed} | {when} | {rows[-1]['success_rate']:.2f} | {len(rows)} |")
     ax.axhline(mark, color="k", lw=0.8, ls="--")
     ax.set_xlabel("training wall time on this machine, evaluations excluded (min)")
     ax.set_ylabel("SR, Table 3 protocol")
