@@ -75,6 +75,14 @@ class DQNConfig(CommonConfig):
     """Target bearing in the network input: "angle" (bearing / pi, the paper's) or "cos_sin" (cos b, sin b)."""
     proximity: str = "obstacles"
     """Closeness term of the learning reward: "sensors" (the env's, walls included) or "obstacles" (d_obstacle)."""
+    sensor_delta: bool = False
+    """Append the readings' change since the last frame (num_sectors numbers) to every frame's input."""
+    tracker_input: bool = False
+    """Append the track front end's clearance of each heading (the input our Layered-RQN gets; agents/extras.py)."""
+    tracker_tracks: int = 32
+    """With tracker_input: tracks kept per env in the acting state (the nearest)."""
+    tracker_clip: float = 20.0
+    """With tracker_input: clearances are clipped to +-this many metres and divided by it."""
 
 
 @dataclass
@@ -128,6 +136,14 @@ class DRQNConfig(CommonConfig):
     """Target bearing in the network input: "angle" (bearing / pi, the paper's) or "cos_sin" (cos b, sin b)."""
     proximity: str = "obstacles"
     """Closeness term of the learning reward: "sensors" (the env's, walls included) or "obstacles" (d_obstacle)."""
+    sensor_delta: bool = False
+    """Append the readings' change since the last frame (num_sectors numbers) to every frame's input."""
+    tracker_input: bool = False
+    """Append the track front end's clearance of each heading (the input our Layered-RQN gets; agents/extras.py)."""
+    tracker_tracks: int = 32
+    """With tracker_input: tracks kept per env in the acting state (the nearest)."""
+    tracker_clip: float = 20.0
+    """With tracker_input: clearances are clipped to +-this many metres and divided by it."""
 
 
 @dataclass
@@ -230,7 +246,7 @@ _UNIT = {"gamma", "avoid_gamma", "avoid_priority_alpha", "avoid_priority_beta",
          "packed_gamma", "soft_update_keep", "eps_start", "eps_final", "eps_decay",
          "beta_start"}
 _POSITIVE = {"lr", "reward_scale", "avoid_reward_scale", "lr_avoid", "lr_acquire", "lr_packed", "huber_delta",
-             "safety_unsafe_weight", "safety_clip"}
+             "safety_unsafe_weight", "safety_clip", "tracker_clip"}
 _NONNEG = {"avoid_unroll", "grad_clip_norm", "zeta", "failure_punishment", "avoid_reward_offset", "alpha",
            "priority_eps", "learning_starts", "history"}
 

@@ -22,12 +22,13 @@ import torch
 
 from uavnav.agents.base import Agent
 from uavnav.agents.config import DQNConfig
+from uavnav.agents.extras import ExtraInputs
 from uavnav.agents.features import encode_bearing, input_width, learning_reward
 from uavnav.agents.nets import MLPQ, adam, clip_grads, soft_update, td_loss
 from uavnav.agents.replay import Replay
 
 
-class DQNAgent(Agent):
+class DQNAgent(ExtraInputs, Agent):
     """DQN; see the module docstring."""
 
     algo = "dqn"
@@ -35,7 +36,7 @@ class DQNAgent(Agent):
 
     def build(self) -> None:
         c, s = self.config, self.spec
-        self.frame_dim = input_width(s.obs_dim, c.bearing_encoding)
+        self.frame_dim = input_width(s.obs_dim, c.bearing_encoding) + self.extra_width()
         self.in_dim = self.frame_dim * c.frame_stack
         self.q = MLPQ(self.in_dim, c.hidden, s.n_actions)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
@@ -58,12 +59,15 @@ class DQNAgent(Agent):
     # ------------------------------------------------------------------------------- acting
     def blank_state(self, n: int) -> dict[str, np.ndarray]:
         return {"stack": np.zeros((n, self.config.frame_stack, self.frame_dim), dtype=np.float32),
-                "fresh": np.ones(n, dtype=bool)}
+                "fresh": np.ones(n, dtype=bool), **self.extra_blank(n)}
 
     def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
-        """The shared network input (target memory applied) with the bearing encoded (``bearing_encoding``)."""
+        """The shared network input (target memory applied) with the bearing encoded (``bearing_encoding``), then
+        the optional inputs (``sensor_delta``, ``tracker_input``: agents/extras.py)."""
         x, offset = super().preprocess(obs, state)
-        return encode_bearing(x, self.config.bearing_encoding), offset
+        x = encode_bearing(x, self.config.bearing_encoding)
+        extra = self.extra_features(obs, state)
+        return (np.concatenate([x, *extra], axis=1) if extra else x), offset
 
     def stacked(self, x: np.ndarray, state: dict) -> np.ndarray:
         """The frame stack with ``x`` pushed in (filled with ``x`` at an episode start)."""
@@ -82,7 +86,8 @@ class DQNAgent(Agent):
         coin = self.explore_mask(n, eps)
         if coin.any():
             a[coin] = self.rng.integers(0, self.spec.n_actions, size=int(coin.sum()))
-        new_state = {"memory": self.remember(offset, a), "stack": stack, "fresh": np.zeros(n, dtype=bool)}
+        new_state = {"memory": self.remember(offset, a), "stack": stack, "fresh": np.zeros(n, dtype=bool),
+                     **self.extra_next(obs, a)}
         return a, new_state, {"x": flat}
 
     # ----------------------------------------------------------------------------- learning

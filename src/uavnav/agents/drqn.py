@@ -26,12 +26,13 @@ import torch
 
 from uavnav.agents.base import Agent
 from uavnav.agents.config import DRQNConfig
+from uavnav.agents.extras import ExtraInputs
 from uavnav.agents.features import encode_bearing, input_width, learning_reward
 from uavnav.agents.nets import LSTMQ, adam, clip_grads, soft_update
 from uavnav.agents.replay import EpisodeReplay
 
 
-class DRQNAgent(Agent):
+class DRQNAgent(ExtraInputs, Agent):
     """DRQN; see the module docstring."""
 
     algo = "drqn"
@@ -39,7 +40,7 @@ class DRQNAgent(Agent):
 
     def build(self) -> None:
         c, s = self.config, self.spec
-        d = input_width(s.obs_dim, c.bearing_encoding)
+        d = input_width(s.obs_dim, c.bearing_encoding) + self.extra_width()
         self.q = LSTMQ(d, c.hidden, c.layers, s.n_actions)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self.fields = {"x": ((d,), np.float32), "a": ((), np.int64), "r": ((), np.float32),
@@ -54,12 +55,15 @@ class DRQNAgent(Agent):
 
     # ------------------------------------------------------------------------------- acting
     def blank_state(self, n: int) -> dict[str, np.ndarray]:
-        return {"s": self.q.zero_state(n).numpy()}
+        return {"s": self.q.zero_state(n).numpy(), **self.extra_blank(n)}
 
     def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
-        """The shared network input (target memory applied) with the bearing encoded (``bearing_encoding``)."""
+        """The shared network input (target memory applied) with the bearing encoded (``bearing_encoding``), then
+        the optional inputs (``sensor_delta``, ``tracker_input``: agents/extras.py)."""
         x, offset = super().preprocess(obs, state)
-        return encode_bearing(x, self.config.bearing_encoding), offset
+        x = encode_bearing(x, self.config.bearing_encoding)
+        extra = self.extra_features(obs, state)
+        return (np.concatenate([x, *extra], axis=1) if extra else x), offset
 
     def policy_step(self, obs: np.ndarray, state: dict, eps: float):
         x, offset = self.preprocess(obs, state)
@@ -69,7 +73,7 @@ class DRQNAgent(Agent):
         coin = self.explore_mask(n, eps)
         if coin.any():
             a[coin] = self.rng.integers(0, self.spec.n_actions, size=int(coin.sum()))
-        return a, {"memory": self.remember(offset, a), "s": s2.numpy()}, {"x": x}
+        return a, {"memory": self.remember(offset, a), "s": s2.numpy(), **self.extra_next(obs, a)}, {"x": x}
 
     # ----------------------------------------------------------------------------- learning
     def _ensure_stage(self, n: int, frames: int) -> None:

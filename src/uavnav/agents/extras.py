@@ -1,0 +1,81 @@
+"""Optional network inputs of the baselines (DQN family, DRQN): the inputs our Layered-RQN gets, so that a
+comparison with it can give both the same information (docs/reconstruction.md, section 10).
+
+``sensor_delta``   the readings' change since the last frame (S numbers; 0 at an episode's first frame).
+``tracker_input``  the ``track`` front end's clearance of each of the 16 headings (16 numbers: its worst
+                   predicted miss distance in metres, clipped at +-``tracker_clip`` and divided by it). The front
+                   end sees only the observation (``uses_ground_truth = False``); its tracks are part of the
+                   acting state, reset per env at an episode start like every other row of it.
+
+Both are appended after the frame's own input, in this order. The hooks are called by the agents'
+``blank_state`` / ``preprocess`` / ``policy_step``; ``preprocess`` takes in the frame on a copy of the
+carried tracks, so that computing the next input for replay changes nothing the next step sees.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from uavnav.sim.world import NUM_HEADINGS
+
+
+class ExtraInputs:
+    """Mixin of an :class:`uavnav.agents.base.Agent` whose config has ``sensor_delta``, ``tracker_input``,
+    ``tracker_tracks`` and ``tracker_clip``."""
+
+    config: Any
+    spec: Any
+    _front: Any = None
+    _front_after: Any = None
+
+    def extra_width(self) -> int:
+        """Numbers these options add to one frame's input."""
+        c = self.config
+        return (self.spec.num_sectors if c.sensor_delta else 0) + (NUM_HEADINGS if c.tracker_input else 0)
+
+    def front_end(self):
+        """The ``track`` planner used as the front end (built once, for this agent's geometry)."""
+        if self._front is None:
+            from uavnav.planners.track import TrackPlanner
+
+            sc = self.spec
+            self._front = TrackPlanner(diagonal=sc.diagonal, uav_speed=sc.uav_speed,
+                                       size=sc.diagonal / math.sqrt(2.0), sensor_range=sc.sensor_range)
+        return self._front
+
+    def extra_blank(self, n: int) -> dict[str, np.ndarray]:
+        """The options' part of the acting state of n envs at an episode start."""
+        c, st = self.config, {}
+        if c.sensor_delta:
+            st["prev_range"] = np.full((n, self.spec.num_sectors), np.nan, dtype=np.float32)   # NaN: none yet
+        if c.tracker_input:
+            front = self.front_end()
+            st.update(front.pack(front.initial_state(n), c.tracker_tracks))
+        return st
+
+    def extra_features(self, obs: np.ndarray, state: dict) -> list[np.ndarray]:
+        """The options' inputs for raw observations ``obs`` (N, obs_dim) given the carried ``state``."""
+        c, ns, parts = self.config, self.spec.num_sectors, []
+        if c.sensor_delta:
+            now, prev = np.asarray(obs, dtype=np.float32)[:, :ns], state["prev_range"]
+            parts.append(np.where(np.isnan(prev), 0.0, now - prev).astype(np.float32))
+        if c.tracker_input:
+            front = self.front_end()
+            self._front_after = front.unpack(state)            # a copy: the carried state is never changed
+            clear = front.clearances(obs, self._front_after)
+            parts.append((np.clip(clear, -c.tracker_clip, c.tracker_clip) / c.tracker_clip).astype(np.float32))
+        return parts
+
+    def extra_next(self, obs: np.ndarray, actions: np.ndarray) -> dict[str, np.ndarray]:
+        """The options' next acting state after flying ``actions`` (call right after :meth:`extra_features`
+        on the same ``obs``)."""
+        c, st = self.config, {}
+        if c.sensor_delta:
+            st["prev_range"] = np.ascontiguousarray(np.asarray(obs, dtype=np.float32)[:, :self.spec.num_sectors])
+        if c.tracker_input:
+            front = self.front_end()
+            st.update(front.pack(front.advance(obs, self._front_after, actions), c.tracker_tracks))
+        return st
