@@ -103,3 +103,18 @@ def test_bad_tracker_fields_are_errors_naming_them():
         agents.make_agent("dqn", "mixed", {"tracker_clip": 0.0})
     with pytest.raises(ValueError, match="tracker_tracks"):
         agents.make_agent("drqn", "mixed", {"tracker_tracks": 0})
+
+
+def test_veto_picks_the_best_clear_heading_else_the_least_blocked():
+    agent = agents.make_agent("dqn", "mixed", {"tracker_input": True, "tracker_veto": True, "torch_threads": 1})
+    q = np.tile(np.arange(16, dtype=np.float32), (3, 1))            # Q prefers heading 15
+    x = np.zeros((3, 20 + 16), np.float32)
+    x[:, -16:] = 1.0
+    x[1, -16:][[15, 14]] = -0.5                                     # 15 and 14 blocked: 13 is the best clear one
+    x[2, -16:] = -0.9
+    x[2, -16 + 4] = -0.1                                            # none clear: 4 is the least blocked
+    np.testing.assert_array_equal(agent.greedy_heading(q, x), [15, 13, 4])
+    plain = agents.make_agent("dqn", "mixed", {"tracker_input": True, "torch_threads": 1})
+    np.testing.assert_array_equal(plain.greedy_heading(q, x), [15, 15, 15])
+    with pytest.raises(ValueError, match="tracker_veto.*tracker_input"):
+        agents.make_agent("drqn", "mixed", {"tracker_veto": True})

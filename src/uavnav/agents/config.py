@@ -83,6 +83,8 @@ class DQNConfig(CommonConfig):
     """With tracker_input: tracks kept per env in the acting state (the nearest)."""
     tracker_clip: float = 20.0
     """With tracker_input: clearances are clipped to +-this many metres and divided by it."""
+    tracker_veto: bool = False
+    """With tracker_input: act on the best-valued heading the front end finds clear (Layered-RQN's veto)."""
 
 
 @dataclass
@@ -144,6 +146,8 @@ class DRQNConfig(CommonConfig):
     """With tracker_input: tracks kept per env in the acting state (the nearest)."""
     tracker_clip: float = 20.0
     """With tracker_input: clearances are clipped to +-this many metres and divided by it."""
+    tracker_veto: bool = False
+    """With tracker_input: act on the best-valued heading the front end finds clear (Layered-RQN's veto)."""
 
 
 @dataclass
@@ -359,6 +363,9 @@ def validate(cfg: CommonConfig) -> CommonConfig:
     if isinstance(cfg, (DQNConfig, DRQNConfig)) and cfg.bearing_encoding not in BEARING_ENCODINGS:
         raise ValueError(f"config key 'bearing_encoding' must be one of {', '.join(BEARING_ENCODINGS)}, "
                          f"got {cfg.bearing_encoding!r}")
+    if isinstance(cfg, (DQNConfig, DRQNConfig)) and cfg.tracker_veto and not cfg.tracker_input:
+        raise ValueError("config key 'tracker_veto' needs tracker_input = true (the veto reads the front end's "
+                         "clearances), got tracker_input = false")
     if cfg.batch_size > cfg.buffer_size:
         raise ValueError(f"config key 'batch_size' ({cfg.batch_size}) must be at most buffer_size "
                          f"({cfg.buffer_size}): a batch is drawn from the replay, which never holds more than "

@@ -69,7 +69,7 @@ class DRQNAgent(ExtraInputs, Agent):
         x, offset = self.preprocess(obs, state)
         n = len(x)
         q, s2 = self.q.step(torch.from_numpy(x), torch.from_numpy(state["s"]))
-        a = q.argmax(dim=1).numpy()
+        a = self.greedy_heading(q.numpy(), x)
         coin = self.explore_mask(n, eps)
         if coin.any():
             a[coin] = self.rng.integers(0, self.spec.n_actions, size=int(coin.sum()))

@@ -7,7 +7,12 @@ comparison with it can give both the same information (docs/reconstruction.md, s
                    end sees only the observation (``uses_ground_truth = False``); its tracks are part of the
                    acting state, reset per env at an episode start like every other row of it.
 
-Both are appended after the frame's own input, in this order. The hooks are called by the agents'
+``tracker_veto``   (with ``tracker_input``) acting only: the greedy heading is the best-valued one among those whose
+                   clearance is > 0; with none clear, the one with the largest clearance (Layered-RQN's veto: the
+                   front end can refuse a heading, the learnt values choose among the rest). Learning is
+                   unchanged (the TD target's max is over all 16 headings).
+
+Both inputs are appended after the frame's own input, in this order. The hooks are called by the agents'
 ``blank_state`` / ``preprocess`` / ``policy_step``; ``preprocess`` takes in the frame on a copy of the
 carried tracks, so that computing the next input for replay changes nothing the next step sees.
 """
@@ -68,6 +73,16 @@ class ExtraInputs:
             clear = front.clearances(obs, self._front_after)
             parts.append((np.clip(clear, -c.tracker_clip, c.tracker_clip) / c.tracker_clip).astype(np.float32))
         return parts
+
+    def greedy_heading(self, q_nk: np.ndarray, x_nd: np.ndarray) -> np.ndarray:
+        """argmax of the Q-values (N, 16), or with ``tracker_veto`` among the headings the front end finds clear
+        (its clearances: the last 16 numbers of the frame input ``x_nd``)."""
+        if not self.config.tracker_veto:
+            return q_nk.argmax(axis=1)
+        clear = x_nd[:, -NUM_HEADINGS:]
+        ok = clear > 0.0
+        by_q = np.where(ok, q_nk, -np.inf).argmax(axis=1)
+        return np.where(ok.any(axis=1), by_q, clear.argmax(axis=1))   # none clear: the least blocked
 
     def extra_next(self, obs: np.ndarray, actions: np.ndarray) -> dict[str, np.ndarray]:
         """The options' next acting state after flying ``actions`` (call right after :meth:`extra_features`
