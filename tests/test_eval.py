@@ -273,7 +273,7 @@ def test_choice_flies_one_layered_rqn_sub_network_and_is_refused_for_others(base
 
     from uavnav import agents
     from uavnav.agents.layered_rqn import ACQUIRE, AVOID, LayeredRQNAgent
-    from uavnav.eval.commands import evaluate
+    from uavnav.eval.evaluation import evaluate
 
     agent = agents.make_agent("layered-rqn", "mixed", dict(base, hidden=16, packed_hidden=8))
     obs = np.random.default_rng(0).random((6, 18)).astype(np.float32)

@@ -79,7 +79,7 @@ def test_onnx_flies_like_the_agent(name, exported):
 
 
 def _compare_evaluate(name: str, path: Path, episodes: int, seed: int) -> tuple[dict, dict, list, set]:
-    from uavnav.eval.commands import evaluate
+    from uavnav.eval.evaluation import evaluate
 
     by_model, eps_m = evaluate(str(ROOT / "models" / name), None, "mixed", episodes=episodes, seed=seed)
     by_onnx, eps_o = evaluate(None, None, "mixed", episodes=episodes, seed=seed, onnx=str(path))

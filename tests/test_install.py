@@ -54,7 +54,7 @@ def test_the_wheel_ships_the_experiments_algos_scenarios_and_models(wheel):
             "models/layered-rqn-mixed/weights.safetensors"} <= set(want)
     missing = [f for f in want if f"uavnav/_data/{f}" not in names]
     assert not missing, f"not in the wheel: {missing}"
-    assert "uavnav/paths.py" in names and "uavnav/cli.py" in names
+    assert "uavnav/paths.py" in names and "uavnav/cli/__init__.py" in names
     assert not any(n.startswith(("tests/", "docs/", "runs/", "configs/", "models/")) for n in names)
     metas = {n for n in names if n.startswith("uavnav/_data/models/") and n.endswith("/meta.json")}
     assert len(metas) == len(list((ROOT / "models").glob("*/meta.json")))

@@ -115,7 +115,7 @@ def check_model(model_dir: str | Path, onnx_path: str | Path | None = None, scen
         out["episodes_with_tie"] = sorted(tie_eps)
         differ: list[int] = []
         if compare_evaluate:
-            from uavnav.eval.commands import evaluate
+            from uavnav.eval.evaluation import evaluate
 
             by_model, eps_m = evaluate(str(model_dir), None, scenario, episodes=episodes, seed=seed)
             by_onnx, eps_o = evaluate(None, None, scenario, episodes=episodes, seed=seed, onnx=str(path))

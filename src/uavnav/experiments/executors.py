@@ -13,13 +13,14 @@ from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from functools import partial
 
+from uavnav.errors import UavnavError
 from uavnav.experiments.jobs import is_done, run_job
 
 EXECUTORS = ("local", "ray")
 
 
-class JobsFailed(RuntimeError):
-    """Some jobs raised; ``failures`` holds (job, error text) pairs."""
+class JobsFailed(UavnavError, RuntimeError):
+    """Some jobs raised; ``failures`` holds (job, error text) pairs (the command line prints it and exits 1)."""
 
     def __init__(self, failures: list[tuple[dict, str]]) -> None:
         self.failures = failures

@@ -3,18 +3,18 @@
 A job is a JSON-able dict; ``run_job(job)`` is a pure top-level function (so a process pool or
 Ray can ship it) that writes its result atomically and returns it. A job whose result already
 exists is not redone: a killed run loses at most the jobs that were in flight, and a training
-job that was cut off resumes from its last checkpoint (``uavnav train --resume``).
+job that was cut off resumes from its last checkpoint (like ``uavnav train --resume``).
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
 import shutil
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -108,35 +108,52 @@ def run_job(job: dict) -> dict:
 
 
 def _train(job: dict) -> dict:
-    from uavnav.cli import main
+    """A training job: :func:`uavnav.agents.launch.train` into ``job["dir"]`` (resumed from its checkpoint if a
+    previous session was cut off; a peer starts again), its notes, warnings and summary appended to
+    ``<dir>.log``; ``done.json`` marks it finished."""
+    from uavnav.agents import PEER_ALGOS
+    from uavnav.agents.launch import summary_line, train
+    from uavnav.eval.evaluation import periodic_evaluation
 
     d = Path(job["dir"])
     done = d / "done.json"
     if done.is_file():
         return json.loads(done.read_text())
-    argv = ["train", "--algo", job.get("base_algo", job["algo"]), "--scenario", job["scenario"],
-            "--episodes", str(job["episodes"]), "--seed", str(job["seed"]), "--out", str(d), "--no-progress"]
-    if job.get("config"):
-        argv += ["--config", job["config"]]
-    if job.get("num_envs"):
-        argv += ["--num-envs", str(job["num_envs"])]
-    if job.get("eval_every"):
-        argv += ["--eval-every", str(job["eval_every"]), "--eval-episodes", str(job["eval_episodes"]),
-                 "--eval-seed", str(job["eval_seed"])]
-    from uavnav.agents import PEER_ALGOS
-
+    algo = job.get("base_algo", job["algo"])
+    resume = False
     if d.exists():
         if (d / "model").is_dir() and job["algo"] not in PEER_ALGOS:     # peers cannot resume: they start again
-            argv.append("--resume")
+            resume = True
         else:
             shutil.rmtree(d)
     d.parent.mkdir(parents=True, exist_ok=True)
+    eval_every = int(job.get("eval_every") or 0)
+    evaluate = (periodic_evaluation(job["scenario"], job["eval_episodes"], job["eval_seed"]) if eval_every
+                else None)
     t0 = time.perf_counter()
     log = d.parent / f"{d.name}.log"
-    with open(log, "a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
-        rc = main(argv)
-    if rc != 0:
-        raise RuntimeError(f"{job['label']}: uavnav {' '.join(argv)} exited {rc}; see {log}")
+    with open(log, "a") as f, warnings.catch_warnings():
+        def note(msg: str) -> None:
+            print(msg, file=f, flush=True)
+
+        def show(message, category, filename, lineno, file=None, line=None) -> None:   # warnings go to the log
+            f.write(warnings.formatwarning(message, category, filename, lineno, line))
+            f.flush()
+
+        warnings.showwarning = show
+        note(f"train {algo} on {job['scenario']}: {job['episodes']} episodes, seed {job['seed']}"
+             + (" (resumed)" if resume else ""))
+        try:
+            summary = train(algo, job["scenario"], job["episodes"], d, seed=job["seed"], config=job.get("config"),
+                            resume=resume, num_envs=job.get("num_envs") or None, eval_every=eval_every,
+                            evaluate=evaluate, progress=False, log=note)
+        except Exception as e:
+            note(f"error: {type(e).__name__}: {e}")
+            raise RuntimeError(f"{job['label']}: training {algo} failed ({type(e).__name__}: {e}); "
+                               f"see {log}") from e
+        note(summary_line(summary))
+    if summary["interrupted"]:
+        raise RuntimeError(f"{job['label']}: training {algo} was interrupted; see {log}")
     result = {"dir": str(d), "algo": job["algo"], "seed": job["seed"], "episodes": job["episodes"],
               "wall_s_this_session": round(time.perf_counter() - t0, 2)}
     write_json_atomic(done, result)
@@ -147,8 +164,8 @@ def _eval(job: dict) -> dict:
     path = Path(job["result"])
     if path.is_file():
         return json.loads(path.read_text())
-    from uavnav.eval.commands import load_policy
     from uavnav.eval.metrics import summarize
+    from uavnav.eval.policy import load_policy
     from uavnav.eval.runner import run_episodes
     from uavnav.planners import make_planner
     from uavnav.sim.scenarios import make_scenario

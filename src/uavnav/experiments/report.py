@@ -331,7 +331,7 @@ def render_failures(methods: dict[str, list[dict]], out: Path, worst: int = 3) -
     """
     import gymnasium as gym
 
-    from uavnav.eval.commands import load_policy
+    from uavnav.eval.policy import load_policy
     from uavnav.planners import make_planner
     from uavnav.sim.render import save_animation
 
@@ -463,7 +463,7 @@ def _fig6_gif(exp: Experiment, methods: dict, out: Path) -> Path | None:
     """Render the Layered-RQN (else first learned, else first) episode as a GIF with the env's renderer."""
     import gymnasium as gym
 
-    from uavnav.eval.commands import load_policy
+    from uavnav.eval.policy import load_policy
     from uavnav.planners import make_planner
     from uavnav.sim.render import save_animation
 

@@ -1,0 +1,94 @@
+"""One evaluation of a model, a planner or an ONNX file: the paper's indicators (what ``uavnav evaluate`` prints).
+
+:func:`evaluate` returns the summary and the per-episode dicts; :func:`write_csv` writes the episodes one row
+each; :func:`periodic_evaluation` is the ``evaluate(agent)`` callback of training runs (``--eval-every``).
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from uavnav.eval.metrics import CSV_COLUMNS, episode_rows, summarize
+from uavnav.eval.policy import load_policy
+from uavnav.eval.runner import run_episodes
+from uavnav.sim.scenarios import MODES, make_scenario
+
+CHOICES = ("packed", "avoid", "acquire")
+"""Layered-RQN models: who chooses the heading (the Packed Network, or always one sub-network)."""
+
+
+def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "validation",
+             obstacles: int | None = None, speed: float | None = None, episodes: int = 150, seed: int = 0,
+             num_envs: int | None = None, choice: str = "packed",
+             onnx: str | None = None) -> tuple[dict[str, Any], list[dict]]:
+    """(summary, per-episode dicts) of one evaluation; the summary is what `uavnav evaluate --json` prints.
+
+    Exactly one of ``model`` (directory), ``policy`` (planner name) and ``onnx`` (file). ``obstacles`` and
+    ``speed`` override the scenario's ``num_obstacles`` and ``obstacle_speed``. ``choice`` (Layered-RQN models
+    only): "packed" flies the Packed Network's choice, "avoid" or "acquire" always that sub-network's heading.
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode={mode!r} is not allowed; choose one of {', '.join(MODES)}")
+    if choice not in CHOICES:
+        raise ValueError(f"--choice {choice!r} is not allowed; choose one of {', '.join(CHOICES)}")
+    overrides: dict[str, Any] = {}
+    if obstacles is not None:
+        overrides["num_obstacles"] = obstacles
+    if speed is not None:
+        overrides["obstacle_speed"] = speed
+    scen = make_scenario(scenario, **overrides)          # validates the name and the overrides
+    if onnx is not None and choice != "packed":
+        raise ValueError(f"--choice {choice} needs --model: an exported ONNX policy flies the Packed Network's choice")
+    pol, name, meta = load_policy(model, policy, scen, onnx=onnx)
+    if choice != "packed":
+        if getattr(pol, "algo", None) != "layered-rqn":
+            raise ValueError(f"--choice {choice} needs a Layered-RQN model (got {name})")
+        from uavnav.agents.layered_rqn import ACQUIRE, AVOID
+
+        pol.force_choice = AVOID if choice == "avoid" else ACQUIRE
+        name = f"{name}[{choice}]"
+    t0 = time.perf_counter()
+    eps = run_episodes(pol, scenario, mode=mode, episodes=episodes, seed=seed, num_envs=num_envs, **overrides)
+    wall = time.perf_counter() - t0
+    summary = summarize(eps)
+    summary.update({
+        "policy": name, "scenario": scenario, "mode": mode, "seed": seed, "choice": choice,
+        "num_obstacles": scen.num_obstacles, "obstacle_speeds": list(scen.obstacle_speeds),
+        "uses_ground_truth": bool(getattr(pol, "uses_ground_truth", False)),
+        "wall_s": round(wall, 3), "episodes_per_s": round(len(eps) / wall, 2) if wall > 0 else None,
+    })
+    if model is not None:
+        summary["model"] = str(model)
+        summary["model_metadata"] = meta
+    if onnx is not None:
+        summary["onnx"] = str(onnx)
+        summary["onnx_metadata"] = meta
+    return summary, eps
+
+
+def write_csv(path: str | Path, episodes: list[dict]) -> None:
+    """One row per episode (CSV_COLUMNS)."""
+    p = Path(path)
+    if p.parent and not p.parent.exists():
+        p.parent.mkdir(parents=True, exist_ok=True)
+    with p.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(CSV_COLUMNS))
+        w.writeheader()
+        w.writerows(episode_rows(episodes))
+
+
+def periodic_evaluation(scenario: str, episodes: int, seed: int) -> Callable[[Any], dict]:
+    """An ``evaluate(agent)`` for ``uavnav.agents.train.run``: SR, collisions and timeouts on validation
+    episodes of ``scenario``."""
+
+    def evaluate(agent: Any) -> dict:
+        res = run_episodes(agent, scenario, "validation", episodes, seed)
+        return {"success_rate": round(sum(r["success"] for r in res) / len(res), 4),
+                "collisions_mean": round(sum(r["collisions"] for r in res) / len(res), 4),
+                "timeouts": int(sum(r["timeout"] for r in res))}
+
+    return evaluate

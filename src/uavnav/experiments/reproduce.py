@@ -1,0 +1,129 @@
+"""One of the paper's experiments end to end (what ``uavnav reproduce NAME`` does), and the shipped models.
+
+:func:`reproduce` plans the experiment's jobs, runs those not done yet, renders its figures and its RESULTS.md
+section; :func:`ship_models` trains (or reuses) the seed-0 runs that models/ is copied from.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from uavnav import paths
+
+ROOT = paths.work_root()
+"""Where runs/ and docs/results/ go by default: the checkout, or the current directory when installed."""
+NAMES = ("fig5", "table2", "fig6", "fig7", "table3", "fig8", "smoke", "models")
+"""What ``uavnav reproduce`` accepts: the experiments (configs/experiments/NAME.toml) and 'models'."""
+MODEL_SOURCES = ("table3", "fig8")
+"""Shipped models are the seed-0 runs of these experiments' training grids (mixed and fast)."""
+SHIPPED = ("dqn", "ddqn", "dpqn", "drqn", "layered-rqn", "layered-rqn-paper")
+"""Which of those runs are shipped: our algorithms and the paper's Layered-RQN (not the peers or other variants)."""
+
+
+def default_paths(quick: bool = False, runs: str | Path | None = None, out: str | Path | None = None,
+                  results: str | Path | None = None) -> tuple[Path, Path, Path]:
+    """(runs folder, figures folder, RESULTS.md): the given ones, else the defaults under ROOT."""
+    q = "quick" if quick else ""
+    runs_p = Path(runs) if runs else ROOT / "runs" / q
+    out_p = Path(out) if out else ROOT / "docs" / "results" / q
+    results_p = Path(results) if results else (ROOT / "docs" / "results" / "quick" / "RESULTS.md"
+                                               if quick else ROOT / "docs" / "RESULTS.md")
+    return runs_p, out_p, results_p
+
+
+def execute(jobs: list[dict], executor: str = "local", workers: int = 2, ray_address: str | None = None,
+            what: str = "jobs", progress: bool = True) -> list[tuple[dict, dict]]:
+    """Run ``jobs`` (those done are reused) and return (job, result) pairs in the jobs' order; ``progress``: a
+    progress bar on stderr. Failed jobs: :class:`uavnav.experiments.executors.JobsFailed` once all have ended."""
+    from uavnav.experiments.executors import run
+
+    out: list[tuple[dict, dict]] = []
+    if not jobs:
+        return out
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), desc=what, unit="job", file=sys.stderr, dynamic_ncols=True)
+    for job, res in run(jobs, executor, workers, ray_address):
+        out.append((job, res))
+        if bar is not None:
+            bar.set_postfix_str(job.get("label", ""))
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    order = {id(j): i for i, j in enumerate(jobs)}
+    out.sort(key=lambda jr: order.get(id(jr[0]), 0))
+    return out
+
+
+def reproduce(name: str, *, executor: str = "local", workers: int = 2, ray_address: str | None = None,
+              quick: bool = False, runs: str | Path | None = None, out: str | Path | None = None,
+              results: str | Path | None = None, progress: bool = True) -> tuple[dict[str, Any], str]:
+    """(summary, the RESULTS.md section's body) of experiment ``name``: its jobs planned, those not done run,
+    its figures rendered into ``out`` and its section of ``results`` updated. ``name == "models"``:
+    :func:`ship_models` (its body lists the models)."""
+    from uavnav.experiments import spec
+    from uavnav.experiments.jobs import is_done, plan
+    from uavnav.experiments.report import RENDERERS, update_results_md
+
+    runs_p, out_p, results_p = default_paths(quick, runs, out, results)
+    if ray_address and executor != "ray":
+        raise ValueError("--ray-address needs --executor ray")
+    t0 = time.perf_counter()
+    if name == "models":
+        summary = ship_models(runs_p, out, quick=quick, executor=executor, workers=workers,
+                              ray_address=ray_address, progress=progress)
+        return summary, "\n".join(summary["models"])
+    exp = spec.load(name, quick=quick)
+    trains, evals = plan(exp, runs_p)
+    reused = sum(is_done(j) for j in trains + evals)
+    kw = dict(executor=executor, workers=workers, ray_address=ray_address, progress=progress)
+    train_res = execute(trains, what=f"{exp.name}: training", **kw)
+    eval_res = execute(evals, what=f"{exp.name}: evaluating", **kw)
+    out_p.mkdir(parents=True, exist_ok=True)
+    body = RENDERERS[exp.name](exp, train_res, eval_res, out_p)
+    rel = os.path.relpath(out_p, results_p.parent)
+    body = body.replace("(results/", f"({rel}/")
+    command = f"uavnav reproduce {name}" + (" --quick" if quick else "")
+    update_results_md(results_p, exp.name, exp.title, body, command)
+    files = sorted(str(p) for p in out_p.glob(f"{exp.name}*"))
+    summary = {"experiment": exp.name, "quick": quick, "executor": executor, "jobs": len(trains) + len(evals),
+               "jobs_reused": reused, "wall_s": round(time.perf_counter() - t0, 1), "files": files,
+               "results_md": str(results_p)}
+    return summary, body
+
+
+def ship_models(runs: Path, out: str | Path | None = None, *, quick: bool = False, executor: str = "local",
+                workers: int = 2, ray_address: str | None = None, progress: bool = True) -> dict[str, Any]:
+    """Train (or reuse) the seed-0 runs of the mixed and fast grids and copy their models into ``out``
+    (default models/, models/quick/); ``{"models": [the directories written]}``."""
+    from uavnav.agents import load
+    from uavnav.experiments import spec
+    from uavnav.experiments.jobs import plan
+
+    jobs = []
+    for name in MODEL_SOURCES:
+        exp = spec.load(name, quick=quick)
+        trains, _ = plan(exp, runs)
+        jobs += [j for j in trains if j["seed"] == 0 and j["algo"] in SHIPPED]
+    done = execute(jobs, executor, workers, ray_address, what="models: training", progress=progress)
+    dest_root = Path(out) if out else ROOT / "models" / ("quick" if quick else "")
+    shipped = []
+    for job, _ in done:
+        dest = dest_root / f"{job['algo']}-{Path(job['scenario']).stem}"
+        tmp = dest.with_name(dest.name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        load(str(Path(job["dir"]) / "model")).save(tmp, weights_only=True)   # no replay, optimizer or env state
+        for extra in ("metrics.csv", "config.toml"):
+            if (Path(job["dir"]) / extra).is_file():
+                shutil.copy2(Path(job["dir"]) / extra, tmp / extra)
+        shutil.rmtree(dest, ignore_errors=True)
+        os.replace(tmp, dest)
+        shipped.append(str(dest))
+    return {"models": shipped}
