@@ -16,6 +16,7 @@ continues bit for bit: its metrics.csv equals an uninterrupted run's, wall_time 
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import os
 import shutil
@@ -24,7 +25,8 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -156,6 +158,43 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
     once). A new run that fails (an OSError such as a full disk, or any other exception) before its first
     checkpoint leaves no files behind, so that it never blocks a retry; a resumed run's files are kept.
     """
+    _check_run_args(episodes, num_envs, seed, checkpoint_every, eval_every)
+    log = log or _stderr_log
+    with _run_dir(out, resume, log) as out_dir:
+        r = _start(agent, algo=algo, scenario=scenario, episodes=episodes, seed=seed, out_dir=out_dir,
+                   config=config, resume=resume, num_envs=num_envs, checkpoint_every=checkpoint_every,
+                   tensorboard=tensorboard, progress=progress, env=env, stop=stop, max_env_steps=max_env_steps,
+                   log=log, evaluate=evaluate, eval_every=eval_every)
+        with contextlib.closing(r), _Interrupt() as intr:
+            while r.episodes_done < episodes:
+                # One epsilon per vector step (the schedule's value now); each agent draws its exploration
+                # coin per env from it (Agent.explore_mask), never one coin for the whole batch.
+                eps = r.agent.epsilon
+                actions, new_state, rec = _act(r, eps)
+                next_obs, reward, terminated, truncated, info = r.env.step(actions)
+                ended = terminated | truncated
+                _store(r, rec, actions, reward, next_obs, terminated, truncated, info, new_state)
+                _learn(r, ended)
+                new_state = _end_episodes(r, ended, reward, info, next_obs, new_state, eps)
+                r.obs, r.state = next_obs, new_state
+                r.agent.metadata["episodes"] = r.episodes_done
+                _log(r, ended, eps)
+                _checkpoint_if_due(r)
+                _evaluate_if_due(r)
+                if _should_stop(r, intr):      # Ctrl-C and stop() only after a complete step
+                    break
+            _finish(r)
+        return _summary(r)
+
+
+# ------------------------------------------------------------------------- run: checks and directory
+def _stderr_log(msg: str) -> None:
+    """The default ``log``: one line to stderr, flushed."""
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _check_run_args(episodes: Any, num_envs: Any, seed: Any, checkpoint_every: int, eval_every: Any) -> None:
+    """ValueError for an argument of :func:`run` out of its range."""
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -167,13 +206,19 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
     if isinstance(eval_every, bool) or not isinstance(eval_every, int) or eval_every < 0:
         raise ValueError(f"eval_every must be a non-negative integer, got {eval_every!r}")
-    kw = dict(algo=algo, scenario=scenario, episodes=episodes, seed=seed, config=config, resume=resume,
-              num_envs=num_envs, checkpoint_every=checkpoint_every, tensorboard=tensorboard, progress=progress,
-              env=env, stop=stop, max_env_steps=max_env_steps, log=log, evaluate=evaluate, eval_every=eval_every)
+
+
+@contextlib.contextmanager
+def _run_dir(out: str | Path | None, resume: bool, log: Callable[[str], None]) -> Iterator[Path | None]:
+    """The run directory, checked and locked while the run writes it (None without ``out``).
+
+    A new run that fails before its first checkpoint leaves nothing behind (a folder it created is removed).
+    """
     if out is None:
         if resume:
             raise ValueError("--resume needs a run directory (--out)")
-        return _train(agent, out_dir=None, **kw)
+        yield None
+        return
     out_dir = Path(out)
     if resume and not _has_checkpoint(out_dir):
         raise ValueError(f"nothing to resume in {str(out_dir)!r}: it has no model/ checkpoint")
@@ -183,20 +228,10 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         with RunLock(out_dir):
-            if not resume and _killed_start(out_dir):
-                (log or (lambda msg: print(msg, file=sys.stderr, flush=True)))(
-                    f"note: reusing {str(out_dir)!r}: the run started there ended before its first episode")
-                _clear_failed_start(out_dir)
-            if not resume and any(p.name != LOCK_NAME for p in out_dir.iterdir()):
-                if (out_dir / "config.toml").is_file() and not _has_checkpoint(out_dir):
-                    raise ValueError(f"run directory {str(out_dir)!r} holds a run that ended without a checkpoint "
-                                     f"({_rows_in(out_dir / 'metrics.csv')} episodes in metrics.csv), which "
-                                     "--resume cannot continue; remove the directory to start over, or choose "
-                                     "another --out")
-                raise ValueError(f"run directory {str(out_dir)!r} already exists and is not empty; "
-                                 "pass --resume to continue it, or choose another --out")
+            if not resume:
+                _check_new_run_dir(out_dir, log)
             try:
-                return _train(agent, out_dir=out_dir, **kw)
+                yield out_dir
             except BaseException:
                 if not resume and not _has_checkpoint(out_dir):
                     _clear_failed_start(out_dir)      # a new run with no checkpoint: nothing to keep
@@ -207,218 +242,345 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
         raise
 
 
-def _train(agent: Any, *, algo: str | None, scenario: Any, episodes: int, seed: int, out_dir: Path | None,
+def _check_new_run_dir(out_dir: Path, log: Callable[[str], None]) -> None:
+    """A new run's (locked) directory must be empty, or hold only what a run killed before its first episode left."""
+    if _killed_start(out_dir):
+        log(f"note: reusing {str(out_dir)!r}: the run started there ended before its first episode")
+        _clear_failed_start(out_dir)
+    if any(p.name != LOCK_NAME for p in out_dir.iterdir()):
+        if (out_dir / "config.toml").is_file() and not _has_checkpoint(out_dir):
+            raise ValueError(f"run directory {str(out_dir)!r} holds a run that ended without a checkpoint "
+                             f"({_rows_in(out_dir / 'metrics.csv')} episodes in metrics.csv), which "
+                             "--resume cannot continue; remove the directory to start over, or choose "
+                             "another --out")
+        raise ValueError(f"run directory {str(out_dir)!r} already exists and is not empty; "
+                         "pass --resume to continue it, or choose another --out")
+
+
+# ------------------------------------------------------------------------------- run: set up
+_ACC_KEYS = ("return", "reward_avoid", "reward_acquire")
+"""The per-env sums of the half-finished episodes (metrics.csv columns; saved in checkpoints)."""
+
+
+@dataclass(eq=False)
+class _Run:
+    """What a training run carries from one vector step to the next: the checkpoint's part, then the logging's."""
+
+    agent: Any
+    env: Any
+    out_dir: Path | None
+    metrics: Metrics
+    scen_name: str
+    seed: int
+    episodes: int
+    checkpoint_every: int
+    stop: Callable[[dict], bool] | None
+    max_env_steps: int | None
+    log: Callable[[str], None]
+    evaluate: Callable[[Any], dict] | None
+    eval_every: int
+    obs: np.ndarray
+    state: dict[str, np.ndarray]
+    acc: dict[str, np.ndarray]
+    episodes_done: int
+    wall_before: float
+    eval_wall: float
+    recent: deque
+    """The whole run's last 100 episodes, (success, return), a resume's included."""
+    tb: Any
+    bar: Any
+    t0: float
+    steps_at_start: int
+    stats_sum: dict[str, float] = field(default_factory=dict)
+    stats_n: int = 0
+    interrupted: bool = False
+    last_ckpt: int = 0
+    last_post: float = 0.0
+    last_eval: int = 0
+    evals: list[dict[str, Any]] = field(default_factory=list)
+
+    def wall(self) -> float:
+        """The run's wall time so far (a resumed run's earlier time included)."""
+        return self.wall_before + time.perf_counter() - self.t0
+
+    def save(self) -> None:
+        """Checkpoint everything the run depends on into ``out_dir/model`` (nothing without ``out_dir``)."""
+        if self.out_dir is None:
+            return
+        self.metrics.flush(force=True)
+        _save_run(self.out_dir, self.agent, self.env, self.obs, self.state, self.acc, self.episodes_done,
+                  self.wall(), self.seed, self.scen_name, self.env.num_envs, self.episodes, self.eval_wall)
+
+    def run_eval(self) -> None:
+        """Evaluate the agent now: a row of the summary's evals and of ``evals.csv``, and a log line."""
+        t_eval = time.perf_counter()
+        res = self.evaluate(self.agent)
+        self.eval_wall += time.perf_counter() - t_eval
+        row = {"episode": self.episodes_done, "env_steps": int(self.agent.env_steps),
+               "wall_time": round(self.wall(), 3), "train_wall_time": round(self.wall() - self.eval_wall, 3), **res}
+        self.evals.append(row)
+        if self.out_dir is not None:
+            _append_csv(self.out_dir / "evals.csv", row)
+        self.log(f"evaluation at episode {self.episodes_done}: " + ", ".join(f"{k} {v}" for k, v in res.items()))
+
+    def close(self) -> None:
+        """Close metrics.csv, the progress bar and TensorBoard."""
+        self.metrics.close()
+        if self.bar is not None:
+            self.bar.close()
+        if self.tb is not None:
+            self.tb.close()
+
+
+def _start(agent: Any, *, algo: str | None, scenario: Any, episodes: int, seed: int, out_dir: Path | None,
            config: Any, resume: bool, num_envs: int, checkpoint_every: int, tensorboard: bool, progress: bool,
-           env: Any, stop: Callable[[dict], bool] | None, max_env_steps: int | None,
-           log: Callable[[str], None] | None, evaluate: Callable[[Any], dict] | None,
-           eval_every: int) -> dict[str, Any]:
-    """The body of :func:`run` (arguments checked, ``out_dir`` locked and checked by it)."""
-    from uavnav.agents import make_agent
+           env: Any, stop: Callable[[dict], bool] | None, max_env_steps: int | None, log: Callable[[str], None],
+           evaluate: Callable[[Any], dict] | None, eval_every: int) -> _Run:
+    """Agent, env, config.toml and metrics.csv of a new or resumed run, its episodes started or restored."""
     from uavnav.agents.base import torch_threads
-    from uavnav.agents.features import check_obs_width, env_obs_width
 
-    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
-    run_json: dict[str, Any] | None = None
-    run_arrays: dict[str, np.ndarray] | None = None
     scen_name = scenario if isinstance(scenario, str) else getattr(scenario, "name", str(scenario))
-
-    if resume:
-        assert out_dir is not None
-        agent, run_json, run_arrays = _load_run(out_dir, algo, scen_name, seed, num_envs, config)
-    else:
-        if agent is None:
-            if algo is None:
-                raise ValueError("give an agent or an algo")
-            agent = make_agent(algo, scenario, config, seed=seed)
-        elif algo is not None and algo != agent.algo:
-            raise ValueError(f"agent is {agent.algo!r}, algo={algo!r}")
+    agent, run_json, run_arrays = _get_agent(agent, algo, scenario, scen_name, seed, out_dir, config, resume,
+                                             num_envs)
     torch_threads(agent.config.torch_threads)
     agent.ensure_training()
     if episodes <= agent.episodes and run_json is not None:
         log(f"run already has {agent.episodes} episodes (>= {episodes}); nothing to do")
     if env is None:
         env = make_env(scenario, num_envs)
-    n = env.num_envs
-    width = env_obs_width(env)
-    if width is not None:
-        check_obs_width(agent.spec, width)          # e.g. resuming with another num_sectors
-    if run_json is None:
-        check_budget(agent.config, episodes, n, _max_frames(env, agent))
+    _check_env(env, agent, episodes, new_run=run_json is None)
     columns = BASE_COLUMNS + tuple(agent.extra_columns) + ("wall_time",)
-
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         if run_json is None:
-            _write_config_toml(out_dir / "config.toml", agent, scen_name, episodes, seed, n, checkpoint_every)
+            _write_config_toml(out_dir / "config.toml", agent, scen_name, episodes, seed, env.num_envs,
+                               checkpoint_every)
     metrics = Metrics(None if out_dir is None else out_dir / "metrics.csv", columns,
                       keep_rows=None if run_json is None else int(run_json["episodes_done"]))
+    obs, state, acc, episodes_done, wall_before = _begin_episodes(env, agent, seed, run_json, run_arrays)
+    recent: deque = deque(metrics.tail, maxlen=100)
+    tb = _tensorboard(out_dir) if tensorboard and out_dir is not None else None
+    bar = _progress(progress, episodes, episodes_done)
+    return _Run(agent=agent, env=env, out_dir=out_dir, metrics=metrics, scen_name=scen_name, seed=seed,
+                episodes=episodes, checkpoint_every=checkpoint_every, stop=stop, max_env_steps=max_env_steps,
+                log=log, evaluate=evaluate, eval_every=eval_every, obs=obs, state=state, acc=acc,
+                episodes_done=episodes_done, wall_before=wall_before,
+                eval_wall=float(run_json.get("eval_wall_time", 0.0)) if run_json is not None else 0.0,
+                recent=recent, tb=tb, bar=bar, t0=time.perf_counter(), steps_at_start=agent.env_steps,
+                last_ckpt=episodes_done, last_eval=episodes_done)
 
-    # ------------------------------------------------------------------ start or restore the run
-    acc_keys = ("return", "reward_avoid", "reward_acquire")
+
+def _get_agent(agent: Any, algo: str | None, scenario: Any, scen_name: str, seed: int, out_dir: Path | None,
+               config: Any, resume: bool, num_envs: int) -> tuple[Any, dict | None, dict[str, np.ndarray] | None]:
+    """(agent, run.json, run arrays): the checkpoint's on resume (no run.json otherwise), else built or checked."""
+    from uavnav.agents import make_agent
+
+    if resume:
+        assert out_dir is not None
+        return _load_run(out_dir, algo, scen_name, seed, num_envs, config)
+    if agent is None:
+        if algo is None:
+            raise ValueError("give an agent or an algo")
+        agent = make_agent(algo, scenario, config, seed=seed)
+    elif algo is not None and algo != agent.algo:
+        raise ValueError(f"agent is {agent.algo!r}, algo={algo!r}")
+    return agent, None, None
+
+
+def _check_env(env: Any, agent: Any, episodes: int, new_run: bool) -> None:
+    """The env's observations must fit the agent; a new run must be able to take a gradient step at all."""
+    from uavnav.agents.features import check_obs_width, env_obs_width
+
+    width = env_obs_width(env)
+    if width is not None:
+        check_obs_width(agent.spec, width)          # e.g. resuming with another num_sectors
+    if new_run:
+        check_budget(agent.config, episodes, env.num_envs, _max_frames(env, agent))
+
+
+def _begin_episodes(env: Any, agent: Any, seed: int, run_json: dict | None,
+                    run_arrays: dict[str, np.ndarray] | None) -> tuple[np.ndarray, dict, dict, int, float]:
+    """(obs, acting state, reward sums, episodes done, wall time before) of a new run, or restored on resume."""
+    n = env.num_envs
     if run_json is None:
         obs, _ = env.reset(seed=seed * SEED_STRIDE)
         state = agent.initial_state(n)
         agent.on_reset(obs, np.ones(n, dtype=bool))
-        acc = {k: np.zeros(n) for k in acc_keys}
-        episodes_done = agent.episodes
-        wall_before = 0.0
-    else:
-        from uavnav.envs.vector import load_vector_state
+        return obs, state, {k: np.zeros(n) for k in _ACC_KEYS}, agent.episodes, 0.0
+    from uavnav.envs.vector import load_vector_state
 
-        assert run_arrays is not None
-        load_vector_state(env.unwrapped if hasattr(env, "unwrapped") else env,
-                          {k[4:]: v for k, v in run_arrays.items() if k.startswith("env.")}, run_json["env"])
-        obs = np.array(run_arrays["obs"])
-        state = {k[4:]: np.array(v) for k, v in run_arrays.items() if k.startswith("act.")}
-        acc = {k: np.array(run_arrays[f"acc.{k}"], dtype=np.float64) for k in acc_keys}
-        episodes_done = int(run_json["episodes_done"])
-        wall_before = float(run_json["wall_time"])
+    assert run_arrays is not None
+    load_vector_state(env.unwrapped if hasattr(env, "unwrapped") else env,
+                      {k[4:]: v for k, v in run_arrays.items() if k.startswith("env.")}, run_json["env"])
+    obs = np.array(run_arrays["obs"])
+    state = {k[4:]: np.array(v) for k, v in run_arrays.items() if k.startswith("act.")}
+    acc = {k: np.array(run_arrays[f"acc.{k}"], dtype=np.float64) for k in _ACC_KEYS}
+    return obs, state, acc, int(run_json["episodes_done"]), float(run_json["wall_time"])
 
-    recent: deque = deque(metrics.tail, maxlen=100)     # the whole run's last 100 episodes, a resume's included
-    tb = _tensorboard(out_dir) if tensorboard and out_dir is not None else None
-    bar = _progress(progress, episodes, episodes_done)
-    t0 = time.perf_counter()
-    steps_at_start = agent.env_steps
-    stats_sum: dict[str, float] = {}
-    stats_n = 0
-    interrupted = False
-    last_ckpt = episodes_done
-    last_post = 0.0
-    last_eval = episodes_done
-    evals: list[dict[str, Any]] = []
-    eval_wall = float(run_json.get("eval_wall_time", 0.0)) if run_json is not None else 0.0
 
-    def run_eval() -> None:
-        nonlocal eval_wall
-        t_eval = time.perf_counter()
-        res = evaluate(agent)
-        eval_wall += time.perf_counter() - t_eval
-        row = {"episode": episodes_done, "env_steps": int(agent.env_steps), "wall_time": round(wall(), 3),
-               "train_wall_time": round(wall() - eval_wall, 3), **res}
-        evals.append(row)
-        if out_dir is not None:
-            _append_csv(out_dir / "evals.csv", row)
-        log(f"evaluation at episode {episodes_done}: " + ", ".join(f"{k} {v}" for k, v in res.items()))
-
-    def wall() -> float:
-        return wall_before + time.perf_counter() - t0
-
-    def save() -> None:
-        if out_dir is None:
-            return
-        metrics.flush(force=True)
-        _save_run(out_dir, agent, env, obs, state, acc, episodes_done, wall(), seed, scen_name, n, episodes,
-                  eval_wall)
-
+# ------------------------------------------------------------------------ run: one vector step
+def _act(r: _Run, eps: float) -> tuple[np.ndarray, dict, dict]:
+    """(actions, next acting state, record for observe) of all envs in one forward pass, without gradients."""
     import torch
 
-    try:
-        with _Interrupt() as intr:
-            while episodes_done < episodes:
-                eps = agent.epsilon
-                with torch.no_grad():
-                    actions, new_state, rec = agent.policy_step(obs, state, eps)
-                agent.label(rec, obs, actions, env)      # before the step: labels of the frame acted on
-                next_obs, reward, terminated, truncated, info = env.step(actions)
-                ended = terminated | truncated
-                true_next = next_obs
-                if ended.any():
-                    true_next = next_obs.copy()
-                    fm = info["_final_obs"]
-                    true_next[fm] = np.stack(info["final_obs"][fm]) if info["final_obs"].dtype == object \
-                        else info["final_obs"][fm]
-                agent.observe(rec, actions, reward, true_next, terminated, truncated, info, new_state)
-                st = agent.update(ended)
-                if st:
-                    for k, v in st.items():
-                        stats_sum[k] = stats_sum.get(k, 0.0) + v
-                    stats_n += 1
-                acc["return"] += reward
-                acc["reward_avoid"] += info["reward_avoid"]
-                acc["reward_acquire"] += info["reward_acquire"]
-                if ended.any():
-                    idx = np.flatnonzero(ended)
-                    em = info["episode_metrics"]
-                    extra = agent.episode_stats(idx)
-                    for j, i in enumerate(idx):
-                        if episodes_done >= episodes:
-                            break
-                        episodes_done += 1
-                        agent.episodes = episodes_done
-                        row = {"episode": episodes_done, "env": int(i),
-                               "return": float(acc["return"][i]), "reward_avoid": float(acc["reward_avoid"][i]),
-                               "reward_acquire": float(acc["reward_acquire"][i]),
-                               "reward_packed": float(extra["reward_packed"][j]) if "reward_packed" in extra else "",
-                               "collisions": int(em["collisions"][i]), "reached": bool(em["reached"][i]),
-                               "frames": int(em["frames"][i]), "success": bool(em["success"][i]),
-                               "epsilon": eps, "wall_time": round(wall(), 3)}
-                        for k in agent.extra_columns:
-                            row[k] = float(extra[k][j])
-                        metrics.add(row)
-                        recent.append((row["success"], row["return"]))
-                    for k in acc_keys:
-                        acc[k][idx] = 0.0
-                    new_state = agent.reset_state(new_state, ended)
-                    agent.on_reset(next_obs, ended)
-                obs, state = next_obs, new_state
-                agent.metadata["episodes"] = episodes_done
+    with torch.no_grad():
+        actions, new_state, rec = r.agent.policy_step(r.obs, r.state, eps)
+    r.agent.label(rec, r.obs, actions, r.env)      # before the step: labels of the frame acted on
+    return actions, new_state, rec
 
-                now = time.perf_counter()
-                if tb is not None and stats_n >= 200:
-                    for k, v in stats_sum.items():
-                        tb.add_scalar(k, v / stats_n, agent.env_steps)
-                    tb.add_scalar("train/epsilon", eps, agent.env_steps)
-                    if recent:
-                        tb.add_scalar("train/success_100", float(np.mean([s for s, _ in recent])), agent.env_steps)
-                        tb.add_scalar("train/return_100", float(np.mean([r for _, r in recent])), agent.env_steps)
-                    stats_sum, stats_n = {}, 0
-                if bar is not None and ended.any():
-                    bar.update(min(episodes_done, episodes) - bar.n)
-                    if now - last_post > 0.5 and recent:
-                        sps = (agent.env_steps - steps_at_start) / max(now - t0, 1e-9)
-                        bar.set_postfix(success=f"{np.mean([s for s, _ in recent]):.2f}",
-                                        reward=f"{np.mean([r for _, r in recent]):.1f}", steps_s=f"{sps:.0f}",
-                                        refresh=False)
-                        last_post = now
-                metrics.flush()
-                if episodes_done // checkpoint_every > last_ckpt // checkpoint_every and episodes_done < episodes:
-                    save()
-                    last_ckpt = episodes_done
-                if (evaluate is not None and eval_every and episodes_done // eval_every > last_eval // eval_every
-                        and episodes_done < episodes):
-                    run_eval()
-                    last_eval = episodes_done
-                if intr.flag or (stop is not None and stop({"episodes": episodes_done, "env_steps": agent.env_steps})):
-                    interrupted = True
-                    break
-                if max_env_steps is not None and agent.env_steps - steps_at_start >= max_env_steps:
-                    break
-            if evaluate is not None and not interrupted and episodes_done > last_eval:
-                run_eval()
-            if max_env_steps is None or interrupted:
-                save()
-    finally:
-        metrics.close()
-        if bar is not None:
-            bar.close()
-        if tb is not None:
-            tb.close()
-    elapsed = time.perf_counter() - t0
-    frames = agent.env_steps - steps_at_start
-    rows = metrics.rows
-    last = [{"success": sc, "return": r} for sc, r in metrics.tail] + rows
+
+def _store(r: _Run, rec: dict, actions: np.ndarray, reward: np.ndarray, next_obs: np.ndarray,
+           terminated: np.ndarray, truncated: np.ndarray, info: dict, new_state: dict) -> None:
+    """Hand the step's transitions to the agent (its replay), an ended env's with its true last observation."""
+    ended = terminated | truncated
+    true_next = next_obs
+    if ended.any():
+        # Same-step autoreset: next_obs of an ended env is already the next episode's first observation.
+        # The stored transition gets the true last one (final_obs), so the autoreset transition (last obs ->
+        # next episode's first) never enters replay and nothing crosses an episode boundary.
+        true_next = next_obs.copy()
+        fm = info["_final_obs"]
+        true_next[fm] = np.stack(info["final_obs"][fm]) if info["final_obs"].dtype == object \
+            else info["final_obs"][fm]
+    # terminated and truncated go in apart: only terminated (collision, boundary, target) zeroes the
+    # bootstrap; a time-limit end (truncated) bootstraps from its own final_obs, never through the
+    # truncation into the next episode.
+    r.agent.observe(rec, actions, reward, true_next, terminated, truncated, info, new_state)
+
+
+def _learn(r: _Run, ended: np.ndarray) -> None:
+    """The agent's gradient step(s), if due; their scalars are summed for TensorBoard."""
+    st = r.agent.update(ended)
+    if st:
+        for k, v in st.items():
+            r.stats_sum[k] = r.stats_sum.get(k, 0.0) + v
+        r.stats_n += 1
+
+
+def _end_episodes(r: _Run, ended: np.ndarray, reward: np.ndarray, info: dict, next_obs: np.ndarray,
+                  new_state: dict, eps: float) -> dict:
+    """Add the step's rewards; rows for the episodes that ended; returns the state with those envs reset."""
+    r.acc["return"] += reward
+    r.acc["reward_avoid"] += info["reward_avoid"]
+    r.acc["reward_acquire"] += info["reward_acquire"]
+    if not ended.any():
+        return new_state
+    idx = np.flatnonzero(ended)
+    em = info["episode_metrics"]
+    extra = r.agent.episode_stats(idx)
+    _add_rows(r, idx, em, extra, eps)
+    for k in _ACC_KEYS:
+        r.acc[k][idx] = 0.0
+    # Recurrent hidden states (and frame stacks, target memory) go back to their episode-start value
+    # per env, only in the envs that ended; the others carry theirs on.
+    new_state = r.agent.reset_state(new_state, ended)
+    r.agent.on_reset(next_obs, ended)
+    return new_state
+
+
+def _add_rows(r: _Run, idx: np.ndarray, em: dict, extra: dict, eps: float) -> None:
+    """A metrics.csv row per episode that ended in envs ``idx`` (env order; none beyond ``episodes``)."""
+    for j, i in enumerate(idx):
+        if r.episodes_done >= r.episodes:
+            break
+        r.episodes_done += 1
+        r.agent.episodes = r.episodes_done
+        acc = r.acc
+        row = {"episode": r.episodes_done, "env": int(i),
+               "return": float(acc["return"][i]), "reward_avoid": float(acc["reward_avoid"][i]),
+               "reward_acquire": float(acc["reward_acquire"][i]),
+               "reward_packed": float(extra["reward_packed"][j]) if "reward_packed" in extra else "",
+               "collisions": int(em["collisions"][i]), "reached": bool(em["reached"][i]),
+               "frames": int(em["frames"][i]), "success": bool(em["success"][i]),
+               "epsilon": eps, "wall_time": round(r.wall(), 3)}
+        for k in r.agent.extra_columns:
+            row[k] = float(extra[k][j])
+        r.metrics.add(row)
+        r.recent.append((row["success"], row["return"]))
+
+
+def _log(r: _Run, ended: np.ndarray, eps: float) -> None:
+    """TensorBoard every 200 gradient steps, the progress bar when episodes end, metrics.csv each second."""
+    now = time.perf_counter()
+    if r.tb is not None and r.stats_n >= 200:
+        _log_tensorboard(r, eps)
+    if r.bar is not None and ended.any():
+        _log_progress(r, now)
+    r.metrics.flush()
+
+
+def _log_tensorboard(r: _Run, eps: float) -> None:
+    """The mean of the summed update scalars, epsilon and the last 100 episodes' means; the sums restart."""
+    step = r.agent.env_steps
+    for k, v in r.stats_sum.items():
+        r.tb.add_scalar(k, v / r.stats_n, step)
+    r.tb.add_scalar("train/epsilon", eps, step)
+    if r.recent:
+        r.tb.add_scalar("train/success_100", float(np.mean([s for s, _ in r.recent])), step)
+        r.tb.add_scalar("train/return_100", float(np.mean([ret for _, ret in r.recent])), step)
+    r.stats_sum, r.stats_n = {}, 0
+
+
+def _log_progress(r: _Run, now: float) -> None:
+    """Advance the progress bar; its success / reward / steps-per-second postfix at most every half second."""
+    r.bar.update(min(r.episodes_done, r.episodes) - r.bar.n)
+    if now - r.last_post > 0.5 and r.recent:
+        sps = (r.agent.env_steps - r.steps_at_start) / max(now - r.t0, 1e-9)
+        r.bar.set_postfix(success=f"{np.mean([s for s, _ in r.recent]):.2f}",
+                          reward=f"{np.mean([ret for _, ret in r.recent]):.1f}", steps_s=f"{sps:.0f}",
+                          refresh=False)
+        r.last_post = now
+
+
+def _checkpoint_if_due(r: _Run) -> None:
+    """Checkpoint when a multiple of ``checkpoint_every`` episodes was passed (the end saves by itself)."""
+    if r.episodes_done // r.checkpoint_every > r.last_ckpt // r.checkpoint_every and r.episodes_done < r.episodes:
+        r.save()
+        r.last_ckpt = r.episodes_done
+
+
+def _evaluate_if_due(r: _Run) -> None:
+    """Evaluate when a multiple of ``eval_every`` episodes was passed (the end evaluates by itself)."""
+    if (r.evaluate is not None and r.eval_every and r.episodes_done // r.eval_every > r.last_eval // r.eval_every
+            and r.episodes_done < r.episodes):
+        r.run_eval()
+        r.last_eval = r.episodes_done
+
+
+def _should_stop(r: _Run, intr: _Interrupt) -> bool:
+    """Ctrl-C or ``stop(progress)`` (the run is interrupted: checkpoint and return), or ``max_env_steps`` reached."""
+    if intr.flag or (r.stop is not None and r.stop({"episodes": r.episodes_done, "env_steps": r.agent.env_steps})):
+        r.interrupted = True
+        return True
+    return r.max_env_steps is not None and r.agent.env_steps - r.steps_at_start >= r.max_env_steps
+
+
+def _finish(r: _Run) -> None:
+    """The last evaluation (not after an interrupt) and the last checkpoint (not after ``max_env_steps``)."""
+    if r.evaluate is not None and not r.interrupted and r.episodes_done > r.last_eval:
+        r.run_eval()
+    if r.max_env_steps is None or r.interrupted:
+        r.save()
+
+
+def _summary(r: _Run) -> dict[str, Any]:
+    """What :func:`run` returns (and the log line of an interrupted run)."""
+    elapsed = time.perf_counter() - r.t0
+    frames = r.agent.env_steps - r.steps_at_start
+    rows = r.metrics.rows
+    last = [{"success": sc, "return": ret} for sc, ret in r.metrics.tail] + rows
     last = last[-100:]
-    if interrupted and out_dir is not None:
-        log(f"interrupted after {episodes_done} episodes; checkpoint saved to {str(out_dir / 'model')!r} "
-            f"(continue with --resume)")
+    if r.interrupted and r.out_dir is not None:
+        r.log(f"interrupted after {r.episodes_done} episodes; checkpoint saved to {str(r.out_dir / 'model')!r} "
+              f"(continue with --resume)")
     return {
-        "algo": agent.algo, "scenario": scen_name, "seed": seed, "episodes": episodes_done,
-        "interrupted": interrupted, "env_steps": frames, "wall_s": round(elapsed, 3),
-        "total_wall_s": round(wall(), 3),
+        "algo": r.agent.algo, "scenario": r.scen_name, "seed": r.seed, "episodes": r.episodes_done,
+        "interrupted": r.interrupted, "env_steps": frames, "wall_s": round(elapsed, 3),
+        "total_wall_s": round(r.wall(), 3),
         "steps_per_s": round(frames / elapsed, 1) if elapsed > 0 else None,
-        "success_last_100": float(np.mean([r["success"] for r in last])) if last else None,
-        "return_last_100": float(np.mean([r["return"] for r in last])) if last else None,
-        "out": None if out_dir is None else str(out_dir), "rows": rows, "agent": agent, "evals": evals,
+        "success_last_100": float(np.mean([row["success"] for row in last])) if last else None,
+        "return_last_100": float(np.mean([row["return"] for row in last])) if last else None,
+        "out": None if r.out_dir is None else str(r.out_dir), "rows": rows, "agent": r.agent, "evals": r.evals,
     }
 
 
