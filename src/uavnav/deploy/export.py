@@ -150,17 +150,30 @@ def build_step_module(agent: Any):
     LSTMs as ONNX ``LSTM`` nodes, the heading heads' shared view of the frame computed once.
     """
     torch, nn = _torch_modules()
-    from uavnav.agents.nets import HeadingLSTMQ
-    from uavnav.sim.world import UNIT_HEADINGS
-
     algo = getattr(agent, "algo", None)
     if algo not in SUPPORTED:
         raise ValueError(f"cannot export algorithm {algo!r}; exportable: {', '.join(SUPPORTED)}")
-    spec, cfg = agent.spec, agent.config
-    width = int(spec.obs_dim)
-    encoding = str(getattr(cfg, "bearing_encoding", "angle"))
+    encoding = str(getattr(agent.config, "bearing_encoding", "angle"))
     if encoding not in ("angle", "cos_sin"):
         raise ValueError(f"cannot export bearing_encoding={encoding!r}; exportable: angle, cos_sin")
+    step = _step_base(nn, agent, encoding)
+    if algo in ("dqn", "ddqn", "dpqn"):
+        return _dqn_step(step, agent), ["action", "q"]
+    if algo == "drqn":
+        return _drqn_step(step, agent), ["action", "q"]
+    reason = unsupported(agent)
+    if reason:
+        raise ValueError(reason)
+    return _layered_step(step, agent), ["action", "q", "choice", "q_avoid", "q_acquire", "q_packed"]
+
+
+def _step_base(nn: Any, agent: Any, encoding: str) -> type:
+    """The base class of every family's step module: preprocessing, bearing encoding, dead reckoning."""
+    torch, _ = _torch_modules()
+    from uavnav.sim.world import UNIT_HEADINGS
+
+    spec, cfg = agent.spec, agent.config
+    width = int(spec.obs_dim)
 
     class Step(nn.Module):
         def __init__(self) -> None:
@@ -175,81 +188,107 @@ def build_step_module(agent: Any):
             self.lstm_fn = _onnx_lstm_layer()
 
         def preprocess(self, obs, memory):
-            """(network input (B, W) float32, target offset now (B, 2) float64): ``features.network_input``.
-
-            Written for few graph nodes: sin b as cos(b - pi/2), the bearing by the half-angle formula
-            atan2(y, x) = 2 atan(y / (r + x)) (well conditioned wherever it is used; onnxruntime has no
-            float64 Atan, so the angle is taken in float32: within ~1e-7 of the agent's float64 one).
-            """
-            tgt = obs[:, width - 2:]                                   # distance / diagonal, bearing / pi
-            db = tgt.double() * self.scale
-            d, b = db[:, :1], db[:, 1:]
-            visible = d >= 0.0
-            seen = d * torch.cos(b - self.phase)                       # (d cos b, d sin b)
-            offset = torch.where(visible, seen, memory)
-            if not self.target_memory:
-                return obs, offset
-            r = torch.sqrt((offset * offset).sum(dim=1, keepdim=True))
-            dist = torch.clamp(r / self.diag, max=1.0).float()
-            t = offset[:, 1:] / (r + offset[:, :1])
-            bear = torch.atan(t.float()) * (2.0 / math.pi)
-            bear = torch.where(torch.isnan(bear), self.one, bear)           # straight behind: y = 0, x < 0
-            keep = visible | torch.isnan(r)                          # seen now, or never seen: the sensors as they are
-            x_t = torch.where(keep, tgt, torch.cat([dist, bear], dim=1))
-            return torch.cat([obs[:, :width - 2], x_t], dim=1), offset
+            """(network input (B, W) float32, target offset now (B, 2) float64): see :func:`_preprocess`."""
+            return _preprocess(self, obs, memory, width)
 
         def encode(self, x):
-            """The baselines' ``bearing_encoding`` (``features.encode_bearing``): "angle" as is, "cos_sin" widened."""
-            if encoding == "angle":
-                return x
-            b = x[:, -1:].double() * math.pi
-            cs = torch.cat([torch.cos(b), torch.sin(b)], dim=1).float()
-            cs = torch.where(x[:, -2:-1] >= 0.0, cs, self.zero)
-            return torch.cat([x[:, :-1], cs], dim=1)
+            """The baselines' ``bearing_encoding``: see :func:`_encode_bearing`."""
+            return _encode_bearing(self, x, encoding)
 
         def fly(self, offset, action):
             return offset - self.speed * self.unit[action]
 
-    if algo in ("dqn", "ddqn", "dpqn"):
-        class DQNStep(Step):
-            def __init__(self) -> None:
-                super().__init__()
-                self.q = agent.q
+    return Step
 
-            def forward(self, obs, memory, stack, fresh):
-                x, offset = self.preprocess(obs, memory)
-                x = self.encode(x)
-                x1 = x[:, None, :]
-                stacked = torch.where(fresh.reshape(-1, 1, 1), x1, torch.cat([stack[:, 1:], x1], dim=1))
-                q = self.q(stacked.reshape(stacked.shape[0], -1))
-                a = torch.argmax(q, dim=1)
-                return a, q, self.fly(offset, a), stacked, torch.logical_and(fresh, torch.logical_not(fresh))
 
-        return DQNStep(), ["action", "q"]
-    if algo == "drqn":
-        class DRQNStep(Step):
-            def __init__(self) -> None:
-                super().__init__()
-                self.q = agent.q
-                self.cell = _LSTMExport(self, agent.q, "q")
+def _preprocess(m: Any, obs: Any, memory: Any, width: int) -> tuple[Any, Any]:
+    """(network input (B, W) float32, target offset now (B, 2) float64): ``features.network_input``.
 
-            def forward(self, obs, memory, s):
-                x, offset = self.preprocess(obs, memory)
-                x = self.encode(x)
-                h, s2 = self.cell.step(self, x[None], s)
-                q = self.q.q_from(h[0], x)
-                a = torch.argmax(q, dim=1)
-                return a, q, self.fly(offset, a), s2
+    Written for few graph nodes: sin b as cos(b - pi/2), the bearing by the half-angle formula
+    atan2(y, x) = 2 atan(y / (r + x)) (well conditioned wherever it is used; onnxruntime has no
+    float64 Atan, so the angle is taken in float32: within ~1e-7 of the agent's float64 one).
+    """
+    torch, _ = _torch_modules()
+    tgt = obs[:, width - 2:]                                   # distance / diagonal, bearing / pi
+    db = tgt.double() * m.scale
+    d, b = db[:, :1], db[:, 1:]
+    visible = d >= 0.0
+    seen = d * torch.cos(b - m.phase)                          # (d cos b, d sin b)
+    offset = torch.where(visible, seen, memory)
+    if not m.target_memory:
+        return obs, offset
+    r = torch.sqrt((offset * offset).sum(dim=1, keepdim=True))
+    dist = torch.clamp(r / m.diag, max=1.0).float()
+    t = offset[:, 1:] / (r + offset[:, :1])
+    bear = torch.atan(t.float()) * (2.0 / math.pi)
+    bear = torch.where(torch.isnan(bear), m.one, bear)              # straight behind: y = 0, x < 0
+    keep = visible | torch.isnan(r)                          # seen now, or never seen: the sensors as they are
+    x_t = torch.where(keep, tgt, torch.cat([dist, bear], dim=1))
+    return torch.cat([obs[:, :width - 2], x_t], dim=1), offset
 
-        return DRQNStep(), ["action", "q"]
 
-    reason = unsupported(agent)
-    if reason:
-        raise ValueError(reason)
-    delta = bool(cfg.sensor_delta)
-    n_delta = int(agent.in_dim) - width if delta else 0
+def _encode_bearing(m: Any, x: Any, encoding: str) -> Any:
+    """The baselines' ``bearing_encoding`` (``features.encode_bearing``): "angle" as is, "cos_sin" widened."""
+    if encoding == "angle":
+        return x
+    torch, _ = _torch_modules()
+    b = x[:, -1:].double() * math.pi
+    cs = torch.cat([torch.cos(b), torch.sin(b)], dim=1).float()
+    cs = torch.where(x[:, -2:-1] >= 0.0, cs, m.zero)
+    return torch.cat([x[:, :-1], cs], dim=1)
 
-    class LayeredStep(Step):
+
+def _dqn_step(step: type, agent: Any) -> Any:
+    """The step module of DQN, DDQN and DPQN: the frame stack (refilled at an episode start), then the MLP."""
+    torch, _ = _torch_modules()
+
+    class DQNStep(step):
+        def __init__(self) -> None:
+            super().__init__()
+            self.q = agent.q
+
+        def forward(self, obs, memory, stack, fresh):
+            x, offset = self.preprocess(obs, memory)
+            x = self.encode(x)
+            x1 = x[:, None, :]
+            stacked = torch.where(fresh.reshape(-1, 1, 1), x1, torch.cat([stack[:, 1:], x1], dim=1))
+            q = self.q(stacked.reshape(stacked.shape[0], -1))
+            a = torch.argmax(q, dim=1)
+            return a, q, self.fly(offset, a), stacked, torch.logical_and(fresh, torch.logical_not(fresh))
+
+    return DQNStep()
+
+
+def _drqn_step(step: type, agent: Any) -> Any:
+    """The step module of DRQN: one LSTM step (ONNX ``LSTM`` nodes), then the Q head."""
+    torch, _ = _torch_modules()
+
+    class DRQNStep(step):
+        def __init__(self) -> None:
+            super().__init__()
+            self.q = agent.q
+            self.cell = _LSTMExport(self, agent.q, "q")
+
+        def forward(self, obs, memory, s):
+            x, offset = self.preprocess(obs, memory)
+            x = self.encode(x)
+            h, s2 = self.cell.step(self, x[None], s)
+            q = self.q.q_from(h[0], x)
+            a = torch.argmax(q, dim=1)
+            return a, q, self.fly(offset, a), s2
+
+    return DRQNStep()
+
+
+def _layered_step(step: type, agent: Any) -> Any:
+    """The step module of Layered-RQN: three LSTM networks, the Packed Network's choice between avoid and acquire."""
+    torch, _ = _torch_modules()
+    from uavnav.agents.nets import HeadingLSTMQ
+
+    delta = bool(agent.config.sensor_delta)
+    n_delta = int(agent.in_dim) - int(agent.spec.obs_dim) if delta else 0
+
+    class LayeredStep(step):
         def __init__(self) -> None:
             super().__init__()
             self.avoid, self.acquire, self.packed = (agent.nets[k] for k in ("avoid", "acquire", "packed"))
@@ -285,7 +324,7 @@ def build_step_module(agent: Any):
                 out += (now,)
             return out
 
-    return LayeredStep(), ["action", "q", "choice", "q_avoid", "q_acquire", "q_packed"]
+    return LayeredStep()
 
 
 def _fill(row: np.ndarray) -> Any:
