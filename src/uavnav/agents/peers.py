@@ -43,6 +43,9 @@ import numpy as np
 
 from uavnav.agents import config as C
 
+if typing.TYPE_CHECKING:
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
+
 PEER_ALGOS = ("sb3-ppo", "sb3-recurrent-ppo", "sb3-qrdqn")
 """The peers' names, as ``--algo`` takes them."""
 PEER_FORMAT = "uavnav-sb3-peer/1"
@@ -309,9 +312,8 @@ def push_frames(frames_nkd: np.ndarray, obs_nd: np.ndarray, fresh_n: np.ndarray)
 def make_vec_env(venv: Any, frame_stack: int, seed: int, on_episode: Any = None):
     """An SB3 VecEnv over the native batched ``venv`` (training mode, same-step autoreset); see SB3VecEnv."""
     from stable_baselines3.common.vec_env import VecEnv
-    from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
-    class SB3VecEnv(VecEnv):
+    class SB3VecEnv(_SB3VecEnvBody, VecEnv):
         """SB3's VecEnv face of our native batched env: numpy in, numpy out, no loop over single envs.
 
         ``reset()`` seeds env i with ``seed + i`` (SB3's own ``seed()`` call is ignored, so runs match our
@@ -321,92 +323,105 @@ def make_vec_env(venv: Any, frame_stack: int, seed: int, on_episode: Any = None)
         ``return``, ``reward_avoid`` and ``reward_acquire``.
         """
 
-        def __init__(self) -> None:
-            import gymnasium as gym
+    return SB3VecEnv(venv, frame_stack, seed, on_episode)
 
-            self.venv, self.k, self.base_seed, self.on_episode = venv, int(frame_stack), int(seed), on_episode
-            space = venv.single_observation_space
-            self.obs_dim = int(space.shape[0])
-            box = gym.spaces.Box(np.tile(space.low, self.k), np.tile(space.high, self.k), dtype=np.float32)
-            super().__init__(venv.num_envs, box, venv.single_action_space)
-            n = self.num_envs
-            self.frames = np.zeros((n, self.k, self.obs_dim), dtype=np.float32)
-            self.sums = {k: np.zeros(n) for k in ("return", "reward_avoid", "reward_acquire")}
-            self.lengths = np.zeros(n, dtype=np.int64)
-            self.env_steps = 0
-            self.t0 = time.perf_counter()
-            self._actions = None
-            self._started = False
 
-        def _flat(self, frames: np.ndarray) -> np.ndarray:
-            return frames.reshape(frames.shape[0], -1).copy()
+class _SB3VecEnvBody:
+    """The methods of :func:`make_vec_env`'s ``SB3VecEnv`` (which adds SB3's ``VecEnv`` base, imported lazily)."""
 
-        def seed(self, seed: int | None = None):
-            return [self.base_seed + i for i in range(self.num_envs)]
+    num_envs: int
 
-        def reset(self):
-            obs, _ = self.venv.reset(seed=None if self._started else self.base_seed)
-            self._started = True
-            self.frames = push_frames(self.frames, obs, np.ones(self.num_envs, dtype=bool))
-            for v in self.sums.values():
-                v[:] = 0.0
-            self.lengths[:] = 0
-            return self._flat(self.frames)
+    def __init__(self, venv: Any, frame_stack: int, seed: int, on_episode: Any) -> None:
+        import gymnasium as gym
 
-        def step_async(self, actions: np.ndarray) -> None:
-            self._actions = np.asarray(actions).reshape(self.num_envs)
+        self.venv, self.k, self.base_seed, self.on_episode = venv, int(frame_stack), int(seed), on_episode
+        space = venv.single_observation_space
+        self.obs_dim = int(space.shape[0])
+        box = gym.spaces.Box(np.tile(space.low, self.k), np.tile(space.high, self.k), dtype=np.float32)
+        super().__init__(venv.num_envs, box, venv.single_action_space)
+        n = self.num_envs
+        self.frames = np.zeros((n, self.k, self.obs_dim), dtype=np.float32)
+        self.sums = {k: np.zeros(n) for k in ("return", "reward_avoid", "reward_acquire")}
+        self.lengths = np.zeros(n, dtype=np.int64)
+        self.env_steps = 0
+        self.t0 = time.perf_counter()
+        self._actions: np.ndarray | None = None
+        self._started = False
 
-        def step_wait(self) -> VecEnvStepReturn:
-            obs, reward, terminated, truncated, info = self.venv.step(self._actions)
-            n = self.num_envs
-            ended = terminated | truncated
-            self.env_steps += n
-            self.sums["return"] += reward
-            self.sums["reward_avoid"] += info["reward_avoid"]
-            self.sums["reward_acquire"] += info["reward_acquire"]
-            self.lengths += 1
-            infos: list[dict[str, Any]] = [{} for _ in range(n)]
-            if ended.any():
-                last = obs.copy()
-                last[ended] = info["final_obs"][ended]
-                final_frames = push_frames(self.frames, last, np.zeros(n, dtype=bool))
-                for i in np.flatnonzero(ended):
-                    infos[i]["terminal_observation"] = final_frames[i].reshape(-1).copy()
-                    infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-                    infos[i]["episode"] = {"r": float(self.sums["return"][i]), "l": int(self.lengths[i]),
-                                           "t": round(time.perf_counter() - self.t0, 6)}
-                    if self.on_episode is not None:
-                        self.on_episode(int(i), info, {k: float(v[i]) for k, v in self.sums.items()})
-            self.frames = push_frames(self.frames, obs, ended)
-            for v in self.sums.values():
-                v[ended] = 0.0
-            self.lengths[ended] = 0
-            return self._flat(self.frames), reward.astype(np.float32), ended.copy(), infos
+    def _flat(self, frames: np.ndarray) -> np.ndarray:
+        return frames.reshape(frames.shape[0], -1).copy()
 
-        def close(self) -> None:
-            self.venv.close()
+    def seed(self, seed: int | None = None):
+        return [self.base_seed + i for i in range(self.num_envs)]
 
-        def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-            m = len(self._indices(indices))
-            if attr_name == "render_mode":
-                return [None] * m
-            return [getattr(self.venv, attr_name)] * m
+    def reset(self):
+        obs, _ = self.venv.reset(seed=None if self._started else self.base_seed)
+        self._started = True
+        self.frames = push_frames(self.frames, obs, np.ones(self.num_envs, dtype=bool))
+        for v in self.sums.values():
+            v[:] = 0.0
+        self.lengths[:] = 0
+        return self._flat(self.frames)
 
-        def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-            raise AttributeError(f"SB3VecEnv does not set {attr_name!r} on the native batched env")
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions).reshape(self.num_envs)
 
-        def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
-            raise AttributeError(f"SB3VecEnv does not call {method_name!r} per env (one batched world)")
+    def step_wait(self) -> VecEnvStepReturn:
+        obs, reward, terminated, truncated, info = self.venv.step(self._actions)
+        n = self.num_envs
+        ended = terminated | truncated
+        self.env_steps += n
+        self.sums["return"] += reward
+        self.sums["reward_avoid"] += info["reward_avoid"]
+        self.sums["reward_acquire"] += info["reward_acquire"]
+        self.lengths += 1
+        infos: list[dict[str, Any]] = [{} for _ in range(n)]
+        if ended.any():
+            self._end_episodes(infos, obs, terminated, truncated, info)
+        self.frames = push_frames(self.frames, obs, ended)
+        for v in self.sums.values():
+            v[ended] = 0.0
+        self.lengths[ended] = 0
+        return self._flat(self.frames), reward.astype(np.float32), ended.copy(), infos
 
-        def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-            return [False] * len(self._indices(indices))
+    def _end_episodes(self, infos: list[dict[str, Any]], obs: np.ndarray, terminated: np.ndarray,
+                      truncated: np.ndarray, info: dict) -> None:
+        """Fill the ended envs' ``infos`` (stacked true last observation, time limit, Monitor's episode)."""
+        n = self.num_envs
+        ended = terminated | truncated
+        last = obs.copy()
+        last[ended] = info["final_obs"][ended]
+        final_frames = push_frames(self.frames, last, np.zeros(n, dtype=bool))
+        for i in np.flatnonzero(ended):
+            infos[i]["terminal_observation"] = final_frames[i].reshape(-1).copy()
+            infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+            infos[i]["episode"] = {"r": float(self.sums["return"][i]), "l": int(self.lengths[i]),
+                                   "t": round(time.perf_counter() - self.t0, 6)}
+            if self.on_episode is not None:
+                self.on_episode(int(i), info, {k: float(v[i]) for k, v in self.sums.items()})
 
-        def _indices(self, indices) -> list[int]:
-            if indices is None:
-                return list(range(self.num_envs))
-            return [indices] if isinstance(indices, int) else list(indices)
+    def close(self) -> None:
+        self.venv.close()
 
-    return SB3VecEnv()
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        m = len(self._indices(indices))
+        if attr_name == "render_mode":
+            return [None] * m
+        return [getattr(self.venv, attr_name)] * m
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        raise AttributeError(f"SB3VecEnv does not set {attr_name!r} on the native batched env")
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
+        raise AttributeError(f"SB3VecEnv does not call {method_name!r} per env (one batched world)")
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False] * len(self._indices(indices))
+
+    def _indices(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        return [indices] if isinstance(indices, int) else list(indices)
 
 
 # ---------------------------------------------------------------------------------------- training
@@ -419,7 +434,6 @@ def train(algo: str, scenario: Any = "convergence", *, episodes: int, seed: int 
     ``out/config.toml`` and ``out/model/`` (every ``checkpoint_every`` episodes, at the end, on Ctrl-C).
     ``num_envs`` overrides the config's.
     """
-    from uavnav.agents import config as C
     from uavnav.agents.base import torch_threads
     from uavnav.agents.train import BASE_COLUMNS, SEED_STRIDE, Metrics, _Interrupt, _progress, make_env
     from uavnav.sim.scenarios import make_scenario
@@ -429,106 +443,147 @@ def train(algo: str, scenario: Any = "convergence", *, episodes: int, seed: int 
     cfg = make_config(algo, config)
     if num_envs is not None:
         cfg = validate(dataclasses.replace(cfg, num_envs=num_envs))
+    n = cfg.num_envs
+    _check_train_args(episodes, seed, n, checkpoint_every, SEED_STRIDE)
+    scen = make_scenario(scenario)
+    horizon = check_budget(cfg, episodes, int(scen.max_frames_training))
+    out_dir = _new_run_dir(out, algo)
+    scen_name = scenario if isinstance(scenario, str) else scen.name
+
+    torch_threads(cfg.torch_threads)
+    if out_dir is not None:
+        _write_run_config(out_dir, algo, cfg, scen_name, episodes, seed)
+    metrics = Metrics(None if out_dir is None else out_dir / "metrics.csv",
+                      BASE_COLUMNS + EXTRA_COLUMNS + ("wall_time",), keep_rows=None)
+    r = _PeerRun(algo, episodes, out_dir, metrics, _progress(progress, episodes, 0))
+    r.vec = make_vec_env(make_env(scenario, n), cfg.frame_stack, seed * SEED_STRIDE, r.on_episode)
+    tb = str(out_dir / "tb") if tensorboard and out_dir is not None else None
+    r.model = cls(_CLASSES[algo][2], r.vec, seed=seed, device="cpu", verbose=0, tensorboard_log=tb,
+                  **_sb3_kwargs(algo, cfg))
+    r.meta_base = {"algo": algo, "scenario": scen_name, "seed": seed, "obs_dim": r.vec.obs_dim,
+                   "frame_stack": cfg.frame_stack, "num_envs": n, "policy": _CLASSES[algo][2],
+                   "sb3_class": f"{_CLASSES[algo][0]}.{_CLASSES[algo][1]}", "config": C.to_dict(cfg)}
+    try:
+        with _Interrupt() as intr:
+            r.model.learn(total_timesteps=horizon, callback=_stop_callback(r, intr, checkpoint_every),
+                          progress_bar=False)
+            interrupted = intr.flag and r.done < episodes
+        r.save()
+    finally:
+        r.close()
+    if interrupted and out_dir is not None:
+        log(f"interrupted after {r.done} episodes; model saved to {str(out_dir / 'model')!r} "
+            f"({algo} runs cannot be resumed)")
+    return r.summary(scen_name, seed, interrupted, cfg, horizon)
+
+
+def _check_train_args(episodes: Any, seed: Any, n: int, checkpoint_every: int, stride: int) -> None:
+    """ValueError for an argument of :func:`train` out of its range (``n`` envs, env seeds ``seed * stride + i``)."""
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
-    n = cfg.num_envs
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0 or seed * SEED_STRIDE + n > 1_000_000:
-        raise ValueError(f"seed must be an integer in 0..{(1_000_000 - n) // SEED_STRIDE} "
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0 or seed * stride + n > 1_000_000:
+        raise ValueError(f"seed must be an integer in 0..{(1_000_000 - n) // stride} "
                          f"(training seeds stay below the evaluation seeds), got {seed!r}")
     if checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
-    scen = make_scenario(scenario)
-    horizon = check_budget(cfg, episodes, int(scen.max_frames_training))
+
+
+def _new_run_dir(out: str | Path | None, algo: str) -> Path | None:
+    """The run directory (None without ``out``): it must not exist yet, or be empty (peer runs never resume)."""
     out_dir = None if out is None else Path(out)
     if out_dir is not None and out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
         raise ValueError(f"run directory {str(out_dir)!r} already exists and is not empty; choose another --out "
                          f"({algo} runs cannot be resumed)")
-    scen_name = scenario if isinstance(scenario, str) else scen.name
+    return out_dir
 
-    torch_threads(cfg.torch_threads)
-    columns = BASE_COLUMNS + EXTRA_COLUMNS + ("wall_time",)
-    if out_dir is not None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        header = (f"uavnav train --algo {algo} --scenario {scen_name} --episodes {episodes} --seed {seed} "
-                  f"--num-envs {n}\nThe peer's full config; pass it back with --config to repeat the run.")
-        (out_dir / "config.toml").write_text(C.to_toml(algo, cfg, header))
-    metrics = Metrics(None if out_dir is None else out_dir / "metrics.csv", columns, keep_rows=None)
-    bar = _progress(progress, episodes, 0)
-    t0 = time.perf_counter()
-    box: dict[str, Any] = {"done": 0, "model": None}
 
-    def on_episode(i: int, info: dict, sums: dict[str, float]) -> None:
-        if box["done"] >= episodes:
+def _write_run_config(out_dir: Path, algo: str, cfg: PeerConfig, scen_name: str, episodes: int, seed: int) -> None:
+    """Create ``out_dir`` and write its ``config.toml`` (the peer's full config, the command line as its header)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    header = (f"uavnav train --algo {algo} --scenario {scen_name} --episodes {episodes} --seed {seed} "
+              f"--num-envs {cfg.num_envs}\nThe peer's full config; pass it back with --config to repeat the run.")
+    (out_dir / "config.toml").write_text(C.to_toml(algo, cfg, header))
+
+
+class _PeerRun:
+    """A peer training run's state beside SB3's: episodes counted into metrics.csv, the bar, checkpoints."""
+
+    def __init__(self, algo: str, episodes: int, out_dir: Path | None, metrics: Any, bar: Any) -> None:
+        self.algo, self.episodes, self.out_dir, self.metrics, self.bar = algo, episodes, out_dir, metrics, bar
+        self.t0 = time.perf_counter()
+        self.done = 0
+        """Training episodes ended so far (none counted beyond ``episodes``)."""
+        self.model: Any = None
+        self.vec: Any = None
+        self.meta_base: dict[str, Any] = {}
+
+    def on_episode(self, i: int, info: dict, sums: dict[str, float]) -> None:
+        """The VecEnv's callback for a finished episode in env ``i``: a metrics.csv row."""
+        if self.done >= self.episodes:
             return
-        box["done"] += 1
+        self.done += 1
         em = info["episode_metrics"]
-        model = box["model"]
-        eps = getattr(model, "exploration_rate", "") if algo == "sb3-qrdqn" else ""
-        metrics.add({"episode": box["done"], "env": i, "return": sums["return"],
-                     "reward_avoid": sums["reward_avoid"], "reward_acquire": sums["reward_acquire"],
-                     "reward_packed": "",
-                     "collisions": int(em["collisions"][i]), "reached": bool(em["reached"][i]),
-                     "frames": int(em["frames"][i]), "success": bool(em["success"][i]),
-                     "epsilon": eps, "env_steps": vec.env_steps, "wall_time": round(time.perf_counter() - t0, 3)})
-        if bar is not None:
-            bar.update(1)
+        eps = getattr(self.model, "exploration_rate", "") if self.algo == "sb3-qrdqn" else ""
+        self.metrics.add({"episode": self.done, "env": i, "return": sums["return"],
+                          "reward_avoid": sums["reward_avoid"], "reward_acquire": sums["reward_acquire"],
+                          "reward_packed": "",
+                          "collisions": int(em["collisions"][i]), "reached": bool(em["reached"][i]),
+                          "frames": int(em["frames"][i]), "success": bool(em["success"][i]),
+                          "epsilon": eps, "env_steps": self.vec.env_steps,
+                          "wall_time": round(time.perf_counter() - self.t0, 3)})
+        if self.bar is not None:
+            self.bar.update(1)
 
-    vec = make_vec_env(make_env(scenario, n), cfg.frame_stack, seed * SEED_STRIDE, on_episode)
-    kwargs = _sb3_kwargs(algo, cfg)
-    tb = str(out_dir / "tb") if tensorboard and out_dir is not None else None
-    model = cls(_CLASSES[algo][2], vec, seed=seed, device="cpu", verbose=0, tensorboard_log=tb, **kwargs)
-    box["model"] = model
-    meta_base = {"algo": algo, "scenario": scen_name, "seed": seed, "obs_dim": vec.obs_dim,
-                 "frame_stack": cfg.frame_stack, "num_envs": n, "policy": _CLASSES[algo][2],
-                 "sb3_class": f"{_CLASSES[algo][0]}.{_CLASSES[algo][1]}", "config": C.to_dict(cfg)}
+    def save(self) -> None:
+        """Write ``out_dir/model`` (SB3's zip and meta.json; nothing without ``out_dir``)."""
+        if self.out_dir is not None:
+            self.metrics.flush(force=True)
+            wall = round(time.perf_counter() - self.t0, 3)
+            save_model(self.out_dir / "model", self.model, dict(self.meta_base, episodes=self.done,
+                                                                env_steps=self.vec.env_steps, wall_s=wall))
 
-    def save() -> None:
-        if out_dir is not None:
-            metrics.flush(force=True)
-            wall = round(time.perf_counter() - t0, 3)
-            save_model(out_dir / "model", model, dict(meta_base, episodes=box["done"], env_steps=vec.env_steps,
-                                                      wall_s=wall))
+    def close(self) -> None:
+        """Close metrics.csv, the progress bar and the env."""
+        self.metrics.close()
+        if self.bar is not None:
+            self.bar.close()
+        self.vec.close()
 
+    def summary(self, scen_name: str, seed: int, interrupted: bool, cfg: PeerConfig, horizon: int) -> dict[str, Any]:
+        """What :func:`train` returns."""
+        elapsed = time.perf_counter() - self.t0
+        rows = self.metrics.rows
+        last = rows[-100:]
+        steps = self.vec.env_steps
+        return {"algo": self.algo, "scenario": scen_name, "seed": seed, "episodes": self.done,
+                "interrupted": interrupted, "env_steps": steps, "wall_s": round(elapsed, 3),
+                "total_wall_s": round(elapsed, 3), "steps_per_s": round(steps / elapsed, 1) if elapsed > 0 else None,
+                "success_last_100": float(np.mean([r["success"] for r in last])) if last else None,
+                "return_last_100": float(np.mean([r["return"] for r in last])) if last else None,
+                "num_envs": cfg.num_envs, "frame_stack": cfg.frame_stack, "horizon": horizon,
+                "out": None if self.out_dir is None else str(self.out_dir), "rows": rows, "model": self.model}
+
+
+def _stop_callback(r: _PeerRun, intr: Any, checkpoint_every: int) -> Any:
+    """The SB3 callback that stops ``learn`` once ``episodes`` episodes have ended (or on Ctrl-C), checkpointing."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class _Stop(BaseCallback):
         """Stops SB3 once ``episodes`` episodes have ended (or on Ctrl-C); checkpoints on the way."""
 
-        def __init__(self, intr) -> None:
+        def __init__(self) -> None:
             super().__init__()
-            self.intr, self.last_ckpt = intr, 0
+            self.last_ckpt = 0
 
         def _on_step(self) -> bool:
-            done = box["done"]
-            if done // checkpoint_every > self.last_ckpt // checkpoint_every and done < episodes:
-                save()
+            done = r.done
+            if done // checkpoint_every > self.last_ckpt // checkpoint_every and done < r.episodes:
+                r.save()
                 self.last_ckpt = done
-            metrics.flush()
-            return done < episodes and not self.intr.flag
+            r.metrics.flush()
+            return done < r.episodes and not intr.flag
 
-    try:
-        with _Interrupt() as intr:
-            model.learn(total_timesteps=horizon, callback=_Stop(intr), progress_bar=False)
-            interrupted = intr.flag and box["done"] < episodes
-        save()
-    finally:
-        metrics.close()
-        if bar is not None:
-            bar.close()
-        vec.close()
-    elapsed = time.perf_counter() - t0
-    rows = metrics.rows
-    last = rows[-100:]
-    if interrupted and out_dir is not None:
-        log(f"interrupted after {box['done']} episodes; model saved to {str(out_dir / 'model')!r} "
-            f"({algo} runs cannot be resumed)")
-    return {"algo": algo, "scenario": scen_name, "seed": seed, "episodes": box["done"], "interrupted": interrupted,
-            "env_steps": vec.env_steps, "wall_s": round(elapsed, 3), "total_wall_s": round(elapsed, 3),
-            "steps_per_s": round(vec.env_steps / elapsed, 1) if elapsed > 0 else None,
-            "success_last_100": float(np.mean([r["success"] for r in last])) if last else None,
-            "return_last_100": float(np.mean([r["return"] for r in last])) if last else None,
-            "num_envs": n, "frame_stack": cfg.frame_stack, "horizon": horizon,
-            "out": None if out_dir is None else str(out_dir), "rows": rows, "model": model}
+    return _Stop()
 
 
 def save_model(path: Path, model: Any, meta: dict[str, Any]) -> Path:
