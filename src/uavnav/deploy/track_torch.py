@@ -1,0 +1,384 @@
+"""The ``track`` front end (:class:`uavnav.planners.track.TrackPlanner`) as a fixed-shape torch module.
+
+:class:`TrackFrontEnd` computes what the Layered-RQN agent's front end computes each frame
+(``clearances`` then ``advance``, with the acting state packed to ``max_tracks`` tracks between frames),
+on a batch of N envs, with fixed shapes and tensor ops only: no control flow on tensor values, no
+``.item()``, no data-dependent shapes; the loops run over constant ranges (walls, sectors, association
+rounds, horizon) and are unrolled when traced, so ``torch.onnx.export(..., opset_version=17,
+dynamo=False)`` (the exporter ``deploy/export.py`` uses) turns it into one graph with a dynamic batch
+axis, and onnxruntime runs it on CPU (every op has a float64 kernel there). Everything is float64.
+
+State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
+
+=============  =================  ========  ==================================================================
+name           shape              dtype     meaning
+=============  =================  ========  ==================================================================
+``pos``        (N, 2)             float64   ``trk_pos``: dead-reckoned position, metres, from the start
+``origin``     (N, 2)             float64   ``trk_origin``: absolute coordinate of the start per axis, NaN =
+                                            axis not yet fixed by a wall signature
+``x``          (N, K, 4)          float64   ``trk_x``: track means (x, y, vx, vy), world-fixed frame
+``p``          (N, K, 4, 4)       float64   ``trk_p``: track covariances
+``misses``     (N, K)             int64     ``trk_misses``: consecutive misses, -1 = empty slot
+=============  =================  ========  ==================================================================
+
+K is ``max_tracks`` (T) for the carried state (the agent's ``tracker_tracks``, 32), and ``T + S`` for the
+state between :meth:`TrackFrontEnd.clearances` and :meth:`TrackFrontEnd.advance` (S = ``num_sectors``:
+the kept tracks plus at most S births). Used slots come first, in ``pack``'s order: the tracks kept,
+in their order, then the births in detection order (the order the planner's sector walk finds them);
+empty slots are zeros with ``misses`` = -1. ``trk_offset`` and ``trk_last`` (the target part of the
+agent's state) are not inputs: nothing here reads them.
+
+- ``clearances(obs, pos, origin, x, p, misses) -> (clear, pos, origin, x', p', misses')``: ``obs``
+  (N, S + 2), any float dtype (the raw observation; only the S readings are used). ``clear`` (N, 16)
+  float64 is ``TrackPlanner.clearances``: every heading's worst clearance in metres, ``inf`` with no
+  track, ``-1e9`` where the heading's next ``wall_frames`` steps leave the airspace on a fixed axis. The
+  state returned is the tracker after taking in the frame (walls fixed, tracks updated, missed ones
+  dropped, births appended), with K = T + S slots.
+- ``advance(pos, origin, x, p, misses, actions) -> (pos, origin, x, p, misses)``: ``actions`` (N,) int64
+  the headings flown. Dead reckoning, every track predicted one frame (constant velocity, drift noise,
+  mirrored at fixed walls, far tracks dropped), then ``pack``'s capacity rule: with more than T tracks,
+  the T nearest the UAV (stable on equal distances) in their order. Any K in, T out.
+- ``forward(obs, pos, origin, x, p, misses, actions)``: both, ``(clear, next state)``.
+- ``initial_state(n)`` and ``reset(state, mask)``: the episode-start state (``pack(initial_state(n), T)``).
+
+So with ``arrays = TrackPlanner.pack(state, T)`` the agent's frame ``pack(advance(obs, s, a), T)`` where
+``s = unpack(arrays)`` after ``clear = clearances(obs, s)`` is ``advance(*clearances(obs, *tensors)[1:], a)``.
+
+Agreement with the numpy planner (``tests/test_track_torch.py``): every discrete decision is the same
+arithmetic on the same float64 values (wall signatures, wall-reading removal, grouping, detection
+order, births, misses, mirroring, dead reckoning, the wall check), and the bearing's sines and cosines
+are the planner's own ``math.cos``/``math.sin`` values, tabulated. What can differ by a few ulps is
+linear algebra: the 2x2 inverses (closed form here, LAPACK there), the order of the few-term sums
+inside numpy's einsum/matmul, ``hypot`` (here ``sqrt(dx^2 + dy^2)``) and ``asin`` (here float32 asin
+refined by two float64 Newton steps, via ``asin x = pi/2 - 2 asin sqrt((1 - x) / 2)`` above 0.5:
+onnxruntime has no float64 Asin). Such differences reach a discrete decision only at an exact-to-the-ulp
+tie: a Mahalanobis cost equal to the gate, two association costs equal (numpy's ``argsort`` of the
+flattened costs is not stable beyond 16 pairs; here the first pair in (track, detection) order wins),
+a track exactly at the drop distance, two tracks at exactly the same distance when the capacity rule
+cuts. None happened in the tests' rollouts (8 envs x 150 frames on ``mixed`` and on ``fast`` at
+40 m/s, every frame compared).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+from uavnav.planners.track import TrackPlanner, wall_scale
+from uavnav.sim.world import NUM_HEADINGS, UNIT_HEADINGS
+
+_F64 = torch.float64
+
+
+def _asin(x: torch.Tensor) -> torch.Tensor:
+    """asin of x in [0, 1] in float64 (float32 asin, two Newton steps; cos >= 0.86 at every step)."""
+    high = x > 0.5
+    u = torch.where(high, torch.sqrt(torch.clamp((1.0 - x) * 0.5, min=0.0)), x)       # u in [0, 0.5]
+    y = torch.asin(u.float()).double()
+    for _ in range(2):
+        y = y - (torch.sin(y) - u) / torch.cos(y)
+    return torch.where(high, math.pi / 2 - 2.0 * y, y)
+
+
+def _inv2(a, b, c, d):
+    """Entries of the inverse of [[a, b], [c, d]]."""
+    det = a * d - b * c
+    return d / det, -b / det, -c / det, a / det
+
+
+def _compact(dest: torch.Tensor, size: int, tensors: list[torch.Tensor], fills: list) -> list[torch.Tensor]:
+    """Move source m of each row to slot dest[:, m] (``size``: nowhere); unfilled slots get the fill value.
+
+    ``tensors`` are (N, M, ...) with M = dest.shape[1]; out (N, size, ...). A gather: exact.
+    """
+    m = dest.shape[1]
+    slots = torch.arange(size, dtype=torch.int64)
+    onehot = dest[:, None, :] == slots[None, :, None]                            # (N, size, M)
+    src = (onehot.long() * torch.arange(m, dtype=torch.int64)[None, None, :]).sum(2)  # (N, size)
+    filled = onehot.any(2)
+    out = []
+    for t, fill in zip(tensors, fills):
+        extra = t.dim() - 2
+        idx = src[(...,) + (None,) * extra].expand(-1, -1, *t.shape[2:])
+        g = torch.gather(t, 1, idx)
+        out.append(torch.where(filled[(...,) + (None,) * extra], g, torch.full_like(g, fill)))
+    return out
+
+
+class TrackFrontEnd(nn.Module):
+    """``TrackPlanner``'s tracker and clearances on a batch with fixed shapes (see the module doc)."""
+
+    def __init__(self, planner: TrackPlanner, num_sectors: int = 16, max_tracks: int = 32) -> None:
+        super().__init__()
+        s, t = int(num_sectors), int(max_tracks)
+        if s < 4 or t < 1:
+            raise ValueError(f"track front end: num_sectors must be >= 4 and max_tracks >= 1, got {s}, {t}")
+        self.num_sectors, self.max_tracks = s, t
+        pl = planner
+        self.uav_speed, self.uav_radius, self.obstacle_radius = pl.uav_speed, pl.uav_radius, pl.obstacle_radius
+        self.size, self.range, self.drift_std = pl.size, pl.range, pl.drift_std
+        self.horizon, self.margin, self.widen, self.widen_cap = pl.horizon, pl.margin, pl.widen, pl.widen_cap
+        self.gate, self.birth_vel_std, self.q_floor, self.range_std = pl.gate, pl.birth_vel_std, pl.q_floor, \
+            pl.range_std
+        self.group_tol, self.wall_tol, self.max_misses, self.wall_frames = pl.group_tol, pl.wall_tol, \
+            pl.max_misses, pl.wall_frames
+
+        width = 2.0 * np.pi / s                                       # the planner's _table, to the bit
+        scale = wall_scale(s)
+        finite = np.isfinite(scale)
+        self.width = width
+        self.wall_k = [int(np.argmin(scale[w])) for w in range(4)]
+        self.wall_sk = [float(scale[w, self.wall_k[w]]) for w in range(4)]
+        self.register_buffer("scale_fin", torch.from_numpy(np.where(finite, scale, 0.0)))
+        self.register_buffer("scale_seen", torch.from_numpy(finite))
+        self.register_buffer("cos_c", torch.tensor([math.cos(k * width) for k in range(s)], dtype=_F64))
+        self.register_buffer("sin_c", torch.tensor([math.sin(k * width) for k in range(s)], dtype=_F64))
+        self.register_buffer("cos_e", torch.tensor([math.cos((k + 0.5) * width) for k in range(s)], dtype=_F64))
+        self.register_buffer("sin_e", torch.tensor([math.sin((k + 0.5) * width) for k in range(s)], dtype=_F64))
+        self.register_buffer("step", torch.from_numpy(np.ascontiguousarray(self.uav_speed * UNIT_HEADINGS)))
+        self.register_buffer("ahead", torch.from_numpy(
+            np.ascontiguousarray(self.wall_frames * self.uav_speed * UNIT_HEADINGS)))
+
+    # ------------------------------------------------------------------ state helpers
+    def initial_state(self, n: int, slots: int | None = None) -> tuple[torch.Tensor, ...]:
+        """The episode-start state of n envs (``pack(initial_state(n), max_tracks)``)."""
+        k = self.max_tracks if slots is None else int(slots)
+        return (torch.zeros(n, 2, dtype=_F64), torch.full((n, 2), float("nan"), dtype=_F64),
+                torch.zeros(n, k, 4, dtype=_F64), torch.zeros(n, k, 4, 4, dtype=_F64),
+                torch.full((n, k), -1, dtype=torch.int64))
+
+    def reset(self, state: tuple[torch.Tensor, ...], mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``state`` with the rows where ``mask`` (N,) bool is set back at the episode start."""
+        init = self.initial_state(state[0].shape[0], state[2].shape[1])
+        return tuple(torch.where(mask.reshape((-1,) + (1,) * (s.dim() - 1)), i, s) for s, i in zip(state, init))
+
+    # ------------------------------------------------------------------ the graph
+    def forward(self, obs, pos, origin, x, p, misses, actions):
+        clear, *after = self.clearances(obs, pos, origin, x, p, misses)
+        return (clear, *self.advance(*after, actions))
+
+    def clearances(self, obs, pos, origin, x, p, misses):
+        """(clear (N, 16), the state after taking in the frame, T + S slots): ``TrackPlanner.clearances``."""
+        s, r_ = self.num_sectors, self.range
+        if obs.dim() != 2 or obs.shape[1] != s + 2:
+            raise ValueError(f"track front end: obs must be (N, {s + 2}), got {tuple(obs.shape)}")
+        r = obs[:, :s].to(_F64) * r_
+        pos = pos.to(_F64)
+        known = [~torch.isnan(origin[:, a]) for a in (0, 1)]
+        org = [torch.where(known[a], origin[:, a], torch.zeros_like(origin[:, a])) for a in (0, 1)]
+
+        # 1. walls: fix an unknown axis from a wall's signature (in wall order; a fix counts at once)
+        for w in range(4):
+            axis = w % 2
+            rk = r[:, self.wall_k[w]]
+            d = rk / self.wall_sk[w]
+            pred = d[:, None] * self.scale_fin[w]
+            seen = self.scale_seen[w] & (pred < r_ - 0.5)
+            matches = (seen & (torch.abs(r - pred) < self.wall_tol)).long().sum(1)
+            bad = (seen & (r > pred + self.wall_tol)).any(1)
+            fix = ~known[axis] & (rk < r_ - 1e-6) & (matches >= 2) & ~bad
+            absolute = self.size - d if w < 2 else d
+            org[axis] = torch.where(fix, absolute - pos[:, axis], org[axis])
+            known[axis] = known[axis] | fix
+        wall = torch.full_like(r, math.inf)
+        for w in range(4):
+            axis = w % 2
+            a = org[axis] + pos[:, axis]
+            perp = torch.clamp(self.size - a, min=0.0) if w < 2 else torch.clamp(a, min=0.0)
+            cand = torch.where(self.scale_seen[w] & known[axis][:, None], perp[:, None] * self.scale_fin[w],
+                               torch.full_like(r, math.inf))
+            wall = torch.minimum(wall, cand)
+        obstacle = (r < r_ - 1e-6) & (r < wall - self.wall_tol)
+
+        # 2. detections, one per group head (a group: a run of linked circularly adjacent sectors)
+        z, rz, dvalid = self._detections(r, obstacle, pos)
+
+        # 3. association, update, misses, births
+        t = x.shape[1]
+        tvalid = misses >= 0
+        x = torch.where(tvalid[..., None], x.to(_F64), torch.zeros_like(x, dtype=_F64))
+        p = torch.where(tvalid[..., None, None], p.to(_F64), torch.zeros_like(p, dtype=_F64))
+        eye2 = torch.eye(2, dtype=_F64)
+        nu = z[:, None, :, :] - x[:, :, None, :2]                                    # (N, T, D, 2)
+        sm = p[:, :, None, :2, :2] + rz[:, None]                                     # (N, T, D, 2, 2)
+        i00, i01, i10, i11 = _inv2(sm[..., 0, 0], sm[..., 0, 1], sm[..., 1, 0], sm[..., 1, 1])
+        n0, n1 = nu[..., 0], nu[..., 1]
+        cost = n0 * (i00 * n0 + i01 * n1) + n1 * (i10 * n0 + i11 * n1)
+        pair = tvalid[:, :, None] & dvalid[:, None, :]
+        cost = torch.where(pair, cost, torch.full_like(cost, math.inf))
+        used_t, used_d = tvalid & False, dvalid & False
+        assign = pair & False
+        flat_ids = torch.arange(t * s, dtype=torch.int64)
+        for _ in range(min(t, s)):                 # pick the cheapest unused pair within the gate, again
+            free = ~(used_t[:, :, None] | used_d[:, None, :])
+            cm = torch.where(free, cost, torch.full_like(cost, math.inf)).reshape(-1, t * s)
+            m, idx = torch.min(cm, dim=1)
+            sel = ((flat_ids[None, :] == idx[:, None]) & (m <= self.gate)[:, None]).reshape(-1, t, s)
+            assign = assign | sel
+            used_t = used_t | sel.any(2)
+            used_d = used_d | sel.any(1)
+        af = assign.to(_F64)
+        zt = torch.matmul(af, z)                                                     # (N, T, 2)
+        rzt = torch.matmul(af, rz.reshape(-1, s, 4)).reshape(-1, t, 2, 2)
+        rzt = torch.where(used_t[..., None, None], rzt, eye2)
+        sk = p[..., :2, :2] + rzt
+        j00, j01, j10, j11 = _inv2(sk[..., 0, 0], sk[..., 0, 1], sk[..., 1, 0], sk[..., 1, 1])
+        inv = torch.stack([torch.stack([j00, j01], -1), torch.stack([j10, j11], -1)], -2)
+        gain = torch.matmul(p[..., :, :2], inv)                                      # (N, T, 4, 2)
+        x_new = x + torch.matmul(gain, (zt - x[..., :2])[..., None])[..., 0]
+        p_new = p - torch.matmul(gain, p[..., :2, :])
+        p_new = 0.5 * (p_new + p_new.transpose(-1, -2))
+        x = torch.where(used_t[..., None], x_new, x)
+        p = torch.where(used_t[..., None, None], p_new, p)
+        mis = torch.where(used_t, torch.zeros_like(misses), misses + 1)
+        keep = tvalid & (mis <= self.max_misses)
+        birth = dvalid & ~used_d
+        xb = torch.cat([z, torch.zeros_like(z)], dim=2)                             # (N, D, 4)
+        bv = torch.full_like(z, self.birth_vel_std ** 2)
+        zero2 = torch.zeros_like(rz)
+        pb = torch.cat([torch.cat([rz, zero2], dim=3), torch.cat([zero2, torch.diag_embed(bv)], dim=3)], dim=2)
+        n_kept = keep.long().sum(1, keepdim=True)
+        dest_t = torch.where(keep, torch.cumsum(keep.long(), 1) - 1, torch.full_like(mis, t + s))
+        dest_b = torch.where(birth, n_kept + torch.cumsum(birth.long(), 1) - 1, torch.full_like(mis[:, :1], t + s))
+        dest = torch.cat([dest_t, dest_b], dim=1)
+        x, p, mis = _compact(dest, t + s, [torch.cat([x, xb], 1), torch.cat([p, pb], 1),
+                                           torch.cat([mis, torch.zeros_like(dest_b)], 1)], [0.0, 0.0, -1])
+
+        # 4. clearances over every track, then the wall check
+        clear = self._clearance(pos, x, p, mis >= 0)
+        if self.wall_frames > 0:
+            ahead = pos[:, None, :] + self.ahead                                      # (N, 16, 2)
+            for axis in (0, 1):
+                a = ahead[..., axis] + org[axis][:, None]
+                inside = (a >= self.uav_radius) & (a <= self.size - self.uav_radius)
+                clear = torch.where(~known[axis][:, None] | inside, clear, torch.full_like(clear, -1e9))
+        nan = torch.full_like(org[0], math.nan)
+        origin = torch.stack([torch.where(known[a], org[a], nan) for a in (0, 1)], dim=1)
+        return clear, pos, origin, x, p, mis
+
+    def _detections(self, r, obstacle, pos):
+        """Centres (N, S, 2) in the world-fixed frame, covariances (N, S, 2, 2), valid (N, S), in detection
+        order (the planner's walk from its first free sector), valid slots first."""
+        s = self.num_sectors
+        ks = torch.arange(s, dtype=torch.int64)
+        nxt, prv = [(k + 1) % s for k in range(s)], [(k - 1) % s for k in range(s)]
+        all_obs = obstacle.all(1, keepdim=True)
+        link = obstacle & obstacle[:, nxt] & (torch.abs(r[:, nxt] - r) < self.group_tol) & ~all_obs
+        head = obstacle & ~link[:, prv]
+        start = torch.where(obstacle, torch.full_like(r, s, dtype=torch.int64), ks[None, :]).min(1).values
+        start = torch.where(start >= s, torch.zeros_like(start), start)
+        key = torch.remainder(ks[None, :] - start[:, None], s)                       # walk position
+        # walk each head's group: length, nearest sector (the first on equal readings)
+        member = torch.ones_like(head)
+        length = torch.ones_like(key)
+        rmin, near = r, ks[None, :].expand_as(key)
+        for j in range(1, s):
+            member = member & link[:, [(k + j - 1) % s for k in range(s)]]
+            length = length + member.long()
+            rj = r[:, [(k + j) % s for k in range(s)]]
+            better = member & (rj < rmin)
+            rmin = torch.where(better, rj, rmin)
+            near = torch.where(better, torch.tensor([(k + j) % s for k in range(s)], dtype=torch.int64), near)
+        dist = rmin + self.obstacle_radius
+        two = length == 2
+        ratio = torch.clamp(self.obstacle_radius / torch.clamp(dist, min=1e-9), max=1.0)
+        sb = torch.where(two, torch.clamp(_asin(ratio), min=1e-3) / math.sqrt(3.0),
+                         torch.full_like(dist, self.width / math.sqrt(12.0)))
+        c = torch.where(two, self.cos_e[None, :].expand_as(dist), self.cos_c[near])
+        sn = torch.where(two, self.sin_e[None, :].expand_as(dist), self.sin_c[near])
+        va = self.range_std ** 2
+        ds = dist * sb
+        vb = ds * ds + va
+        ca, sa, cb, sbb = c * va, sn * va, c * vb, sn * vb             # rot @ diag(va, vb) = [[ca, -sbb], [sa, cb]]
+        cov = torch.stack([torch.stack([ca * c + sbb * sn, ca * sn - sbb * c], -1),
+                           torch.stack([sa * c - cb * sn, sa * sn + cb * c], -1)], -2)
+        zc = torch.stack([dist * c, dist * sn], -1) + pos[:, None, :]
+        # detection order: rank of each head by walk position
+        rank = (head[:, None, :] & (key[:, None, :] < key[:, :, None])).long().sum(2)     # (N, S)
+        dest = torch.where(head, rank, torch.full_like(rank, s))
+        eye = torch.eye(2, dtype=_F64).expand(r.shape[0], s, 2, 2)
+        z, cov = _compact(dest, s, [zc, torch.where(head[..., None, None], cov, eye)], [0.0, 0.0])
+        dvalid = ks[None, :] < head.long().sum(1, keepdim=True)
+        cov = torch.where(dvalid[..., None, None], cov, torch.eye(2, dtype=_F64))
+        return z, cov, dvalid
+
+    def _clearance(self, pos, x, p, valid):
+        """Worst clearance (N, 16) of each heading over the valid tracks (``TrackPlanner.clearance``)."""
+        d0 = pos[:, None, None, :] - x[:, None, :, :2]                               # (N, 1, K, 2)
+        dv = self.step[None, :, None, :] - x[:, None, :, 2:]                         # (N, 16, K, 2)
+        reach = self.uav_radius + self.obstacle_radius + self.margin
+        pv = p[..., 0, 0] + p[..., 1, 1]
+        pc = p[..., 0, 2] + p[..., 1, 3]
+        vv = p[..., 2, 2] + p[..., 3, 3]
+        dvx, dvy = dv[..., 0], dv[..., 1]
+        dd = dvx * dvx + dvy * dvy
+        pos_dd = dd > 0.0
+        safe_dd = torch.where(pos_dd, dd, torch.ones_like(dd))
+        worst = torch.full_like(self.step[None, :, 0].expand(pos.shape[0], -1), math.inf)
+        for k in range(self.horizon):
+            var = pv + float(2 * (k + 1)) * pc + float((k + 1) ** 2) * vv
+            sigma = torch.sqrt(torch.clamp(0.5 * var, min=0.0))
+            widen = torch.clamp(self.widen * sigma, max=self.widen_cap)              # (N, K)
+            ax = d0[..., 0] + float(k) * dvx
+            ay = d0[..., 1] + float(k) * dvy
+            dvv = ax * dvx + ay * dvy
+            tt = torch.clamp(torch.where(pos_dd, -dvv / safe_dd, torch.zeros_like(dvv)), 0.0, 1.0)
+            cx, cy = ax + tt * dvx, ay + tt * dvy
+            ca = torch.sqrt(cx * cx + cy * cy)
+            val = ca - reach - widen[:, None, :]
+            val = torch.where(valid[:, None, :], val, torch.full_like(val, math.inf))
+            worst = torch.minimum(worst, val.min(2).values)
+        return worst
+
+    def advance(self, pos, origin, x, p, misses, actions):
+        """The next carried state (T slots) after flying ``actions`` (N,) int64: ``TrackPlanner.advance``'s
+        tracker part, then ``pack``'s capacity rule."""
+        pos = pos + self.step[actions]
+        valid = misses >= 0
+        known = [~torch.isnan(origin[:, a]) for a in (0, 1)]
+        org = [torch.where(known[a], origin[:, a], torch.zeros_like(origin[:, a])) for a in (0, 1)]
+        px, py, vx, vy = x[..., 0] + x[..., 2], x[..., 1] + x[..., 3], x[..., 2], x[..., 3]
+        fp = torch.cat([p[..., :2, :] + p[..., 2:, :], p[..., 2:, :]], dim=-2)        # F P
+        q = torch.cat([fp[..., :, :2] + fp[..., :, 2:], fp[..., :, 2:]], dim=-1)       # F P F^T
+        speed = torch.sqrt(vx * vx + vy * vy)
+        qv = speed * self.drift_std + self.q_floor
+        qv = qv * qv
+        add = torch.diag_embed(torch.stack([torch.zeros_like(qv), torch.zeros_like(qv), qv, qv], -1))
+        q = q + add
+        lo, hi = self.obstacle_radius, self.size - self.obstacle_radius
+        comp = [px, py]
+        vel = [vx, vy]
+        for axis in (0, 1):
+            a = comp[axis] + org[axis][:, None]
+            over, under = a > hi, a < lo
+            flip = (over | under) & valid & known[axis][:, None]
+            a2 = torch.where(over, 2 * hi - a, torch.where(under, 2 * lo - a, a))
+            comp[axis] = torch.where(flip.any(1, keepdim=True), a2 - org[axis][:, None], comp[axis])
+            vel[axis] = torch.where(flip, -vel[axis], vel[axis])
+        xn = torch.stack([comp[0], comp[1], vel[0], vel[1]], -1)
+        dx, dy = comp[0] - pos[:, :1], comp[1] - pos[:, 1:]
+        dist = torch.sqrt(dx * dx + dy * dy)
+        keep = valid & ~(dist > self.range + 2 * self.obstacle_radius + 25.0)
+        t, k = self.max_tracks, x.shape[1]
+        ids = torch.arange(k, dtype=torch.int64)
+        before = (dist[:, None, :] < dist[:, :, None]) | ((dist[:, None, :] == dist[:, :, None])
+                                                          & (ids[None, None, :] < ids[None, :, None]))
+        rank = (keep[:, None, :] & before).long().sum(2)                             # among the kept, stable
+        keep = keep & (rank < t)
+        dest = torch.where(keep, torch.cumsum(keep.long(), 1) - 1, torch.full_like(misses, t))
+        xn = torch.where(valid[..., None], xn, torch.zeros_like(xn))
+        q = torch.where(valid[..., None, None], q, torch.zeros_like(q))
+        xo, po, mo = _compact(dest, t, [xn, q, misses], [0.0, 0.0, -1])
+        return pos, origin, xo, po, mo
+
+
+def state_tensors(arrays: dict) -> tuple[torch.Tensor, ...]:
+    """(pos, origin, x, p, misses) from ``TrackPlanner.pack``'s arrays (``trk_*``)."""
+    return tuple(torch.from_numpy(np.ascontiguousarray(arrays[f"trk_{k}"]))
+                 for k in ("pos", "origin", "x", "p", "misses"))
+
+
+__all__ = ["NUM_HEADINGS", "TrackFrontEnd", "state_tensors"]
