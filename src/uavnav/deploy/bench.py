@@ -103,75 +103,103 @@ def bench_act(model: str | Path, onnx: str | Path | None = None, steps: int = 20
               batch_steps: int = 40, rounds: int = 4, warmup: int = 100, seed: int = 0,
               torch_threads: int | None = None, realtime: bool = False) -> dict[str, Any]:
     """The figures ``uavnav bench act --json`` prints (see the module docstring)."""
-    import onnxruntime as ort
-    import torch
+    import onnxruntime  # noqa: F401  (the deploy extra: needed before anything is loaded)
 
     from uavnav import agents
     from uavnav.agents.base import torch_threads as set_threads
-    from uavnav.deploy.policy import OnnxPolicy
 
     load0 = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
     agent = agents.load(str(model))
     set_threads(int(torch_threads) if torch_threads else int(getattr(agent.config, "torch_threads", 1)))
     with tempfile.TemporaryDirectory() as tmp:
-        path = onnx
-        if path is None:
-            from uavnav.deploy.export import export_onnx
-
-            path = Path(tmp) / "policy.onnx"
-            export_onnx(model, path, check=False)
-        pol = OnnxPolicy(path)
-        if pol.algo != agent.algo or pol.width != agent.spec.obs_dim:
-            raise ValueError(f"--onnx {str(path)!r} holds a {pol.algo} policy of width {pol.width}, "
-                             f"--model {str(model)!r} a {agent.algo} of width {agent.spec.obs_dim}")
+        pol = _onnx_policy(model, onnx, agent, Path(tmp))
         scenario = agent.spec.scenario or "mixed"
         xs1, st1 = _record(agent, scenario, 1, warmup + steps, seed)
         xsb, stb = _record(agent, scenario, batch, batch_steps, seed + 1)
         chunks = np.array_split(np.arange(warmup, warmup + steps), rounds)
-        lat: dict[str, list[np.ndarray]] = {"torch": [], "onnx": [], "session": []}
-        thr: dict[str, list[np.ndarray]] = {"torch": [], "onnx": []}
-        with torch.inference_mode():
-            _time_calls(agent, xs1[:warmup], st1[:warmup])
-            _time_calls(pol, xs1[:warmup], st1[:warmup])
-            _time_session(pol, xs1[:warmup, 0])
-        enabled = gc.isenabled()
-        gc.disable()
-        sched = _realtime_on() if realtime else "SCHED_OTHER"
-        try:
-            for idx in chunks:
-                lat["torch"].append(_time_calls(agent, xs1[idx], st1[idx]))
-                lat["onnx"].append(_time_calls(pol, xs1[idx], st1[idx]))
-                lat["session"].append(_time_session(pol, xs1[idx, 0]))
-                thr["torch"].append(_time_calls(agent, xsb, stb))
-                thr["onnx"].append(_time_calls(pol, xsb, stb))
-        finally:
-            if sched == "SCHED_FIFO":
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-            if enabled:
-                gc.enable()
+        lat, thr, sched = _measure(agent, pol, (xs1, st1), (xsb, stb), warmup, chunks, realtime)
     us = {k: np.concatenate(v) / 1000.0 for k, v in lat.items()}
     bt = {k: np.concatenate(v) / 1e9 for k, v in thr.items()}
-
-    def pct(a: np.ndarray, q: float) -> float:
-        return round(float(np.percentile(a, q)), 2)
-
-    out: dict[str, Any] = {
-        "algo": agent.algo, "model": str(model), "onnx": None if onnx is None else str(onnx),
-        "batch": 1, "steps": int(steps), "rounds": int(rounds),
-        "torch_us_p50": pct(us["torch"], 50), "torch_us_p99": pct(us["torch"], 99),
-        "onnx_us_p50": pct(us["onnx"], 50), "onnx_us_p99": pct(us["onnx"], 99),
-        "onnx_session_us_p50": pct(us["session"], 50), "onnx_session_us_p99": pct(us["session"], 99),
-        "throughput_batch": int(batch),
-        f"torch_batch{batch}_steps_per_s": round(batch * len(bt["torch"]) / float(bt["torch"].sum()), 1),
-        f"onnx_batch{batch}_steps_per_s": round(batch * len(bt["onnx"]) / float(bt["onnx"].sum()), 1),
-        f"torch_batch{batch}_us_p50": pct(bt["torch"] * 1e6, 50),
-        f"onnx_batch{batch}_us_p50": pct(bt["onnx"] * 1e6, 50),
-        "torch_threads": torch.get_num_threads(), "onnx_intra_op_threads": 1,
-        "versions": {"torch": torch.__version__, "onnxruntime": ort.__version__, "numpy": np.__version__},
-        "machine": f"{platform.machine()}, {platform.processor() or platform.system()}, {os.cpu_count()} CPUs",
-        "loadavg_1min_at_start": load0, "scheduler": sched,
-    }
+    out = _figures(agent, model, onnx, steps, rounds, batch, us, bt)
+    out.update({"loadavg_1min_at_start": load0, "scheduler": sched})
     out["ratio"] = round(out["onnx_us_p50"] / out["torch_us_p50"], 3)
     out[f"batch{batch}_ratio"] = round(out[f"onnx_batch{batch}_steps_per_s"]
                                        / out[f"torch_batch{batch}_steps_per_s"], 3)
     return out
+
+
+def _onnx_policy(model: str | Path, onnx: str | Path | None, agent: Any, tmp: Path) -> Any:
+    """The OnnxPolicy of ``onnx``, or of the model exported into ``tmp``; ValueError if it is another policy."""
+    from uavnav.deploy.policy import OnnxPolicy
+
+    path = onnx
+    if path is None:
+        from uavnav.deploy.export import export_onnx
+
+        path = tmp / "policy.onnx"
+        export_onnx(model, path, check=False)
+    pol = OnnxPolicy(path)
+    if pol.algo != agent.algo or pol.width != agent.spec.obs_dim:
+        raise ValueError(f"--onnx {str(path)!r} holds a {pol.algo} policy of width {pol.width}, "
+                         f"--model {str(model)!r} a {agent.algo} of width {agent.spec.obs_dim}")
+    return pol
+
+
+def _measure(agent: Any, pol: Any, single: tuple[np.ndarray, np.ndarray], batched: tuple[np.ndarray, np.ndarray],
+             warmup: int, chunks: list[np.ndarray], realtime: bool
+             ) -> tuple[dict[str, list[np.ndarray]], dict[str, list[np.ndarray]], str]:
+    """(batch-1 latencies, batched call times, scheduler): the warm-up, then interleaved rounds with gc off."""
+    import torch
+
+    xs1, st1 = single
+    xsb, stb = batched
+    lat: dict[str, list[np.ndarray]] = {"torch": [], "onnx": [], "session": []}
+    thr: dict[str, list[np.ndarray]] = {"torch": [], "onnx": []}
+    with torch.inference_mode():
+        _time_calls(agent, xs1[:warmup], st1[:warmup])
+        _time_calls(pol, xs1[:warmup], st1[:warmup])
+        _time_session(pol, xs1[:warmup, 0])
+    enabled = gc.isenabled()
+    gc.disable()
+    sched = _realtime_on() if realtime else "SCHED_OTHER"
+    try:
+        for idx in chunks:
+            lat["torch"].append(_time_calls(agent, xs1[idx], st1[idx]))
+            lat["onnx"].append(_time_calls(pol, xs1[idx], st1[idx]))
+            lat["session"].append(_time_session(pol, xs1[idx, 0]))
+            thr["torch"].append(_time_calls(agent, xsb, stb))
+            thr["onnx"].append(_time_calls(pol, xsb, stb))
+    finally:
+        if sched == "SCHED_FIFO":
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        if enabled:
+            gc.enable()
+    return lat, thr, sched
+
+
+def _pct(a: np.ndarray, q: float) -> float:
+    """The ``q`` th percentile of ``a``, to 2 decimals."""
+    return round(float(np.percentile(a, q)), 2)
+
+
+def _figures(agent: Any, model: str | Path, onnx: str | Path | None, steps: int, rounds: int, batch: int,
+             us: dict[str, np.ndarray], bt: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The result's figures (latencies ``us`` in microseconds, batched call times ``bt`` in seconds) and versions."""
+    import onnxruntime as ort
+    import torch
+
+    return {
+        "algo": agent.algo, "model": str(model), "onnx": None if onnx is None else str(onnx),
+        "batch": 1, "steps": int(steps), "rounds": int(rounds),
+        "torch_us_p50": _pct(us["torch"], 50), "torch_us_p99": _pct(us["torch"], 99),
+        "onnx_us_p50": _pct(us["onnx"], 50), "onnx_us_p99": _pct(us["onnx"], 99),
+        "onnx_session_us_p50": _pct(us["session"], 50), "onnx_session_us_p99": _pct(us["session"], 99),
+        "throughput_batch": int(batch),
+        f"torch_batch{batch}_steps_per_s": round(batch * len(bt["torch"]) / float(bt["torch"].sum()), 1),
+        f"onnx_batch{batch}_steps_per_s": round(batch * len(bt["onnx"]) / float(bt["onnx"].sum()), 1),
+        f"torch_batch{batch}_us_p50": _pct(bt["torch"] * 1e6, 50),
+        f"onnx_batch{batch}_us_p50": _pct(bt["onnx"] * 1e6, 50),
+        "torch_threads": torch.get_num_threads(), "onnx_intra_op_threads": 1,
+        "versions": {"torch": torch.__version__, "onnxruntime": ort.__version__, "numpy": np.__version__},
+        "machine": f"{platform.machine()}, {platform.processor() or platform.system()}, {os.cpu_count()} CPUs",
+    }
