@@ -32,6 +32,8 @@ oracle then plans only those rows (the others get heading 0).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from uavnav.sim.world import MUTATION_STEPS, NUM_HEADINGS, UNIT_HEADINGS, segment_closest_approach
@@ -98,74 +100,69 @@ class OraclePlanner:
         (first heading, cost) of the cheapest sequence of each row."""
         s = world.scenario
         na, K = len(rows), NUM_HEADINGS
-        target = world.target_pos_n2[rows]                                      # (na, 2)
-        reach_r = s.uav_radius + world.obstacle_radius_m + self.safety          # (M,)
-        step = s.uav_speed * UNIT_HEADINGS                                      # (16, 2)
-        lo, hi = s.uav_radius, s.size - s.uav_radius
-
-        pos = np.repeat(world.uav_pos_n2[rows][:, None, :], B, axis=1)          # (na, B, 2)
-        valid = np.zeros((na, B), dtype=bool)
-        valid[:, 0] = True
-        first = np.zeros((na, B), dtype=np.int64)
-        last = np.repeat(world.last_action_n[rows][:, None], B, axis=1)
-        coll = np.zeros((na, B))
-        muts = np.zeros((na, B))
-        oob = np.zeros((na, B), dtype=bool)
-        reached_t = np.full((na, B), -1)
-        acts = np.broadcast_to(np.arange(K), (na, B, K))
-        env_idx = np.broadcast_to(np.arange(na)[:, None, None], (na, B, K)).reshape(na, B * K)
-
+        geo = _Geometry(
+            target=world.target_pos_n2[rows],                                  # (na, 2)
+            reach_r=s.uav_radius + world.obstacle_radius_m + self.safety,      # (M,)
+            step=s.uav_speed * UNIT_HEADINGS,                                  # (16, 2)
+            lo=s.uav_radius, hi=s.size - s.uav_radius,
+            acts=np.broadcast_to(np.arange(K), (na, B, K)),
+            env_idx=np.broadcast_to(np.arange(na)[:, None, None], (na, B, K)).reshape(na, B * K))
+        beams = _start_beams(world, rows, B)
         for t in range(self.horizon):
-            frozen = oob | (reached_t >= 0)                                      # (na, B)
-            cpos = np.where(frozen[..., None, None], pos[:, :, None, :], pos[:, :, None, :] + step)  # (na,B,K,2)
-            q0, q1 = Q[:, t], Q[:, t + 1]                                        # (na, M, 2)
-            d0 = pos[:, :, None, None, :] - q0[:, None, None, :, :]              # (na, B, 1, M, 2)
-            dv = step[None, None, :, None, :] - (q1 - q0)[:, None, None, :, :]   # (na, B, K, M, 2)
-            hits = (segment_closest_approach(d0, dv) <= reach_r).sum(axis=-1)   # (na, B, K)
-            rch = segment_closest_approach((pos - target[:, None, :])[:, :, None, :], step[None, None]) \
-                <= s.target_radius - 1e-9
-            out = ((cpos < lo) | (cpos > hi)).any(axis=-1) & ~rch
-            turn = np.abs(acts - last[..., None]) % K
-            turn = np.minimum(turn, K - turn)
-            mut = (last[..., None] >= 0) & (turn >= MUTATION_STEPS)
+            cand = self._expand(s, beams, Q[:, t], Q[:, t + 1], geo, t)
+            keep = self._prune(cand, geo.env_idx, B)
+            beams = _take_beams(cand, keep)
+        best = np.argmin(beams["cost"], axis=1)
+        return beams["first"][np.arange(na), best].copy(), beams["cost"][np.arange(na), best]
 
-            live = ~frozen[..., None]
-            n_coll = coll[..., None] + np.where(live, hits, 0)
-            n_muts = muts[..., None] + np.where(live, mut, False)
-            n_oob = oob[..., None] | (live & out)
-            n_reached = np.where(live & rch, t + 1, reached_t[..., None])
-            n_first = first[..., None] if t > 0 else np.broadcast_to(acts, (na, B, K))
-            n_first = np.broadcast_to(n_first, (na, B, K))
-            n_last = np.where(live, acts, last[..., None])
-            d_left = np.hypot(*(cpos - target[:, None, None, :]).transpose(3, 0, 1, 2))
-            cost = (_OOB_COST * n_oob + _COLLISION_COST * n_coll + self.mutation_cost * n_muts
-                    + np.where(n_reached >= 0, _REACHED_COST + n_reached * s.uav_speed, d_left))
-            ok = valid[..., None] & (live | (acts == 0))                         # a frozen beam is kept once
-            cost = np.where(ok, cost, np.inf).reshape(na, B * K)
+    def _expand(self, s, b: dict[str, np.ndarray], q0: np.ndarray, q1: np.ndarray, geo: _Geometry,
+                t: int) -> dict[str, np.ndarray]:
+        """The beams' continuations by every heading over frame ``t`` (obstacles from ``q0`` to ``q1``, (na, M, 2)):
+        their state (na, B, K, ...) and ``cost`` (na, B*K; inf where not a candidate)."""
+        pos, last, K = b["pos"], b["last"], NUM_HEADINGS
+        na, B = pos.shape[:2]
+        acts, step, target = geo.acts, geo.step, geo.target
+        frozen = b["oob"] | (b["reached_t"] >= 0)                                 # (na, B)
+        cpos = np.where(frozen[..., None, None], pos[:, :, None, :], pos[:, :, None, :] + step)  # (na,B,K,2)
+        d0 = pos[:, :, None, None, :] - q0[:, None, None, :, :]                  # (na, B, 1, M, 2)
+        dv = step[None, None, :, None, :] - (q1 - q0)[:, None, None, :, :]       # (na, B, K, M, 2)
+        hits = (segment_closest_approach(d0, dv) <= geo.reach_r).sum(axis=-1)   # (na, B, K)
+        rch = segment_closest_approach((pos - target[:, None, :])[:, :, None, :], step[None, None]) \
+            <= s.target_radius - 1e-9
+        out = ((cpos < geo.lo) | (cpos > geo.hi)).any(axis=-1) & ~rch
+        turn = np.abs(acts - last[..., None]) % K
+        turn = np.minimum(turn, K - turn)
+        mut = (last[..., None] >= 0) & (turn >= MUTATION_STEPS)
 
-            # merge sequences ending in the same cell (keep the cheapest), then keep the B cheapest
-            cell = np.floor(cpos.reshape(na, B * K, 2) / self.quantum).astype(np.int64)
-            order = np.lexsort((cost.ravel(), cell[..., 1].ravel(), cell[..., 0].ravel(), env_idx.ravel()))
-            e, cx, cy = env_idx.ravel()[order], cell[..., 0].ravel()[order], cell[..., 1].ravel()[order]
-            head = np.ones(order.size, dtype=bool)
-            head[1:] = (e[1:] != e[:-1]) | (cx[1:] != cx[:-1]) | (cy[1:] != cy[:-1])
-            dup = np.ones(order.size, dtype=bool)
-            dup[order[head]] = False
-            cost = np.where(dup.reshape(na, B * K), np.inf, cost)
-            keep = np.argsort(cost, axis=1, kind="stable")[:, :B]               # (na, B)
+        live = ~frozen[..., None]
+        c = {"pos": cpos, "coll": b["coll"][..., None] + np.where(live, hits, 0),
+             "muts": b["muts"][..., None] + np.where(live, mut, False),
+             "oob": b["oob"][..., None] | (live & out),
+             "reached_t": np.where(live & rch, t + 1, b["reached_t"][..., None])}
+        n_first = b["first"][..., None] if t > 0 else np.broadcast_to(acts, (na, B, K))
+        c["first"] = np.broadcast_to(n_first, (na, B, K))
+        c["last"] = np.where(live, acts, last[..., None])
+        d_left = np.hypot(*(cpos - target[:, None, None, :]).transpose(3, 0, 1, 2))
+        cost = (_OOB_COST * c["oob"] + _COLLISION_COST * c["coll"] + self.mutation_cost * c["muts"]
+                + np.where(c["reached_t"] >= 0, _REACHED_COST + c["reached_t"] * s.uav_speed, d_left))
+        ok = b["valid"][..., None] & (live | (acts == 0))                        # a frozen beam is kept once
+        c["cost"] = np.where(ok, cost, np.inf).reshape(na, B * K)
+        return c
 
-            def take(x: np.ndarray, keep: np.ndarray = keep) -> np.ndarray:
-                flat = x.reshape(na, B * K, *x.shape[3:])
-                idx = keep.reshape(na, B, *([1] * (flat.ndim - 2)))
-                return np.take_along_axis(flat, idx, axis=1)
-
-            valid = np.isfinite(np.take_along_axis(cost, keep, axis=1))
-            pos = take(cpos)
-            first, last = take(n_first), take(n_last)
-            coll, muts, oob, reached_t = take(n_coll), take(n_muts), take(n_oob), take(n_reached)
-            best_cost = np.take_along_axis(cost, keep, axis=1)
-        best = np.argmin(best_cost, axis=1)
-        return first[np.arange(na), best].copy(), best_cost[np.arange(na), best]
+    def _prune(self, c: dict[str, np.ndarray], env_idx: np.ndarray, B: int) -> np.ndarray:
+        """Indices (na, B) into the B*K candidates: sequences ending in the same cell merged (the cheapest kept,
+        the others' ``c["cost"]`` set to inf), then the B cheapest."""
+        na, BK = c["cost"].shape
+        cost = c["cost"]
+        cell = np.floor(c["pos"].reshape(na, BK, 2) / self.quantum).astype(np.int64)
+        order = np.lexsort((cost.ravel(), cell[..., 1].ravel(), cell[..., 0].ravel(), env_idx.ravel()))
+        e, cx, cy = env_idx.ravel()[order], cell[..., 0].ravel()[order], cell[..., 1].ravel()[order]
+        head = np.ones(order.size, dtype=bool)
+        head[1:] = (e[1:] != e[:-1]) | (cx[1:] != cx[:-1]) | (cy[1:] != cy[:-1])
+        dup = np.ones(order.size, dtype=bool)
+        dup[order[head]] = False
+        c["cost"] = np.where(dup.reshape(na, BK), np.inf, cost)
+        return np.argsort(c["cost"], axis=1, kind="stable")[:, :B]             # (na, B)
 
     def act(self, obs_n18: np.ndarray, state: None, explore: bool = False, world=None, active=None):
         if world is None:
@@ -176,3 +173,45 @@ class OraclePlanner:
         if rows.size:
             a[rows] = self.plan(world, rows)
         return a, state
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    """What :meth:`OraclePlanner.search` computes once per search: the rows' targets, contact distances, the
+    headings' steps, the walls, and the candidates' headings (na, B, K) and row indices (na, B*K)."""
+
+    target: np.ndarray
+    reach_r: np.ndarray
+    step: np.ndarray
+    lo: float
+    hi: float
+    acts: np.ndarray
+    env_idx: np.ndarray
+
+
+def _start_beams(world, rows: np.ndarray, B: int) -> dict[str, np.ndarray]:
+    """The B beams of each row at the start: one valid (the UAV where it is), the others unused."""
+    na = len(rows)
+    valid = np.zeros((na, B), dtype=bool)
+    valid[:, 0] = True
+    return {"pos": np.repeat(world.uav_pos_n2[rows][:, None, :], B, axis=1),            # (na, B, 2)
+            "valid": valid, "first": np.zeros((na, B), dtype=np.int64),
+            "last": np.repeat(world.last_action_n[rows][:, None], B, axis=1),
+            "coll": np.zeros((na, B)), "muts": np.zeros((na, B)), "oob": np.zeros((na, B), dtype=bool),
+            "reached_t": np.full((na, B), -1)}
+
+
+def _take_beams(c: dict[str, np.ndarray], keep: np.ndarray) -> dict[str, np.ndarray]:
+    """The kept candidates ``keep`` (na, B) of ``c`` as the next beams (``valid``: their cost is finite)."""
+    cost = np.take_along_axis(c["cost"], keep, axis=1)
+    beams = {k: _take(c[k], keep) for k in ("pos", "first", "last", "coll", "muts", "oob", "reached_t")}
+    beams.update(valid=np.isfinite(cost), cost=cost)
+    return beams
+
+
+def _take(x: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Rows ``keep`` (na, B) of the candidates axis of ``x`` (na, B, K, ...) flattened to (na, B*K, ...)."""
+    na, B = keep.shape
+    flat = x.reshape(na, x.shape[1] * x.shape[2], *x.shape[3:])
+    idx = keep.reshape(na, B, *([1] * (flat.ndim - 2)))
+    return np.take_along_axis(flat, idx, axis=1)
