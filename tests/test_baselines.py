@@ -56,10 +56,15 @@ def test_unknown_encoding_and_proximity_are_errors_naming_the_field():
 
 @pytest.mark.parametrize("algo", BASELINES)
 def test_cos_sin_agents_see_the_bearing_as_cos_sin(algo):
-    agent = agents.make_agent(algo, "mixed", {"bearing_encoding": "cos_sin"})
+    agent = agents.make_agent(algo, "mixed", {"bearing_encoding": "cos_sin", "tracker_input": False,
+                                              "tracker_veto": False})
     obs = _frame([np.pi - 1e-3, -np.pi + 1e-3])
     x, _ = agent.preprocess(obs, agent.initial_state(2))
     assert x.shape == (2, 19)
+    ours = agents.make_agent(algo, "mixed", {"bearing_encoding": "cos_sin"})     # + the front end's 16 clearances
+    x_ours, _ = ours.preprocess(obs, ours.initial_state(2))
+    assert x_ours.shape == (2, 19 + 16)
+    np.testing.assert_array_equal(x_ours[:, :19], x)
     a, _ = agent.act(obs, agent.initial_state(2))                       # the network takes it
     assert a.shape == (2,)
 

@@ -247,12 +247,15 @@ def test_export_and_bench_cli(tmp_path, capsys):
     assert parser_help.returncode == 0 and "--onnx" in parser_help.stdout
 
 
+PLAIN = {"tracker_input": False, "tracker_veto": False}   # the baselines without the front end (not in the graph yet)
+
+
 @pytest.mark.parametrize("algo,config,scenario", [
     ("layered-rqn", dict(TD, sensor_delta=True, heading_head=False), {}),
     ("layered-rqn", TD, {"num_sectors": 8}),
-    ("dqn", None, {"num_sectors": 8}),
-    ("drqn", {"bearing_encoding": "cos_sin"}, {}),
-    ("ddqn", {"bearing_encoding": "cos_sin"}, {}),
+    ("dqn", PLAIN, {"num_sectors": 8}),
+    ("drqn", dict(PLAIN, bearing_encoding="cos_sin"), {}),
+    ("ddqn", dict(PLAIN, bearing_encoding="cos_sin"), {}),
 ])
 def test_other_layouts_export(algo, config, scenario, tmp_path):
     """Fresh (untrained) agents of other layouts: the width comes from the checkpoint, not a constant 18."""
@@ -279,6 +282,14 @@ def test_other_layouts_export(algo, config, scenario, tmp_path):
             from uavnav.deploy.policy import onnx_policy_for
 
             onnx_policy_for(tmp_path / "p.onnx", make_scenario("mixed"))
+
+
+@pytest.mark.parametrize("algo", ["dqn", "drqn"])
+def test_baselines_with_the_front_end_are_refused_naming_the_option(algo, tmp_path):
+    agents.make_agent(algo, "mixed", seed=1).save(tmp_path / "m", weights_only=True)
+    with pytest.raises(ValueError, match=f"cannot export a {algo} trained with tracker_input"):
+        export_onnx(tmp_path / "m", tmp_path / "p.onnx")
+    assert not (tmp_path / "p.onnx").exists()
 
 
 def test_tie_assumption_holds_for_the_agent_itself():

@@ -77,13 +77,13 @@ class DQNConfig(CommonConfig):
     """Closeness term of the learning reward: "sensors" (the env's, walls included) or "obstacles" (d_obstacle)."""
     sensor_delta: bool = False
     """Append the readings' change since the last frame (num_sectors numbers) to every frame's input."""
-    tracker_input: bool = False
+    tracker_input: bool = True
     """Append the track front end's clearance of each heading (the input our Layered-RQN gets; agents/extras.py)."""
     tracker_tracks: int = 32
     """With tracker_input: tracks kept per env in the acting state (the nearest)."""
     tracker_clip: float = 20.0
     """With tracker_input: clearances are clipped to +-this many metres and divided by it."""
-    tracker_veto: bool = False
+    tracker_veto: bool = True
     """With tracker_input: act on the best-valued heading the front end finds clear (Layered-RQN's veto)."""
 
 
@@ -140,13 +140,13 @@ class DRQNConfig(CommonConfig):
     """Closeness term of the learning reward: "sensors" (the env's, walls included) or "obstacles" (d_obstacle)."""
     sensor_delta: bool = False
     """Append the readings' change since the last frame (num_sectors numbers) to every frame's input."""
-    tracker_input: bool = False
+    tracker_input: bool = True
     """Append the track front end's clearance of each heading (the input our Layered-RQN gets; agents/extras.py)."""
     tracker_tracks: int = 32
     """With tracker_input: tracks kept per env in the acting state (the nearest)."""
     tracker_clip: float = 20.0
     """With tracker_input: clearances are clipped to +-this many metres and divided by it."""
-    tracker_veto: bool = False
+    tracker_veto: bool = True
     """With tracker_input: act on the best-valued heading the front end finds clear (Layered-RQN's veto)."""
 
 
@@ -430,7 +430,8 @@ SAVED_BEFORE: dict[str, dict[str, Any]] = {
                     "avoid_prioritized": False, "heading_head": False, "sensor_delta": False,
                     "history": 0, "avoid_critic": "td", "tracker_input": False, "packed_sees_avoid": False,
                     "fusion": "packed", "tracker_veto": False},
-    **{algo: {"bearing_encoding": "angle", "proximity": "sensors"} for algo in ("dqn", "ddqn", "dpqn", "drqn")},
+    **{algo: {"bearing_encoding": "angle", "proximity": "sensors", "sensor_delta": False, "tracker_input": False,
+              "tracker_veto": False} for algo in ("dqn", "ddqn", "dpqn", "drqn")},
 }
 """Fields added after models were first saved, with the value those models were trained with: a saved
 config.json without them means these (never today's defaults, which would build a different network)."""

@@ -130,11 +130,21 @@ LAYERED_PLAIN = (("history", 0), ("avoid_critic", "td"), ("tracker_input", False
 of our defaults is numpy code: its Kalman tracks and data association are not in the graph)."""
 
 
+BASELINE_PLAIN = (("sensor_delta", False), ("tracker_input", False), ("tracker_veto", False))
+"""Baseline (DQN family, DRQN) input options the ONNX step does not hold yet (agents/extras.py), with their
+exportable value (e.g. configs/algos/<algo>-plain.toml)."""
+
+
 def unsupported(agent: Any) -> str | None:
     """Why ``agent`` cannot be exported (an error message naming the option), or None if it can."""
     algo = getattr(agent, "algo", None)
     if algo not in SUPPORTED:
         return f"cannot export algorithm {algo!r}; exportable: {', '.join(SUPPORTED)}"
+    if algo != "layered-rqn":
+        for key, plain in BASELINE_PLAIN:
+            if getattr(agent.config, key, plain) != plain:
+                return (f"cannot export a {algo} trained with {key}={getattr(agent.config, key)!r} yet; "
+                        f"exportable: {key}={plain!r} (e.g. configs/algos/{algo}-plain.toml)")
     if algo == "layered-rqn":
         for key, plain in LAYERED_PLAIN:
             if getattr(agent.config, key, plain) != plain:
@@ -156,14 +166,14 @@ def build_step_module(agent: Any):
     encoding = str(getattr(agent.config, "bearing_encoding", "angle"))
     if encoding not in ("angle", "cos_sin"):
         raise ValueError(f"cannot export bearing_encoding={encoding!r}; exportable: angle, cos_sin")
+    reason = unsupported(agent)
+    if reason:
+        raise ValueError(reason)
     step = _step_base(nn, agent, encoding)
     if algo in ("dqn", "ddqn", "dpqn"):
         return _dqn_step(step, agent), ["action", "q"]
     if algo == "drqn":
         return _drqn_step(step, agent), ["action", "q"]
-    reason = unsupported(agent)
-    if reason:
-        raise ValueError(reason)
     return _layered_step(step, agent), ["action", "q", "choice", "q_avoid", "q_acquire", "q_packed"]
 
 
