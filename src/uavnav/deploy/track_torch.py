@@ -138,6 +138,9 @@ class TrackFrontEnd(nn.Module):
         self.register_buffer("sin_c", torch.tensor([math.sin(k * width) for k in range(s)], dtype=_F64))
         self.register_buffer("cos_e", torch.tensor([math.cos((k + 0.5) * width) for k in range(s)], dtype=_F64))
         self.register_buffer("sin_e", torch.tensor([math.sin((k + 0.5) * width) for k in range(s)], dtype=_F64))
+        self.register_buffer("roll", torch.tensor([[(k + j) % s for k in range(s)] for j in range(s)],
+                                                  dtype=torch.int64))
+        self.register_buffer("vel_diag", torch.diag(torch.tensor([0.0, 0.0, 1.0, 1.0], dtype=_F64)))
         self.register_buffer("step", torch.from_numpy(np.ascontiguousarray(self.uav_speed * UNIT_HEADINGS)))
         self.register_buffer("ahead", torch.from_numpy(
             np.ascontiguousarray(self.wall_frames * self.uav_speed * UNIT_HEADINGS)))
@@ -163,8 +166,10 @@ class TrackFrontEnd(nn.Module):
     def clearances(self, obs, pos, origin, x, p, misses):
         """(clear (N, 16), the state after taking in the frame, T + S slots): ``TrackPlanner.clearances``."""
         s, r_ = self.num_sectors, self.range
-        if obs.dim() != 2 or obs.shape[1] != s + 2:
-            raise ValueError(f"track front end: obs must be (N, {s + 2}), got {tuple(obs.shape)}")
+        t = self.max_tracks
+        if not torch.jit.is_tracing() and (obs.dim() != 2 or obs.shape[1] != s + 2 or x.shape[1] != t):
+            raise ValueError(f"track front end: obs must be (N, {s + 2}) and the tracks (N, {t}, ...), got "
+                             f"{tuple(obs.shape)} and {tuple(x.shape)}")
         r = obs[:, :s].to(_F64) * r_
         pos = pos.to(_F64)
         known = [~torch.isnan(origin[:, a]) for a in (0, 1)]
@@ -197,7 +202,6 @@ class TrackFrontEnd(nn.Module):
         z, rz, dvalid = self._detections(r, obstacle, pos)
 
         # 3. association, update, misses, births
-        t = x.shape[1]
         tvalid = misses >= 0
         x = torch.where(tvalid[..., None], x.to(_F64), torch.zeros_like(x, dtype=_F64))
         p = torch.where(tvalid[..., None, None], p.to(_F64), torch.zeros_like(p, dtype=_F64))
@@ -209,8 +213,7 @@ class TrackFrontEnd(nn.Module):
         cost = n0 * (i00 * n0 + i01 * n1) + n1 * (i10 * n0 + i11 * n1)
         pair = tvalid[:, :, None] & dvalid[:, None, :]
         cost = torch.where(pair, cost, torch.full_like(cost, math.inf))
-        used_t, used_d = tvalid & False, dvalid & False
-        assign = pair & False
+        used_t, used_d, assign = torch.zeros_like(tvalid), torch.zeros_like(dvalid), torch.zeros_like(pair)
         flat_ids = torch.arange(t * s, dtype=torch.int64)
         for _ in range(min(t, s)):                 # pick the cheapest unused pair within the gate, again
             free = ~(used_t[:, :, None] | used_d[:, None, :])
@@ -237,9 +240,7 @@ class TrackFrontEnd(nn.Module):
         keep = tvalid & (mis <= self.max_misses)
         birth = dvalid & ~used_d
         xb = torch.cat([z, torch.zeros_like(z)], dim=2)                             # (N, D, 4)
-        bv = torch.full_like(z, self.birth_vel_std ** 2)
-        zero2 = torch.zeros_like(rz)
-        pb = torch.cat([torch.cat([rz, zero2], dim=3), torch.cat([zero2, torch.diag_embed(bv)], dim=3)], dim=2)
+        pb = nn.functional.pad(rz, (0, 2, 0, 2)) + self.birth_vel_std ** 2 * self.vel_diag   # (N, D, 4, 4)
         n_kept = keep.long().sum(1, keepdim=True)
         dest_t = torch.where(keep, torch.cumsum(keep.long(), 1) - 1, torch.full_like(mis, t + s))
         dest_b = torch.where(birth, n_kept + torch.cumsum(birth.long(), 1) - 1, torch.full_like(mis[:, :1], t + s))
@@ -264,7 +265,8 @@ class TrackFrontEnd(nn.Module):
         order (the planner's walk from its first free sector), valid slots first."""
         s = self.num_sectors
         ks = torch.arange(s, dtype=torch.int64)
-        nxt, prv = [(k + 1) % s for k in range(s)], [(k - 1) % s for k in range(s)]
+        roll = self.roll                                              # roll[j, k] = (k + j) % s
+        nxt, prv = roll[1], roll[s - 1]
         all_obs = obstacle.all(1, keepdim=True)
         link = obstacle & obstacle[:, nxt] & (torch.abs(r[:, nxt] - r) < self.group_tol) & ~all_obs
         head = obstacle & ~link[:, prv]
@@ -276,12 +278,12 @@ class TrackFrontEnd(nn.Module):
         length = torch.ones_like(key)
         rmin, near = r, ks[None, :].expand_as(key)
         for j in range(1, s):
-            member = member & link[:, [(k + j - 1) % s for k in range(s)]]
+            member = member & link[:, roll[j - 1]]
             length = length + member.long()
-            rj = r[:, [(k + j) % s for k in range(s)]]
+            rj = r[:, roll[j]]
             better = member & (rj < rmin)
             rmin = torch.where(better, rj, rmin)
-            near = torch.where(better, torch.tensor([(k + j) % s for k in range(s)], dtype=torch.int64), near)
+            near = torch.where(better, roll[j], near)
         dist = rmin + self.obstacle_radius
         two = length == 2
         ratio = torch.clamp(self.obstacle_radius / torch.clamp(dist, min=1e-9), max=1.0)
@@ -346,8 +348,7 @@ class TrackFrontEnd(nn.Module):
         speed = torch.sqrt(vx * vx + vy * vy)
         qv = speed * self.drift_std + self.q_floor
         qv = qv * qv
-        add = torch.diag_embed(torch.stack([torch.zeros_like(qv), torch.zeros_like(qv), qv, qv], -1))
-        q = q + add
+        q = q + qv[..., None, None] * self.vel_diag
         lo, hi = self.obstacle_radius, self.size - self.obstacle_radius
         comp = [px, py]
         vel = [vx, vy]
