@@ -89,8 +89,6 @@ def load(path: str | Path, algo: str | None = None, scenario: Any = None, **_int
     """
     from uavnav.agents import checkpoint as ckpt
     from uavnav.agents import config as C
-    from uavnav.agents.base import torch_threads
-    from uavnav.agents.features import EnvSpec
 
     if "_files" in _internal:
         d, meta, files = Path(path), _internal["_meta"], _internal["_files"]
@@ -102,6 +100,25 @@ def load(path: str | Path, algo: str | None = None, scenario: Any = None, **_int
         if peers.is_peer_dir(path):
             return peers.load(path, algo=algo, scenario=scenario)
         d, meta, files = ckpt.read_model_dir(path)
+    name, cfg, spec = _saved_config(d, meta, files, algo)
+    if scenario is not None:
+        _check_scenario_width(d, spec, scenario)
+    agent = _agent_from_weights(d, name, spec, cfg, meta, files)
+    agent.episodes = int(meta.get("episodes", 0))
+    agent.env_steps = int(meta.get("env_steps", 0))
+    agent.updates = int(meta.get("updates", 0))
+    agent.metadata = {k: meta[k] for k in ("algo", "scenario", "seed", "episodes", "env_steps", "updates",
+                                           "parameters", "git_commit", "versions", "saved_at") if k in meta}
+    agent.metadata["path"] = str(d)
+    agent.metadata["config"] = C.to_dict(cfg)
+    return agent
+
+
+def _saved_config(d: Path, meta: dict[str, Any], files: dict[str, Any], algo: str | None) -> tuple[str, Any, Any]:
+    """(algorithm, config, EnvSpec) of a model directory's meta.json and config.json, checked against ``algo``."""
+    from uavnav.agents import config as C
+    from uavnav.agents.features import EnvSpec
+
     name = meta.get("algo")
     if name not in ALGOS:
         raise ValueError(f"{str(d)!r}: unknown algorithm {name!r} in meta.json")
@@ -115,17 +132,28 @@ def load(path: str | Path, algo: str | None = None, scenario: Any = None, **_int
         spec = EnvSpec.coerce(cj["env_spec"])
     except (KeyError, TypeError) as e:
         raise ValueError(f"{str(d)!r}: config.json is incomplete ({e})") from None
-    if scenario is not None:
-        from uavnav.agents.features import check_obs_width, env_obs_width
-        from uavnav.sim.scenarios import make_scenario
+    return name, cfg, spec
 
-        width = env_obs_width(scenario)
-        try:
-            check_obs_width(spec, width if width is not None else env_obs_width(make_scenario(scenario)),
-                            "the scenario")
-        except ValueError as e:
-            raise ValueError(f"{str(d)!r}: {e}") from None
+
+def _check_scenario_width(d: Path, spec: Any, scenario: Any) -> None:
+    """ValueError naming ``num_sectors`` if ``scenario``'s observation width is not the model's."""
+    from uavnav.agents.features import check_obs_width, env_obs_width
+    from uavnav.sim.scenarios import make_scenario
+
+    width = env_obs_width(scenario)
+    try:
+        check_obs_width(spec, width if width is not None else env_obs_width(make_scenario(scenario)),
+                        "the scenario")
+    except ValueError as e:
+        raise ValueError(f"{str(d)!r}: {e}") from None
+
+
+def _agent_from_weights(d: Path, name: str, spec: Any, cfg: Any, meta: dict[str, Any], files: dict[str, Any]):
+    """A non-training agent of ``name`` with the checkpoint's weights (its targets copies of them), in eval mode."""
     import torch
+
+    from uavnav.agents import checkpoint as ckpt
+    from uavnav.agents.base import torch_threads
 
     threads = torch.get_num_threads()
     agent = agent_class(name)(spec, cfg, seed=int(meta.get("seed", 0)), training=False)
@@ -138,13 +166,6 @@ def load(path: str | Path, algo: str | None = None, scenario: Any = None, **_int
             net.load_state_dict(src.state_dict())
     for net in list(agent.networks().values()) + list(agent.training_networks().values()):
         net.eval()
-    agent.episodes = int(meta.get("episodes", 0))
-    agent.env_steps = int(meta.get("env_steps", 0))
-    agent.updates = int(meta.get("updates", 0))
-    agent.metadata = {k: meta[k] for k in ("algo", "scenario", "seed", "episodes", "env_steps", "updates",
-                                           "parameters", "git_commit", "versions", "saved_at") if k in meta}
-    agent.metadata["path"] = str(d)
-    agent.metadata["config"] = C.to_dict(cfg)
     return agent
 
 
