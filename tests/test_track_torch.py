@@ -65,9 +65,9 @@ def _state_rows(ref: dict, got: tuple) -> tuple[np.ndarray, float]:
     return ok, float(worst[ok].max()) if ok.any() else 0.0
 
 
-def _assoc_tie(planner: TrackPlanner, arrays: dict, obs: np.ndarray, i: int, eps: float = 1e-9) -> bool:
-    """Whether env i's association this frame meets a near-tie: at some greedy step the cheapest unused pair
-    and the next cheapest one, or the cheapest and the gate, are within eps (relative)."""
+def _assoc_tie(planner: TrackPlanner, arrays: dict, obs: np.ndarray, i: int, eps: float = 1e-9) -> float | None:
+    """The gap of a near-tie in env i's association this frame (None: none): at some greedy step the cheapest
+    unused pair and the next cheapest one, or the cheapest and the gate, are within eps (relative)."""
     e = planner.unpack({k: v[i:i + 1] for k, v in arrays.items()}).envs[0]
     s = obs.shape[1] - 2
     width, _, scale = planner._table(s)
@@ -76,19 +76,20 @@ def _assoc_tie(planner: TrackPlanner, arrays: dict, obs: np.ndarray, i: int, eps
     wall = planner._wall_pred(e, scale)
     z, rz = planner._detections(r, (r < planner.range - 1e-6) & (r < wall - planner.wall_tol), s, width)
     if not len(z) or not len(e.x):
-        return False
+        return None
     nu = z[None] + e.pos[None, None] - e.x[:, None, :2]
     cost = np.einsum("tdi,tdij,tdj->td", nu, np.linalg.inv(e.p[:, None, :2, :2] + rz[None]), nu)
     for _ in range(min(cost.shape)):
         flat = np.sort(cost, axis=None)
-        if abs(flat[0] - planner.gate) <= eps * planner.gate or (flat[0] <= planner.gate and len(flat) > 1
-                                                                  and flat[1] - flat[0] <= eps * max(1.0, flat[0])):
-            return True
+        if abs(flat[0] - planner.gate) <= eps * planner.gate:
+            return float(abs(flat[0] - planner.gate))
         if flat[0] > planner.gate:
-            return False
+            return None
+        if len(flat) > 1 and flat[1] - flat[0] <= eps * max(1.0, flat[0]):
+            return float(flat[1] - flat[0])
         ti, di = np.unravel_index(int(np.argmin(cost)), cost.shape)
         cost[ti, :] = cost[:, di] = np.inf
-    return False
+    return None
 
 
 def _cut_tie(env_state, tracks: int, eps: float = 1e-9) -> bool:
@@ -130,9 +131,10 @@ def _rollout(scenario: str, seed: int, wanderers: int = 3, frames: int = FRAMES,
         ok_m, dm = _state_rows(mid, tuple(after))
         diverged = ~(ok_c & ok_m)
         for i in np.flatnonzero(diverged):
-            assert _assoc_tie(planner, before, obs, i), (
+            gap = _assoc_tie(planner, before, obs, i)
+            assert gap is not None, (
                 f"{where} env {i}: torch differs from numpy without a near-tie:\n{clear[i]}\n{clear_t[i].numpy()}")
-            st["ties"].append((f, int(i), "association"))
+            st["ties"].append((f, int(i), f"association tie, cost gap {gap:.3g}"))
         st["max_clear"], st["max_state"] = max(st["max_clear"], dc), max(st["max_state"], dm)
         count = (mid["trk_misses"] >= 0).sum(1)
         st["most"] = max(st["most"], int(count.max()))
@@ -161,7 +163,7 @@ def _rollout(scenario: str, seed: int, wanderers: int = 3, frames: int = FRAMES,
         ok_a, da = _state_rows(arrays, state)
         for i in np.flatnonzero(~ok_a & ~diverged):
             assert _cut_tie(nxt.envs[i], tracks), f"{where} env {i}: the advanced state differs without a near-tie"
-            st["ties"].append((f, int(i), "capacity cut"))
+            st["ties"].append((f, int(i), "capacity cut tie"))
         st["max_state"] = max(st["max_state"], da)
         resync = torch.from_numpy(diverged | ~ok_a)
         if resync.any():         # a tie went the other way: carry on from the numpy state

@@ -6,7 +6,7 @@ on a batch of N envs, with fixed shapes and tensor ops only: no control flow on 
 ``.item()``, no data-dependent shapes; the loops run over constant ranges (walls, sectors, association
 rounds, horizon) and are unrolled when traced, so ``torch.onnx.export(..., opset_version=17,
 dynamo=False)`` (the exporter ``deploy/export.py`` uses) turns it into one graph with a dynamic batch
-axis, and onnxruntime runs it on CPU (every op has a float64 kernel there). Everything is float64.
+axis that onnxruntime runs on CPU. Everything is float64.
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
@@ -41,22 +41,32 @@ agent's state) are not inputs: nothing here reads them.
 - ``forward(obs, pos, origin, x, p, misses, actions)``: both, ``(clear, next state)``.
 - ``initial_state(n)`` and ``reset(state, mask)``: the episode-start state (``pack(initial_state(n), T)``).
 
-So with ``arrays = TrackPlanner.pack(state, T)`` the agent's frame ``pack(advance(obs, s, a), T)`` where
-``s = unpack(arrays)`` after ``clear = clearances(obs, s)`` is ``advance(*clearances(obs, *tensors)[1:], a)``.
+- ``state_tensors(arrays)``: (pos, origin, x, p, misses) from ``pack``'s ``trk_*`` arrays.
+
+So the agent's frame ``s = unpack(arrays); clear = clearances(obs, s); arrays = pack(advance(obs, s, a), T)``
+is ``clear, *mid = fe.clearances(obs, *state); state = fe.advance(*mid, a)`` with ``state =
+state_tensors(arrays)``. Exported, the graph's ``obs`` keeps the dtype it was traced with (float32 for
+the agent's observations); onnxruntime has float64 kernels for every op used (asin: see below).
 
 Agreement with the numpy planner (``tests/test_track_torch.py``): every discrete decision is the same
 arithmetic on the same float64 values (wall signatures, wall-reading removal, grouping, detection
 order, births, misses, mirroring, dead reckoning, the wall check), and the bearing's sines and cosines
-are the planner's own ``math.cos``/``math.sin`` values, tabulated. What can differ by a few ulps is
-linear algebra: the 2x2 inverses (closed form here, LAPACK there), the order of the few-term sums
-inside numpy's einsum/matmul, ``hypot`` (here ``sqrt(dx^2 + dy^2)``) and ``asin`` (here float32 asin
-refined by two float64 Newton steps, via ``asin x = pi/2 - 2 asin sqrt((1 - x) / 2)`` above 0.5:
-onnxruntime has no float64 Asin). Such differences reach a discrete decision only at an exact-to-the-ulp
-tie: a Mahalanobis cost equal to the gate, two association costs equal (numpy's ``argsort`` of the
-flattened costs is not stable beyond 16 pairs; here the first pair in (track, detection) order wins),
-a track exactly at the drop distance, two tracks at exactly the same distance when the capacity rule
-cuts. None happened in the tests' rollouts (8 envs x 150 frames on ``mixed`` and on ``fast`` at
-40 m/s, every frame compared).
+are the planner's own ``math.cos``/``math.sin`` values, tabulated. What differs by a few ulps is linear
+algebra: the 2x2 inverses (closed form here, LAPACK there), the order of the few-term sums inside
+numpy's einsum/matmul, ``hypot`` (here ``sqrt(dx^2 + dy^2)``) and ``asin`` (here float32 asin refined by
+two float64 Newton steps, via ``asin x = pi/2 - 2 asin sqrt((1 - x) / 2)`` above 0.5: onnxruntime has
+no float64 Asin). Measured: clearances and tracks within 2e-11 of numpy's over 16,800 compared env
+frames of ``mixed`` and ``fast`` (40 m/s) at T = 32, with no discrete difference.
+
+The one known divergence is an EXACT tie in the association: two (track, detection) pairs with
+bit-for-bit equal Mahalanobis costs (mirror-symmetric tracks, e.g. births from a ring of detections
+when every sector reads an obstacle). Here the pair first in (track, detection-order) order wins; numpy
+takes whichever its unstable ``argsort`` of the flattened costs puts first (on AVX-512 numpy 2.x it is
+neither the first nor the last reliably, so numpy on another CPU may choose differently too). Both are
+valid greedy associations, but the tracks differ from then on. Seen 3 times in 6,080 env frames with
+300 obstacles (not at all with the scenarios' 12). A capacity cut between tracks at exactly equal
+distances is handled like ``pack`` (stable: the earlier slot first); near-ties within an ulp of the
+gate, of the drop distance or of a cut could in principle go either way; none was seen.
 """
 
 from __future__ import annotations
