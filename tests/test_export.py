@@ -1,8 +1,9 @@
 """Issue 11: a trained policy exported as one ONNX step, identical to the Python agent, runnable without torch.
 
-The full check (20 episodes for every shipped model) is ``scripts/check_onnx.py``; here every Layered-RQN
-model flies 20 full validation episodes on ``mixed`` (1000-frame limit, target covered from frame 100)
-and the baselines, which wander until the frame limit, fewer.
+The full check (20 episodes for every shipped model) is ``scripts/check_onnx.py``; here the paper's
+Layered-RQN (no front end) flies 20 full validation episodes on ``mixed`` (1000-frame limit, target covered
+from frame 100), the models with the track front end (numpy in the agent: slow to fly beside) fewer, and
+the baselines, which wander until the frame limit, fewer still.
 
 "Same heading" is checked up to float32 ties: where the agent's own two best Q-values are within 1e-4
 (measured: 0 to 2 ulps apart), its choice is decided by its own rounding (the agent disagrees with
@@ -27,16 +28,20 @@ torch = pytest.importorskip("torch")
 from uavnav import agents  # noqa: E402
 from uavnav.deploy import FORMAT  # noqa: E402
 from uavnav.deploy.check import TIE, TOL_Q, SideBySide  # noqa: E402
-from uavnav.deploy.export import export_onnx, state_spec, unsupported  # noqa: E402
+from uavnav.deploy.export import AGENT_ONLY_STATE, export_onnx, graph_state_names, state_spec, unsupported  # noqa: E402
 from uavnav.deploy.policy import OnnxPolicy  # noqa: E402
 from uavnav.eval.runner import run_episodes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 MODELS = sorted(p.name for p in (ROOT / "models").iterdir() if (p / "meta.json").exists())
 EXPORTABLE = [m for m in MODELS if unsupported(agents.load(ROOT / "models" / m)) is None]
-"""Shipped models the ONNX step holds (our default Layered-RQN's tracker front end is numpy code, not yet a graph)."""
+"""Shipped models the ONNX step holds: all of them (the track front end is in the graph: deploy/track_torch.py)."""
+TRACKER = {m for m in MODELS if getattr(agents.load(ROOT / "models" / m).config, "tracker_input", False)}
+"""Shipped models with the track front end (our default Layered-RQN; the baselines once shipped with it)."""
 LRQN = "layered-rqn-paper-mixed"
-"""The shipped Layered-RQN that exports: the paper's agent (three LSTM networks and the Packed Network's choice)."""
+"""The paper's Layered-RQN (three LSTM networks and the Packed Network's choice), no front end: fast to fly."""
+DEFAULT_LRQN = "layered-rqn-mixed"
+"""Our default Layered-RQN: the track front end, its veto, the dense critic's safe heading and the verdict."""
 TD = {"avoid_critic": "td", "tracker_input": False, "tracker_veto": False, "fusion": "packed", "explore_choice": True}
 
 
@@ -57,17 +62,23 @@ def exported(tmp_path_factory):
     return get
 
 
-def test_every_shipped_model_is_covered(tmp_path):
-    assert len(EXPORTABLE) >= 9 and LRQN in EXPORTABLE
-    for name in sorted(set(MODELS) - set(EXPORTABLE)):     # the others: a clear error naming the option
-        with pytest.raises(ValueError, match="cannot export a Layered-RQN trained with (avoid_critic|tracker_input)"):
-            export_onnx(ROOT / "models" / name, tmp_path / f"{name}.onnx")
-        assert not (tmp_path / f"{name}.onnx").exists()
+def test_every_shipped_model_is_covered():
+    """Every shipped model exports, the baselines with or without the front end (plain ones are shipped now,
+    ones with the front end may replace them): the graph's state is the agent's less its AGENT_ONLY_STATE."""
+    assert len(MODELS) >= 11 and set(EXPORTABLE) == set(MODELS), sorted(set(MODELS) - set(EXPORTABLE))
+    assert {LRQN, DEFAULT_LRQN} <= set(EXPORTABLE) and DEFAULT_LRQN in TRACKER
+    for name in MODELS:
+        agent = agents.load(ROOT / "models" / name)
+        names = [s["name"] for s in state_spec(agent)]
+        assert names == graph_state_names(agent)
+        trk = [k for k in agent.initial_state(1) if k.startswith("trk_")]
+        assert set(agent.initial_state(1)) - set(names) == (set(AGENT_ONLY_STATE) if trk else set())
+        assert (name in TRACKER) == bool(trk)
 
 
 @pytest.mark.parametrize("name", EXPORTABLE)
 def test_onnx_flies_like_the_agent(name, exported):
-    episodes = 20 if name.startswith("layered-rqn") else 3
+    episodes = 3 if not name.startswith("layered-rqn") else (6 if name in TRACKER else 20)
     agent = agents.load(ROOT / "models" / name)
     sbs = SideBySide(agent, OnnxPolicy(exported(name)))
     eps = run_episodes(sbs, "mixed", mode="validation", episodes=episodes, seed=0)
@@ -115,7 +126,7 @@ def test_evaluate_onnx_cli(exported, capsys):
                      "--episodes", "1", "--seed", "0", *bad]) == 2
 
 
-@pytest.mark.parametrize("name", [LRQN, "dqn-mixed", "drqn-mixed", "ddqn-fast"])
+@pytest.mark.parametrize("name", [LRQN, DEFAULT_LRQN, "dqn-mixed", "drqn-mixed", "ddqn-fast"])
 def test_metadata_and_initial_state(name, exported):
     agent = agents.load(ROOT / "models" / name)
     pol = OnnxPolicy(exported(name))
@@ -126,17 +137,25 @@ def test_metadata_and_initial_state(name, exported):
     assert "2*pi*k/16" in meta["action_headings"] and meta["action_count"] == "16"
     ins = [i.name for i in pol.session.get_inputs()]
     outs = pol.output_names
-    assert ins[0] == "obs" and ins[1:] == list(agent.initial_state(1))
+    assert ins[0] == "obs" and ins[1:] == [k for k in agent.initial_state(1) if k not in AGENT_ONLY_STATE]
     assert outs[:2] == ["action", "q"] and all(f"next_{k}" in outs for k in ins[1:])
     assert ("choice" in outs) == (agent.algo == "layered-rqn")
     assert json.loads(meta["state"]) == state_spec(agent)
     a, o = agent.initial_state(3), pol.initial_state(3)
-    assert list(a) == list(o)
-    for k in a:
+    assert [k for k in a if k in o] == list(o) and set(a) - set(o) <= set(AGENT_ONLY_STATE)
+    if name in TRACKER:          # the front end's state: NaN origin, empty slots (misses -1), documented
+        spec = {s["name"]: s for s in json.loads(meta["state"])}
+        assert spec["trk_origin"]["initial"] == "nan" and spec["trk_misses"]["initial"] == -1
+        assert spec["trk_x"]["shape"] == ["batch", agent.config.tracker_tracks, 4] and spec["trk_p"]["doc"]
+    for k in o:
         assert a[k].dtype == o[k].dtype and a[k].shape == o[k].shape
         np.testing.assert_array_equal(a[k], o[k])          # NaN where the agent has NaN
     mask = np.array([True, False, True])
     _, st = pol.act(np.full((3, 18), 0.5, np.float32), o)
+    _, st_from_agent = pol.act(np.full((3, 18), 0.5, np.float32), a)     # the agent's state (more keys) will do
+    assert list(st_from_agent) == list(o)
+    for k in o:
+        np.testing.assert_array_equal(st_from_agent[k], st[k])
     reset = pol.reset_state(st, mask)
     for k in reset:
         np.testing.assert_array_equal(reset[k][mask], o[k][mask])
@@ -232,7 +251,7 @@ def test_export_and_bench_cli(tmp_path, capsys):
     out = tmp_path / "sub" / "drqn.onnx"
     assert main(["export", "--model", str(ROOT / "models" / "drqn-fast"), "--out", str(out), "--json"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert out.exists() and res["algorithm"] == "drqn" and res["inputs"] == ["obs", "memory", "s"]
+    assert out.exists() and res["algorithm"] == "drqn" and res["inputs"][:3] == ["obs", "memory", "s"]
     assert res["check"]["max_abs_q_diff"] <= TOL_Q
     assert main(["export", "--model", str(tmp_path / "nope"), "--out", str(tmp_path / "x.onnx")]) == 2
     b = bench_act(ROOT / "models" / "drqn-fast", onnx=out, steps=40, batch=8, batch_steps=3, rounds=2, warmup=5)
@@ -247,17 +266,27 @@ def test_export_and_bench_cli(tmp_path, capsys):
     assert parser_help.returncode == 0 and "--onnx" in parser_help.stdout
 
 
-PLAIN = {"tracker_input": False, "tracker_veto": False}   # the baselines without the front end (not in the graph yet)
+PLAIN = {"tracker_input": False, "tracker_veto": False}   # the baselines without the front end (-plain configs)
+SHORT = 250
+"""Frame limit of the fresh agents with the front end (numpy in the agent: slow to fly beside; the target
+is covered from frame 100, so dead reckoning is flown too)."""
 
 
-@pytest.mark.parametrize("algo,config,scenario", [
-    ("layered-rqn", dict(TD, sensor_delta=True, heading_head=False), {}),
-    ("layered-rqn", TD, {"num_sectors": 8}),
-    ("dqn", PLAIN, {"num_sectors": 8}),
-    ("drqn", dict(PLAIN, bearing_encoding="cos_sin"), {}),
-    ("ddqn", dict(PLAIN, bearing_encoding="cos_sin"), {}),
+@pytest.mark.parametrize("algo,config,scenario,frames", [
+    ("layered-rqn", dict(TD, sensor_delta=True, heading_head=False), {}, None),
+    ("layered-rqn", TD, {"num_sectors": 8}, None),
+    ("dqn", PLAIN, {"num_sectors": 8}, None),
+    ("drqn", dict(PLAIN, bearing_encoding="cos_sin"), {}, None),
+    ("ddqn", dict(PLAIN, bearing_encoding="cos_sin"), {}, None),
+    ("layered-rqn", {}, {}, SHORT),                                       # our defaults: the front end, veto, verdict
+    ("layered-rqn", {"history": 2, "fusion": "packed", "packed_sees_avoid": True, "tracker_veto": False},
+     {"num_sectors": 8}, SHORT),
+    ("dqn", {}, {}, SHORT),                                               # the baselines' defaults: front end + veto
+    ("drqn", {}, {}, SHORT),
+    ("drqn", {"sensor_delta": True, "tracker_veto": False}, {}, SHORT),
+    ("ddqn", dict(PLAIN, sensor_delta=True, bearing_encoding="cos_sin"), {}, None),
 ])
-def test_other_layouts_export(algo, config, scenario, tmp_path):
+def test_other_layouts_export(algo, config, scenario, frames, tmp_path):
     """Fresh (untrained) agents of other layouts: the width comes from the checkpoint, not a constant 18."""
     from uavnav.agents import config as C
     from uavnav.sim.scenarios import Scenario, make_scenario
@@ -269,13 +298,17 @@ def test_other_layouts_export(algo, config, scenario, tmp_path):
     scen = make_scenario("mixed", **scenario)
     agent = agents.make_agent(algo, scen, config, seed=3)
     agent.save(tmp_path / "m", weights_only=True)
+    assert unsupported(agent) is None
     res = export_onnx(tmp_path / "m", tmp_path / "p.onnx")          # raises if the graph differs from the agent
     pol = OnnxPolicy(tmp_path / "p.onnx")
     width = scen.num_sectors + 2
     assert pol.width == width and res["check"]["max_abs_q_diff"] <= 1e-5
+    assert ("trk_x" in pol.state_names) == bool(agent.config.tracker_input)
     sbs = SideBySide(agent, pol)
-    run_episodes(sbs, scen, mode="validation", episodes=3, seed=0, num_envs=3)
+    limit = {} if frames is None else {"max_frames_validation": frames}
+    eps = run_episodes(sbs, scen, mode="validation", episodes=3, seed=0, num_envs=3, **limit)
     rep = sbs.report()
+    assert rep["frames"] == max(e["frames"] for e in eps) and rep["frames"] > 100
     assert rep["max_abs_q_diff"] <= 1e-5 and rep["mismatches_not_ties"] == 0, rep
     if width != 18:
         with pytest.raises(ValueError, match="num_sectors"):
@@ -284,11 +317,21 @@ def test_other_layouts_export(algo, config, scenario, tmp_path):
             onnx_policy_for(tmp_path / "p.onnx", make_scenario("mixed"))
 
 
-@pytest.mark.parametrize("algo", ["dqn", "drqn"])
-def test_baselines_with_the_front_end_are_refused_naming_the_option(algo, tmp_path):
-    agents.make_agent(algo, "mixed", seed=1).save(tmp_path / "m", weights_only=True)
-    with pytest.raises(ValueError, match=f"cannot export a {algo} trained with tracker_input"):
+def test_a_refused_option_is_named(tmp_path, monkeypatch):
+    """What the graph does not hold is refused with the option's name and its exportable value, and nothing
+    is written (every option of the shipped configs is in the graph now: this is the mechanism)."""
+    from uavnav.deploy import export
+
+    agents.make_agent("drqn", "mixed", seed=1).save(tmp_path / "m", weights_only=True)
+    monkeypatch.setattr(export, "BASELINE_PLAIN", (("tracker_input", False),))
+    with pytest.raises(ValueError, match="cannot export a drqn trained with tracker_input=True yet; "
+                                         "exportable: tracker_input=False"):
         export_onnx(tmp_path / "m", tmp_path / "p.onnx")
+    assert not (tmp_path / "p.onnx").exists()
+    agents.make_agent("layered-rqn", "mixed", seed=1).save(tmp_path / "l", weights_only=True)
+    monkeypatch.setattr(export, "LAYERED_PLAIN", (("history", 0), ("fusion", "packed")))
+    with pytest.raises(ValueError, match="cannot export a Layered-RQN trained with fusion='verdict'"):
+        export_onnx(tmp_path / "l", tmp_path / "p.onnx")
     assert not (tmp_path / "p.onnx").exists()
 
 

@@ -21,7 +21,9 @@ from uavnav.deploy.export import agent_q
 TOL_Q = 1e-4
 """Q-values of the file and the agent agree within this (absolute)."""
 TIE = 1e-4
-"""A heading (or choice) mismatch counts as a float32 tie where the agent's own top-2 gap is within this."""
+"""A heading (or choice) mismatch counts as a float32 tie where the agent's own decision margin is within this
+(``export.agent_q``'s "margin": the top-2 gap of the Q-values it took the argmax of; with the veto, a dense
+critic or the verdict, the gap or |safety| of every decision on the way to the heading)."""
 
 
 class SideBySide:
@@ -55,17 +57,15 @@ class SideBySide:
         self.max_abs_q_diff = max(self.max_abs_q_diff, float(np.abs(ref["q"] - q).max()))
         if "choice" in ref:
             for i in np.flatnonzero(ref["choice"] != self.onnx.last["choice"]):
-                qp = ref["q_packed"][i]
                 self.choice_mismatches.append({"frame": self.frames, "env": int(i),
-                                               "agent_top2_gap": float(abs(qp[1] - qp[0]))})
+                                               "agent_top2_gap": float(ref["choice_margin"][i])})
         bad = np.flatnonzero(a_ref != a_onnx)
         if len(bad):
             so2 = {k: v.copy() for k, v in so2.items()}
             for i in bad:
-                top = np.sort(ref["q"][i])[-2:]
                 self.mismatches.append({"frame": self.frames, "env": int(i), "agent": int(a_ref[i]),
-                                        "onnx": int(a_onnx[i]), "agent_top2_gap": float(top[1] - top[0])})
-                for k in so2:           # follow the agent again from here (keys are the agent's state keys)
+                                        "onnx": int(a_onnx[i]), "agent_top2_gap": float(ref["margin"][i])})
+                for k in so2:           # follow the agent again from here (the file's keys: all in the agent's)
                     so2[k][i] = sa2[k][i]
         return a_ref, (sa2, so2)
 

@@ -124,15 +124,19 @@ class _LSTMExport:
         return inp, torch.cat(hs + cs, dim=0).transpose(0, 1)
 
 
-LAYERED_PLAIN = (("history", 0), ("avoid_critic", "td"), ("tracker_input", False), ("tracker_veto", False),
-                 ("packed_sees_avoid", False), ("fusion", "packed"))
-"""Layered-RQN options the ONNX step does not hold yet, with their exportable value (the tracker front end
-of our defaults is numpy code: its Kalman tracks and data association are not in the graph)."""
+LAYERED_PLAIN: tuple[tuple[str, Any], ...] = ()
+"""Layered-RQN options the ONNX step does not hold yet, with their exportable value (none left: the track
+front end, the veto, the dense critics' safe heading, the verdict, history and packed_sees_avoid are all in
+the graph). :func:`unsupported` refuses a model with any of these, naming the option."""
 
 
-BASELINE_PLAIN = (("sensor_delta", False), ("tracker_input", False), ("tracker_veto", False))
+BASELINE_PLAIN: tuple[tuple[str, Any], ...] = ()
 """Baseline (DQN family, DRQN) input options the ONNX step does not hold yet (agents/extras.py), with their
-exportable value (e.g. configs/algos/<algo>-plain.toml)."""
+exportable value (none left: ``sensor_delta``, ``tracker_input`` and ``tracker_veto`` are in the graph)."""
+
+AGENT_ONLY_STATE = ("trk_offset", "trk_last")
+"""Keys of the agent's acting state that the graph neither reads nor writes: the track front end's target
+part (its own dead-reckoned target and last heading; the agents read neither)."""
 
 
 def unsupported(agent: Any) -> str | None:
@@ -150,11 +154,22 @@ def unsupported(agent: Any) -> str | None:
             if getattr(agent.config, key, plain) != plain:
                 return (f"cannot export a Layered-RQN trained with {key}={getattr(agent.config, key)!r} yet; "
                         f"exportable: {key}={plain!r} (e.g. configs/algos/layered-rqn-paper.toml)")
+    if getattr(agent.config, "tracker_input", False) and int(agent.spec.num_sectors) < 4:
+        return (f"cannot export a {algo} with tracker_input on {agent.spec.num_sectors} sectors; the track front "
+                "end needs num_sectors >= 4")
     return None
+
+
+def graph_state_names(agent: Any) -> list[str]:
+    """The agent's state keys that are graph inputs (and, as ``next_<name>``, outputs), in the agent's order."""
+    return [k for k in agent.initial_state(1) if k not in AGENT_ONLY_STATE]
 
 
 def build_step_module(agent: Any):
     """(``nn.Module`` whose forward(obs, *state) is the agent's greedy policy step, its head output names).
+
+    ``state`` are the tensors of :func:`graph_state_names`, in that order; forward returns the heads, then
+    the next value of every state tensor in the same order.
 
     Built for a lean graph at batch 1 (every ONNX node costs about a microsecond in onnxruntime): the
     LSTMs as ONNX ``LSTM`` nodes, the heading heads' shared view of the frame computed once.
@@ -177,13 +192,22 @@ def build_step_module(agent: Any):
     return _layered_step(step, agent), ["action", "q", "choice", "q_avoid", "q_acquire", "q_packed"]
 
 
+TRACK_STATE = ("trk_pos", "trk_origin", "trk_x", "trk_p", "trk_misses")
+"""The track front end's state tensors (``TrackPlanner.pack``'s arrays), in ``TrackFrontEnd``'s argument order."""
+
+
 def _step_base(nn: Any, agent: Any, encoding: str) -> type:
-    """The base class of every family's step module: preprocessing, bearing encoding, dead reckoning."""
+    """The base class of every family's step module: preprocessing, bearing encoding, dead reckoning, the
+    optional inputs (readings' change, the track front end's clearance ring) and the front end's advance."""
     torch, _ = _torch_modules()
     from uavnav.sim.world import UNIT_HEADINGS
 
     spec, cfg = agent.spec, agent.config
     width = int(spec.obs_dim)
+    sectors = int(spec.num_sectors)
+    names = graph_state_names(agent)
+    tracker = bool(getattr(cfg, "tracker_input", False))
+    clip = float(cfg.safety_clip if agent.algo == "layered-rqn" else getattr(cfg, "tracker_clip", 20.0))
 
     class Step(nn.Module):
         def __init__(self) -> None:
@@ -196,6 +220,20 @@ def _step_base(nn: Any, agent: Any, encoding: str) -> type:
             self.diag, self.speed = float(spec.diagonal), float(spec.uav_speed)
             self.target_memory = bool(cfg.target_memory)
             self.lstm_fn = _onnx_lstm_layer()
+            self.state_names = list(names)
+            self.sectors = sectors
+            self.tracker = tracker
+            if tracker:
+                from uavnav.deploy.track_torch import TrackFrontEnd
+
+                planner = agent.front if agent.algo == "layered-rqn" else agent.front_end()
+                self.front = TrackFrontEnd(planner, num_sectors=sectors, max_tracks=int(cfg.tracker_tracks))
+                self.clip = clip
+
+        def forward(self, obs, *state):
+            st = dict(zip(self.state_names, state))
+            heads, nxt = self.step(obs, st)
+            return (*heads, *(nxt[k] for k in self.state_names))
 
         def preprocess(self, obs, memory):
             """(network input (B, W) float32, target offset now (B, 2) float64): see :func:`_preprocess`."""
@@ -204,6 +242,32 @@ def _step_base(nn: Any, agent: Any, encoding: str) -> type:
         def encode(self, x):
             """The baselines' ``bearing_encoding``: see :func:`_encode_bearing`."""
             return _encode_bearing(self, x, encoding)
+
+        def delta(self, obs, st, nxt):
+            """``sensor_delta``: the readings' change since the last frame (0 at an episode start), (B, S)."""
+            now = obs[:, :self.sectors]
+            prev = st["prev_range"]
+            nxt["prev_range"] = now
+            return torch.where(torch.isnan(prev), self.zero, now - prev)
+
+        def track_ring(self, obs, st):
+            """(the front end's clearance ring (B, 16) float32, its state after taking in the frame)."""
+            clear, *mid = self.front.clearances(obs, *(st[k] for k in TRACK_STATE))
+            ring = (torch.clamp(clear, -self.clip, self.clip) / self.clip).float()
+            return ring, mid
+
+        def track_advance(self, mid, action, nxt):
+            nxt.update(zip(TRACK_STATE, self.front.advance(*mid, action)))
+
+        def greedy(self, q, ring):
+            """argmax of q (B, 16); with ``tracker_veto`` among the headings the ring finds clear (none clear:
+            the least blocked): ``ExtraInputs.greedy_heading``."""
+            a = torch.argmax(q, dim=1)
+            if not getattr(cfg, "tracker_veto", False):
+                return a
+            ok = ring > 0.0
+            by_q = torch.argmax(torch.where(ok, q, torch.full_like(q, -math.inf)), dim=1)
+            return torch.where(ok.any(dim=1), by_q, torch.argmax(ring, dim=1))
 
         def fly(self, offset, action):
             return offset - self.speed * self.unit[action]
@@ -248,6 +312,21 @@ def _encode_bearing(m: Any, x: Any, encoding: str) -> Any:
     return torch.cat([x[:, :-1], cs], dim=1)
 
 
+def _baseline_input(m: Any, obs: Any, st: dict, nxt: dict) -> tuple[Any, Any, Any]:
+    """(one frame's input (B, d) float32, target offset now, the front end's state after the frame or None):
+    the frame (target memory, bearing encoding), then ``sensor_delta`` and ``tracker_input`` (agents/extras.py)."""
+    torch, _ = _torch_modules()
+    x, offset = m.preprocess(obs, st["memory"])
+    parts = [m.encode(x)]
+    if "prev_range" in st:
+        parts.append(m.delta(obs, st, nxt))
+    mid = None
+    if m.tracker:
+        ring, mid = m.track_ring(obs, st)
+        parts.append(ring)
+    return (torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]), offset, mid
+
+
 def _dqn_step(step: type, agent: Any) -> Any:
     """The step module of DQN, DDQN and DPQN: the frame stack (refilled at an episode start), then the MLP."""
     torch, _ = _torch_modules()
@@ -257,21 +336,25 @@ def _dqn_step(step: type, agent: Any) -> Any:
             super().__init__()
             self.q = agent.q
 
-        def forward(self, obs, memory, stack, fresh):
-            x, offset = self.preprocess(obs, memory)
-            x = self.encode(x)
+        def step(self, obs, st):
+            nxt: dict = {}
+            x, offset, mid = _baseline_input(self, obs, st, nxt)
+            fresh = st["fresh"]
             x1 = x[:, None, :]
-            stacked = torch.where(fresh.reshape(-1, 1, 1), x1, torch.cat([stack[:, 1:], x1], dim=1))
+            stacked = torch.where(fresh.reshape(-1, 1, 1), x1, torch.cat([st["stack"][:, 1:], x1], dim=1))
             q = self.q(stacked.reshape(stacked.shape[0], -1))
-            a = torch.argmax(q, dim=1)
-            return a, q, self.fly(offset, a), stacked, torch.logical_and(fresh, torch.logical_not(fresh))
+            a = self.greedy(q, x[:, -16:])
+            nxt.update(memory=self.fly(offset, a), stack=stacked,
+                       fresh=torch.logical_and(fresh, torch.logical_not(fresh)))
+            if mid is not None:
+                self.track_advance(mid, a, nxt)
+            return (a, q), nxt
 
     return DQNStep()
 
 
 def _drqn_step(step: type, agent: Any) -> Any:
     """The step module of DRQN: one LSTM step (ONNX ``LSTM`` nodes), then the Q head."""
-    torch, _ = _torch_modules()
 
     class DRQNStep(step):
         def __init__(self) -> None:
@@ -279,24 +362,36 @@ def _drqn_step(step: type, agent: Any) -> Any:
             self.q = agent.q
             self.cell = _LSTMExport(self, agent.q, "q")
 
-        def forward(self, obs, memory, s):
-            x, offset = self.preprocess(obs, memory)
-            x = self.encode(x)
-            h, s2 = self.cell.step(self, x[None], s)
+        def step(self, obs, st):
+            nxt: dict = {}
+            x, offset, mid = _baseline_input(self, obs, st, nxt)
+            h, nxt["s"] = self.cell.step(self, x[None], st["s"])
             q = self.q.q_from(h[0], x)
-            a = torch.argmax(q, dim=1)
-            return a, q, self.fly(offset, a), s2
+            a = self.greedy(q, x[:, -16:])
+            nxt["memory"] = self.fly(offset, a)
+            if mid is not None:
+                self.track_advance(mid, a, nxt)
+            return (a, q), nxt
 
     return DRQNStep()
 
 
 def _layered_step(step: type, agent: Any) -> Any:
-    """The step module of Layered-RQN: three LSTM networks, the Packed Network's choice between avoid and acquire."""
+    """The step module of Layered-RQN: three LSTM networks, then ``LayeredRQNAgent.policy_step`` greedy: the
+    Acquire Network's argmax, the Avoid Network's heading (its argmax, or with a dense critic the safe heading
+    nearest Acquire's, after the front end's veto) and the choice between them (the Packed Network's, or the
+    verdict: acquire unless the Avoid Network finds Acquire's heading unsafe)."""
     torch, _ = _torch_modules()
     from uavnav.agents.nets import HeadingLSTMQ
+    from uavnav.sim.world import NUM_HEADINGS
 
-    delta = bool(agent.config.sensor_delta)
-    n_delta = int(agent.in_dim) - int(agent.spec.obs_dim) if delta else 0
+    cfg = agent.config
+    history = int(cfg.history)
+    veto = bool(cfg.tracker_veto)
+    dense = cfg.avoid_critic != "td"
+    verdict = cfg.fusion == "verdict"
+    sees_avoid = bool(cfg.packed_sees_avoid)
+    n_act = int(agent.spec.n_actions)
 
     class LayeredStep(step):
         def __init__(self) -> None:
@@ -304,6 +399,11 @@ def _layered_step(step: type, agent: Any) -> Any:
             self.avoid, self.acquire, self.packed = (agent.nets[k] for k in ("avoid", "acquire", "packed"))
             self.cells = {k: _LSTMExport(self, agent.nets[k], k) for k in ("avoid", "acquire", "packed")}
             self.shared_view = all(isinstance(n, HeadingLSTMQ) for n in (self.avoid, self.acquire))
+            ks = torch.arange(n_act, dtype=torch.int64)
+            self.register_buffer("ks", ks)
+            self.register_buffer("n_act", torch.tensor(n_act, dtype=torch.int64))
+            self.register_buffer("big", torch.tensor(1e6, dtype=torch.float32))
+            self.register_buffer("veto_eps", torch.tensor(1e-3, dtype=torch.float32))
 
         def head(self, net, h, x, z):
             if z is None:
@@ -311,28 +411,75 @@ def _layered_step(step: type, agent: Any) -> Any:
             hid = torch.relu(net.head(h)[:, None, :] + net.head_z(z))        # HeadingLSTMQ.q_from, z shared
             return net.head_out(hid)[..., 0]
 
-        def forward(self, obs, memory, s_avoid, s_acquire, s_packed, *prev):
-            x, offset = self.preprocess(obs, memory)
-            if delta:
-                now = x[:, :n_delta]
-                change = torch.where(torch.isnan(prev[0]), self.zero, now - prev[0])
-                x = torch.cat([x, change], dim=1)
+        def history_input(self, now, st, nxt):
+            """``history``: the K previous frames' readings (NaN before the start: the episode's first frame
+            stands in) and the K previous flown headings as one-hots (none yet: zeros), newest first."""
+            past, older = [], now
+            hist = st["hist_range"]
+            for k in range(history):
+                hk = hist[:, k]
+                older = torch.where(torch.isnan(hk), older, hk)
+                past.append(older)
+            acts = st["hist_act"]
+            onehot = (acts[..., None] == self.ks).float()                             # -1 matches none
+            nxt["hist_range"] = torch.cat([now[:, None], hist[:, :-1]], dim=1)
+            return [torch.cat(past, dim=1), onehot.reshape(onehot.shape[0], -1)]
+
+        def safe_heading(self, safety, wanted):
+            """``LayeredRQNAgent.safe_heading``: the heading nearest ``wanted`` with safety > 0, else the safest
+            (its score 1e6 - safety in float32, as numpy computes it; argmin: the first on ties)."""
+            steps = torch.remainder(torch.abs(self.ks[None, :] - wanted[:, None]), self.n_act)
+            steps = torch.minimum(steps, self.n_act - steps)
+            score = torch.where(safety > 0.0, steps.float(), self.big - safety)
+            return torch.argmin(score, dim=1)
+
+        def step(self, obs, st):
+            nxt: dict = {}
+            x, offset = self.preprocess(obs, st["memory"])
+            now = x[:, :self.sectors]
+            parts = [x]
+            if "prev_range" in st:
+                parts.append(self.delta(now, st, nxt))
+            if history:
+                parts += self.history_input(now, st, nxt)
+            mid = None
+            if self.tracker:
+                ring, mid = self.track_ring(obs, st)
+                parts.append(ring)
+            if len(parts) > 1:
+                x = torch.cat(parts, dim=1)
             x3 = x[None]
             z = self.avoid.local_view(x) if self.shared_view else None
-            h_v, s_v = self.cells["avoid"].step(self, x3, s_avoid)
-            h_q, s_q = self.cells["acquire"].step(self, x3, s_acquire)
-            h_p, s_p = self.cells["packed"].step(self, x3, s_packed)
+            h_v, nxt["s_avoid"] = self.cells["avoid"].step(self, x3, st["s_avoid"])
+            h_q, nxt["s_acquire"] = self.cells["acquire"].step(self, x3, st["s_acquire"])
             q_v = self.head(self.avoid, h_v[0], x, z)
             q_q = self.head(self.acquire, h_q[0], x, z)
-            q_p = self.packed.q_from(h_p[0], x)
-            choice = torch.argmax(q_p, dim=1)
-            is_avoid = (choice == 0)[:, None]
-            q = torch.where(is_avoid, q_v, q_q)
-            a = torch.argmax(q, dim=1)
-            out = (a, q, choice, q_v, q_q, q_p, self.fly(offset, a), s_v, s_q, s_p)
-            if delta:
-                out += (now,)
-            return out
+            acquire = torch.argmax(q_q, dim=1)
+            xp = x
+            if sees_avoid:     # LayeredRQNAgent.packed_input
+                at = torch.gather(q_v, 1, acquire[:, None])
+                xp = torch.cat([x, torch.tanh(at), torch.tanh(q_v.max(dim=1, keepdim=True).values)], dim=1)
+            h_p, nxt["s_packed"] = self.cells["packed"].step(self, xp[None], st["s_packed"])
+            q_p = self.packed.q_from(h_p[0], xp)
+            safety = q_v
+            if veto:           # LayeredRQNAgent.veto
+                clear = x[:, -NUM_HEADINGS:]
+                blocked = torch.minimum(q_v, self.zero) + (torch.minimum(clear, self.zero) - self.veto_eps)
+                safety = torch.where(clear > 0.0, q_v, blocked)
+            avoid = self.safe_heading(safety, acquire) if dense else torch.argmax(q_v, dim=1)
+            if verdict:
+                choice = (torch.gather(safety, 1, acquire[:, None])[:, 0] > 0.0).long()
+            else:
+                choice = torch.argmax(q_p, dim=1)
+            is_avoid = choice == 0
+            a = torch.where(is_avoid, avoid, acquire)
+            q = torch.where(is_avoid[:, None], q_v, q_q)
+            nxt["memory"] = self.fly(offset, a)
+            if history:
+                nxt["hist_act"] = torch.cat([a[:, None], st["hist_act"][:, :-1]], dim=1)
+            if mid is not None:
+                self.track_advance(mid, a, nxt)
+            return (a, q, choice, q_v, q_q, q_p), nxt
 
     return LayeredStep()
 
@@ -351,14 +498,40 @@ def _fill(row: np.ndarray) -> Any:
     return float(flat[0])
 
 
+STATE_DOCS = {
+    "memory": "dead-reckoned target offset in metres (NaN: target never seen yet)",
+    "stack": "the last frame_stack network inputs (refilled with the frame where fresh)",
+    "fresh": "True at an episode start",
+    "s": "LSTM state: rows 0..L-1 h of each layer, L..2L-1 c",
+    "s_avoid": "Avoid Network LSTM state (h rows, then c rows)",
+    "s_acquire": "Acquire Network LSTM state (h rows, then c rows)",
+    "s_packed": "Packed Network LSTM state (h rows, then c rows)",
+    "prev_range": "the last frame's readings / range (NaN at an episode start; sensor_delta)",
+    "hist_range": "the K previous frames' readings, newest first (NaN before the start; history)",
+    "hist_act": "the K previous flown headings, newest first (-1: none yet; history)",
+    "trk_pos": "track front end: UAV position dead-reckoned from the start, metres",
+    "trk_origin": "track front end: absolute coordinate of the start per axis (NaN: not fixed by a wall yet)",
+    "trk_x": "track front end: track means (x, y, vx, vy), world-fixed frame, T = tracker_tracks slots",
+    "trk_p": "track front end: track covariances (4x4 per slot)",
+    "trk_misses": "track front end: consecutive misses per slot (-1: empty slot; used slots first)",
+}
+"""What each state tensor holds (the ``doc`` of its ``state`` metadata entry)."""
+
+
 def state_spec(agent: Any) -> list[dict[str, Any]]:
-    """The state inputs in graph order: {name, next, dtype, shape (per row: "batch" first), initial}."""
+    """The state inputs in graph order: {name, next, dtype, shape (per row: "batch" first), initial, doc}.
+
+    Every agent state key except :data:`AGENT_ONLY_STATE` (the graph does not need those).
+    """
     init = agent.initial_state(1)
     out = []
-    for name, v in init.items():
-        v = np.asarray(v)
-        out.append({"name": name, "next": f"next_{name}", "dtype": str(v.dtype), "shape": ["batch", *v.shape[1:]],
-                    "initial": _fill(v[0])})
+    for name in graph_state_names(agent):
+        v = np.asarray(init[name])
+        entry = {"name": name, "next": f"next_{name}", "dtype": str(v.dtype), "shape": ["batch", *v.shape[1:]],
+                 "initial": _fill(v[0])}
+        if name in STATE_DOCS:
+            entry["doc"] = STATE_DOCS[name]
+        out.append(entry)
     return out
 
 
@@ -460,28 +633,89 @@ def export_onnx(model_dir: Any, out: Any, opset: int = OPSET, check: bool = True
     return summary
 
 
-def agent_q(agent: Any, obs: np.ndarray, state: dict) -> dict[str, np.ndarray]:
-    """The agent's own Q-values for ``obs`` and ``state`` (its code, not the graph): {"q", and per network}.
+def _gap(v: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Per row, the best minus the second-best value of ``v`` (N, K) among ``mask`` (inf with fewer than two)."""
+    v = np.asarray(v, dtype=np.float64)
+    if mask is not None:
+        v = np.where(mask, v, -np.inf)
+    top = np.sort(v, axis=1)[:, -2:]
+    with np.errstate(invalid="ignore"):
+        g = top[:, 1] - top[:, 0]
+    return np.where(np.isfinite(g), g, np.inf)
 
-    "q" is what the exported graph's ``q`` is: the Q of the headings (Layered-RQN: of the network the
-    Packed Network chose, its force_choice ignored).
+
+def _safe_margin(safety: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+    """How far ``LayeredRQNAgent.safe_heading(safety, wanted)`` is from another answer, per row: the smallest
+    |safety| of a heading whose sign could change it (the chosen one and every nearer or equally near one);
+    with none safe, also how near the candidates' float32 scores 1e6 - safety are to a rounding boundary
+    (spacing 1/16 there: headings in one bin tie, the first wins)."""
+    s = np.asarray(safety, dtype=np.float64)
+    n, k = s.shape
+    ks = np.arange(k)
+    steps = np.abs(ks[None, :] - np.asarray(wanted)[:, None]) % k
+    steps = np.minimum(steps, k - steps)
+    safe = s > 0.0
+    score = np.where(safe, steps, 1e6 - np.asarray(safety, dtype=np.float32)).astype(np.float64)
+    chosen = np.argmin(score, axis=1)
+    rows = np.arange(n)
+    near = steps <= steps[rows, chosen][:, None]
+    sign = np.where(near, np.abs(s), np.inf).min(axis=1)
+    frac = ((1e6 - s) * 16.0) % 1.0
+    to_edge = np.abs(frac - 0.5) / 16.0
+    cand = score <= score[rows, chosen][:, None] + 1.0 / 16.0
+    bins = np.minimum(np.where(cand, to_edge, np.inf).min(axis=1), np.abs(s).min(axis=1))
+    return np.where(safe.any(axis=1), sign, bins)
+
+
+def agent_q(agent: Any, obs: np.ndarray, state: dict) -> dict[str, np.ndarray]:
+    """The agent's own Q-values for ``obs`` and ``state`` (its code, not the graph): {"q", "margin", and per network}.
+
+    "q" is what the exported graph's ``q`` is: the Q of the headings (Layered-RQN: of the network its choice
+    picked, the Packed Network's or the verdict's; force_choice ignored; the Avoid Network's raw output, before
+    the veto). "margin" (N,): how far the agent's greedy heading is from changing (the gap to the runner-up
+    in every decision it took: a float32 tie where within ``check.TIE``); Layered-RQN also "choice" and
+    "choice_margin" (the Packed Network's top-2 gap, or with the verdict |safety of Acquire's heading|).
     """
     import torch
 
     x = np.asarray(obs, dtype=np.float32)
+    cfg = agent.config
     with torch.inference_mode():
         xin, _ = agent.preprocess(x, state)
-        if agent.algo in ("dqn", "ddqn", "dpqn"):
-            flat = agent.stacked(xin, state).reshape(len(x), -1)
-            return {"q": agent.q(torch.from_numpy(flat)).numpy()}
-        if agent.algo == "drqn":
-            return {"q": agent.q.step(torch.from_numpy(xin), torch.from_numpy(state["s"]))[0].numpy()}
+        ring = xin[:, -16:]
+        veto = bool(getattr(cfg, "tracker_veto", False))
+        if agent.algo in ("dqn", "ddqn", "dpqn", "drqn"):
+            if agent.algo == "drqn":
+                q = agent.q.step(torch.from_numpy(xin), torch.from_numpy(state["s"]))[0].numpy()
+            else:
+                flat = agent.stacked(xin, state).reshape(len(x), -1)
+                q = agent.q(torch.from_numpy(flat)).numpy()
+            if not veto:
+                return {"q": q, "margin": _gap(q)}
+            ok = ring > 0.0
+            margin = np.where(ok.any(axis=1), _gap(q, ok), _gap(ring))
+            return {"q": q, "margin": margin}
         qs, _ = agent.q_values(xin, state)
         qs = {k: v.numpy() for k, v in qs.items()}
-        choice = qs["packed"].argmax(axis=1)
-        q = np.where((choice == 0)[:, None], qs["avoid"], qs["acquire"])
-        return {"q": q, "choice": choice, "q_avoid": qs["avoid"], "q_acquire": qs["acquire"],
-                "q_packed": qs["packed"]}
+    q_v, q_q, q_p = qs["avoid"], qs["acquire"], qs["packed"]
+    n = len(x)
+    acquire = q_q.argmax(axis=1)
+    safety = agent.veto(q_v, ring) if veto else q_v
+    if cfg.fusion == "verdict":
+        at = safety[np.arange(n), acquire]
+        choice = np.where(at > 0.0, 1, 0).astype(np.int64)
+        choice_margin = np.abs(at.astype(np.float64))
+    else:
+        choice = q_p.argmax(axis=1)
+        choice_margin = _gap(q_p)
+    if cfg.avoid_critic == "td":
+        avoid_margin = _gap(q_v)
+    else:
+        avoid_margin = np.minimum(_safe_margin(safety, acquire), _gap(q_q))      # wanted = Acquire's heading
+    margin = np.minimum(choice_margin, np.where(choice == 0, avoid_margin, _gap(q_q)))
+    q = np.where((choice == 0)[:, None], q_v, q_q)
+    return {"q": q, "margin": margin, "choice": choice, "choice_margin": choice_margin, "q_avoid": q_v,
+            "q_acquire": q_q, "q_packed": q_p}
 
 
 def check_against_agent(agent: Any, path: Any, frames: int = 6, n: int = 8, atol: float = 1e-4) -> dict[str, Any]:
@@ -496,13 +730,11 @@ def check_against_agent(agent: Any, path: Any, frames: int = 6, n: int = 8, atol
         obs = probe_batch(agent, n, seed=t)
         if t >= 2:      # the target covered from here on in half the envs: dead reckoning
             obs[::2, -2], obs[::2, -1] = -1.0, 0.0
-        q_ref = agent_q(agent, obs, st_a)["q"]
+        ref = agent_q(agent, obs, st_a)
         a_ref, st_a = agent.act(obs, st_a)
         a_onnx, st_o = pol.act(obs, st_o)
-        q_onnx = pol.last["q"]
-        worst = max(worst, float(np.abs(q_ref - q_onnx).max()))
-        top2 = np.sort(q_ref, axis=1)[:, -2:]
-        real = (a_ref != a_onnx) & (top2[:, 1] - top2[:, 0] > atol)      # not a float32 tie of the agent's
+        worst = max(worst, float(np.abs(ref["q"] - pol.last["q"]).max()))
+        real = (a_ref != a_onnx) & (ref["margin"] > atol)      # not a float32 tie of the agent's
         if real.any() or worst > atol:
             raise RuntimeError(f"exported graph differs from the agent at probe frame {t}: actions "
                                f"{a_ref.tolist()} vs {a_onnx.tolist()}, max |dQ| {worst:.3g}")

@@ -1,8 +1,10 @@
 """``OnnxPolicy``: an exported policy step run by onnxruntime, behind the runner's Policy protocol.
 
 Needs numpy and onnxruntime only (no torch, no onnx). The state is a dict of numpy arrays keyed by
-the graph's state input names (the same keys as the agent's own acting state); ``initial_state`` is
-built from the file's ``state`` metadata, so nothing but the file is needed.
+the graph's state input names (the agent's own acting state keys, less the ones the graph does not need:
+``trk_offset`` and ``trk_last`` of the track front end); ``initial_state`` is built from the file's
+``state`` metadata, so nothing but the file is needed. ``act`` reads only the graph's keys of the state it
+is given (an agent's state with more keys works) and returns the graph's.
 """
 
 from __future__ import annotations
@@ -121,15 +123,20 @@ class OnnxPolicy:
         return out
 
     def reset_state(self, state: dict, mask_n: np.ndarray) -> dict:
-        """A copy of ``state`` with the rows where ``mask_n`` is True back at their episode-start value."""
+        """A copy of ``state`` with the rows where ``mask_n`` is True back at their episode-start value.
+
+        Keys the file has no state tensor of (e.g. an agent's ``trk_offset``, which the graph does not need)
+        are passed through unchanged.
+        """
         mask = np.asarray(mask_n, dtype=bool)
         if not mask.any():
             return state
         blank = self.initial_state(len(mask))
         out = {}
         for k, v in state.items():
-            v = v.copy()
-            v[mask] = blank[k][mask]
+            if k in blank:
+                v = np.array(v, copy=True)
+                v[mask] = blank[k][mask]
             out[k] = v
         return out
 
