@@ -14,7 +14,8 @@ from lrqn_configs import TD_MACHINERY
 import uavnav  # noqa: F401
 from uavnav.cli import main
 from uavnav.eval import EVAL_SEED_BASE, SUMMARY_KEYS, eval_seed, run_episodes, summarize
-from uavnav.eval.stats import bootstrap_mean_ci, wilson_interval
+from uavnav.eval.runner import fly_rendered, rendered_env
+from uavnav.eval.stats import bootstrap_mean_ci, mean_t_interval, t_quantile95, wilson_interval
 from uavnav.planners import make_planner
 
 STRIP = ("trajectory", "actions", "target_pos", "snapshots")
@@ -150,6 +151,31 @@ def test_bootstrap_is_seeded_and_covers_the_mean():
     assert bootstrap_mean_ci(x, seed=4) == bootstrap_mean_ci(x, seed=4)
     assert bootstrap_mean_ci([2.0, 2.0, 2.0]) == (2.0, 2.0)
     assert all(math.isnan(v) for v in bootstrap_mean_ci([]))
+
+
+def test_t_interval_over_seeds_by_hand():
+    # 3 seeds: mean 2, sample sd 1, t(0.975, 2 df) = 4.303: half width 4.303 / sqrt(3) = 2.484339
+    m, lo, hi = mean_t_interval(np.array([[1.0, 10.0], [2.0, 10.0], [3.0, 10.0]]))
+    np.testing.assert_allclose(m, [2.0, 10.0])
+    np.testing.assert_allclose(lo, [2.0 - 4.303 / math.sqrt(3), 10.0])
+    np.testing.assert_allclose(hi, [2.0 + 4.303 / math.sqrt(3), 10.0])
+    one = np.array([[5.0, 6.0]])
+    assert all(np.array_equal(v, one[0]) for v in mean_t_interval(one))      # one seed: no interval
+    assert [t_quantile95(df) for df in (1, 2, 3, 4)] == [12.706, 4.303, 3.182, 2.776]
+    assert t_quantile95(9) == 1.96
+
+
+def test_a_rendered_episode_is_the_runners_episode():
+    g = make_planner("greedy", "mixed")
+    ep = run_episodes(g, "mixed", episodes=2, seed=5, record=True)[1]
+    env = rendered_env("mixed", "validation")
+    flown = list(fly_rendered(env, g, eval_seed(5, 1)))
+    assert len(flown) == ep["frames"] + 1 and flown[0].info == {}
+    assert flown[0].image.ndim == 3 and flown[0].image.dtype == np.uint8
+    assert not any(f.terminated or f.truncated for f in flown[:-1])
+    m = flown[-1].info["episode_metrics"]
+    for k in ("collisions", "path_length", "mutations", "reached", "success", "frames"):
+        assert ep[k] == m[k], k
 
 
 # -------------------------------------------------------------------- CLI

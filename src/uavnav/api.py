@@ -103,10 +103,7 @@ def render_episode(out: str | Path = "run.gif", *, model: str | None = None, pol
     """Fly one episode (the single env, reset seed ``seed``) with a planner (``policy``, default greedy) or a
     trained ``model`` and write it to ``out`` as an animation (GIF, or MP4 with ffmpeg); the episode's
     indicators, what ``uavnav render --json`` prints."""
-    import gymnasium as gym
-    import numpy as np
-
-    from uavnav.envs import ENV_ID
+    from uavnav.eval.runner import fly_rendered, rendered_env
     from uavnav.sim.render import save_animation
 
     overrides: dict[str, Any] = {}
@@ -114,21 +111,14 @@ def render_episode(out: str | Path = "run.gif", *, model: str | None = None, pol
         overrides["num_obstacles"] = obstacles
     if speed is not None:
         overrides["obstacle_speed"] = speed
-    env = gym.make(ENV_ID, scenario=scenario, mode=mode, render_mode="rgb_array", show_rays=rays, **overrides)
-    base = env.unwrapped
-    pol, name, _ = load_policy(model, policy or (None if model else "greedy"), base.scenario)
-    obs, _ = env.reset(seed=seed)
-    state = pol.reset_state(pol.initial_state(1), np.ones(1, dtype=bool))
-    frames = [env.render()]
-    while True:
-        a, state = pol.act(obs[None, :], state, explore=False, world=base.world)
-        obs, _, terminated, truncated, info = env.step(int(np.asarray(a).reshape(-1)[0]))
-        frames.append(env.render())
-        if terminated or truncated:
-            break
-    path = save_animation(frames, out, fps=fps)
-    return dict(info["episode_metrics"], timeout=bool(truncated), out_of_bounds=bool(info["out_of_bounds"]),
-                policy=name, scenario=base.scenario.name, seed=seed, out=str(path))
+    env = rendered_env(scenario, mode, show_rays=rays, **overrides)
+    scen = env.unwrapped.scenario
+    pol, name, _ = load_policy(model, policy or (None if model else "greedy"), scen)
+    flown = list(fly_rendered(env, pol, seed))
+    path = save_animation([f.image for f in flown], out, fps=fps)
+    info = flown[-1].info
+    return dict(info["episode_metrics"], timeout=bool(flown[-1].truncated), out_of_bounds=bool(info["out_of_bounds"]),
+                policy=name, scenario=scen.name, seed=seed, out=str(path))
 
 
 def reproduce(name: str, *, executor: str = "local", workers: int = 2, ray_address: str | None = None,

@@ -9,12 +9,14 @@ env (``next_step``) and keeps flying an ignored episode until the whole batch is
 policy's state is reset for it too. A policy with ``accepts_active = True`` also gets
 ``active=`` (bool mask of the envs whose recorded episode is still running) so that it can skip
 the others (the oracle does).
+
+:func:`fly_rendered` flies one episode on the single env instead, drawing every frame (animations, figures).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Iterator, Sequence
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -139,3 +141,38 @@ def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snaps
         done |= ended
         just_ended = (np.asarray(terminated) | np.asarray(truncated)) & ~just_ended
     return [ep for ep in out if ep is not None]
+
+
+class RenderedFrame(NamedTuple):
+    """One frame of :func:`fly_rendered`: the drawing, the step's info and how the episode stands."""
+
+    image: np.ndarray
+    """(H, W, 3) uint8, ``env.render()``."""
+    info: dict
+    """The step's info ({} after the reset)."""
+    terminated: bool
+    truncated: bool
+
+
+def rendered_env(scenario: str | Scenario = "mixed", mode: str = "validation", *, show_rays: bool = True,
+                 **overrides: Any) -> gym.Env:
+    """The single env (``ENV_ID``) drawing into arrays (``render_mode="rgb_array"``)."""
+    return gym.make(ENV_ID, scenario=scenario, mode=mode, render_mode="rgb_array", show_rays=show_rays,
+                    **overrides)
+
+
+def fly_rendered(env: gym.Env, policy, seed: int) -> Iterator[RenderedFrame]:
+    """Fly one episode of ``policy`` on ``env`` (a :func:`rendered_env`) from reset seed ``seed``: yield the
+    frame after the reset, then one after every step until the episode ends (stop early by breaking off).
+
+    While a frame is yielded the env stands at it (``env.unwrapped.snapshot()`` is that frame's truth).
+    """
+    obs, _ = env.reset(seed=seed)
+    state = policy.reset_state(policy.initial_state(1), np.ones(1, dtype=bool))
+    yield RenderedFrame(env.render(), {}, False, False)
+    while True:
+        a, state = policy.act(obs[None], state, explore=False, world=env.unwrapped.world)
+        obs, _, terminated, truncated, info = env.step(int(np.asarray(a).reshape(-1)[0]))
+        yield RenderedFrame(env.render(), info, terminated, truncated)
+        if terminated or truncated:
+            return

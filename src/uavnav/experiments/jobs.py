@@ -165,16 +165,10 @@ def _eval(job: dict) -> dict:
     if path.is_file():
         return json.loads(path.read_text())
     from uavnav.eval.metrics import summarize
-    from uavnav.eval.policy import load_policy
     from uavnav.eval.runner import run_episodes
-    from uavnav.planners import make_planner
     from uavnav.sim.scenarios import make_scenario
 
-    scen = make_scenario(job["scenario"], **job["overrides"])
-    if job["policy"] is not None:
-        policy = make_planner(job["policy"], scen, **job.get("planner_args", {}))
-    else:
-        policy, _, _ = load_policy(job["model"], None, scen)
+    policy = job_policy(job, make_scenario(job["scenario"], **job["overrides"]))
     t0 = time.perf_counter()
     eps = run_episodes(policy, job["scenario"], mode=job["mode"], episodes=job["episodes"], seed=job["seed"],
                        record=job["record"], snapshots=job["record"], **job["overrides"])
@@ -185,6 +179,17 @@ def _eval(job: dict) -> dict:
         result["recordings"] = [_recording(e) for e in eps[:3]]
     write_json_atomic(path, result)
     return result
+
+
+def job_policy(job: dict, scenario: Any) -> Any:
+    """The policy an evaluation job flies on ``scenario`` (a Scenario): its planner (with its ``planner_args``)
+    or its trained model."""
+    from uavnav.eval.policy import load_policy
+    from uavnav.planners import make_planner
+
+    if job["policy"] is not None:
+        return make_planner(job["policy"], scenario, **job.get("planner_args", {}))
+    return load_policy(job["model"], None, scenario)[0]
 
 
 def _recording(e: dict) -> dict:

@@ -22,7 +22,10 @@ from uavnav.planners.track import TrackPlanner
 from uavnav.planners.vo import VOPlanner
 from uavnav.sim.scenarios import Scenario, make_scenario
 
-PLANNERS = ("greedy", "apf", "track", "vo", "oracle")
+PLANNER_CLASSES: dict[str, type] = {"greedy": GreedyPlanner, "apf": APFPlanner, "track": TrackPlanner,
+                                     "vo": VOPlanner, "oracle": OraclePlanner}
+"""Each planner's class by name (its ``uses_ground_truth`` says whether it reads the simulator's truth)."""
+PLANNERS = tuple(PLANNER_CLASSES)
 
 
 def make_planner(name: str, scenario: str | Scenario = "mixed", **kwargs: Any) -> Policy:
@@ -45,5 +48,5 @@ def make_planner(name: str, scenario: str | Scenario = "mixed", **kwargs: Any) -
     return OraclePlanner(**kwargs)
 
 
-__all__ = ["PLANNERS", "make_planner", "Policy", "heading_index", "GreedyPlanner", "APFPlanner", "VOPlanner",
-           "TrackPlanner", "OraclePlanner"]
+__all__ = ["PLANNERS", "PLANNER_CLASSES", "make_planner", "Policy", "heading_index", "GreedyPlanner", "APFPlanner",
+           "VOPlanner", "TrackPlanner", "OraclePlanner"]
