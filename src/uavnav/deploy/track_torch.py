@@ -154,6 +154,14 @@ class TrackFrontEnd(nn.Module):
         self.register_buffer("step", torch.from_numpy(np.ascontiguousarray(self.uav_speed * UNIT_HEADINGS)))
         self.register_buffer("ahead", torch.from_numpy(
             np.ascontiguousarray(self.wall_frames * self.uav_speed * UNIT_HEADINGS)))
+        self.register_buffer("roll_t", self.roll.t().contiguous())                  # [k, j] = (k + j) % s
+        self.register_buffer("pair_row", torch.arange(t * s, dtype=torch.int64) // s)   # flat pair -> track
+        self.register_buffer("pair_col", torch.arange(t * s, dtype=torch.int64) % s)    # flat pair -> detection
+        self.register_buffer("inf", torch.tensor(math.inf, dtype=_F64))
+        h = self.horizon                                              # the horizon frames as one axis
+        self.register_buffer("hk", torch.tensor([float(k) for k in range(h)], dtype=_F64))
+        self.register_buffer("hk2", torch.tensor([float(2 * (k + 1)) for k in range(h)], dtype=_F64))
+        self.register_buffer("hk3", torch.tensor([float((k + 1) ** 2) for k in range(h)], dtype=_F64))
 
     # ------------------------------------------------------------------ state helpers
     def initial_state(self, n: int, slots: int | None = None) -> tuple[torch.Tensor, ...]:
@@ -223,16 +231,20 @@ class TrackFrontEnd(nn.Module):
         cost = n0 * (i00 * n0 + i01 * n1) + n1 * (i10 * n0 + i11 * n1)
         pair = tvalid[:, :, None] & dvalid[:, None, :]
         cost = torch.where(pair, cost, torch.full_like(cost, math.inf))
-        used_t, used_d, assign = torch.zeros_like(tvalid), torch.zeros_like(dvalid), torch.zeros_like(pair)
+        # greedy: pick the cheapest pair left, within the gate, and drop its track's and detection's other
+        # pairs; again. Once the cheapest left is beyond the gate every later one is too (none is picked).
+        cm = cost.reshape(-1, t * s)
+        picks, within = [], []
+        for _ in range(min(t, s)):
+            m, idx = torch.min(cm, dim=1, keepdim=True)                              # (N, 1): first on ties
+            picks.append(idx)
+            within.append(m <= self.gate)
+            gone = (self.pair_row == self.pair_row[idx]) | (self.pair_col == self.pair_col[idx])
+            cm = torch.where(gone, self.inf, cm)
+        pick, ok = torch.cat(picks, 1), torch.cat(within, 1)                         # (N, rounds)
         flat_ids = torch.arange(t * s, dtype=torch.int64)
-        for _ in range(min(t, s)):                 # pick the cheapest unused pair within the gate, again
-            free = ~(used_t[:, :, None] | used_d[:, None, :])
-            cm = torch.where(free, cost, torch.full_like(cost, math.inf)).reshape(-1, t * s)
-            m, idx = torch.min(cm, dim=1)
-            sel = ((flat_ids[None, :] == idx[:, None]) & (m <= self.gate)[:, None]).reshape(-1, t, s)
-            assign = assign | sel
-            used_t = used_t | sel.any(2)
-            used_d = used_d | sel.any(1)
+        assign = ((flat_ids[None, None, :] == pick[..., None]) & ok[..., None]).any(1).reshape(-1, t, s)
+        used_t, used_d = assign.any(2), assign.any(1)
         af = assign.to(_F64)
         zt = torch.matmul(af, z)                                                     # (N, T, 2)
         rzt = torch.matmul(af, rz.reshape(-1, s, 4)).reshape(-1, t, 2, 2)
@@ -284,16 +296,13 @@ class TrackFrontEnd(nn.Module):
         start = torch.where(start >= s, torch.zeros_like(start), start)
         key = torch.remainder(ks[None, :] - start[:, None], s)                       # walk position
         # walk each head's group: length, nearest sector (the first on equal readings)
-        member = torch.ones_like(head)
-        length = torch.ones_like(key)
-        rmin, near = r, ks[None, :].expand_as(key)
-        for j in range(1, s):
-            member = member & link[:, roll[j - 1]]
-            length = length + member.long()
-            rj = r[:, roll[j]]
-            better = member & (rj < rmin)
-            rmin = torch.where(better, rj, rmin)
-            near = torch.where(better, roll[j], near)
+        # member[:, k, j]: sector k + j is in the group walked from k (every link k .. k + j - 1 holds)
+        broken = (~link[:, self.roll_t]).long()                                      # (N, S, S): [k, j]
+        member = (torch.cumsum(broken, 2) - broken) == 0
+        length = member.long().sum(2)
+        walked = torch.where(member, r[:, self.roll_t], self.inf)
+        rmin = walked.min(2).values
+        near = torch.remainder(ks[None, :] + torch.argmin(walked, dim=2), s)        # the first nearest
         dist = rmin + self.obstacle_radius
         two = length == 2
         ratio = torch.clamp(self.obstacle_radius / torch.clamp(dist, min=1e-9), max=1.0)
@@ -329,21 +338,20 @@ class TrackFrontEnd(nn.Module):
         dd = dvx * dvx + dvy * dvy
         pos_dd = dd > 0.0
         safe_dd = torch.where(pos_dd, dd, torch.ones_like(dd))
-        worst = torch.full_like(self.step[None, :, 0].expand(pos.shape[0], -1), math.inf)
-        for k in range(self.horizon):
-            var = pv + float(2 * (k + 1)) * pc + float((k + 1) ** 2) * vv
-            sigma = torch.sqrt(torch.clamp(0.5 * var, min=0.0))
-            widen = torch.clamp(self.widen * sigma, max=self.widen_cap)              # (N, K)
-            ax = d0[..., 0] + float(k) * dvx
-            ay = d0[..., 1] + float(k) * dvy
-            dvv = ax * dvx + ay * dvy
-            tt = torch.clamp(torch.where(pos_dd, -dvv / safe_dd, torch.zeros_like(dvv)), 0.0, 1.0)
-            cx, cy = ax + tt * dvx, ay + tt * dvy
-            ca = torch.sqrt(cx * cx + cy * cy)
-            val = ca - reach - widen[:, None, :]
-            val = torch.where(valid[:, None, :], val, torch.full_like(val, math.inf))
-            worst = torch.minimum(worst, val.min(2).values)
-        return worst
+        # the horizon's frames k = 0 .. H-1 as the last axis: (N, 16, K, H)
+        var = pv[..., None] + self.hk2 * pc[..., None] + self.hk3 * vv[..., None]   # (N, K, H)
+        sigma = torch.sqrt(torch.clamp(0.5 * var, min=0.0))
+        widen = torch.clamp(self.widen * sigma, max=self.widen_cap)
+        dvx, dvy = dvx[..., None], dvy[..., None]
+        ax = d0[..., 0, None] + self.hk * dvx
+        ay = d0[..., 1, None] + self.hk * dvy
+        dvv = ax * dvx + ay * dvy
+        tt = torch.clamp(torch.where(pos_dd[..., None], -dvv / safe_dd[..., None], torch.zeros_like(dvv)), 0.0, 1.0)
+        cx, cy = ax + tt * dvx, ay + tt * dvy
+        ca = torch.sqrt(cx * cx + cy * cy)
+        val = ca - reach - widen[:, None]
+        val = torch.where(valid[:, None, :, None], val, self.inf)
+        return val.reshape(val.shape[0], val.shape[1], -1).min(2).values
 
     def advance(self, pos, origin, x, p, misses, actions):
         """The next carried state (T slots) after flying ``actions`` (N,) int64: ``TrackPlanner.advance``'s
