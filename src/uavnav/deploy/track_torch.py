@@ -3,8 +3,9 @@
 :class:`TrackFrontEnd` computes what the Layered-RQN agent's front end computes each frame
 (``clearances`` then ``advance``, with the acting state packed to ``max_tracks`` tracks between frames),
 on a batch of N envs, with fixed shapes and tensor ops only: no control flow on tensor values, no
-``.item()``, no data-dependent shapes; the loops run over constant ranges (walls, sectors, association
-rounds, horizon) and are unrolled when traced, so ``torch.onnx.export(..., opset_version=17,
+``.item()``, no data-dependent shapes; the two loops left run over constant ranges (the four walls' fixes,
+the association rounds) and are unrolled when traced (the group walk, the walls' signatures and the horizon
+are tensor axes: about 860 nodes after onnxruntime's graph optimisation, 0.3 to 0.7 ms at batch 1), so ``torch.onnx.export(..., opset_version=17,
 dynamo=False)`` (the exporter ``deploy/export.py`` uses) turns it into one graph with a dynamic batch
 axis that onnxruntime runs on CPU. Everything is float64.
 
@@ -155,8 +156,12 @@ class TrackFrontEnd(nn.Module):
         self.register_buffer("ahead", torch.from_numpy(
             np.ascontiguousarray(self.wall_frames * self.uav_speed * UNIT_HEADINGS)))
         self.register_buffer("roll_t", self.roll.t().contiguous())                  # [k, j] = (k + j) % s
-        self.register_buffer("pair_row", torch.arange(t * s, dtype=torch.int64) // s)   # flat pair -> track
-        self.register_buffer("pair_col", torch.arange(t * s, dtype=torch.int64) % s)    # flat pair -> detection
+        self.register_buffer("wall_ks", torch.tensor(self.wall_k, dtype=torch.int64))
+        self.register_buffer("wall_sks", torch.tensor(self.wall_sk, dtype=_F64))
+        self.register_buffer("wall_axis", torch.tensor([w % 2 for w in range(4)], dtype=torch.int64))
+        self.register_buffer("wall_far", torch.tensor([w < 2 for w in range(4)])[None, :])  # walls at size
+        row, col = torch.arange(t * s) // s, torch.arange(t * s) % s                # flat pair -> track, detection
+        self.register_buffer("conflict", (row[:, None] == row[None, :]) | (col[:, None] == col[None, :]))
         self.register_buffer("inf", torch.tensor(math.inf, dtype=_F64))
         h = self.horizon                                              # the horizon frames as one axis
         self.register_buffer("hk", torch.tensor([float(k) for k in range(h)], dtype=_F64))
@@ -193,27 +198,27 @@ class TrackFrontEnd(nn.Module):
         known = [~torch.isnan(origin[:, a]) for a in (0, 1)]
         org = [torch.where(known[a], origin[:, a], torch.zeros_like(origin[:, a])) for a in (0, 1)]
 
-        # 1. walls: fix an unknown axis from a wall's signature (in wall order; a fix counts at once)
+        # 1. walls: fix an unknown axis from a wall's signature (in wall order; a fix counts at once). Each
+        # wall's signature test on all four at once (N, 4, S), then the fixes in order.
+        rk = r[:, self.wall_ks]                                                      # (N, 4)
+        d = rk / self.wall_sks
+        pred = d[..., None] * self.scale_fin                                         # (N, 4, S)
+        seen = self.scale_seen & (pred < r_ - 0.5)
+        r3 = r[:, None, :]
+        matches = (seen & (torch.abs(r3 - pred) < self.wall_tol)).long().sum(2)
+        bad = (seen & (r3 > pred + self.wall_tol)).any(2)
+        sign = (rk < r_ - 1e-6) & (matches >= 2) & ~bad                              # (N, 4)
+        absolute = torch.where(self.wall_far, self.size - d, d)
         for w in range(4):
             axis = w % 2
-            rk = r[:, self.wall_k[w]]
-            d = rk / self.wall_sk[w]
-            pred = d[:, None] * self.scale_fin[w]
-            seen = self.scale_seen[w] & (pred < r_ - 0.5)
-            matches = (seen & (torch.abs(r - pred) < self.wall_tol)).long().sum(1)
-            bad = (seen & (r > pred + self.wall_tol)).any(1)
-            fix = ~known[axis] & (rk < r_ - 1e-6) & (matches >= 2) & ~bad
-            absolute = self.size - d if w < 2 else d
-            org[axis] = torch.where(fix, absolute - pos[:, axis], org[axis])
+            fix = ~known[axis] & sign[:, w]
+            org[axis] = torch.where(fix, absolute[:, w] - pos[:, axis], org[axis])
             known[axis] = known[axis] | fix
-        wall = torch.full_like(r, math.inf)
-        for w in range(4):
-            axis = w % 2
-            a = org[axis] + pos[:, axis]
-            perp = torch.clamp(self.size - a, min=0.0) if w < 2 else torch.clamp(a, min=0.0)
-            cand = torch.where(self.scale_seen[w] & known[axis][:, None], perp[:, None] * self.scale_fin[w],
-                               torch.full_like(r, math.inf))
-            wall = torch.minimum(wall, cand)
+        a = torch.stack([org[0] + pos[:, 0], org[1] + pos[:, 1]], 1)[:, self.wall_axis]   # (N, 4)
+        perp = torch.clamp(torch.where(self.wall_far, self.size - a, a), min=0.0)
+        known4 = torch.stack(known, 1)[:, self.wall_axis]
+        cand = torch.where(self.scale_seen & known4[..., None], perp[..., None] * self.scale_fin, self.inf)
+        wall = cand.min(1).values                                                    # (N, S)
         obstacle = (r < r_ - 1e-6) & (r < wall - self.wall_tol)
 
         # 2. detections, one per group head (a group: a run of linked circularly adjacent sectors)
@@ -239,8 +244,7 @@ class TrackFrontEnd(nn.Module):
             m, idx = torch.min(cm, dim=1, keepdim=True)                              # (N, 1): first on ties
             picks.append(idx)
             within.append(m <= self.gate)
-            gone = (self.pair_row == self.pair_row[idx]) | (self.pair_col == self.pair_col[idx])
-            cm = torch.where(gone, self.inf, cm)
+            cm = torch.where(self.conflict[idx[:, 0]], self.inf, cm)                 # its track's, its detection's
         pick, ok = torch.cat(picks, 1), torch.cat(within, 1)                         # (N, rounds)
         flat_ids = torch.arange(t * s, dtype=torch.int64)
         assign = ((flat_ids[None, None, :] == pick[..., None]) & ok[..., None]).any(1).reshape(-1, t, s)
