@@ -4,10 +4,11 @@
 (``clearances`` then ``advance``, with the acting state packed to ``max_tracks`` tracks between frames),
 on a batch of N envs, with fixed shapes and tensor ops only: no control flow on tensor values, no
 ``.item()``, no data-dependent shapes; the two loops left run over constant ranges (the four walls' fixes,
-the association rounds) and are unrolled when traced (the group walk, the walls' signatures and the horizon
-are tensor axes: about 860 nodes after onnxruntime's graph optimisation, 0.3 to 0.7 ms at batch 1), so ``torch.onnx.export(..., opset_version=17,
-dynamo=False)`` (the exporter ``deploy/export.py`` uses) turns it into one graph with a dynamic batch
-axis that onnxruntime runs on CPU. Everything is float64.
+the association rounds) and are unrolled when traced (the group walk, the walls' signatures and the
+horizon are tensor axes: about 860 nodes after onnxruntime's graph optimisation, was 1,440; ~0.7 ms at
+batch 1 on a loaded 2-core box), so ``torch.onnx.export(..., opset_version=17, dynamo=False)`` (the
+exporter ``deploy/export.py`` uses) turns it into one graph with a dynamic batch axis that onnxruntime
+runs on CPU. Everything is float64.
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
