@@ -7,9 +7,12 @@ covered from frame 100 on ``mixed``) with the Python agent and the ONNX policy s
 same observations (``uavnav.deploy.check.SideBySide``): the heading must be the same at every frame
 and the Q-values within 1e-4; then ``uavnav evaluate --onnx`` must give the same metrics as
 ``--model`` on the same seeds. A model is "exact" when both hold at every frame; "ok" when the Q-values
-agree and every differing heading is a float32 tie (the agent's own two best Q-values within 1e-4,
-where its choice is decided by its own rounding: the agent disagrees with itself there between batch
-sizes), and only the episodes such a tie fell in differ. Exit status 1 if any model is neither.
+agree and every differing heading is a float32 tie (the agent's own decision margin within 1e-4: its two
+best Q-values, or with the track front end's veto, a dense critic or the verdict the nearest of its
+decisions to flipping, ``deploy.export.agent_q``; its choice is then decided by its own rounding: the
+agent disagrees with itself there between batch sizes), and only the episodes such a tie fell in
+differ. Exit status 1 if any model is neither. Models with the track front end (numpy in the agent)
+take minutes each.
 tests/test_export.py runs the same check on fewer episodes for most models (the test suite's time budget).
 """
 
@@ -56,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         results.append(r)
         tag = "exact" if r["exact"] else ("ok" if r["ok"] else "FAIL")
         gap = r["largest_mismatch_gap"]
-        ties = "" if gap is None else f" (float32 ties: agent top-2 gap <= {gap:.1e})"
+        ties = "" if gap is None else f" (float32 ties: agent's margin <= {gap:.1e})"
         differ = "" if r.get("evaluate_equal", True) else f" except episodes {r['episodes_differing']}"
         print(f"{tag:<5} {Path(m).name:<24} {r['episodes']} ep., {r['decisions']} decisions: "
               f"{r['heading_mismatches']} heading / {r['choice_mismatches']} choice mismatches{ties}, "

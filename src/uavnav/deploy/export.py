@@ -13,24 +13,41 @@ inputs
     s          (B, 2L, H) float32 LSTM state: rows 0..L-1 are h of each layer, L..2L-1 are c
     Layered-RQN:
     s_avoid, s_acquire (B, 2L, H), s_packed (B, 2Lp, Hp) float32   the three networks' LSTM states
-    prev_range (B, S) float32     the last frame's readings (NaN at an episode start; with sensor_delta)
+    hist_range (B, K, S) float32  the K previous frames' readings, newest first (NaN before; history K > 0)
+    hist_act   (B, K) int64       the K previous flown headings (-1: none yet; history K > 0)
+    with sensor_delta (any algorithm):
+    prev_range (B, S) float32     the last frame's readings (NaN at an episode start)
+    with tracker_input (any algorithm): the track front end's state (``deploy/track_torch.py``, T = tracker_tracks)
+    trk_pos    (B, 2) float64     UAV position dead-reckoned from the start (0 at the start)
+    trk_origin (B, 2) float64     absolute coordinate of the start per axis (NaN: not fixed by a wall yet)
+    trk_x      (B, T, 4) float64  track means (x, y, vx, vy) (0 in empty slots)
+    trk_p      (B, T, 4, 4) float64  track covariances (0 in empty slots)
+    trk_misses (B, T) int64       consecutive misses (-1: empty slot; used slots first)
+    The inputs come in the agent's state order (``graph_state_names``); the agent's ``trk_offset`` and
+    ``trk_last`` (the front end's own target part, read by nothing) are not inputs.
 outputs
-    action     (B,) int64       heading index k: fly 2*pi*k/16 (greedy: argmax, first on ties)
-    q          (B, 16) float32  Q-values of the headings (Layered-RQN: of the network the choice picked)
+    action     (B,) int64       heading index k: fly 2*pi*k/16 (greedy: argmax, first on ties; with
+                                tracker_veto among the clear headings; Layered-RQN: see below)
+    q          (B, 16) float32  Q-values of the headings (Layered-RQN: of the network its choice picked)
     Layered-RQN: choice (B,) int64 (0 avoid, 1 acquire), q_avoid, q_acquire (B, 16), q_packed (B, 2)
     next_<name> for every state input <name>, same shape and dtype: feed it back on the next frame.
 
 What happens inside, in the agent's order: target dead reckoning while covered (``features.py``,
-in float64 like the agent), the readings' change (Layered-RQN ``sensor_delta``), the frame stack
-(DQN family) or the LSTM step(s), the argmax(es) and the Packed Network's choice, and the
-dead-reckoned target offset after flying the chosen heading.
+in float64 like the agent), the bearing encoding (baselines), the readings' change (``sensor_delta``),
+the history (Layered-RQN), the track front end's clearance of every heading (``tracker_input``: its
+Kalman tracks take in the frame, ``clip(clear, -c, c) / c`` appended), the frame stack (DQN family) or
+the LSTM step(s), then the heading: the baselines' argmax (``tracker_veto``: among the headings the
+front end finds clear); Layered-RQN's Acquire argmax, the Avoid heading (argmax, or with a dense critic
+the safe heading nearest Acquire's, after the veto) and the choice (the Packed Network's argmax, or the
+verdict: acquire where the safety of Acquire's heading is > 0); last the dead-reckoned target offset and
+the front end's tracks predicted after flying the chosen heading.
 
 ``metadata_props`` (all strings; JSON where structured): ``format`` (``uavnav-policy-step/1``),
 ``algorithm``, ``uavnav_version``, ``training_scenario``, ``observation_width``,
 ``observation_sectors``, ``observation_layout``, ``action_count``, ``action_headings``
-(``2*pi*k/16``), ``state`` (JSON list of {name, next, dtype, shape, initial}: the per-row
-``initial`` value is ``0``, ``"nan"`` or ``true``: a caller builds the episode-start state from it),
-``outputs``, ``env_spec``, ``source_model``.
+(``2*pi*k/16``), ``state`` (JSON list of {name, next, dtype, shape, initial, doc}: the per-row
+``initial`` value is ``0``, ``-1``, ``"nan"`` or ``true``: a caller builds the episode-start state from
+it), ``outputs``, ``env_spec``, ``source_model``.
 """
 
 from __future__ import annotations
