@@ -31,7 +31,8 @@ import numpy as np
 
 from uavnav.agents import checkpoint as ckpt
 from uavnav.agents import config as C
-from uavnav.agents.features import OBS_DIM, EnvSpec, check_obs_width, fly, network_input
+from uavnav.agents.features import EnvSpec, check_obs_width, fly, network_input
+from uavnav.sim.sensors import NUM_SECTORS
 
 
 class Agent:
@@ -272,7 +273,7 @@ class Agent:
 
         if scenario is None:
             scenario = self.spec.scenario or "convergence"
-            if self.spec.num_sectors != OBS_DIM - 2:      # the name alone would give the paper's 16 sectors
+            if self.spec.num_sectors != NUM_SECTORS:      # the name alone would give the paper's 16 sectors
                 from uavnav.sim.scenarios import make_scenario
 
                 scenario = make_scenario(scenario, num_sectors=self.spec.num_sectors)

@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from uavnav.sim.sensors import NUM_SECTORS, obs_size, target_bearing_of, target_distance_of
+from uavnav.sim.sensors import BEARING, OBS_SIZE, num_sectors_of, obs_size, target_bearing_of, target_distance_of
 from uavnav.sim.world import NUM_HEADINGS, UNIT_HEADINGS
 
-OBS_DIM = NUM_SECTORS + 2
-"""The observation width at the paper's 16 sectors (18)."""
+OBS_DIM = OBS_SIZE
+"""The observation width at the paper's 16 sectors (18): :data:`uavnav.sim.sensors.OBS_SIZE`."""
 
 
 @dataclass(frozen=True)
@@ -81,7 +81,7 @@ class EnvSpec:
     @property
     def num_sectors(self) -> int:
         """Rangefinder sectors of the observation (obs_dim - 2; 16 = the paper)."""
-        return self.obs_dim - 2
+        return num_sectors_of(self.obs_dim)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict."""
@@ -93,7 +93,7 @@ def check_obs_width(spec: EnvSpec, width: int, what: str = "the env") -> None:
     width = int(width)
     if width != spec.obs_dim:
         raise ValueError(f"the agent was built for {spec.obs_dim} observation numbers (num_sectors={spec.num_sectors}) "
-                         f"but {what} gives {width} (num_sectors={width - 2}); use a scenario with "
+                         f"but {what} gives {width} (num_sectors={num_sectors_of(width)}); use a scenario with "
                          f"num_sectors={spec.num_sectors} or train a new agent")
 
 
@@ -166,10 +166,10 @@ def encode_bearing(x_n: np.ndarray, bearing_encoding: str = "angle") -> np.ndarr
     if bearing_encoding != "cos_sin":
         raise ValueError(f"bearing_encoding must be one of {', '.join(BEARING_ENCODINGS)}, got {bearing_encoding!r}")
     x = np.asarray(x_n, dtype=np.float32)
-    b = x[:, -1].astype(np.float64) * np.pi
-    known = x[:, -2] >= 0.0
+    b = target_bearing_of(x).astype(np.float64) * np.pi
+    known = target_distance_of(x) >= 0.0
     cs = np.where(known[:, None], np.stack([np.cos(b), np.sin(b)], axis=1), 0.0).astype(np.float32)
-    return np.concatenate([x[:, :-1], cs], axis=1)
+    return np.concatenate([x[:, :BEARING], cs], axis=1)
 
 
 PROXIMITIES = ("sensors", "obstacles")

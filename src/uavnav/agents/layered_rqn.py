@@ -61,6 +61,7 @@ from uavnav.agents.base import Agent
 from uavnav.agents.config import LayeredRQNConfig
 from uavnav.agents.nets import LSTMQ, HeadingLSTMQ, adam, clip_grads, soft_update, td_loss
 from uavnav.agents.replay import PrioritizedReplay, Replay
+from uavnav.sim.sensors import target_distance_of
 from uavnav.sim.world import NUM_HEADINGS
 
 AVOID, ACQUIRE = 0, 1
@@ -299,8 +300,8 @@ class LayeredRQNAgent(Agent):
             self._alloc(len(mask))
         if self.teacher is not None and self.teacher_state is not None and len(self.teacher_state.envs) == len(mask):
             self.teacher_state = self.teacher.reset_state(self.teacher_state, mask)
-        visible = obs[:, -2] >= 0     # target distance: the second-last column, whatever num_sectors is
-        d = np.where(visible, obs[:, -2].astype(np.float64) * self.spec.diagonal, np.nan)
+        dist = target_distance_of(obs)      # the second-last column, whatever num_sectors is
+        d = np.where(dist >= 0, dist.astype(np.float64) * self.spec.diagonal, np.nan)
         self.d_prev = np.where(mask, d, self.d_prev)
 
     def observe(self, rec, actions, reward, next_obs, terminated, truncated, info, state) -> None:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from uavnav.agents.features import EnvSpec
+from uavnav.sim import sensors
 
 GOAL = 4
 MAX_FRAMES = 12
@@ -55,12 +56,12 @@ class HazardCorridor:
 
     def _obs(self) -> np.ndarray:
         n = self.num_envs
-        obs = np.ones((n, 18), dtype=np.float32)
+        obs = np.ones((n, sensors.OBS_SIZE), dtype=np.float32)
         here = self.present & (self.pos == self.hazard)
         obs[here, 0] = obs[here, 1] = 0.05
         obs[np.arange(n), 2 + self.pos] = 0.5
-        obs[:, 16] = (GOAL - self.pos) * CELL / SPEC.diagonal
-        obs[:, 17] = 0.0
+        obs[:, sensors.DIST] = (GOAL - self.pos) * CELL / SPEC.diagonal
+        obs[:, sensors.BEARING] = 0.0
         return obs
 
     def reset(self, seed: int | None = None, options=None):

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uavnav.planners.greedy import GreedyPlanner
+from uavnav.sim.sensors import num_sectors_of, readings
 from uavnav.sim.world import NUM_HEADINGS, UNIT_HEADINGS, segment_closest_approach
 
 
@@ -128,7 +129,7 @@ class TrackPlanner:
         envs = list(state.envs)
         for i in rows:
             e = envs[i]
-            clear = self._assess(e, obs[i, :num_sectors] * self.range, num_sectors)
+            clear = self._assess(e, readings(obs[i]) * self.range, num_sectors)
             a[i] = self._pick(clear, float(want[i]), e.last)
             self._advance(e, int(a[i]))
         return a, TrackState(off - self.uav_speed * UNIT_HEADINGS[a], envs)
@@ -140,7 +141,7 @@ class TrackPlanner:
         actually flown (a teacher for a learner that flies its own headings).
         """
         obs, num_sectors = self._check(obs_n18)
-        return np.stack([self._assess(e, obs[i, :num_sectors] * self.range, num_sectors)
+        return np.stack([self._assess(e, readings(obs[i]) * self.range, num_sectors)
                          for i, e in enumerate(state.envs)])
 
     def advance(self, obs_n18: np.ndarray, state: TrackState, actions_n: np.ndarray) -> TrackState:
@@ -153,10 +154,10 @@ class TrackPlanner:
 
     def _check(self, obs_n18: np.ndarray) -> tuple[np.ndarray, int]:
         obs = np.asarray(obs_n18, dtype=np.float64)
-        if obs.ndim != 2 or obs.shape[1] - 2 < 4:
+        if obs.ndim != 2 or num_sectors_of(obs) < 4:
             raise ValueError(f"track: observations must be (N, num_sectors + 2) with num_sectors >= 4, "
                              f"got shape {obs.shape}")
-        return obs, obs.shape[1] - 2
+        return obs, num_sectors_of(obs)
 
     def _assess(self, e: _Env, r: np.ndarray, num_sectors: int) -> np.ndarray:
         self._observe(e, r, num_sectors)

@@ -13,8 +13,8 @@ out the same way (readings first, the two target features last). The 16 action h
 - obs[S] = d_target / diagonal (in [0, 1]); obs[S+1] = bearing to the target / pi (in [-1, 1],
   absolute, counter-clockwise from +x, like the action headings). Read them with
   :func:`target_features_of` / :func:`target_distance_of` / :func:`target_bearing_of` and the
-  readings with :func:`readings` (they use the last two columns, whatever S is), or slice with
-  :func:`readings_slice` / :func:`target_slice`.
+  readings with :func:`readings` (they use the last two columns, whatever S is), index the columns
+  with :data:`DIST` / :data:`BEARING` (-2, -1), or slice with :func:`readings_slice` / :func:`target_slice`.
 - Covered target (GPS loss, frame >= cover_target_from): obs[S:S+2] = COVERED = (-1, 0). A visible
   target never has a negative distance, so the value is unambiguous.
 - Optional noise (Gaussian on readings) and dropout (a sector returns 1.0), drawn from the episode
@@ -32,13 +32,18 @@ from uavnav.sim.world import NUM_HEADINGS, World
 
 NUM_SECTORS = NUM_HEADINGS
 """The paper's (and the default) number of rangefinder sectors."""
-OBS_SIZE = NUM_SECTORS + 2
-"""Observation size at the default 16 sectors; in general :func:`obs_size` (num_sectors + 2)."""
 HALF_SECTOR = np.pi / NUM_SECTORS
 """Half-width of a sector at the default 16 sectors; in general pi / num_sectors."""
 COVERED = np.array([-1.0, 0.0], dtype=np.float32)
 """Target features while the target is covered."""
 _WALL_NORMALS = np.array([0.0, 0.5 * np.pi, np.pi, -0.5 * np.pi])  # towards x=size, y=size, x=0, y=0
+
+
+DIST = -2
+"""Column of the target distance (d_target / diagonal, -1 while covered) in an observation, counted from the end
+(the same at any num_sectors): ``obs[:, DIST]``, as :func:`target_distance_of`."""
+BEARING = -1
+"""Column of the target bearing (angle / pi, 0 while covered) in an observation, counted from the end: the last."""
 
 
 def _check_sectors(num_sectors: int) -> int:
@@ -51,6 +56,10 @@ def _check_sectors(num_sectors: int) -> int:
 def obs_size(num_sectors: int = NUM_SECTORS) -> int:
     """Observation length: ``num_sectors`` readings + target distance + bearing."""
     return _check_sectors(num_sectors) + 2
+
+
+OBS_SIZE = obs_size(NUM_SECTORS)
+"""Observation size at the default 16 sectors (18); in general :func:`obs_size` (num_sectors + 2)."""
 
 
 def num_sectors_of(obs: np.ndarray | int) -> int:
@@ -72,22 +81,22 @@ def target_slice(num_sectors: int = NUM_SECTORS) -> slice:
 
 def readings(obs: np.ndarray) -> np.ndarray:
     """The rangefinder readings of observations (..., S + 2) -> (..., S) (a view)."""
-    return np.asarray(obs)[..., :-2]
+    return np.asarray(obs)[..., :DIST]
 
 
 def target_features_of(obs: np.ndarray) -> np.ndarray:
     """The two target features of observations (..., S + 2) -> (..., 2): distance/diagonal, bearing/pi."""
-    return np.asarray(obs)[..., -2:]
+    return np.asarray(obs)[..., DIST:]
 
 
 def target_distance_of(obs: np.ndarray) -> np.ndarray:
     """d_target / diagonal (-1 while covered) of observations (..., S + 2) -> (...)."""
-    return np.asarray(obs)[..., -2]
+    return np.asarray(obs)[..., DIST]
 
 
 def target_bearing_of(obs: np.ndarray) -> np.ndarray:
     """Bearing to the target / pi (0 while covered) of observations (..., S + 2) -> (...)."""
-    return np.asarray(obs)[..., -1]
+    return np.asarray(obs)[..., BEARING]
 
 
 @cache
