@@ -13,7 +13,8 @@ from uavnav.agents.layered_rqn import AVOID
 
 # the baselines see the bearing as the sensor gives it (bearing / pi) here, so that these tests can compare the
 # network input with the observation; the cos_sin encoding of our defaults is tested in test_baselines.py
-ANGLE = {"bearing_encoding": "angle"}
+# the baselines on the raw 18 numbers (no front end): the layout these tests index
+ANGLE = {"bearing_encoding": "angle", "tracker_input": False, "tracker_veto": False}
 SMALL = {"dqn": {"hidden": [32, 32], "frame_stack": 1, "learning_starts": 64, "batch_size": 16, **ANGLE},
          "ddqn": {"hidden": [32, 32], "frame_stack": 1, "learning_starts": 64, "batch_size": 16, **ANGLE},
          "dpqn": {"hidden": [32, 32], "frame_stack": 1, "learning_starts": 64, "batch_size": 16, **ANGLE},

@@ -82,7 +82,7 @@ class DQNAgent(ExtraInputs, Agent):
         stack = self.stacked(x, state)
         n = len(x)
         flat = stack.reshape(n, -1)
-        a = self.greedy_heading(self.q(torch.from_numpy(flat)).numpy(), x)
+        a = self.greedy_heading(self.q(torch.from_numpy(flat)).detach().numpy(), x)
         coin = self.explore_mask(n, eps)
         if coin.any():
             a[coin] = self.rng.integers(0, self.spec.n_actions, size=int(coin.sum()))

@@ -69,7 +69,7 @@ class DRQNAgent(ExtraInputs, Agent):
         x, offset = self.preprocess(obs, state)
         n = len(x)
         q, s2 = self.q.step(torch.from_numpy(x), torch.from_numpy(state["s"]))
-        a = self.greedy_heading(q.numpy(), x)
+        a = self.greedy_heading(q.detach().numpy(), x)
         coin = self.explore_mask(n, eps)
         if coin.any():
             a[coin] = self.rng.integers(0, self.spec.n_actions, size=int(coin.sum()))
