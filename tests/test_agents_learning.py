@@ -18,7 +18,8 @@ from uavnav.agents.layered_rqn import ACQUIRE, AVOID
 FAST = dict(learning_starts=200, eps_start=0.5, eps_decay=0.005, eps_final=0.05, buffer_size=5000)
 # the toy's reward_avoid is its own term and its last two numbers are no target distance and bearing: the
 # baselines learn from the toy's reward and numbers as they are
-TOY = dict(proximity="sensors", bearing_encoding="angle")
+# (and without the track front end: the toy's 18 numbers are no sensor ring a tracker could read)
+TOY = dict(proximity="sensors", bearing_encoding="angle", tracker_input=False, tracker_veto=False)
 CONFIGS = {
     "dqn": dict(FAST, **TOY, hidden=[64, 64], batch_size=32),
     "ddqn": dict(FAST, **TOY, hidden=[64, 64], batch_size=32),
