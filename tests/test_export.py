@@ -76,9 +76,22 @@ def test_every_shipped_model_is_covered():
         assert (name in TRACKER) == bool(trk)
 
 
+FLOWN = sorted({m for m in EXPORTABLE if m not in TRACKER} | {DEFAULT_LRQN, "drqn-mixed", "dqn-fast"} & set(EXPORTABLE))
+"""Shipped models flown side by side in the suite: every one without the front end, and of those with it our
+default Layered-RQN and two baselines (the numpy front end beside the graph is slow to fly; all of them, 20
+episodes each: ``python scripts/check_onnx.py``)."""
+
+
 @pytest.mark.parametrize("name", EXPORTABLE)
+def test_every_shipped_model_exports_and_matches_on_probe_frames(name, exported):
+    path = exported(name)                      # export_onnx's own check: probe frames against the agent, q <= TOL_Q
+    assert OnnxPolicy(path).width == agents.load(ROOT / "models" / name).spec.obs_dim
+
+
+@pytest.mark.parametrize("name", FLOWN)
 def test_onnx_flies_like_the_agent(name, exported):
     episodes = 3 if not name.startswith("layered-rqn") else (6 if name in TRACKER else 20)
+    episodes = 2 if name in TRACKER and not name.startswith("layered-rqn") else episodes
     agent = agents.load(ROOT / "models" / name)
     sbs = SideBySide(agent, OnnxPolicy(exported(name)))
     eps = run_episodes(sbs, "mixed", mode="validation", episodes=episodes, seed=0)
