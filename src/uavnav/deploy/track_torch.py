@@ -196,10 +196,23 @@ class TrackFrontEnd(nn.Module):
                              f"{tuple(obs.shape)} and {tuple(x.shape)}")
         r = obs[:, :s].to(_F64) * r_
         pos = pos.to(_F64)
+        # 1. walls; 2. detections, one per group head (a group: a run of linked circularly adjacent sectors)
+        org, known, obstacle = self._walls(r, pos, origin)
+        z, rz, dvalid = self._detections(r, obstacle, pos)
+        # 3. association, update, misses, births
+        x, p, mis = self._track_update(z, rz, dvalid, x, p, misses)
+        # 4. clearances over every track, then the wall check
+        clear = self._wall_check(self._clearance(pos, x, p, mis >= 0), pos, org, known)
+        nan = torch.full_like(org[0], math.nan)
+        origin = torch.stack([torch.where(known[a], org[a], nan) for a in (0, 1)], dim=1)
+        return clear, pos, origin, x, p, mis
+
+    def _walls(self, r, pos, origin):
+        """Wall fixes of the origin and the obstacle sectors: (org [2 x (N,)], known [2 x (N,)], obstacle (N, S))."""
+        r_ = self.range
         known = [~torch.isnan(origin[:, a]) for a in (0, 1)]
         org = [torch.where(known[a], origin[:, a], torch.zeros_like(origin[:, a])) for a in (0, 1)]
-
-        # 1. walls: fix an unknown axis from a wall's signature (in wall order; a fix counts at once). Each
+        # fix an unknown axis from a wall's signature (in wall order; a fix counts at once). Each
         # wall's signature test on all four at once (N, 4, S), then the fixes in order.
         rk = r[:, self.wall_ks]                                                      # (N, 4)
         d = rk / self.wall_sks
@@ -221,15 +234,22 @@ class TrackFrontEnd(nn.Module):
         cand = torch.where(self.scale_seen & known4[..., None], perp[..., None] * self.scale_fin, self.inf)
         wall = cand.min(1).values                                                    # (N, S)
         obstacle = (r < r_ - 1e-6) & (r < wall - self.wall_tol)
+        return org, known, obstacle
 
-        # 2. detections, one per group head (a group: a run of linked circularly adjacent sectors)
-        z, rz, dvalid = self._detections(r, obstacle, pos)
-
-        # 3. association, update, misses, births
+    def _track_update(self, z, rz, dvalid, x, p, misses):
+        """Association, Kalman update, misses and births: the tracks (x, p, misses) with T + S slots."""
         tvalid = misses >= 0
         x = torch.where(tvalid[..., None], x.to(_F64), torch.zeros_like(x, dtype=_F64))
         p = torch.where(tvalid[..., None, None], p.to(_F64), torch.zeros_like(p, dtype=_F64))
-        eye2 = torch.eye(2, dtype=_F64)
+        assign = self._associate(z, rz, dvalid, tvalid, x, p)
+        x, p, used_t, used_d = self._kalman(z, rz, x, p, assign)
+        mis = torch.where(used_t, torch.zeros_like(misses), misses + 1)
+        keep = tvalid & (mis <= self.max_misses)
+        return self._births(z, rz, dvalid & ~used_d, keep, x, p, mis)
+
+    def _associate(self, z, rz, dvalid, tvalid, x, p):
+        """The greedy gated association by Mahalanobis cost: assign (N, T, S) bool."""
+        s, t = self.num_sectors, self.max_tracks
         nu = z[:, None, :, :] - x[:, :, None, :2]                                    # (N, T, D, 2)
         sm = p[:, :, None, :2, :2] + rz[:, None]                                     # (N, T, D, 2, 2)
         i00, i01, i10, i11 = _inv2(sm[..., 0, 0], sm[..., 0, 1], sm[..., 1, 0], sm[..., 1, 1])
@@ -248,7 +268,12 @@ class TrackFrontEnd(nn.Module):
             cm = torch.where(self.conflict[idx[:, 0]], self.inf, cm)                 # its track's, its detection's
         pick, ok = torch.cat(picks, 1), torch.cat(within, 1)                         # (N, rounds)
         flat_ids = torch.arange(t * s, dtype=torch.int64)
-        assign = ((flat_ids[None, None, :] == pick[..., None]) & ok[..., None]).any(1).reshape(-1, t, s)
+        return ((flat_ids[None, None, :] == pick[..., None]) & ok[..., None]).any(1).reshape(-1, t, s)
+
+    def _kalman(self, z, rz, x, p, assign):
+        """The Kalman update of the assigned tracks: (x, p, used_t (N, T), used_d (N, S))."""
+        s, t = self.num_sectors, self.max_tracks
+        eye2 = torch.eye(2, dtype=_F64)
         used_t, used_d = assign.any(2), assign.any(1)
         af = assign.to(_F64)
         zt = torch.matmul(af, z)                                                     # (N, T, 2)
@@ -263,9 +288,11 @@ class TrackFrontEnd(nn.Module):
         p_new = 0.5 * (p_new + p_new.transpose(-1, -2))
         x = torch.where(used_t[..., None], x_new, x)
         p = torch.where(used_t[..., None, None], p_new, p)
-        mis = torch.where(used_t, torch.zeros_like(misses), misses + 1)
-        keep = tvalid & (mis <= self.max_misses)
-        birth = dvalid & ~used_d
+        return x, p, used_t, used_d
+
+    def _births(self, z, rz, birth, keep, x, p, mis):
+        """The kept tracks in order, then the births in detection order, packed into T + S slots."""
+        s, t = self.num_sectors, self.max_tracks
         xb = torch.cat([z, torch.zeros_like(z)], dim=2)                             # (N, D, 4)
         pb = nn.functional.pad(rz, (0, 2, 0, 2)) + self.birth_vel_std ** 2 * self.vel_diag   # (N, D, 4, 4)
         n_kept = keep.long().sum(1, keepdim=True)
@@ -274,18 +301,17 @@ class TrackFrontEnd(nn.Module):
         dest = torch.cat([dest_t, dest_b], dim=1)
         x, p, mis = _compact(dest, t + s, [torch.cat([x, xb], 1), torch.cat([p, pb], 1),
                                            torch.cat([mis, torch.zeros_like(dest_b)], 1)], [0.0, 0.0, -1])
+        return x, p, mis
 
-        # 4. clearances over every track, then the wall check
-        clear = self._clearance(pos, x, p, mis >= 0)
+    def _wall_check(self, clear, pos, org, known):
+        """``clear`` with -1e9 where the heading's next ``wall_frames`` steps leave the airspace on a fixed axis."""
         if self.wall_frames > 0:
             ahead = pos[:, None, :] + self.ahead                                      # (N, 16, 2)
             for axis in (0, 1):
                 a = ahead[..., axis] + org[axis][:, None]
                 inside = (a >= self.uav_radius) & (a <= self.size - self.uav_radius)
                 clear = torch.where(~known[axis][:, None] | inside, clear, torch.full_like(clear, -1e9))
-        nan = torch.full_like(org[0], math.nan)
-        origin = torch.stack([torch.where(known[a], org[a], nan) for a in (0, 1)], dim=1)
-        return clear, pos, origin, x, p, mis
+        return clear
 
     def _detections(self, r, obstacle, pos):
         """Centres (N, S, 2) in the world-fixed frame, covariances (N, S, 2, 2), valid (N, S), in detection
