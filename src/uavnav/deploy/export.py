@@ -217,11 +217,9 @@ def _step_base(nn: Any, agent: Any, encoding: str) -> type:
     """The base class of every family's step module: preprocessing, bearing encoding, dead reckoning, the
     optional inputs (readings' change, the track front end's clearance ring) and the front end's advance."""
     torch, _ = _torch_modules()
-    from uavnav.sim.world import UNIT_HEADINGS
 
     spec, cfg = agent.spec, agent.config
     width = int(spec.obs_dim)
-    sectors = int(spec.num_sectors)
     names = graph_state_names(agent)
     tracker = bool(getattr(cfg, "tracker_input", False))
     clip = float(cfg.safety_clip if agent.algo == "layered-rqn" else getattr(cfg, "tracker_clip", 20.0))
@@ -229,23 +227,7 @@ def _step_base(nn: Any, agent: Any, encoding: str) -> type:
     class Step(nn.Module):
         def __init__(self) -> None:
             super().__init__()
-            self.register_buffer("unit", torch.from_numpy(np.ascontiguousarray(UNIT_HEADINGS, dtype=np.float64)))
-            self.register_buffer("scale", torch.tensor([[float(spec.diagonal), math.pi]], dtype=torch.float64))
-            self.register_buffer("phase", torch.tensor([[0.0, math.pi / 2]], dtype=torch.float64))
-            self.register_buffer("one", torch.ones((), dtype=torch.float32))
-            self.register_buffer("zero", torch.zeros((), dtype=torch.float32))
-            self.diag, self.speed = float(spec.diagonal), float(spec.uav_speed)
-            self.target_memory = bool(cfg.target_memory)
-            self.lstm_fn = _onnx_lstm_layer()
-            self.state_names = list(names)
-            self.sectors = sectors
-            self.tracker = tracker
-            if tracker:
-                from uavnav.deploy.track_torch import TrackFrontEnd
-
-                planner = agent.front if agent.algo == "layered-rqn" else agent.front_end()
-                self.front = TrackFrontEnd(planner, num_sectors=sectors, max_tracks=int(cfg.tracker_tracks))
-                self.clip = clip
+            _step_init(self, agent, names, tracker, clip)
 
         def forward(self, obs, *state):
             st = dict(zip(self.state_names, state))
@@ -261,11 +243,8 @@ def _step_base(nn: Any, agent: Any, encoding: str) -> type:
             return _encode_bearing(self, x, encoding)
 
         def delta(self, obs, st, nxt):
-            """``sensor_delta``: the readings' change since the last frame (0 at an episode start), (B, S)."""
-            now = obs[:, :self.sectors]
-            prev = st["prev_range"]
-            nxt["prev_range"] = now
-            return torch.where(torch.isnan(prev), self.zero, now - prev)
+            """``sensor_delta``: see :func:`_sensor_delta`."""
+            return _sensor_delta(self, obs, st, nxt)
 
         def track_ring(self, obs, st):
             """(the front end's clearance ring (B, 16) float32, its state after taking in the frame)."""
@@ -277,19 +256,59 @@ def _step_base(nn: Any, agent: Any, encoding: str) -> type:
             nxt.update(zip(TRACK_STATE, self.front.advance(*mid, action)))
 
         def greedy(self, q, ring):
-            """argmax of q (B, 16); with ``tracker_veto`` among the headings the ring finds clear (none clear:
-            the least blocked): ``ExtraInputs.greedy_heading``."""
-            a = torch.argmax(q, dim=1)
-            if not getattr(cfg, "tracker_veto", False):
-                return a
-            ok = ring > 0.0
-            by_q = torch.argmax(torch.where(ok, q, torch.full_like(q, -math.inf)), dim=1)
-            return torch.where(ok.any(dim=1), by_q, torch.argmax(ring, dim=1))
+            """argmax of q (B, 16), with ``tracker_veto`` vetoed by the ring: see :func:`_greedy_heading`."""
+            return _greedy_heading(q, ring, bool(getattr(cfg, "tracker_veto", False)))
 
         def fly(self, offset, action):
             return offset - self.speed * self.unit[action]
 
     return Step
+
+
+def _step_init(m: Any, agent: Any, names: list[str], tracker: bool, clip: float) -> None:
+    """The base step module's buffers and settings (``_step_base``'s ``Step.__init__``)."""
+    torch, _ = _torch_modules()
+    from uavnav.sim.world import UNIT_HEADINGS
+
+    spec, cfg = agent.spec, agent.config
+    sectors = int(spec.num_sectors)
+    m.register_buffer("unit", torch.from_numpy(np.ascontiguousarray(UNIT_HEADINGS, dtype=np.float64)))
+    m.register_buffer("scale", torch.tensor([[float(spec.diagonal), math.pi]], dtype=torch.float64))
+    m.register_buffer("phase", torch.tensor([[0.0, math.pi / 2]], dtype=torch.float64))
+    m.register_buffer("one", torch.ones((), dtype=torch.float32))
+    m.register_buffer("zero", torch.zeros((), dtype=torch.float32))
+    m.diag, m.speed = float(spec.diagonal), float(spec.uav_speed)
+    m.target_memory = bool(cfg.target_memory)
+    m.lstm_fn = _onnx_lstm_layer()
+    m.state_names = list(names)
+    m.sectors = sectors
+    m.tracker = tracker
+    if tracker:
+        from uavnav.deploy.track_torch import TrackFrontEnd
+
+        planner = agent.front if agent.algo == "layered-rqn" else agent.front_end()
+        m.front = TrackFrontEnd(planner, num_sectors=sectors, max_tracks=int(cfg.tracker_tracks))
+        m.clip = clip
+
+
+def _sensor_delta(m: Any, obs: Any, st: dict, nxt: dict) -> Any:
+    """``sensor_delta``: the readings' change since the last frame (0 at an episode start), (B, S)."""
+    torch, _ = _torch_modules()
+    now = obs[:, :m.sectors]
+    prev = st["prev_range"]
+    nxt["prev_range"] = now
+    return torch.where(torch.isnan(prev), m.zero, now - prev)
+
+
+def _greedy_heading(q: Any, ring: Any, veto: bool) -> Any:
+    """argmax of q (B, 16); with ``veto`` among the headings the ring finds clear (none clear: the least blocked)."""
+    torch, _ = _torch_modules()
+    a = torch.argmax(q, dim=1)
+    if not veto:
+        return a
+    ok = ring > 0.0
+    by_q = torch.argmax(torch.where(ok, q, torch.full_like(q, -math.inf)), dim=1)
+    return torch.where(ok.any(dim=1), by_q, torch.argmax(ring, dim=1))
 
 
 def _preprocess(m: Any, obs: Any, memory: Any, width: int) -> tuple[Any, Any]:
@@ -400,13 +419,10 @@ def _layered_step(step: type, agent: Any) -> Any:
     verdict: acquire unless the Avoid Network finds Acquire's heading unsafe)."""
     torch, _ = _torch_modules()
     from uavnav.agents.nets import HeadingLSTMQ
-    from uavnav.sim.world import NUM_HEADINGS
 
     cfg = agent.config
     history = int(cfg.history)
-    veto = bool(cfg.tracker_veto)
-    dense = cfg.avoid_critic != "td"
-    verdict = cfg.fusion == "verdict"
+    fusion = (bool(cfg.tracker_veto), cfg.avoid_critic != "td", cfg.fusion == "verdict")
     sees_avoid = bool(cfg.packed_sees_avoid)
     n_act = int(agent.spec.n_actions)
 
@@ -422,55 +438,15 @@ def _layered_step(step: type, agent: Any) -> Any:
             self.register_buffer("big", torch.tensor(1e6, dtype=torch.float32))
             self.register_buffer("veto_eps", torch.tensor(1e-3, dtype=torch.float32))
 
-        def head(self, net, h, x, z):
-            if z is None:
-                return net.q_from(h, x)
-            hid = torch.relu(net.head(h)[:, None, :] + net.head_z(z))        # HeadingLSTMQ.q_from, z shared
-            return net.head_out(hid)[..., 0]
-
-        def history_input(self, now, st, nxt):
-            """``history``: the K previous frames' readings (NaN before the start: the episode's first frame
-            stands in) and the K previous flown headings as one-hots (none yet: zeros), newest first."""
-            past, older = [], now
-            hist = st["hist_range"]
-            for k in range(history):
-                hk = hist[:, k]
-                older = torch.where(torch.isnan(hk), older, hk)
-                past.append(older)
-            acts = st["hist_act"]
-            onehot = (acts[..., None] == self.ks).float()                             # -1 matches none
-            nxt["hist_range"] = torch.cat([now[:, None], hist[:, :-1]], dim=1)
-            return [torch.cat(past, dim=1), onehot.reshape(onehot.shape[0], -1)]
-
-        def safe_heading(self, safety, wanted):
-            """``LayeredRQNAgent.safe_heading``: the heading nearest ``wanted`` with safety > 0, else the safest
-            (its score 1e6 - safety in float32, as numpy computes it; argmin: the first on ties)."""
-            steps = torch.remainder(torch.abs(self.ks[None, :] - wanted[:, None]), self.n_act)
-            steps = torch.minimum(steps, self.n_act - steps)
-            score = torch.where(safety > 0.0, steps.float(), self.big - safety)
-            return torch.argmin(score, dim=1)
-
         def step(self, obs, st):
             nxt: dict = {}
-            x, offset = self.preprocess(obs, st["memory"])
-            now = x[:, :self.sectors]
-            parts = [x]
-            if "prev_range" in st:
-                parts.append(self.delta(now, st, nxt))
-            if history:
-                parts += self.history_input(now, st, nxt)
-            mid = None
-            if self.tracker:
-                ring, mid = self.track_ring(obs, st)
-                parts.append(ring)
-            if len(parts) > 1:
-                x = torch.cat(parts, dim=1)
+            x, offset, mid = _layered_input(self, obs, st, nxt, history)
             x3 = x[None]
             z = self.avoid.local_view(x) if self.shared_view else None
             h_v, nxt["s_avoid"] = self.cells["avoid"].step(self, x3, st["s_avoid"])
             h_q, nxt["s_acquire"] = self.cells["acquire"].step(self, x3, st["s_acquire"])
-            q_v = self.head(self.avoid, h_v[0], x, z)
-            q_q = self.head(self.acquire, h_q[0], x, z)
+            q_v = _net_head(self.avoid, h_v[0], x, z)
+            q_q = _net_head(self.acquire, h_q[0], x, z)
             acquire = torch.argmax(q_q, dim=1)
             xp = x
             if sees_avoid:     # LayeredRQNAgent.packed_input
@@ -478,19 +454,7 @@ def _layered_step(step: type, agent: Any) -> Any:
                 xp = torch.cat([x, torch.tanh(at), torch.tanh(q_v.max(dim=1, keepdim=True).values)], dim=1)
             h_p, nxt["s_packed"] = self.cells["packed"].step(self, xp[None], st["s_packed"])
             q_p = self.packed.q_from(h_p[0], xp)
-            safety = q_v
-            if veto:           # LayeredRQNAgent.veto
-                clear = x[:, -NUM_HEADINGS:]
-                blocked = torch.minimum(q_v, self.zero) + (torch.minimum(clear, self.zero) - self.veto_eps)
-                safety = torch.where(clear > 0.0, q_v, blocked)
-            avoid = self.safe_heading(safety, acquire) if dense else torch.argmax(q_v, dim=1)
-            if verdict:
-                choice = (torch.gather(safety, 1, acquire[:, None])[:, 0] > 0.0).long()
-            else:
-                choice = torch.argmax(q_p, dim=1)
-            is_avoid = choice == 0
-            a = torch.where(is_avoid, avoid, acquire)
-            q = torch.where(is_avoid[:, None], q_v, q_q)
+            a, q, choice = _layered_fusion(self, x, q_v, q_q, q_p, acquire, *fusion)
             nxt["memory"] = self.fly(offset, a)
             if history:
                 nxt["hist_act"] = torch.cat([a[:, None], st["hist_act"][:, :-1]], dim=1)
@@ -499,6 +463,87 @@ def _layered_step(step: type, agent: Any) -> Any:
             return (a, q, choice, q_v, q_q, q_p), nxt
 
     return LayeredStep()
+
+
+def _net_head(net: Any, h: Any, x: Any, z: Any) -> Any:
+    """A network's Q row from its LSTM output (``HeadingLSTMQ.q_from`` on the shared view ``z`` if given)."""
+    torch, _ = _torch_modules()
+    if z is None:
+        return net.q_from(h, x)
+    hid = torch.relu(net.head(h)[:, None, :] + net.head_z(z))        # HeadingLSTMQ.q_from, z shared
+    return net.head_out(hid)[..., 0]
+
+
+def _layered_input(m: Any, obs: Any, st: dict, nxt: dict, history: int) -> tuple[Any, Any, Any]:
+    """(the networks' input (B, d) float32, target offset now, the front end's state after the frame or None)."""
+    torch, _ = _torch_modules()
+    x, offset = m.preprocess(obs, st["memory"])
+    now = x[:, :m.sectors]
+    parts = [x]
+    if "prev_range" in st:
+        parts.append(m.delta(now, st, nxt))
+    if history:
+        parts += _history_input(m, now, st, nxt, history)
+    mid = None
+    if m.tracker:
+        ring, mid = m.track_ring(obs, st)
+        parts.append(ring)
+    if len(parts) > 1:
+        x = torch.cat(parts, dim=1)
+    return x, offset, mid
+
+
+def _history_input(m: Any, now: Any, st: dict, nxt: dict, history: int) -> list[Any]:
+    """``history``: the K previous frames' readings and flown headings (one-hot), newest first.
+
+    NaN readings (before the start) take the next newer frame's (the episode's first frame stands in); no
+    heading flown yet is all zeros.
+    """
+    torch, _ = _torch_modules()
+    past, older = [], now
+    hist = st["hist_range"]
+    for k in range(history):
+        hk = hist[:, k]
+        older = torch.where(torch.isnan(hk), older, hk)
+        past.append(older)
+    acts = st["hist_act"]
+    onehot = (acts[..., None] == m.ks).float()                             # -1 matches none
+    nxt["hist_range"] = torch.cat([now[:, None], hist[:, :-1]], dim=1)
+    return [torch.cat(past, dim=1), onehot.reshape(onehot.shape[0], -1)]
+
+
+def _safe_heading(m: Any, safety: Any, wanted: Any) -> Any:
+    """``LayeredRQNAgent.safe_heading``: the heading nearest ``wanted`` with safety > 0, else the safest.
+
+    The score 1e6 - safety is float32, as numpy computes it; argmin: the first on ties.
+    """
+    torch, _ = _torch_modules()
+    steps = torch.remainder(torch.abs(m.ks[None, :] - wanted[:, None]), m.n_act)
+    steps = torch.minimum(steps, m.n_act - steps)
+    score = torch.where(safety > 0.0, steps.float(), m.big - safety)
+    return torch.argmin(score, dim=1)
+
+
+def _layered_fusion(m: Any, x: Any, q_v: Any, q_q: Any, q_p: Any, acquire: Any, veto: bool, dense: bool,
+                    verdict: bool) -> tuple[Any, Any, Any]:
+    """(heading, its network's Q row, choice: 0 = Avoid's): ``LayeredRQNAgent.policy_step``'s fusion."""
+    torch, _ = _torch_modules()
+    from uavnav.sim.world import NUM_HEADINGS
+
+    safety = q_v
+    if veto:           # LayeredRQNAgent.veto
+        clear = x[:, -NUM_HEADINGS:]
+        blocked = torch.minimum(q_v, m.zero) + (torch.minimum(clear, m.zero) - m.veto_eps)
+        safety = torch.where(clear > 0.0, q_v, blocked)
+    avoid = _safe_heading(m, safety, acquire) if dense else torch.argmax(q_v, dim=1)
+    if verdict:
+        choice = (torch.gather(safety, 1, acquire[:, None])[:, 0] > 0.0).long()
+    else:
+        choice = torch.argmax(q_p, dim=1)
+    is_avoid = choice == 0
+    a = torch.where(is_avoid, avoid, acquire)
+    q = torch.where(is_avoid[:, None], q_v, q_q)
+    return a, q, choice
 
 
 def _fill(row: np.ndarray) -> Any:
