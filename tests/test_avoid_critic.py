@@ -229,14 +229,14 @@ def test_resume_with_a_dense_critic_is_identical_episode_for_episode(critic, tmp
     assert all(np.array_equal(wa[k], wb[k]) for k in wa)
 
 
-def test_export_names_the_options_it_cannot_export_yet(tmp_path):
+def test_a_dense_critic_with_history_exports_and_matches_the_agent(tmp_path):
     pytest.importorskip("onnx")
     from uavnav.deploy.export import export_onnx
 
     agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic="truth", history=1))
     agent.save(tmp_path / "m", weights_only=True)
-    with pytest.raises(ValueError, match="history"):
-        export_onnx(tmp_path / "m", tmp_path / "m.onnx")
+    res = export_onnx(tmp_path / "m", tmp_path / "m.onnx")      # raises if the graph differs from the agent
+    assert res["check"]["max_abs_q_diff"] <= 1e-4 and (tmp_path / "m.onnx").is_file()
 
 
 def test_a_one_frame_safety_unroll_is_the_one_step_safety_update():

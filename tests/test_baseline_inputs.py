@@ -35,8 +35,9 @@ def _step(agent, obs, state):
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_sensor_delta_is_the_readings_change(algo):
-    base = agents.make_agent(algo, "mixed", {"torch_threads": 1})
-    agent = agents.make_agent(algo, "mixed", {"sensor_delta": True, "torch_threads": 1})
+    plain = {"tracker_input": False, "tracker_veto": False, "torch_threads": 1}
+    base = agents.make_agent(algo, "mixed", plain)
+    agent = agents.make_agent(algo, "mixed", dict(plain, sensor_delta=True))
     frames = _frames()
     state = agent.initial_state(3)
     prev = None
@@ -114,7 +115,7 @@ def test_veto_picks_the_best_clear_heading_else_the_least_blocked():
     x[2, -16:] = -0.9
     x[2, -16 + 4] = -0.1                                            # none clear: 4 is the least blocked
     np.testing.assert_array_equal(agent.greedy_heading(q, x), [15, 13, 4])
-    plain = agents.make_agent("dqn", "mixed", {"tracker_input": True, "torch_threads": 1})
+    plain = agents.make_agent("dqn", "mixed", {"tracker_input": True, "tracker_veto": False, "torch_threads": 1})
     np.testing.assert_array_equal(plain.greedy_heading(q, x), [15, 15, 15])
     with pytest.raises(ValueError, match="tracker_veto.*tracker_input"):
-        agents.make_agent("drqn", "mixed", {"tracker_veto": True})
+        agents.make_agent("drqn", "mixed", {"tracker_veto": True, "tracker_input": False})
