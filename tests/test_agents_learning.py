@@ -1,6 +1,6 @@
 """Real learning: every algorithm finds the known optimal policy of the hazard corridor in seconds.
 
-The task (``uavnav.agents.toy``): east to the target 4 cells away, but in a random cell a hazard
+The task (``tests/toy.py``): east to the target 4 cells away, but in a random cell a hazard
 waits and flying east there collides; waiting one frame lets it pass. Optimal: 5 frames, no
 collision. Small networks and a faster schedule than the paper's (the task is tiny); everything else,
 the training loop included, is what ``uavnav train`` runs.
@@ -9,10 +9,11 @@ the training loop included, is what ``uavnav train`` runs.
 import numpy as np
 import pytest
 import torch
+import toy
 from lrqn_configs import TD_MACHINERY
 
 from uavnav import agents
-from uavnav.agents import toy, train
+from uavnav.agents import train
 from uavnav.agents.layered_rqn import ACQUIRE, AVOID
 
 FAST = dict(learning_starts=200, eps_start=0.5, eps_decay=0.005, eps_final=0.05, buffer_size=5000)
