@@ -24,7 +24,7 @@ from uavnav.agents.base import Agent
 from uavnav.agents.config import DQNConfig
 from uavnav.agents.extras import ExtraInputs
 from uavnav.agents.features import encode_bearing, input_width, learning_reward
-from uavnav.agents.nets import MLPQ, adam, clip_grads, soft_update, td_loss
+from uavnav.agents.nets import MLPQ, adam, optimise, soft_update, td_loss
 from uavnav.agents.replay import Replay
 
 
@@ -128,10 +128,7 @@ class DQNAgent(ExtraInputs, Agent):
         q = self.q(x).gather(1, a[:, None])[:, 0]
         w = None if weights is None else torch.from_numpy(weights)
         loss, err = td_loss(q, y, c.huber_delta, w)
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        clip_grads(self.q.parameters(), c.grad_clip_norm)
-        self.opt.step()
+        optimise(self.opt, loss, self.q.parameters(), c.grad_clip_norm)
         soft_update(self.q_target, self.q, c.soft_update_keep)
         self.updates += 1
         ae = err.abs()

@@ -28,7 +28,7 @@ from uavnav.agents.base import Agent
 from uavnav.agents.config import DRQNConfig
 from uavnav.agents.extras import ExtraInputs
 from uavnav.agents.features import encode_bearing, input_width, learning_reward
-from uavnav.agents.nets import LSTMQ, adam, clip_grads, soft_update
+from uavnav.agents.nets import LSTMQ, adam, optimise, soft_update
 from uavnav.agents.replay import EpisodeReplay
 
 
@@ -129,10 +129,7 @@ class DRQNAgent(ExtraInputs, Agent):
             y = r + c.gamma * (1.0 - done) * q2
         per = torch.nn.functional.huber_loss(q, y, reduction="none", delta=c.huber_delta)
         loss = per[m].mean()
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        clip_grads(self.q.parameters(), c.grad_clip_norm)
-        self.opt.step()
+        optimise(self.opt, loss, self.q.parameters(), c.grad_clip_norm)
         soft_update(self.q_target, self.q, c.soft_update_keep)
         self.updates += 1
         ae = (y - q.detach()).abs()[m]

@@ -59,7 +59,7 @@ import torch
 
 from uavnav.agents.base import Agent
 from uavnav.agents.config import LayeredRQNConfig
-from uavnav.agents.nets import LSTMQ, HeadingLSTMQ, adam, clip_grads, soft_update, td_loss
+from uavnav.agents.nets import LSTMQ, HeadingLSTMQ, adam, optimise, soft_update, td_loss
 from uavnav.agents.replay import PrioritizedReplay, Replay
 from uavnav.sim.sensors import target_distance_of
 from uavnav.sim.world import NUM_HEADINGS
@@ -471,10 +471,7 @@ class LayeredRQNAgent(Agent):
         """Adam step of network ``name`` on ``loss`` (gradient-norm clip), then its target's soft update."""
         c = self.config
         net, target, opt = self.nets[name], self.targets[name], self.opts[name]
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        clip_grads(net.parameters(), c.grad_clip_norm)
-        opt.step()
+        optimise(opt, loss, net.parameters(), c.grad_clip_norm)
         soft_update(target, net, c.soft_update_keep)
 
     def descend(self, name: str, q: torch.Tensor, y: torch.Tensor,

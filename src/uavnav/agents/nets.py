@@ -186,6 +186,14 @@ def adam(params, lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr)
 
 
+def optimise(opt, loss, params, max_norm: float) -> None:
+    """One optimiser step on ``loss``: clear the gradients, back-propagate, clip the global norm, step."""
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    clip_grads(params, max_norm)
+    opt.step()
+
+
 def clip_grads(params, max_norm: float) -> None:
     """Clip the global gradient norm (no-op for max_norm == 0)."""
     if max_norm > 0:
