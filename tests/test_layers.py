@@ -2,7 +2,7 @@
 
 The layers, lowest first (a module may import its own layer and any layer below; never one above):
 
-    0  bottom       uavnav.paths, uavnav.errors           (import nothing from uavnav)
+    0  bottom       uavnav.paths, uavnav.errors, uavnav.fileio       (import nothing from uavnav)
     1  sim          uavnav.sim                             (the world, sensors, scenarios, drawing)
     2  envs         uavnav.envs, and the package root ``uavnav/__init__.py``, which registers the env id and
                     re-exports ENV_ID / make_scenario (so ``import uavnav`` is an envs-level import)
@@ -30,7 +30,7 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src"
 
 LAYERS: dict[str, int] = {
-    "uavnav.paths": 0, "uavnav.errors": 0,
+    "uavnav.paths": 0, "uavnav.errors": 0, "uavnav.fileio": 0,
     "uavnav.sim": 1,
     "uavnav": 2, "uavnav.envs": 2,
     "uavnav.agents": 3, "uavnav.planners": 3,
@@ -126,7 +126,7 @@ def test_the_old_command_modules_are_gone():
 
 def test_the_bottom_layer_imports_nothing_from_uavnav():
     modules = source_modules()
-    for name in ("uavnav.paths", "uavnav.errors"):
+    for name in ("uavnav.paths", "uavnav.errors", "uavnav.fileio"):
         source, is_package = modules[name]
         assert imports_of(source, name, is_package, set(modules)) == [], name
 

@@ -34,6 +34,7 @@ import numpy as np
 
 from uavnav.agents import checkpoint as ckpt
 from uavnav.agents import config as C
+from uavnav.fileio import write_text_atomic
 
 BASE_COLUMNS = ("episode", "env", "return", "reward_avoid", "reward_acquire", "reward_packed", "collisions",
                 "reached", "frames", "success", "epsilon")
@@ -736,9 +737,7 @@ def _write_config_toml(path: Path, agent, scenario: str, episodes: int, seed: in
     header = (f"uavnav train --algo {agent.algo} --scenario {scenario} --episodes {episodes} --seed {seed} "
               f"--num-envs {n} --checkpoint-every {every}\nThe algorithm's full config; "
               "pass it back with --config to repeat the run.")
-    tmp = path.with_suffix(".toml.tmp")
-    tmp.write_text(C.to_toml(agent.algo, agent.config, header))
-    os.replace(tmp, path)
+    write_text_atomic(path, C.to_toml(agent.algo, agent.config, header))
 
 
 def _save_run(out_dir: Path, agent, env, obs, state, acc, episodes_done: int, wall: float, seed: int,

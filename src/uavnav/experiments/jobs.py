@@ -12,13 +12,13 @@ import hashlib
 import json
 import os
 import shutil
-import tempfile
 import time
 import warnings
 from pathlib import Path
 from typing import Any
 
 from uavnav.experiments.spec import Experiment, variant_algo
+from uavnav.fileio import write_json_atomic  # noqa: F401  (re-exported: jobs.write_json_atomic)
 
 COMPACT_KEYS = ("episode", "seed", "success", "reached", "collisions", "mutations", "path_length", "frames",
                 "timeout", "out_of_bounds")
@@ -30,13 +30,6 @@ def job_key(job: dict) -> str:
     return hashlib.sha1(json.dumps(body, sort_keys=True).encode()).hexdigest()[:12]
 
 
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """Write JSON to ``path`` via a temporary file and os.replace (never a half-written file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=1, sort_keys=True)
-    os.replace(tmp, path)
 
 
 def train_dir(runs: Path, algo: str, scenario: str, seed: int, episodes: int, num_envs: int = 0) -> Path:

@@ -7,6 +7,7 @@ on rerun (:func:`update_results_md`).
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 import platform
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from uavnav.experiments.results import order
+from uavnav.fileio import write_text_atomic
 
 PAPER_TABLE3 = {"layered-rqn": {"success_rate": 0.88, "collisions_mean": 0.1}}
 """What the paper's text states of Table 3 (the table itself did not survive extraction)."""
@@ -53,12 +55,11 @@ def write_csv(path: Path, rows: list[dict]) -> None:
     if not rows:
         return
     keys = list(dict.fromkeys(k for r in rows for k in r))
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-    os.replace(tmp, path)
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=keys)
+    w.writeheader()
+    w.writerows(rows)
+    write_text_atomic(path, buf.getvalue(), newline="")
 
 
 def table3_row(m: str, r: dict[str, Any], oracle_sr: float | None) -> str:
@@ -104,7 +105,4 @@ def update_results_md(path: Path, name: str, title: str, body: str, command: str
         text = text[:i] + section.rstrip("\n") + text[j:]
     else:
         text = text.rstrip("\n") + "\n\n" + section
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_text_atomic(path, text)
