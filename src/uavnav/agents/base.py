@@ -24,6 +24,7 @@ to their episode-start value, so nothing leaks from one episode into the next.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -186,6 +187,14 @@ class Agent:
     def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
         """(network input (N, obs_dim), target offset now (N, 2)) with the target memory applied."""
         return network_input(obs, state["memory"], self.spec, self.config.target_memory)
+
+    def make_tracker(self):
+        """A ``track`` planner for this agent's geometry (a peer of the agents: a teacher or a front end)."""
+        from uavnav.planners.track import TrackPlanner
+
+        sc = self.spec
+        return TrackPlanner(diagonal=sc.diagonal, uav_speed=sc.uav_speed, size=sc.diagonal / math.sqrt(2.0),
+                            sensor_range=sc.sensor_range)
 
     def remember(self, offset: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """The memory after flying ``actions``: the offset dead-reckoned one frame."""

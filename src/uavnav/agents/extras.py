@@ -19,7 +19,6 @@ carried tracks, so that computing the next input for replay changes nothing the 
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -33,6 +32,7 @@ class ExtraInputs:
 
     config: Any
     spec: Any
+    make_tracker: Any
     _front: Any = None
     _front_after: Any = None
 
@@ -44,11 +44,7 @@ class ExtraInputs:
     def front_end(self):
         """The ``track`` planner used as the front end (built once, for this agent's geometry)."""
         if self._front is None:
-            from uavnav.planners.track import TrackPlanner
-
-            sc = self.spec
-            self._front = TrackPlanner(diagonal=sc.diagonal, uav_speed=sc.uav_speed,
-                                       size=sc.diagonal / math.sqrt(2.0), sensor_range=sc.sensor_range)
+            self._front = self.make_tracker()           # Agent.make_tracker: the geometry Layered-RQN's uses
         return self._front
 
     def extra_blank(self, n: int) -> dict[str, np.ndarray]:

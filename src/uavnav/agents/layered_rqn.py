@@ -52,7 +52,6 @@ from __future__ import annotations
 
 import copy
 import functools
-import math
 
 import numpy as np
 import torch
@@ -120,14 +119,6 @@ class LayeredRQNAgent(Agent):
         self.ep_frames = np.zeros(0, dtype=np.int64)
         self.teacher = self.make_tracker() if c.avoid_critic == "track" else None   # training only
         self.teacher_state = None
-
-    def make_tracker(self):
-        """A ``track`` planner for this agent's geometry (a peer of the agents: a teacher or a front end)."""
-        from uavnav.planners.track import TrackPlanner
-
-        sc = self.spec
-        return TrackPlanner(diagonal=sc.diagonal, uav_speed=sc.uav_speed, size=sc.diagonal / math.sqrt(2.0),
-                            sensor_range=sc.sensor_range)
 
     # ------------------------------------------------------------------------------- acting
     def blank_state(self, n: int) -> dict[str, np.ndarray]:
