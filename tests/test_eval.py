@@ -162,7 +162,29 @@ def test_t_interval_over_seeds_by_hand():
     one = np.array([[5.0, 6.0]])
     assert all(np.array_equal(v, one[0]) for v in mean_t_interval(one))      # one seed: no interval
     assert [t_quantile95(df) for df in (1, 2, 3, 4)] == [12.706, 4.303, 3.182, 2.776]
-    assert t_quantile95(9) == 1.96
+
+
+def _t_cdf(q: float, df: int) -> float:
+    """Student's t CDF at q > 0 by Simpson's rule over the density (the brute-force reference)."""
+    x = np.linspace(0.0, q, 20001)
+    logc = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
+    f = np.exp(logc - (df + 1) / 2 * np.log1p(x * x / df))
+    h = x[1] - x[0]
+    return 0.5 + h / 3 * (f[0] + f[-1] + 4 * f[1:-1:2].sum() + 2 * f[2:-1:2].sum())
+
+
+@pytest.mark.parametrize("df", [1, 2, 3, 5, 9, 17, 30, 31, 45, 80, 500])
+def test_t_quantile_against_the_integrated_density(df):
+    # the table's 3 decimals and the expansion beyond 30 both put the CDF within 1e-4 of 0.975
+    assert abs(_t_cdf(t_quantile95(df), df) - 0.975) < 1e-4
+
+
+def test_t_quantile_falls_towards_the_normal_quantile():
+    q = [t_quantile95(df) for df in range(1, 400)]
+    assert all(a > b for a, b in zip(q, q[1:]))
+    assert q[-1] - 1.959963984540054 < 0.006
+    with pytest.raises(ValueError, match="df"):
+        t_quantile95(0)
 
 
 def test_a_rendered_episode_is_the_runners_episode():

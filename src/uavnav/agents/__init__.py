@@ -11,6 +11,7 @@
 Every agent implements the Policy protocol of ``uavnav.planners.base`` (``uses_ground_truth`` is
 False: it sees the 18 sensor numbers only). Torch is imported when an agent is built or loaded.
 
+The names (``ALGOS``, ``PEER_ALGOS``) and classes come from the one registry, ``uavnav.agents.registry``.
 The peers from the ecosystem (``PEER_ALGOS``: Stable-Baselines3 PPO, sb3-contrib RecurrentPPO and
 QR-DQN, the optional extra ``peers``) train with ``uavnav.agents.peers.train``; :func:`load` returns
 a peer model directory as a ``peers.PeerPolicy`` (that runs SB3's loader, which unpickles).
@@ -21,24 +22,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from uavnav.agents.peers import PEER_ALGOS
-
-ALGOS = ("dqn", "ddqn", "dpqn", "drqn", "layered-rqn")
-"""The algorithm names, as ``--algo`` takes them."""
-
-_MODULES = {"dqn": ("uavnav.agents.dqn", "DQNAgent"), "ddqn": ("uavnav.agents.ddqn", "DDQNAgent"),
-            "dpqn": ("uavnav.agents.dpqn", "DPQNAgent"), "drqn": ("uavnav.agents.drqn", "DRQNAgent"),
-            "layered-rqn": ("uavnav.agents.layered_rqn", "LayeredRQNAgent")}
-
-
-def agent_class(name: str) -> type:
-    """The agent class of an algorithm name; ValueError for an unknown one."""
-    import importlib
-
-    if name not in _MODULES:
-        raise ValueError(f"unknown algorithm {name!r}; choose one of {', '.join(ALGOS)}")
-    mod, cls = _MODULES[name]
-    return getattr(importlib.import_module(mod), cls)
+from uavnav.agents.registry import ALGOS, PEER_ALGOS, agent_class
 
 
 def make_config(name: str, config: Any = None):

@@ -15,6 +15,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from uavnav.agents import registry
+
 
 @dataclass
 class CommonConfig:
@@ -232,14 +234,8 @@ class LayeredRQNConfig(CommonConfig):
     """Who picks the heading: "packed" (the Packed Network, the paper) or "verdict" (Acquire's unless Avoid objects)."""
 
 
-CONFIG_CLASSES: dict[str, type[CommonConfig]] = {
-    "dqn": DQNConfig,
-    "ddqn": DDQNConfig,
-    "dpqn": DPQNConfig,
-    "drqn": DRQNConfig,
-    "layered-rqn": LayeredRQNConfig,
-}
-"""Algorithm name -> its config class."""
+CONFIG_CLASSES: dict[str, type[CommonConfig]] = {name: registry.config_class(name) for name in registry.ALGOS}
+"""Algorithm name -> its config class (from ``uavnav.agents.registry``)."""
 
 
 # ------------------------------------------------------------------------------------- validation
@@ -431,7 +427,7 @@ SAVED_BEFORE: dict[str, dict[str, Any]] = {
                     "history": 0, "avoid_critic": "td", "tracker_input": False, "packed_sees_avoid": False,
                     "fusion": "packed", "tracker_veto": False},
     **{algo: {"bearing_encoding": "angle", "proximity": "sensors", "sensor_delta": False, "tracker_input": False,
-              "tracker_veto": False} for algo in ("dqn", "ddqn", "dpqn", "drqn")},
+              "tracker_veto": False} for algo in registry.with_network("stack", "lstm")},
 }
 """Fields added after models were first saved, with the value those models were trained with: a saved
 config.json without them means these (never today's defaults, which would build a different network)."""

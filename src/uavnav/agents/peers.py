@@ -42,20 +42,18 @@ from typing import Any
 import numpy as np
 
 from uavnav.agents import config as C
+from uavnav.agents import registry
 
 if typing.TYPE_CHECKING:
     from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
-PEER_ALGOS = ("sb3-ppo", "sb3-recurrent-ppo", "sb3-qrdqn")
-"""The peers' names, as ``--algo`` takes them."""
+PEER_ALGOS = registry.PEER_ALGOS
+"""The peers' names, as ``--algo`` takes them (from ``uavnav.agents.registry``)."""
 PEER_FORMAT = "uavnav-sb3-peer/1"
 """``format`` in a peer model directory's meta.json."""
 MODEL_ZIP = "model.zip"
 EXTRA_COLUMNS = ("env_steps",)
 """metrics.csv columns after our trainer's BASE_COLUMNS (then wall_time): frames trained when the episode ended."""
-_CLASSES = {"sb3-ppo": ("stable_baselines3", "PPO", "MlpPolicy"),
-            "sb3-recurrent-ppo": ("sb3_contrib", "RecurrentPPO", "MlpLstmPolicy"),
-            "sb3-qrdqn": ("sb3_contrib", "QRDQN", "MlpPolicy")}
 
 
 # ------------------------------------------------------------------------------------------ configs
@@ -179,8 +177,7 @@ class SB3QRDQNConfig(PeerConfig):
     """Gradient-norm clip (0 = none, the sb3-contrib default)."""
 
 
-CONFIG_CLASSES: dict[str, type[PeerConfig]] = {"sb3-ppo": SB3PPOConfig, "sb3-recurrent-ppo": SB3RecurrentPPOConfig,
-                                               "sb3-qrdqn": SB3QRDQNConfig}
+CONFIG_CLASSES: dict[str, type[PeerConfig]] = {name: registry.config_class(name) for name in PEER_ALGOS}
 _POSITIVE_INT = {"num_envs", "frame_stack", "torch_threads", "n_steps", "batch_size", "n_epochs", "lstm_hidden_size",
                  "n_lstm_layers", "n_quantiles", "buffer_size", "train_freq", "gradient_steps",
                  "target_update_interval"}
@@ -289,7 +286,7 @@ def sb3_class(algo: str):
     import importlib
 
     _check_algo(algo)
-    mod, cls, _ = _CLASSES[algo]
+    mod, cls = registry.info(algo).agent.split(":")
     try:
         importlib.import_module("stable_baselines3")
         return getattr(importlib.import_module(mod), cls)
@@ -458,11 +455,11 @@ def train(algo: str, scenario: Any = "convergence", *, episodes: int, seed: int 
     r = _PeerRun(algo, episodes, out_dir, metrics, _progress(progress, episodes, 0))
     r.vec = make_vec_env(make_env(scenario, n), cfg.frame_stack, seed * SEED_STRIDE, r.on_episode)
     tb = str(out_dir / "tb") if tensorboard and out_dir is not None else None
-    r.model = cls(_CLASSES[algo][2], r.vec, seed=seed, device="cpu", verbose=0, tensorboard_log=tb,
+    r.model = cls(registry.info(algo).policy, r.vec, seed=seed, device="cpu", verbose=0, tensorboard_log=tb,
                   **_sb3_kwargs(algo, cfg))
     r.meta_base = {"algo": algo, "scenario": scen_name, "seed": seed, "obs_dim": r.vec.obs_dim,
-                   "frame_stack": cfg.frame_stack, "num_envs": n, "policy": _CLASSES[algo][2],
-                   "sb3_class": f"{_CLASSES[algo][0]}.{_CLASSES[algo][1]}", "config": C.to_dict(cfg)}
+                   "frame_stack": cfg.frame_stack, "num_envs": n, "policy": registry.info(algo).policy,
+                   "sb3_class": registry.info(algo).agent.replace(":", "."), "config": C.to_dict(cfg)}
     try:
         with _Interrupt() as intr:
             r.model.learn(total_timesteps=horizon, callback=_stop_callback(r, intr, checkpoint_every),

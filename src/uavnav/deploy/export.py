@@ -61,10 +61,12 @@ from typing import Any
 
 import numpy as np
 
+from uavnav.agents import registry
 from uavnav.deploy import FORMAT
 
 OPSET = 17
-SUPPORTED = ("dqn", "ddqn", "dpqn", "drqn", "layered-rqn")
+SUPPORTED = registry.EXPORTABLE
+"""The algorithms this module exports (from ``uavnav.agents.registry``)."""
 
 
 def _torch_modules():
@@ -202,7 +204,7 @@ def build_step_module(agent: Any):
     if reason:
         raise ValueError(reason)
     step = _step_base(nn, agent, encoding)
-    if algo in ("dqn", "ddqn", "dpqn"):
+    if registry.info(algo).network == "stack":
         return _dqn_step(step, agent), ["action", "q"]
     if algo == "drqn":
         return _drqn_step(step, agent), ["action", "q"]
@@ -746,7 +748,7 @@ def agent_q(agent: Any, obs: np.ndarray, state: dict) -> dict[str, np.ndarray]:
         xin, _ = agent.preprocess(x, state)
         ring = xin[:, -16:]
         veto = bool(getattr(cfg, "tracker_veto", False))
-        if agent.algo in ("dqn", "ddqn", "dpqn", "drqn"):
+        if registry.info(agent.algo).network in ("stack", "lstm"):
             if agent.algo == "drqn":
                 q = agent.q.step(torch.from_numpy(xin), torch.from_numpy(state["s"]))[0].numpy()
             else:

@@ -9,11 +9,11 @@ import numpy as np
 
 Z95 = 1.959963984540054
 """Standard normal quantile of 0.975."""
-T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776}
-"""Student's t quantile of 0.975 by degrees of freedom, as tabulated (3 decimals)."""
-T95_BEYOND = 1.96
-"""What :func:`t_quantile95` gives beyond the table (more than 5 samples): the normal quantile, rounded (what
-the figures have always used; the t quantile is larger there, 2.571 at 5 degrees of freedom)."""
+T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
+       11: 2.201, 12: 2.179, 13: 2.160, 14: 2.145, 15: 2.131, 16: 2.120, 17: 2.110, 18: 2.101, 19: 2.093,
+       20: 2.086, 21: 2.080, 22: 2.074, 23: 2.069, 24: 2.064, 25: 2.060, 26: 2.056, 27: 2.052, 28: 2.048,
+       29: 2.045, 30: 2.042}
+"""Student's t quantile of 0.975 by degrees of freedom, as tabulated (3 decimals); beyond 30: :func:`t_quantile95`."""
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -52,8 +52,18 @@ def bootstrap_mean_ci(values: Sequence[float] | np.ndarray, level: float = 0.95,
 
 
 def t_quantile95(df: int) -> float:
-    """The 0.975 quantile used for a t-interval with ``df`` degrees of freedom (:data:`T95`, else 1.96)."""
-    return T95.get(df, T95_BEYOND)
+    """Student's t quantile of 0.975 with ``df`` degrees of freedom.
+
+    :data:`T95` up to 30; beyond, the Cornish-Fisher expansion in 1/df (error < 1e-4 there), which tends to
+    the normal quantile :data:`Z95`.
+    """
+    if df < 1:
+        raise ValueError(f"t_quantile95 needs df >= 1, got {df!r}")
+    if df in T95:
+        return T95[df]
+    z, v = Z95, float(df)
+    return (z + (z**3 + z) / (4 * v) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * v**2)
+            + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * v**3))
 
 
 def mean_t_interval(values: Sequence[float] | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

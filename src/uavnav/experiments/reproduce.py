@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from uavnav import paths
+from uavnav.agents import registry
 
 ROOT = paths.work_root()
 """Where runs/ and docs/results/ go by default: the checkout, or the current directory when installed."""
@@ -21,7 +22,7 @@ NAMES = ("fig5", "table2", "fig6", "fig7", "table3", "fig8", "smoke", "models")
 """What ``uavnav reproduce`` accepts: the experiments (configs/experiments/NAME.toml) and 'models'."""
 MODEL_SOURCES = ("table3", "fig8")
 """Shipped models are the seed-0 runs of these experiments' training grids (mixed and fast)."""
-SHIPPED = ("dqn", "ddqn", "dpqn", "drqn", "layered-rqn", "layered-rqn-paper")
+SHIPPED = (*registry.ALGOS, "layered-rqn-paper")
 """Which of those runs are shipped: our algorithms and the paper's Layered-RQN (not the peers or other variants)."""
 
 

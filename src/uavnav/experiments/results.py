@@ -13,12 +13,14 @@ from typing import Any
 
 import numpy as np
 
+from uavnav.agents import registry
 from uavnav.eval.stats import bootstrap_mean_ci, wilson_interval
 from uavnav.planners import PLANNER_CLASSES
 
-ORDER = ("layered-rqn", "layered-rqn-paper", "drqn", "drqn-paper", "ddqn", "ddqn-paper", "dpqn", "dpqn-paper",
-         "dqn", "dqn-paper", "sb3-recurrent-ppo", "sb3-ppo", "sb3-qrdqn", "oracle", "vo", "track", "apf", "greedy")
-"""The order of the methods in every table and legend (others after them, by name)."""
+ORDER = (*(f"{algo}{variant}" for algo in reversed(registry.ALGOS) for variant in ("", "-paper", "-plain")),
+         *registry.PEER_ALGOS, "oracle", "vo", "track", "apf", "greedy")
+"""The order of the methods in every table and legend: ours (Layered-RQN first) with their variants, the peers,
+the planners (others after them, by name)."""
 
 
 def order(names) -> list[str]:

@@ -1,0 +1,66 @@
+"""The one algorithm registry: every consumer reads its names from it, and every entry resolves."""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from uavnav import agents
+from uavnav.agents import config as C
+from uavnav.agents import peers, registry
+from uavnav.agents.base import Agent
+from uavnav.deploy import export
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "uavnav"
+CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "algos"
+
+
+def test_every_entry_resolves_to_its_classes():
+    assert set(registry.ALGOS) | set(registry.PEER_ALGOS) == set(registry.REGISTRY)
+    for name, entry in registry.REGISTRY.items():
+        cls = registry.config_class(name)
+        assert dataclasses.is_dataclass(cls), name
+        if entry.family == "uavnav":
+            assert issubclass(registry.agent_class(name), Agent), name
+        else:
+            assert entry.policy and not entry.exportable, name
+            assert peers.sb3_class(name).__name__ == entry.agent.split(":")[1], name
+        assert (CONFIGS / f"{name}.toml").is_file(), f"{name} has no default config file"
+
+
+def test_the_consumers_read_the_registry():
+    assert agents.ALGOS is registry.ALGOS and agents.PEER_ALGOS is registry.PEER_ALGOS
+    assert list(C.CONFIG_CLASSES) == list(registry.ALGOS)
+    assert list(peers.CONFIG_CLASSES) == list(registry.PEER_ALGOS)
+    assert export.SUPPORTED == registry.EXPORTABLE
+    for name in registry.ALGOS:
+        assert C.config_class(name) is registry.config_class(name)
+        assert agents.agent_class(name) is registry.agent_class(name)
+
+
+def test_unknown_names_list_what_is_allowed():
+    with pytest.raises(ValueError, match="unknown algorithm 'ppo'; choose one of dqn, .*sb3-qrdqn"):
+        registry.info("ppo")
+    with pytest.raises(ValueError, match="unknown algorithm 'sb3-ppo'; choose one of dqn, .*layered-rqn$"):
+        registry.agent_class("sb3-ppo")
+    with pytest.raises(ValueError, match="unknown peer algorithm 'dqn'"):
+        registry.info("dqn", "peer")
+
+
+def test_no_second_list_of_algorithm_names_in_the_package():
+    # a tuple, list or set literal holding two or more algorithm names outside the registry is a second
+    # registry (docstrings, comparisons and dicts of per-algorithm data such as colours are fine)
+    offenders = []
+    for path in SRC.rglob("*.py"):
+        if path.name == "registry.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, (ast.Tuple, ast.List, ast.Set)):
+                continue
+            named = [k.value for k in node.elts if isinstance(k, ast.Constant) and k.value in registry.REGISTRY]
+            if len(named) >= 2:
+                offenders.append(f"{path.relative_to(SRC)}:{node.lineno}: {named}")
+    assert not offenders, "\n".join(offenders)
