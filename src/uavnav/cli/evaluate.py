@@ -1,6 +1,6 @@
 """`uavnav evaluate`: the paper's indicators of a trained model or a planner.
 
-    uavnav evaluate (--model DIR | --policy {greedy,apf,vo,oracle} | --onnx FILE) --scenario NAME
+    uavnav evaluate (--model DIR | --policy {greedy,apf,track,vo,oracle} | --onnx FILE) --scenario NAME
                     [--mode validation|training] [--obstacles N] [--speed V]
                     --episodes N --seed S [--num-envs B] [--choice packed|avoid|acquire]
                     [--csv FILE] [--json]
