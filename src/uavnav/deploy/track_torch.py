@@ -101,22 +101,19 @@ def _inv2(a, b, c, d):
     return d / det, -b / det, -c / det, a / det
 
 
-def _compact(dest: torch.Tensor, size: int, tensors: list[torch.Tensor], fills: list) -> list[torch.Tensor]:
-    """Move source m of each row to slot dest[:, m] (``size``: nowhere); unfilled slots get the fill value.
+def _compact(dest: torch.Tensor, size: int, tensors: list[torch.Tensor]) -> list[torch.Tensor]:
+    """Move source m of each row to slot dest[:, m] (``size``: nowhere); unfilled slots are 0.
 
-    ``tensors`` are (N, M, ...) with M = dest.shape[1]; out (N, size, ...). A gather: exact.
+    ``tensors`` are float64 (N, M, ...) with M = dest.shape[1] and finite values; out (N, size, ...). A
+    batched product with a 0/1 selection matrix: each output is one source plus exact zeros, so it is
+    exact (up to the sign of a zero).
     """
     m = dest.shape[1]
-    slots = torch.arange(size, dtype=torch.int64)
-    onehot = dest[:, None, :] == slots[None, :, None]                            # (N, size, M)
-    src = (onehot.long() * torch.arange(m, dtype=torch.int64)[None, None, :]).sum(2)  # (N, size)
-    filled = onehot.any(2)
+    sel = (dest[:, None, :] == torch.arange(size, dtype=torch.int64)[None, :, None]).to(_F64)   # (N, size, M)
     out = []
-    for t, fill in zip(tensors, fills):
-        extra = t.dim() - 2
-        idx = src[(...,) + (None,) * extra].expand(-1, -1, *t.shape[2:])
-        g = torch.gather(t, 1, idx)
-        out.append(torch.where(filled[(...,) + (None,) * extra], g, torch.full_like(g, fill)))
+    for t in tensors:
+        trail = tuple(t.shape[2:])
+        out.append(torch.matmul(sel, t.reshape(-1, m, math.prod(trail))).reshape(-1, size, *trail))
     return out
 
 
@@ -162,8 +159,12 @@ class TrackFrontEnd(nn.Module):
         self.register_buffer("wall_axis", torch.tensor([w % 2 for w in range(4)], dtype=torch.int64))
         self.register_buffer("wall_far", torch.tensor([w < 2 for w in range(4)])[None, :])  # walls at size
         row, col = torch.arange(t * s) // s, torch.arange(t * s) % s                # flat pair -> track, detection
-        self.register_buffer("conflict", (row[:, None] == row[None, :]) | (col[:, None] == col[None, :]))
+        conflict = torch.zeros(t * s + 1, t * s + 1, dtype=torch.bool)             # slot 0: the sentinel "stop"
+        conflict[1:, 1:] = (row[:, None] == row[None, :]) | (col[:, None] == col[None, :])
+        self.register_buffer("conflict", conflict)
+        self.stop = float(np.nextafter(self.gate, math.inf))
         self.register_buffer("inf", torch.tensor(math.inf, dtype=_F64))
+        self.register_buffer("cov_pick", torch.tensor([0, 5, 2, 7, 10, 15], dtype=torch.int64))  # 00 11 02 13 22 33
         h = self.horizon                                              # the horizon frames as one axis
         self.register_buffer("hk", torch.tensor([float(k) for k in range(h)], dtype=_F64))
         self.register_buffer("hk2", torch.tensor([float(2 * (k + 1)) for k in range(h)], dtype=_F64))
@@ -203,15 +204,13 @@ class TrackFrontEnd(nn.Module):
         x, p, mis = self._track_update(z, rz, dvalid, x, p, misses)
         # 4. clearances over every track, then the wall check
         clear = self._wall_check(self._clearance(pos, x, p, mis >= 0), pos, org, known)
-        nan = torch.full_like(org[0], math.nan)
-        origin = torch.stack([torch.where(known[a], org[a], nan) for a in (0, 1)], dim=1)
-        return clear, pos, origin, x, p, mis
+        return clear, pos, torch.where(known, org, math.nan), x, p, mis
 
     def _walls(self, r, pos, origin):
-        """Wall fixes of the origin and the obstacle sectors: (org [2 x (N,)], known [2 x (N,)], obstacle (N, S))."""
+        """Wall fixes of the origin and the obstacle sectors: (org (N, 2), known (N, 2), obstacle (N, S))."""
         r_ = self.range
-        known = [~torch.isnan(origin[:, a]) for a in (0, 1)]
-        org = [torch.where(known[a], origin[:, a], torch.zeros_like(origin[:, a])) for a in (0, 1)]
+        known = ~torch.isnan(origin)
+        org = torch.where(known, origin, 0.0)
         # fix an unknown axis from a wall's signature (in wall order; a fix counts at once). Each
         # wall's signature test on all four at once (N, 4, S), then the fixes in order.
         rk = r[:, self.wall_ks]                                                      # (N, 4)
@@ -222,15 +221,14 @@ class TrackFrontEnd(nn.Module):
         matches = (seen & (torch.abs(r3 - pred) < self.wall_tol)).long().sum(2)
         bad = (seen & (r3 > pred + self.wall_tol)).any(2)
         sign = (rk < r_ - 1e-6) & (matches >= 2) & ~bad                              # (N, 4)
-        absolute = torch.where(self.wall_far, self.size - d, d)
-        for w in range(4):
-            axis = w % 2
-            fix = ~known[axis] & sign[:, w]
-            org[axis] = torch.where(fix, absolute[:, w] - pos[:, axis], org[axis])
-            known[axis] = known[axis] | fix
-        a = torch.stack([org[0] + pos[:, 0], org[1] + pos[:, 1]], 1)[:, self.wall_axis]   # (N, 4)
+        fixed = torch.where(self.wall_far, self.size - d, d) - pos[:, self.wall_axis]   # (N, 4): each wall's fix
+        # in wall order, a fix counting at once: walls 0, 1 fix axes 0, 1; walls 2, 3 only what is still unknown
+        first, second = sign[:, :2], sign[:, 2:]
+        org = torch.where(known, org, torch.where(first, fixed[:, :2], torch.where(second, fixed[:, 2:], org)))
+        known = known | first | second
+        a = (org + pos)[:, self.wall_axis]                                           # (N, 4)
         perp = torch.clamp(torch.where(self.wall_far, self.size - a, a), min=0.0)
-        known4 = torch.stack(known, 1)[:, self.wall_axis]
+        known4 = known[:, self.wall_axis]
         cand = torch.where(self.scale_seen & known4[..., None], perp[..., None] * self.scale_fin, self.inf)
         wall = cand.min(1).values                                                    # (N, S)
         obstacle = (r < r_ - 1e-6) & (r < wall - self.wall_tol)
@@ -239,11 +237,11 @@ class TrackFrontEnd(nn.Module):
     def _track_update(self, z, rz, dvalid, x, p, misses):
         """Association, Kalman update, misses and births: the tracks (x, p, misses) with T + S slots."""
         tvalid = misses >= 0
-        x = torch.where(tvalid[..., None], x.to(_F64), torch.zeros_like(x, dtype=_F64))
-        p = torch.where(tvalid[..., None, None], p.to(_F64), torch.zeros_like(p, dtype=_F64))
+        x = torch.where(tvalid[..., None], x.to(_F64), 0.0)
+        p = torch.where(tvalid[..., None, None], p.to(_F64), 0.0)
         assign = self._associate(z, rz, dvalid, tvalid, x, p)
         x, p, used_t, used_d = self._kalman(z, rz, x, p, assign)
-        mis = torch.where(used_t, torch.zeros_like(misses), misses + 1)
+        mis = torch.where(used_t, 0, misses + 1)
         keep = tvalid & (mis <= self.max_misses)
         return self._births(z, rz, dvalid & ~used_d, keep, x, p, mis)
 
@@ -251,24 +249,25 @@ class TrackFrontEnd(nn.Module):
         """The greedy gated association by Mahalanobis cost: assign (N, T, S) bool."""
         s, t = self.num_sectors, self.max_tracks
         nu = z[:, None, :, :] - x[:, :, None, :2]                                    # (N, T, D, 2)
-        sm = p[:, :, None, :2, :2] + rz[:, None]                                     # (N, T, D, 2, 2)
-        i00, i01, i10, i11 = _inv2(sm[..., 0, 0], sm[..., 0, 1], sm[..., 1, 0], sm[..., 1, 1])
-        n0, n1 = nu[..., 0], nu[..., 1]
-        cost = n0 * (i00 * n0 + i01 * n1) + n1 * (i10 * n0 + i11 * n1)
-        pair = tvalid[:, :, None] & dvalid[:, None, :]
-        cost = torch.where(pair, cost, torch.full_like(cost, math.inf))
+        sm = p[:, :, :2, :2].reshape(-1, t, 1, 4) + rz.reshape(-1, 1, s, 4)         # (N, T, D, 4): S row by row
+        i00, i01, i10, i11 = _inv2(*torch.split(sm, 1, dim=3))                       # each (N, T, D, 1)
+        n0, n1 = torch.split(nu, 1, dim=3)
+        cost = n0 * (i00 * n0 + i01 * n1) + n1 * (i10 * n0 + i11 * n1)               # (N, T, D, 1)
+        pair = tvalid[:, :, None, None] & dvalid[:, None, :, None]
+        cost = torch.where(pair, cost, self.inf)
         # greedy: pick the cheapest pair left, within the gate, and drop its track's and detection's other
-        # pairs; again. Once the cheapest left is beyond the gate every later one is too (none is picked).
-        cm = cost.reshape(-1, t * s)
-        picks, within = [], []
+        # pairs; again. Slot 0 is a sentinel costing the next float above the gate: argmin (first on ties)
+        # takes it exactly when no pair left is within the gate, and it removes nothing, so every later
+        # round takes it too. Pair (i, j) is slot 1 + i * S + j.
+        cm = nn.functional.pad(cost.reshape(-1, 1, t * s), (1, 0), value=self.stop)  # (N, 1, 1 + T * S)
+        picks = []
         for _ in range(min(t, s)):
-            m, idx = torch.min(cm, dim=1, keepdim=True)                              # (N, 1): first on ties
+            idx = torch.argmin(cm, dim=2)                                            # (N, 1): first on ties
             picks.append(idx)
-            within.append(m <= self.gate)
-            cm = torch.where(self.conflict[idx[:, 0]], self.inf, cm)                 # its track's, its detection's
-        pick, ok = torch.cat(picks, 1), torch.cat(within, 1)                         # (N, rounds)
-        flat_ids = torch.arange(t * s, dtype=torch.int64)
-        return ((flat_ids[None, None, :] == pick[..., None]) & ok[..., None]).any(1).reshape(-1, t, s)
+            cm = torch.where(self.conflict[idx], self.inf, cm)                       # its track's, its detection's
+        pick = torch.cat(picks, 1)                                                   # (N, rounds)
+        flat_ids = torch.arange(1, t * s + 1, dtype=torch.int64)
+        return (flat_ids[None, None, :] == pick[..., None]).any(1).reshape(-1, t, s)
 
     def _kalman(self, z, rz, x, p, assign):
         """The Kalman update of the assigned tracks: (x, p, used_t (N, T), used_d (N, S))."""
@@ -279,9 +278,8 @@ class TrackFrontEnd(nn.Module):
         zt = torch.matmul(af, z)                                                     # (N, T, 2)
         rzt = torch.matmul(af, rz.reshape(-1, s, 4)).reshape(-1, t, 2, 2)
         rzt = torch.where(used_t[..., None, None], rzt, eye2)
-        sk = p[..., :2, :2] + rzt
-        j00, j01, j10, j11 = _inv2(sk[..., 0, 0], sk[..., 0, 1], sk[..., 1, 0], sk[..., 1, 1])
-        inv = torch.stack([torch.stack([j00, j01], -1), torch.stack([j10, j11], -1)], -2)
+        sk = (p[..., :2, :2] + rzt).reshape(-1, t, 4)
+        inv = torch.cat(_inv2(*torch.split(sk, 1, dim=2)), 2).reshape(-1, t, 2, 2)
         gain = torch.matmul(p[..., :, :2], inv)                                      # (N, T, 4, 2)
         x_new = x + torch.matmul(gain, (zt - x[..., :2])[..., None])[..., 0]
         p_new = p - torch.matmul(gain, p[..., :2, :])
@@ -293,24 +291,22 @@ class TrackFrontEnd(nn.Module):
     def _births(self, z, rz, birth, keep, x, p, mis):
         """The kept tracks in order, then the births in detection order, packed into T + S slots."""
         s, t = self.num_sectors, self.max_tracks
-        xb = torch.cat([z, torch.zeros_like(z)], dim=2)                             # (N, D, 4)
+        xb = nn.functional.pad(z, (0, 2))                                            # (N, D, 4)
         pb = nn.functional.pad(rz, (0, 2, 0, 2)) + self.birth_vel_std ** 2 * self.vel_diag   # (N, D, 4, 4)
         n_kept = keep.long().sum(1, keepdim=True)
-        dest_t = torch.where(keep, torch.cumsum(keep.long(), 1) - 1, torch.full_like(mis, t + s))
-        dest_b = torch.where(birth, n_kept + torch.cumsum(birth.long(), 1) - 1, torch.full_like(mis[:, :1], t + s))
+        dest_t = torch.where(keep, torch.cumsum(keep.long(), 1) - 1, t + s)
+        dest_b = torch.where(birth, n_kept + torch.cumsum(birth.long(), 1) - 1, t + s)
         dest = torch.cat([dest_t, dest_b], dim=1)
-        x, p, mis = _compact(dest, t + s, [torch.cat([x, xb], 1), torch.cat([p, pb], 1),
-                                           torch.cat([mis, torch.zeros_like(dest_b)], 1)], [0.0, 0.0, -1])
-        return x, p, mis
+        count = nn.functional.pad((mis + 1).to(_F64), (0, s), value=1.0)           # misses + 1; births: 0 + 1
+        x, p, mis1 = _compact(dest, t + s, [torch.cat([x, xb], 1), torch.cat([p, pb], 1), count])
+        return x, p, mis1.long() - 1
 
     def _wall_check(self, clear, pos, org, known):
         """``clear`` with -1e9 where the heading's next ``wall_frames`` steps leave the airspace on a fixed axis."""
         if self.wall_frames > 0:
-            ahead = pos[:, None, :] + self.ahead                                      # (N, 16, 2)
-            for axis in (0, 1):
-                a = ahead[..., axis] + org[axis][:, None]
-                inside = (a >= self.uav_radius) & (a <= self.size - self.uav_radius)
-                clear = torch.where(~known[axis][:, None] | inside, clear, torch.full_like(clear, -1e9))
+            a = (pos[:, None, :] + self.ahead) + org[:, None, :]                     # (N, 16, 2)
+            inside = (a >= self.uav_radius) & (a <= self.size - self.uav_radius)
+            clear = torch.where((~known[:, None, :] | inside).all(2), clear, -1e9)
         return clear
 
     def _detections(self, r, obstacle, pos):
@@ -323,8 +319,8 @@ class TrackFrontEnd(nn.Module):
         all_obs = obstacle.all(1, keepdim=True)
         link = obstacle & obstacle[:, nxt] & (torch.abs(r[:, nxt] - r) < self.group_tol) & ~all_obs
         head = obstacle & ~link[:, prv]
-        start = torch.where(obstacle, torch.full_like(r, s, dtype=torch.int64), ks[None, :]).min(1).values
-        start = torch.where(start >= s, torch.zeros_like(start), start)
+        start = torch.where(obstacle, s, ks[None, :]).min(1).values
+        start = torch.where(start >= s, 0, start)
         key = torch.remainder(ks[None, :] - start[:, None], s)                       # walk position
         # walk each head's group: length, nearest sector (the first on equal readings)
         # member[:, k, j]: sector k + j is in the group walked from k (every link k .. k + j - 1 holds)
@@ -337,80 +333,73 @@ class TrackFrontEnd(nn.Module):
         dist = rmin + self.obstacle_radius
         two = length == 2
         ratio = torch.clamp(self.obstacle_radius / torch.clamp(dist, min=1e-9), max=1.0)
-        sb = torch.where(two, torch.clamp(_asin(ratio), min=1e-3) / math.sqrt(3.0),
-                         torch.full_like(dist, self.width / math.sqrt(12.0)))
-        c = torch.where(two, self.cos_e[None, :].expand_as(dist), self.cos_c[near])
-        sn = torch.where(two, self.sin_e[None, :].expand_as(dist), self.sin_c[near])
+        sb = torch.where(two, torch.clamp(_asin(ratio), min=1e-3) / math.sqrt(3.0), self.width / math.sqrt(12.0))
+        c = torch.where(two, self.cos_e, self.cos_c[near])
+        sn = torch.where(two, self.sin_e, self.sin_c[near])
         va = self.range_std ** 2
         ds = dist * sb
         vb = ds * ds + va
         ca, sa, cb, sbb = c * va, sn * va, c * vb, sn * vb             # rot @ diag(va, vb) = [[ca, -sbb], [sa, cb]]
-        cov = torch.stack([torch.stack([ca * c + sbb * sn, ca * sn - sbb * c], -1),
-                           torch.stack([sa * c - cb * sn, sa * sn + cb * c], -1)], -2)
+        cov = torch.stack([ca * c + sbb * sn, ca * sn - sbb * c, sa * c - cb * sn, sa * sn + cb * c],
+                          -1).reshape(-1, s, 2, 2)
         zc = torch.stack([dist * c, dist * sn], -1) + pos[:, None, :]
         # detection order: rank of each head by walk position
         rank = (head[:, None, :] & (key[:, None, :] < key[:, :, None])).long().sum(2)     # (N, S)
-        dest = torch.where(head, rank, torch.full_like(rank, s))
-        eye = torch.eye(2, dtype=_F64).expand(r.shape[0], s, 2, 2)
-        z, cov = _compact(dest, s, [zc, torch.where(head[..., None, None], cov, eye)], [0.0, 0.0])
+        dest = torch.where(head, rank, s)
+        z, cov = _compact(dest, s, [zc, cov])
         dvalid = ks[None, :] < head.long().sum(1, keepdim=True)
         cov = torch.where(dvalid[..., None, None], cov, torch.eye(2, dtype=_F64))
         return z, cov, dvalid
 
     def _clearance(self, pos, x, p, valid):
         """Worst clearance (N, 16) of each heading over the valid tracks (``TrackPlanner.clearance``)."""
-        d0 = pos[:, None, None, :] - x[:, None, :, :2]                               # (N, 1, K, 2)
-        dv = self.step[None, :, None, :] - x[:, None, :, 2:]                         # (N, 16, K, 2)
+        k = x.shape[1]
+        d0x, d0y = torch.split(pos[:, None, None, :] - x[:, None, :, :2], 1, dim=3)     # (N, 1, K, 1)
+        dvx, dvy = torch.split(self.step[None, :, None, :] - x[:, None, :, 2:], 1, dim=3)  # (N, 16, K, 1)
         reach = self.uav_radius + self.obstacle_radius + self.margin
-        pv = p[..., 0, 0] + p[..., 1, 1]
-        pc = p[..., 0, 2] + p[..., 1, 3]
-        vv = p[..., 2, 2] + p[..., 3, 3]
-        dvx, dvy = dv[..., 0], dv[..., 1]
+        p00, p11, p02, p13, p22, p33 = torch.split(p.reshape(-1, k, 16)[..., self.cov_pick], 1, dim=2)  # (N, K, 1)
+        pv, pc, vv = p00 + p11, p02 + p13, p22 + p33
         dd = dvx * dvx + dvy * dvy
         pos_dd = dd > 0.0
-        safe_dd = torch.where(pos_dd, dd, torch.ones_like(dd))
+        safe_dd = torch.where(pos_dd, dd, 1.0)
         # the horizon's frames k = 0 .. H-1 as the last axis: (N, 16, K, H)
-        var = pv[..., None] + self.hk2 * pc[..., None] + self.hk3 * vv[..., None]   # (N, K, H)
+        var = pv + self.hk2 * pc + self.hk3 * vv                                    # (N, K, H)
         sigma = torch.sqrt(torch.clamp(0.5 * var, min=0.0))
         widen = torch.clamp(self.widen * sigma, max=self.widen_cap)
-        dvx, dvy = dvx[..., None], dvy[..., None]
-        ax = d0[..., 0, None] + self.hk * dvx
-        ay = d0[..., 1, None] + self.hk * dvy
+        ax = d0x + self.hk * dvx
+        ay = d0y + self.hk * dvy
         dvv = ax * dvx + ay * dvy
-        tt = torch.clamp(torch.where(pos_dd[..., None], -dvv / safe_dd[..., None], torch.zeros_like(dvv)), 0.0, 1.0)
+        tt = torch.clamp(torch.where(pos_dd, -dvv / safe_dd, 0.0), 0.0, 1.0)
         cx, cy = ax + tt * dvx, ay + tt * dvy
         ca = torch.sqrt(cx * cx + cy * cy)
         val = ca - reach - widen[:, None]
         val = torch.where(valid[:, None, :, None], val, self.inf)
-        return val.reshape(val.shape[0], val.shape[1], -1).min(2).values
+        return torch.amin(val, dim=(2, 3))
 
     def advance(self, pos, origin, x, p, misses, actions):
         """The next carried state (T slots) after flying ``actions`` (N,) int64: ``TrackPlanner.advance``'s
         tracker part, then ``pack``'s capacity rule."""
         pos = pos + self.step[actions]
         valid = misses >= 0
-        known = [~torch.isnan(origin[:, a]) for a in (0, 1)]
-        org = [torch.where(known[a], origin[:, a], torch.zeros_like(origin[:, a])) for a in (0, 1)]
-        px, py, vx, vy = x[..., 0] + x[..., 2], x[..., 1] + x[..., 3], x[..., 2], x[..., 3]
+        known = ~torch.isnan(origin)
+        org = torch.where(known, origin, 0.0)[:, None, :]                           # (N, 1, 2)
+        xy, v = x[..., :2] + x[..., 2:], x[..., 2:]                                  # (N, K, 2)
         fp = torch.cat([p[..., :2, :] + p[..., 2:, :], p[..., 2:, :]], dim=-2)        # F P
         q = torch.cat([fp[..., :, :2] + fp[..., :, 2:], fp[..., :, 2:]], dim=-1)       # F P F^T
-        speed = torch.sqrt(vx * vx + vy * vy)
+        vx, vy = torch.split(v, 1, dim=2)
+        speed = torch.sqrt(vx * vx + vy * vy)[..., 0]
         qv = speed * self.drift_std + self.q_floor
         qv = qv * qv
         q = q + qv[..., None, None] * self.vel_diag
         lo, hi = self.obstacle_radius, self.size - self.obstacle_radius
-        comp = [px, py]
-        vel = [vx, vy]
-        for axis in (0, 1):
-            a = comp[axis] + org[axis][:, None]
-            over, under = a > hi, a < lo
-            flip = (over | under) & valid & known[axis][:, None]
-            a2 = torch.where(over, 2 * hi - a, torch.where(under, 2 * lo - a, a))
-            comp[axis] = torch.where(flip.any(1, keepdim=True), a2 - org[axis][:, None], comp[axis])
-            vel[axis] = torch.where(flip, -vel[axis], vel[axis])
-        xn = torch.stack([comp[0], comp[1], vel[0], vel[1]], -1)
-        dx, dy = comp[0] - pos[:, :1], comp[1] - pos[:, 1:]
-        dist = torch.sqrt(dx * dx + dy * dy)
+        a = xy + org
+        over, under = a > hi, a < lo
+        flip = (over | under) & valid[..., None] & known[:, None, :]                 # (N, K, 2)
+        a2 = torch.where(over, 2 * hi - a, torch.where(under, 2 * lo - a, a))
+        xy = torch.where(flip.any(1, keepdim=True), a2 - org, xy)                    # the whole row, per axis
+        xn = torch.cat([xy, torch.where(flip, -v, v)], -1)
+        dx, dy = torch.split(xy - pos[:, None, :], 1, dim=2)
+        dist = torch.sqrt(dx * dx + dy * dy)[..., 0]
         keep = valid & ~(dist > self.range + 2 * self.obstacle_radius + 25.0)
         t, k = self.max_tracks, x.shape[1]
         ids = torch.arange(k, dtype=torch.int64)
@@ -418,11 +407,11 @@ class TrackFrontEnd(nn.Module):
                                                           & (ids[None, None, :] < ids[None, :, None]))
         rank = (keep[:, None, :] & before).long().sum(2)                             # among the kept, stable
         keep = keep & (rank < t)
-        dest = torch.where(keep, torch.cumsum(keep.long(), 1) - 1, torch.full_like(misses, t))
-        xn = torch.where(valid[..., None], xn, torch.zeros_like(xn))
-        q = torch.where(valid[..., None, None], q, torch.zeros_like(q))
-        xo, po, mo = _compact(dest, t, [xn, q, misses], [0.0, 0.0, -1])
-        return pos, origin, xo, po, mo
+        dest = torch.where(keep, torch.cumsum(keep.long(), 1) - 1, t)
+        xn = torch.where(valid[..., None], xn, 0.0)
+        q = torch.where(valid[..., None, None], q, 0.0)
+        xo, po, mo = _compact(dest, t, [xn, q, (misses + 1).to(_F64)])
+        return pos, origin, xo, po, mo.long() - 1
 
 
 def state_tensors(arrays: dict) -> tuple[torch.Tensor, ...]:
