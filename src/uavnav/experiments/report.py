@@ -273,7 +273,7 @@ def render_fig8(exp: Experiment, train, evals, out: Path) -> str:
     tables.write_csv(out / "fig8.csv", csv_rows)
     return ("![Fig. 8](results/fig8.png)\n\n" + "\n".join(lines) + f"\n\n{exp.evaluate.episodes} episodes per point "
             "and training seed, validation mode. Paper: at 40 m/frame Layered-RQN succeeds in nearly 80% of "
-            "episodes, DRQN 60%, DDQN 20%.\n")
+            "episodes, DRQN 60%, DDQN 20%.\n" + training_budget(train))
 
 
 def render_smoke(exp: Experiment, train, evals, out: Path) -> str:
