@@ -169,6 +169,11 @@ class TrackFrontEnd(nn.Module):
         self.register_buffer("hk", torch.tensor([float(k) for k in range(h)], dtype=_F64))
         self.register_buffer("hk2", torch.tensor([float(2 * (k + 1)) for k in range(h)], dtype=_F64))
         self.register_buffer("hk3", torch.tensor([float((k + 1) ** 2) for k in range(h)], dtype=_F64))
+        self.register_buffer("hk_lo", torch.tensor([float(k) for k in range(h)], dtype=_F64)[:, None, None])
+        self.register_buffer("hk_hi", torch.tensor([float(k + 1) for k in range(h)], dtype=_F64)[:, None, None])
+        self.register_buffer("step_t", self.step.t().contiguous())                     # (2, 16)
+        self.register_buffer("cv_f", torch.tensor([[1.0, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]],
+                                                  dtype=_F64))                       # constant velocity, one frame
 
     # ------------------------------------------------------------------ state helpers
     def initial_state(self, n: int, slots: int | None = None) -> tuple[torch.Tensor, ...]:
@@ -248,13 +253,14 @@ class TrackFrontEnd(nn.Module):
     def _associate(self, z, rz, dvalid, tvalid, x, p):
         """The greedy gated association by Mahalanobis cost: assign (N, T, S) bool."""
         s, t = self.num_sectors, self.max_tracks
-        nu = z[:, None, :, :] - x[:, :, None, :2]                                    # (N, T, D, 2)
-        sm = p[:, :, :2, :2].reshape(-1, t, 1, 4) + rz.reshape(-1, 1, s, 4)         # (N, T, D, 4): S row by row
-        i00, i01, i10, i11 = _inv2(*torch.split(sm, 1, dim=3))                       # each (N, T, D, 1)
-        n0, n1 = torch.split(nu, 1, dim=3)
-        cost = n0 * (i00 * n0 + i01 * n1) + n1 * (i10 * n0 + i11 * n1)               # (N, T, D, 1)
-        pair = tvalid[:, :, None, None] & dvalid[:, None, :, None]
-        cost = torch.where(pair, cost, self.inf)
+        # components first, (N, C, T, D), so that the element-wise kernels run on whole (T, D) planes
+        nu = z.transpose(1, 2)[:, :, None, :] - x[:, :, :2].transpose(1, 2)[:, :, :, None]      # (N, 2, T, D)
+        sm = (p[:, :, :2, :2].reshape(-1, t, 4).transpose(1, 2)[:, :, :, None]
+              + rz.reshape(-1, s, 4).transpose(1, 2)[:, :, None, :])                 # (N, 4, T, D): S row by row
+        i00, i01, i10, i11 = _inv2(sm[:, 0], sm[:, 1], sm[:, 2], sm[:, 3])            # each (N, T, D)
+        n0, n1 = nu[:, 0], nu[:, 1]
+        cost = n0 * (i00 * n0 + i01 * n1) + n1 * (i10 * n0 + i11 * n1)               # (N, T, D)
+        cost = torch.where(tvalid[:, :, None] & dvalid[:, None, :], cost, self.inf)
         # greedy: pick the cheapest pair left, within the gate, and drop its track's and detection's other
         # pairs; again. Slot 0 is a sentinel costing the next float above the gate: argmin (first on ties)
         # takes it exactly when no pair left is within the gate, and it removes nothing, so every later
@@ -352,29 +358,33 @@ class TrackFrontEnd(nn.Module):
         return z, cov, dvalid
 
     def _clearance(self, pos, x, p, valid):
-        """Worst clearance (N, 16) of each heading over the valid tracks (``TrackPlanner.clearance``)."""
+        """Worst clearance (N, 16) of each heading over the valid tracks (``TrackPlanner.clearance``).
+
+        Frame k's segment is d0 + u dv for u in [k, k + 1] (d0: the UAV relative to the track, dv: the
+        relative velocity), so its closest approach is at u = clamp(-(d0 . dv) / |dv|^2, k, k + 1): the
+        planner's ``segment_closest_approach(d0 + k dv, dv)`` in another order of the same arithmetic (the
+        clearances agree to ~1e-13 m). The big tensors are (N, H, 16, K), broadcast dims leading, so that
+        onnxruntime's element-wise kernels run on long contiguous spans.
+        """
         k = x.shape[1]
-        d0x, d0y = torch.split(pos[:, None, None, :] - x[:, None, :, :2], 1, dim=3)     # (N, 1, K, 1)
-        dvx, dvy = torch.split(self.step[None, :, None, :] - x[:, None, :, 2:], 1, dim=3)  # (N, 16, K, 1)
-        reach = self.uav_radius + self.obstacle_radius + self.margin
-        p00, p11, p02, p13, p22, p33 = torch.split(p.reshape(-1, k, 16)[..., self.cov_pick], 1, dim=2)  # (N, K, 1)
-        pv, pc, vv = p00 + p11, p02 + p13, p22 + p33
+        xt = x.transpose(1, 2)                                                       # (N, 4, K)
+        d0x, d0y = torch.split((pos[:, :, None] - xt[:, :2])[:, :, None, None, :], 1, dim=1)   # (N, 1, 1, 1, K)
+        dv = self.step_t[None, :, None, :, None] - xt[:, 2:, None, None, :]          # (N, 2, 1, 16, K)
+        dvx, dvy = dv[:, 0], dv[:, 1]                                                # (N, 1, 16, K)
+        d0x, d0y = d0x[:, 0], d0y[:, 0]                                              # (N, 1, 1, K)
         dd = dvx * dvx + dvy * dvy
         pos_dd = dd > 0.0
-        safe_dd = torch.where(pos_dd, dd, 1.0)
-        # the horizon's frames k = 0 .. H-1 as the last axis: (N, 16, K, H)
-        var = pv + self.hk2 * pc + self.hk3 * vv                                    # (N, K, H)
-        sigma = torch.sqrt(torch.clamp(0.5 * var, min=0.0))
-        widen = torch.clamp(self.widen * sigma, max=self.widen_cap)
-        ax = d0x + self.hk * dvx
-        ay = d0y + self.hk * dvy
-        dvv = ax * dvx + ay * dvy
-        tt = torch.clamp(torch.where(pos_dd, -dvv / safe_dd, 0.0), 0.0, 1.0)
-        cx, cy = ax + tt * dvx, ay + tt * dvy
+        s_min = torch.where(pos_dd, -(d0x * dvx + d0y * dvy) / torch.where(pos_dd, dd, 1.0), 0.0)
+        u = torch.maximum(torch.minimum(s_min, self.hk_hi), self.hk_lo)              # (N, H, 16, K)
+        cx, cy = d0x + u * dvx, d0y + u * dvy
         ca = torch.sqrt(cx * cx + cy * cy)
-        val = ca - reach - widen[:, None]
-        val = torch.where(valid[:, None, :, None], val, self.inf)
-        return torch.amin(val, dim=(2, 3))
+        pf = p.reshape(-1, k, 16).transpose(1, 2)[:, self.cov_pick]                  # (N, 6, K): 00 11 02 13 22 33
+        pv, pc, vv = pf[:, 0] + pf[:, 1], pf[:, 2] + pf[:, 3], pf[:, 4] + pf[:, 5]     # (N, K)
+        var = pv[:, None] + self.hk2[:, None] * pc[:, None] + self.hk3[:, None] * vv[:, None]   # (N, H, K)
+        widen = torch.clamp(self.widen * torch.sqrt(torch.clamp(0.5 * var, min=0.0)), max=self.widen_cap)
+        reach = self.uav_radius + self.obstacle_radius + self.margin
+        bar = torch.where(valid[:, None, :], widen + reach, -math.inf)[:, :, None, :]  # (N, H, 1, K): -inf: no track
+        return torch.amin(ca - bar, dim=(1, 3))
 
     def advance(self, pos, origin, x, p, misses, actions):
         """The next carried state (T slots) after flying ``actions`` (N,) int64: ``TrackPlanner.advance``'s
@@ -384,8 +394,7 @@ class TrackFrontEnd(nn.Module):
         known = ~torch.isnan(origin)
         org = torch.where(known, origin, 0.0)[:, None, :]                           # (N, 1, 2)
         xy, v = x[..., :2] + x[..., 2:], x[..., 2:]                                  # (N, K, 2)
-        fp = torch.cat([p[..., :2, :] + p[..., 2:, :], p[..., 2:, :]], dim=-2)        # F P
-        q = torch.cat([fp[..., :, :2] + fp[..., :, 2:], fp[..., :, 2:]], dim=-1)       # F P F^T
+        q = torch.matmul(torch.matmul(self.cv_f, p), self.cv_f.t())                   # F P F^T (0/1 F: exact)
         vx, vy = torch.split(v, 1, dim=2)
         speed = torch.sqrt(vx * vx + vy * vy)[..., 0]
         qv = speed * self.drift_std + self.q_floor
