@@ -3,12 +3,18 @@
 :class:`TrackFrontEnd` computes what the Layered-RQN agent's front end computes each frame
 (``clearances`` then ``advance``, with the acting state packed to ``max_tracks`` tracks between frames),
 on a batch of N envs, with fixed shapes and tensor ops only: no control flow on tensor values, no
-``.item()``, no data-dependent shapes; the two loops left run over constant ranges (the four walls' fixes,
-the association rounds) and are unrolled when traced (the group walk, the walls' signatures and the
-horizon are tensor axes: about 860 nodes after onnxruntime's graph optimisation, was 1,440; ~0.7 ms at
-batch 1 on a loaded 2-core box), so ``torch.onnx.export(..., opset_version=17, dynamo=False)`` (the
-exporter ``deploy/export.py`` uses) turns it into one graph with a dynamic batch axis that onnxruntime
-runs on CPU. Everything is float64.
+``.item()``, no data-dependent shapes; the one loop left runs over a constant range (the association
+rounds, 3 nodes each) and is unrolled when traced (the group walk, the walls' signatures, both axes and the
+horizon are tensor axes), so ``torch.onnx.export(..., opset_version=17, dynamo=False)`` (the exporter
+``deploy/export.py`` uses) turns it into one graph with a dynamic batch axis that onnxruntime runs on CPU.
+Everything is float64. Written for onnxruntime at batch 1, where a node costs ~0.5-1 us before any work:
+scalar fills instead of ``full_like`` (no Shape/ConstantOfShape pairs), compaction as a 0/1 matrix product
+instead of expand + gather, and big tensors laid out with their broadcast axes leading (a broadcast whose
+innermost span is 1-5 elements runs ~3x slower per element than a contiguous one). Session 6: 859 -> 584
+nodes after onnxruntime's graph optimisation, batch-1 p50 720-798 -> 462-549 us for ``forward``
+(``clearances`` and ``advance``) on recorded ``mixed`` frames, the same agreement with numpy
+(``scripts/bench_front_end.py [--parts]``, old and new alternating on the 2-core box). That is about the
+numpy planner's own speed: the node count, not the arithmetic, is now most of the cost.
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
@@ -55,10 +61,12 @@ arithmetic on the same float64 values (wall signatures, wall-reading removal, gr
 order, births, misses, mirroring, dead reckoning, the wall check), and the bearing's sines and cosines
 are the planner's own ``math.cos``/``math.sin`` values, tabulated. What differs by a few ulps is linear
 algebra: the 2x2 inverses (closed form here, LAPACK there), the order of the few-term sums inside
-numpy's einsum/matmul, ``hypot`` (here ``sqrt(dx^2 + dy^2)``) and ``asin`` (here float32 asin refined by
-two float64 Newton steps, via ``asin x = pi/2 - 2 asin sqrt((1 - x) / 2)`` above 0.5: onnxruntime has
-no float64 Asin). Measured: clearances and tracks within 2e-11 of numpy's over 16,800 compared env
-frames of ``mixed`` and ``fast`` (40 m/s) at T = 32, with no discrete difference.
+numpy's einsum/matmul, ``hypot`` (here ``sqrt(dx^2 + dy^2)``), each horizon frame's closest approach (here
+``d0 + clamp(-(d0 . dv) / |dv|^2, k, k + 1) dv``, the planner's ``segment_closest_approach(d0 + k dv, dv)``
+in another order) and ``asin`` (here float32 asin refined by two float64 Newton steps, via
+``asin x = pi/2 - 2 asin sqrt((1 - x) / 2)`` above 0.5: onnxruntime has no float64 Asin). Measured:
+clearances and tracks within 2e-12 of numpy's over 16,800 compared env frames of ``mixed`` and ``fast``
+(40 m/s) at T = 32, with no discrete difference.
 
 The one known divergence is an EXACT tie in the association: two (track, detection) pairs with
 bit-for-bit equal Mahalanobis costs (mirror-symmetric tracks, e.g. births from a ring of detections

@@ -1,0 +1,154 @@
+"""Batch-1 latency of the ``track`` front end alone in onnxruntime, and its node count (issue 11's hot spot).
+
+    .venv/bin/python scripts/bench_front_end.py [--scenario mixed] [--tracks 32] [--calls 2000] [--parts] [--json]
+
+Exports ``uavnav.deploy.track_torch.TrackFrontEnd.forward`` (``clearances`` then ``advance``: what the
+exported policy step runs per frame besides the networks) for the scenario's geometry, counts the nodes
+onnxruntime keeps after its graph optimisation (by op type), and times ``InferenceSession.run`` at batch 1
+on recorded frames of the numpy planner flying validation episodes (its state carried through the graph).
+``--parts`` also exports and times each stage (walls, detections, association, Kalman update, births,
+clearance, wall check, advance) on its own. Needs torch, onnx and onnxruntime (``uavnav[deploy]``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+
+def _session(module, args, names, folder: Path, label: str):
+    """(onnxruntime session, nodes after optimisation by op type) of ``module(*args)`` exported."""
+    import onnx
+    import onnxruntime as ort
+    import torch
+
+    from uavnav.deploy.policy import session_options
+
+    path, opt = folder / f"{label}.onnx", folder / f"{label}_opt.onnx"
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(module, args, str(path), input_names=names, opset_version=17, dynamo=False,
+                          dynamic_axes={n: {0: "batch"} for n in names})
+    so = session_options()
+    so.optimized_model_filepath = str(opt)
+    ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    ops = collections.Counter(n.op_type for n in onnx.load(str(opt)).graph.node)
+    return ort.InferenceSession(str(path), session_options(), providers=["CPUExecutionProvider"]), ops
+
+
+def _time(sess, feeds: list[dict]) -> dict:
+    for f in feeds[:50]:
+        sess.run(None, f)
+    ns = []
+    for f in feeds:
+        t0 = time.perf_counter_ns()
+        sess.run(None, f)
+        ns.append(time.perf_counter_ns() - t0)
+    us = np.asarray(ns) / 1e3
+    return {"us_p50": round(float(np.median(us)), 1), "us_p99": round(float(np.percentile(us, 99)), 1)}
+
+
+class _Part:
+    """One stage of the front end as a module (for ``--parts``)."""
+
+    def __init__(self, fn):
+        import torch
+
+        class M(torch.nn.Module):
+            def forward(self, *a):
+                return tuple(fn(*a))
+
+        self.module = M()
+
+
+def _parts(fe, obs, state, folder: Path) -> dict:
+    import torch
+
+    pos, origin, x, p, mis = state
+    r = obs[:, :fe.num_sectors].double() * fe.range
+    with torch.no_grad():
+        org, known, obstacle = fe._walls(r, pos, origin)
+        z, rz, dv = fe._detections(r, obstacle, pos)
+        tvalid = mis >= 0
+        assign = fe._associate(z, rz, dv, tvalid, x, p)
+        x2, p2, m2 = fe._track_update(z, rz, dv, x, p, mis)
+        cl = fe._clearance(pos, x2, p2, m2 >= 0)
+    stages = {
+        "walls": (lambda r, pos, origin: fe._walls(r, pos, origin), (r, pos, origin)),
+        "detections": (lambda r, ob, pos: fe._detections(r, ob, pos), (r, obstacle, pos)),
+        "associate": (lambda z, rz, dv, tv, x, p: (fe._associate(z, rz, dv, tv, x, p),), (z, rz, dv, tvalid, x, p)),
+        "kalman": (lambda z, rz, x, p, a: fe._kalman(z, rz, x, p, a), (z, rz, x, p, assign)),
+        "births": (lambda z, rz, b, k, x, p, m: fe._births(z, rz, b, k, x, p, m), (z, rz, dv, tvalid, x, p, mis)),
+        "clearance": (lambda pos, x, p, v: (fe._clearance(pos, x, p, v),), (pos, x2, p2, m2 >= 0)),
+        "wall_check": (lambda c, pos, o, k: (fe._wall_check(c, pos, o, k),), (cl, pos, org, known)),
+        "advance": (lambda pos, o, x, p, m, a: fe.advance(pos, o, x, p, m, a),
+                    (pos, origin, x2, p2, m2, torch.zeros(len(pos), dtype=torch.int64))),
+    }
+    out = {}
+    for label, (fn, args) in stages.items():
+        names = [f"in{i}" for i in range(len(args))]
+        sess, ops = _session(_Part(fn).module, args, names, folder, label)
+        feed = {n: a[:1].numpy() for n, a in zip(names, args)}
+        out[label] = {"nodes": sum(ops.values()), **_time(sess, [feed] * 500)}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="mixed", help="scenario whose geometry the front end uses (default mixed)")
+    ap.add_argument("--tracks", type=int, default=32, help="max_tracks, the agents' tracker_tracks (default 32)")
+    ap.add_argument("--calls", type=int, default=2000, help="batch-1 calls timed (default 2000)")
+    ap.add_argument("--parts", action="store_true", help="also time each stage on its own")
+    ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    a = ap.parse_args(argv)
+    if a.tracks < 1 or a.calls < 1:
+        ap.error("--tracks and --calls must be >= 1")
+    import torch
+
+    from uavnav.deploy.track_torch import TrackFrontEnd, state_tensors
+    from uavnav.envs.vector import AirspaceVectorEnv
+    from uavnav.planners.track import TrackPlanner
+
+    torch.set_num_threads(1)
+    env = AirspaceVectorEnv(1, scenario=a.scenario, mode="validation")
+    sc = env.scenario
+    planner = TrackPlanner(diagonal=sc.diagonal, uav_speed=sc.uav_speed, size=sc.size, sensor_range=sc.sensor_range)
+    fe = TrackFrontEnd(planner, num_sectors=sc.num_sectors, max_tracks=a.tracks).eval()
+    # recorded frames: the numpy planner flies, its state packed like the agent's
+    obs, _ = env.reset(seed=0)
+    st = planner.initial_state(1)
+    feeds = []
+    while len(feeds) < a.calls:
+        packed = state_tensors(planner.pack(st, a.tracks))
+        actions, st = planner.act(obs, st)
+        feeds.append({"obs": obs.astype(np.float32), **{k: t.numpy() for k, t in zip(
+            ("pos", "origin", "x", "p", "misses"), packed)}, "actions": np.asarray(actions, dtype=np.int64)})
+        obs, _, term, trunc, _ = env.step(actions)
+        st = planner.reset_state(st, np.asarray(term) | np.asarray(trunc))
+    names = ["obs", "pos", "origin", "x", "p", "misses", "actions"]
+    probe = (torch.from_numpy(feeds[0]["obs"]).repeat(2, 1),) + tuple(
+        torch.from_numpy(feeds[0][n]).repeat(2, *[1] * (feeds[0][n].ndim - 1)) for n in names[1:])
+    with tempfile.TemporaryDirectory() as tmp:
+        sess, ops = _session(fe, probe, names, Path(tmp), "front_end")
+        res = {"scenario": a.scenario, "max_tracks": a.tracks, "calls": a.calls, "nodes": sum(ops.values()),
+               "ops": dict(ops.most_common()), **_time(sess, feeds)}
+        if a.parts:
+            res["parts"] = _parts(fe, probe[0], probe[1:6], Path(tmp))
+    print(f"track front end ({a.scenario}, {a.tracks} tracks): {res['nodes']} nodes after onnxruntime's "
+          f"optimisation; batch 1 p50 {res['us_p50']} us, p99 {res['us_p99']} us")
+    for label, r in res.get("parts", {}).items():
+        print(f"  {label:12s} {r['nodes']:4d} nodes  p50 {r['us_p50']:7.1f} us")
+    if a.json:
+        print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
