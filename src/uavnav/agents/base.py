@@ -34,6 +34,10 @@ from uavnav.agents import checkpoint as ckpt
 from uavnav.agents import config as C
 from uavnav.agents.features import EnvSpec, check_obs_width, fly, network_input
 from uavnav.sim.sensors import NUM_SECTORS
+from uavnav.sim.world import NUM_HEADINGS
+
+_TRACK_ARRAYS = ("trk_pos", "trk_origin", "trk_x", "trk_p", "trk_misses", "trk_last", "trk_offset")
+"""The front end's part of the acting state (``TrackPlanner.pack``), compared by ``Agent.front_pass``."""
 
 
 class Agent:
@@ -43,6 +47,11 @@ class Agent:
     uses_ground_truth = False
     extra_columns: tuple[str, ...] = ()
     """Per-episode metrics.csv columns this algorithm adds (see ``episode_stats``)."""
+    reuse_front_pass = True
+    """Reuse ``observe``'s front-end pass over the next frame (``next_input``) in the next ``policy_step``,
+    for the rows whose observation and tracks did not change (an exact cache: False computes it again)."""
+    _front_cache: dict | None = None
+    _caching_front = False
 
     def __init__(self, spec: EnvSpec, config: C.CommonConfig, seed: int = 0, training: bool = True) -> None:
         import torch
@@ -202,7 +211,44 @@ class Agent:
 
     def next_input(self, next_obs: np.ndarray, state: dict) -> np.ndarray:
         """The network input of the next observation, as the next ``policy_step`` will compute it."""
-        return self.preprocess(next_obs, state)[0]
+        self._caching_front = self.reuse_front_pass
+        try:
+            return self.preprocess(next_obs, state)[0]
+        finally:
+            self._caching_front = False
+
+    def front_pass(self, front: Any, obs: np.ndarray, state: dict) -> tuple[np.ndarray, Any]:
+        """(clearances (N, 16), the front end's state after taking in ``obs``): ``front.clearances(obs,
+        front.unpack(state))``, the carried ``state`` unchanged.
+
+        In training every frame is taken in twice: by ``observe`` (``next_input``, for the replay's next
+        input) and by the next ``policy_step``. The first pass is kept, and the second reuses its rows whose
+        observation and track arrays are bit for bit the same (not an env that ended and was reset, nor an
+        ended env's final observation); the rest are computed. The kept tracks were never advanced (only a
+        ``policy_step`` advances them), and the cache is used once.
+        """
+        from uavnav.planners.track import TrackState
+
+        obs = np.asarray(obs)
+        after = front.unpack(state)
+        cache, self._front_cache = self._front_cache, None
+        hit = np.zeros(len(obs), dtype=bool)
+        if cache is not None and cache["obs"].shape == obs.shape:
+            hit = (cache["obs"] == obs).all(axis=1)
+            for k in _TRACK_ARRAYS:
+                a, b = cache[k], state[k]
+                hit &= ((a == b) | (np.isnan(a) & np.isnan(b))).reshape(len(obs), -1).all(axis=1)
+        clear = np.empty((len(obs), NUM_HEADINGS), dtype=np.float64)
+        miss = np.flatnonzero(~hit)
+        if len(miss):
+            clear[miss] = front.clearances(obs[miss], TrackState(after.offset[miss], [after.envs[i] for i in miss]))
+        for i in np.flatnonzero(hit):
+            after.envs[i] = cache["envs"][i]
+            clear[i] = cache["clear"][i]
+        if self._caching_front:
+            self._front_cache = {"obs": obs.copy(), "clear": clear.copy(), "envs": list(after.envs),
+                                 **{k: np.array(state[k], copy=True) for k in _TRACK_ARRAYS}}
+        return clear, after
 
     # ---------------------------------------------------------------------------- checkpoints
     def weights_arrays(self) -> dict[str, np.ndarray]:

@@ -64,9 +64,7 @@ class ExtraInputs:
             now, prev = np.asarray(obs, dtype=np.float32)[:, :ns], state["prev_range"]
             parts.append(np.where(np.isnan(prev), 0.0, now - prev).astype(np.float32))
         if c.tracker_input:
-            front = self.front_end()
-            self._front_after = front.unpack(state)            # a copy: the carried state is never changed
-            clear = front.clearances(obs, self._front_after)
+            clear, self._front_after = self.front_pass(self.front_end(), obs, state)   # the carried state unchanged
             parts.append((np.clip(clear, -c.tracker_clip, c.tracker_clip) / c.tracker_clip).astype(np.float32))
         return parts
 

@@ -153,8 +153,7 @@ class LayeredRQNAgent(Agent):
             onehot[ii, kk, acts[ii, kk]] = 1.0
             parts += [past.reshape(len(x), -1), onehot.reshape(len(x), -1)]
         if c.tracker_input:      # the front end takes in this frame (on a copy of the carried tracks)
-            self._front_after = self.front.unpack(state)
-            clear = self.front.clearances(obs, self._front_after)
+            clear, self._front_after = self.front_pass(self.front, obs, state)
             parts.append((np.clip(clear, -c.safety_clip, c.safety_clip) / c.safety_clip).astype(np.float32))
         if len(parts) == 1:
             return x, offset
