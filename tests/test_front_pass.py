@@ -14,7 +14,8 @@ from uavnav.envs.vector import AirspaceVectorEnv
 from uavnav.sim.world import NUM_HEADINGS
 
 TINY = {"dqn": {"hidden": [16], "learning_starts": 40, "batch_size": 8, "buffer_size": 400, "torch_threads": 1},
-        "layered-rqn": {"torch_threads": 1}}
+        "layered-rqn": {"hidden": 12, "packed_hidden": 8, "learning_starts": 100, "batch_size": 16,
+                        "buffer_size": 600, "torch_threads": 1}}
 
 
 @pytest.mark.parametrize("algo", ["dqn", "layered-rqn"])
@@ -34,6 +35,7 @@ def test_training_with_the_reused_pass_is_bit_identical(algo, monkeypatch):
         monkeypatch.setattr(Agent, "front_pass", counting)
         agent = agents.make_agent(algo, "mixed", TINY[algo], seed=2)
         agent.learn(6, num_envs=3)
+        assert agent.updates > 0, "no gradient step: the comparison would not cover learning"
         weights[reuse] = {f"{n}.{k}": v.detach().clone() for n, net in agent.networks().items()
                           for k, v in net.state_dict().items()}
         passes[reuse] = calls
