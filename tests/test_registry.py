@@ -64,3 +64,14 @@ def test_no_second_list_of_algorithm_names_in_the_package():
             if len(named) >= 2:
                 offenders.append(f"{path.relative_to(SRC)}:{node.lineno}: {named}")
     assert not offenders, "\n".join(offenders)
+
+
+def test_train_help_lists_every_algorithm(capsys):
+    from uavnav.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    for entry in registry.REGISTRY.values():
+        assert f"{entry.name}" in out and entry.summary in out, entry.name

@@ -5,16 +5,19 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from uavnav.agents import ALGOS, PEER_ALGOS
+from uavnav.agents import ALGOS, PEER_ALGOS, registry
 from uavnav.cli.common import nonneg_int, positive_int, print_json
 
 
 def register(sub: Any, bench_sub: Any) -> None:
     """Add ``train`` to the top-level subcommands and ``train`` to ``bench``."""
+    algos = "\n".join(f"  {a.name:18s} {a.summary}" for a in registry.REGISTRY.values())
     p = sub.add_parser("train", help="train an agent (metrics.csv, checkpoints, --resume)",
-                       description="Train one of the DRL agents on a scenario. Writes DIR/metrics.csv (a row per "
-                                   "episode), DIR/config.toml and DIR/model/ (checkpoint); Ctrl-C saves a "
-                                   "checkpoint, --resume continues it exactly.")
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="Train one of the DRL agents on a scenario. Writes DIR/metrics.csv (a row per\n"
+                                   "episode), DIR/config.toml and DIR/model/ (checkpoint); Ctrl-C saves a\n"
+                                   "checkpoint, --resume continues it exactly.",
+                       epilog=f"algorithms (--algo; uavnav.agents.registry):\n{algos}")
     p.add_argument("--algo", required=True, help=f"one of: {', '.join(ALGOS)}; peers (uavnav[peers]): "
                    f"{', '.join(PEER_ALGOS)}")
     p.add_argument("--scenario", required=True, help="scenario name (convergence, mixed, fast) or a .toml file")
