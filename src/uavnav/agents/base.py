@@ -343,3 +343,17 @@ def torch_threads(n: int) -> None:
 
     if torch.get_num_threads() != n:
         torch.set_num_threads(n)
+
+
+class OneQ:
+    """Checkpoint hooks of an agent with one Q-network ``q``, its target ``q_target`` and its optimiser ``opt``
+    (the DQN family and DRQN); mixed in before :class:`Agent`."""
+
+    def networks(self):
+        return {"q": self.q}
+
+    def training_networks(self):
+        return {"q_target": self.q_target}
+
+    def optimizers(self):
+        return {"opt": self.opt}

@@ -20,7 +20,7 @@ import copy
 import numpy as np
 import torch
 
-from uavnav.agents.base import Agent
+from uavnav.agents.base import Agent, OneQ
 from uavnav.agents.config import DQNConfig
 from uavnav.agents.extras import ExtraInputs
 from uavnav.agents.features import encode_bearing, input_width, learning_reward
@@ -28,7 +28,7 @@ from uavnav.agents.nets import MLPQ, adam, optimise, soft_update, td_loss
 from uavnav.agents.replay import Replay
 
 
-class DQNAgent(ExtraInputs, Agent):
+class DQNAgent(ExtraInputs, OneQ, Agent):
     """DQN; see the module docstring."""
 
     algo = "dqn"
@@ -136,15 +136,6 @@ class DQNAgent(ExtraInputs, Agent):
                 "q/loss": float(loss.detach()), "q/mean": float(q.detach().mean())}, err
 
     # -------------------------------------------------------------------------- checkpoints
-    def networks(self):
-        return {"q": self.q}
-
-    def training_networks(self):
-        return {"q_target": self.q_target}
-
-    def optimizers(self):
-        return {"opt": self.opt}
-
     def replay_state(self):
         arrays, meta = self.replay.state_dict()
         meta = dict(meta, vec_steps=self.vec_steps)

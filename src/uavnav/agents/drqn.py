@@ -24,7 +24,7 @@ import copy
 import numpy as np
 import torch
 
-from uavnav.agents.base import Agent
+from uavnav.agents.base import Agent, OneQ
 from uavnav.agents.config import DRQNConfig
 from uavnav.agents.extras import ExtraInputs
 from uavnav.agents.features import encode_bearing, input_width, learning_reward
@@ -32,7 +32,7 @@ from uavnav.agents.nets import LSTMQ, adam, optimise, soft_update
 from uavnav.agents.replay import EpisodeReplay
 
 
-class DRQNAgent(ExtraInputs, Agent):
+class DRQNAgent(ExtraInputs, OneQ, Agent):
     """DRQN; see the module docstring."""
 
     algo = "drqn"
@@ -137,15 +137,6 @@ class DRQNAgent(ExtraInputs, Agent):
                 "q/loss": float(loss.detach()), "q/frames": float(m.sum())}
 
     # -------------------------------------------------------------------------- checkpoints
-    def networks(self):
-        return {"q": self.q}
-
-    def training_networks(self):
-        return {"q_target": self.q_target}
-
-    def optimizers(self):
-        return {"opt": self.opt}
-
     def replay_state(self):
         arrays, meta = self.replay.state_dict()
         if self.stage is not None:
