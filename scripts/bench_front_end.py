@@ -7,7 +7,9 @@ exported policy step runs per frame besides the networks) for the scenario's geo
 onnxruntime keeps after its graph optimisation (by op type), and times ``InferenceSession.run`` at batch 1
 on recorded frames of the numpy planner flying validation episodes (its state carried through the graph).
 ``--parts`` also exports and times each stage (walls, detections, association, Kalman update, births,
-clearance, wall check, advance) on its own. Needs torch, onnx and onnxruntime (``uavnav[deploy]``).
+clearance, wall check, advance) on its own. ``--node-cost`` times onnxruntime's cost per node: chains of 400
+float64 Adds on a small (1, 16) and a clearance-sized (1, 3840) tensor, and a broadcast Add whose innermost
+span is 5 elements against one whose broadcast axis leads. Needs torch, onnx and onnxruntime (``uavnav[deploy]``).
 """
 
 from __future__ import annotations
@@ -100,12 +102,39 @@ def _parts(fe, obs, state, folder: Path) -> dict:
     return out
 
 
+def _node_cost(n: int = 400) -> dict:
+    """Microseconds per node of a chain of ``n`` float64 Adds (y_k = a + y_k-1), by operand shapes (no graph
+    optimisation; only the last output is fetched)."""
+    import onnxruntime as ort
+    from onnx import TensorProto, helper
+
+    from uavnav.deploy.policy import session_options
+
+    cases = {"same_1x16": ([1, 16], [1, 16]), "same_1x3840": ([1, 3840], [1, 3840]),
+             "broadcast_inner_span_5": ([1, 768, 1], [1, 768, 5]), "broadcast_axis_leading": ([1, 1, 768], [1, 5, 768])}
+    out = {}
+    for label, (sa, sb) in cases.items():
+        nodes = [helper.make_node("Add", ["a", "b" if i == 0 else f"y{i - 1}"], [f"y{i}"]) for i in range(n)]
+        graph = helper.make_graph(nodes, "chain", [helper.make_tensor_value_info("a", TensorProto.DOUBLE, sa),
+                                                   helper.make_tensor_value_info("b", TensorProto.DOUBLE, sb)],
+                                  [helper.make_tensor_value_info(f"y{n - 1}", TensorProto.DOUBLE, None)])
+        model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+        so = session_options()
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+        sess = ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
+        feed = {"a": np.random.default_rng(0).random(sa), "b": np.random.default_rng(1).random(sb)}
+        r = _time(sess, [feed] * 200)
+        out[label] = round(r["us_p50"] / n, 3)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="mixed", help="scenario whose geometry the front end uses (default mixed)")
     ap.add_argument("--tracks", type=int, default=32, help="max_tracks, the agents' tracker_tracks (default 32)")
     ap.add_argument("--calls", type=int, default=2000, help="batch-1 calls timed (default 2000)")
     ap.add_argument("--parts", action="store_true", help="also time each stage on its own")
+    ap.add_argument("--node-cost", action="store_true", help="also time onnxruntime's cost per node (Add chains)")
     ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     a = ap.parse_args(argv)
     if a.tracks < 1 or a.calls < 1:
@@ -141,10 +170,14 @@ def main(argv: list[str] | None = None) -> int:
                "ops": dict(ops.most_common()), **_time(sess, feeds)}
         if a.parts:
             res["parts"] = _parts(fe, probe[0], probe[1:6], Path(tmp))
+    if a.node_cost:
+        res["us_per_node"] = _node_cost()
     print(f"track front end ({a.scenario}, {a.tracks} tracks): {res['nodes']} nodes after onnxruntime's "
           f"optimisation; batch 1 p50 {res['us_p50']} us, p99 {res['us_p99']} us")
     for label, r in res.get("parts", {}).items():
         print(f"  {label:12s} {r['nodes']:4d} nodes  p50 {r['us_p50']:7.1f} us")
+    for label, us in res.get("us_per_node", {}).items():
+        print(f"  one Add, {label}: {us} us")
     if a.json:
         print(json.dumps(res))
     return 0
