@@ -7,10 +7,11 @@ on a batch of N envs, with fixed shapes and tensor ops only: no control flow on 
 rounds, 3 nodes each) and is unrolled when traced (the group walk, the walls' signatures, both axes and the
 horizon are tensor axes), so ``torch.onnx.export(..., opset_version=17, dynamo=False)`` (the exporter
 ``deploy/export.py`` uses) turns it into one graph with a dynamic batch axis that onnxruntime runs on CPU.
-Everything is float64. Written for onnxruntime at batch 1, where a node costs ~0.5-1 us before any work:
+Everything is float64. Written for onnxruntime at batch 1, where a node costs ~0.3-0.6 us before any work:
 scalar fills instead of ``full_like`` (no Shape/ConstantOfShape pairs), compaction as a 0/1 matrix product
-instead of expand + gather, and big tensors laid out with their broadcast axes leading (a broadcast whose
-innermost span is 1-5 elements runs ~3x slower per element than a contiguous one). Session 6: 859 -> 584
+instead of expand + gather, and big tensors laid out with their broadcast axes leading (an Add whose
+broadcast leaves an innermost span of 5 elements runs ~7x slower than one whose broadcast axis leads:
+``scripts/bench_front_end.py --node-cost``). Session 6: 859 -> 584
 nodes after onnxruntime's graph optimisation, batch-1 p50 720-798 -> 462-549 us for ``forward``
 (``clearances`` and ``advance``) on recorded ``mixed`` frames, the same agreement with numpy
 (``scripts/bench_front_end.py [--parts]``, old and new alternating on the 2-core box). That is about the
