@@ -457,9 +457,7 @@ def from_mapping(algo: str, values: dict[str, Any] | None = None) -> CommonConfi
 
 def config_class(algo: str) -> type[CommonConfig]:
     """The config class of ``algo``; ValueError for an unknown algorithm."""
-    if algo not in CONFIG_CLASSES:
-        raise ValueError(f"unknown algorithm {algo!r}; choose one of {', '.join(CONFIG_CLASSES)}")
-    return CONFIG_CLASSES[algo]
+    return CONFIG_CLASSES[registry.info(algo, "uavnav").name]
 
 
 def load_toml(algo: str, path: str | Path) -> CommonConfig:

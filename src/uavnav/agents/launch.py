@@ -12,13 +12,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from uavnav.agents import ALGOS, PEER_ALGOS
+from uavnav.agents import PEER_ALGOS, registry
 
 
 def check_algo(name: str) -> None:
     """A ValueError unless ``name`` is one of our algorithms (ALGOS)."""
-    if name not in ALGOS:
-        raise ValueError(f"unknown algorithm {name!r}; choose one of {', '.join(ALGOS)}")
+    registry.info(name, "uavnav")
 
 
 def train(algo: str, scenario: str, episodes: int, out: str | Path, *, seed: int = 0, config: str | None = None,

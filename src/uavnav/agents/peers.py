@@ -187,8 +187,7 @@ _NONNEG = {"ent_coef", "max_grad_norm", "learning_starts"}
 
 
 def _check_algo(algo: str) -> None:
-    if algo not in PEER_ALGOS:
-        raise ValueError(f"unknown peer algorithm {algo!r}; choose one of {', '.join(PEER_ALGOS)}")
+    registry.info(algo, "peer")
 
 
 def validate(cfg: PeerConfig) -> PeerConfig:

@@ -175,7 +175,6 @@ class TrackFrontEnd(nn.Module):
         self.register_buffer("inf", torch.tensor(math.inf, dtype=_F64))
         self.register_buffer("cov_pick", torch.tensor([0, 5, 2, 7, 10, 15], dtype=torch.int64))  # 00 11 02 13 22 33
         h = self.horizon                                              # the horizon frames as one axis
-        self.register_buffer("hk", torch.tensor([float(k) for k in range(h)], dtype=_F64))
         self.register_buffer("hk2", torch.tensor([float(2 * (k + 1)) for k in range(h)], dtype=_F64))
         self.register_buffer("hk3", torch.tensor([float((k + 1) ** 2) for k in range(h)], dtype=_F64))
         self.register_buffer("hk_lo", torch.tensor([float(k) for k in range(h)], dtype=_F64)[:, None, None])
