@@ -230,7 +230,6 @@ class Agent:
         from uavnav.planners.track import TrackState
 
         obs = np.asarray(obs)
-        after = front.unpack(state)
         cache, self._front_cache = self._front_cache, None
         hit = np.zeros(len(obs), dtype=bool)
         if cache is not None and cache["obs"].shape == obs.shape:
@@ -239,12 +238,17 @@ class Agent:
                 a, b = cache[k], state[k]
                 hit &= ((a == b) | (np.isnan(a) & np.isnan(b))).reshape(len(obs), -1).all(axis=1)
         clear = np.empty((len(obs), NUM_HEADINGS), dtype=np.float64)
+        envs: list[Any] = [None] * len(obs)
         miss = np.flatnonzero(~hit)
-        if len(miss):
-            clear[miss] = front.clearances(obs[miss], TrackState(after.offset[miss], [after.envs[i] for i in miss]))
+        if len(miss):                          # only these rows are unpacked and taken in
+            sub = front.unpack({k: state[k][miss] for k in _TRACK_ARRAYS})
+            clear[miss] = front.clearances(obs[miss], sub)
+            for i, e in zip(miss, sub.envs):
+                envs[i] = e
         for i in np.flatnonzero(hit):
-            after.envs[i] = cache["envs"][i]
+            envs[i] = cache["envs"][i]
             clear[i] = cache["clear"][i]
+        after = TrackState(np.array(state["trk_offset"], dtype=np.float64), envs)
         if self._caching_front:
             self._front_cache = {"obs": obs.copy(), "clear": clear.copy(), "envs": list(after.envs),
                                  **{k: np.array(state[k], copy=True) for k in _TRACK_ARRAYS}}
