@@ -14,7 +14,8 @@ broadcast leaves an innermost span of 5 elements runs ~7x slower than one whose 
 ``scripts/bench_front_end.py --node-cost``). Session 6: 859 -> 584
 nodes after onnxruntime's graph optimisation, batch-1 p50 720-798 -> 462-549 us for ``forward``
 (``clearances`` and ``advance``) on recorded ``mixed`` frames, the same agreement with numpy
-(``scripts/bench_front_end.py [--parts]``, old and new alternating on the 2-core box). That is about the
+(``scripts/bench_front_end.py [--parts]``, old (commit 358e993's ``src`` on ``PYTHONPATH``) and new
+alternating on the 2-core dev box). That is about the
 numpy planner's own speed: the node count, not the arithmetic, is now most of the cost.
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
