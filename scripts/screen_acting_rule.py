@@ -8,6 +8,13 @@ protocol) with the rule that picks its heading changed, one variant after the ot
     greedy         the wanted heading is the (remembered) target bearing instead of the Acquire Network's
     veto           a heading is also unsafe where the front end's clearance is <= 0 (``tracker_veto``)
     trackrule      safety = the front end's clearance > 1.5 m alone (no learnt safety; ``track``'s margin)
+    boxtrack       where no heading is safe, the front end's clearances decide alone (``track``'s fallback: its
+                   clear heading nearest the wanted one, else its least blocked), not the learnt logits
+    tiebreak       headings as near the wanted one break their tie by the target's exact (remembered) bearing, as
+                   ``track`` does, instead of by the lower index
+    exact          the safe-heading rule's "else the safest" ranked exactly (float64), not by float32 scores
+                   1e6 - safety that tie every heading within 1/16 of the safest (the first then wins)
+    exacttie       exact, and among equally near safe headings the safer one (not the lower index)
     A+B            both changes, e.g. greedy+trackrule, veto+threshold=1
 
     python scripts/screen_acting_rule.py --model DIR --seed 5 --episodes 150 base veto threshold=1 greedy trackrule
@@ -32,7 +39,7 @@ from uavnav.eval.runner import run_episodes
 from uavnav.planners.base import heading_index
 from uavnav.sim.world import NUM_HEADINGS
 
-PARTS = ("base", "greedy", "veto", "trackrule")
+PARTS = ("base", "greedy", "veto", "trackrule", "boxtrack", "tiebreak", "exact", "exacttie")
 
 
 def flown(model: str, variant: str) -> LayeredRQNAgent:
@@ -48,6 +55,7 @@ def flown(model: str, variant: str) -> LayeredRQNAgent:
 
     def q_values(self, x: np.ndarray, state: dict):
         qs, nxt = plain(self, x, state)
+        self._bearing_n = x[:, ns + 1].astype(np.float64) * np.pi
         clear = torch.from_numpy(np.ascontiguousarray(x[:, -NUM_HEADINGS:]))   # the front end's clearance / 20
         if "greedy" in parts:
             h = heading_index(x[:, ns + 1].astype(np.float64) * np.pi)
@@ -58,6 +66,42 @@ def flown(model: str, variant: str) -> LayeredRQNAgent:
         return qs, nxt
 
     agent.q_values = q_values.__get__(agent)
+    if "tiebreak" in parts:
+        def safe_heading(safety_nk: np.ndarray, wanted_n: np.ndarray) -> np.ndarray:
+            ks = np.arange(safety_nk.shape[1])
+            steps = np.abs(ks[None, :] - np.asarray(wanted_n)[:, None]) % safety_nk.shape[1]
+            steps = np.minimum(steps, safety_nk.shape[1] - steps)
+            exact = np.angle(np.exp(1j * (2 * np.pi * ks[None, :] / NUM_HEADINGS - agent._bearing_n[:, None])))
+            score = np.where(safety_nk > 0.0, steps + 1e-3 * np.abs(exact), 1e6 - safety_nk)
+            return np.argmin(score, axis=1)
+
+        agent.safe_heading = safe_heading
+    if "exact" in parts or "exacttie" in parts:
+        def safe_heading(safety_nk: np.ndarray, wanted_n: np.ndarray) -> np.ndarray:
+            s = np.asarray(safety_nk, dtype=np.float64)
+            ks = np.arange(s.shape[1])
+            steps = np.abs(ks[None, :] - np.asarray(wanted_n)[:, None]) % s.shape[1]
+            steps = np.minimum(steps, s.shape[1] - steps)
+            safe = s > 0.0
+            st = np.where(safe, steps, 10 ** 6)
+            if "exacttie" in parts:
+                best = st == st.min(axis=1, keepdims=True)
+                a_safe = np.where(best, s, -np.inf).argmax(axis=1)
+            else:
+                a_safe = st.argmin(axis=1)
+            return np.where(safe.any(axis=1), a_safe, s.argmax(axis=1))
+
+        agent.safe_heading = safe_heading
+    if "boxtrack" in parts:
+        vetoed = LayeredRQNAgent.veto if agent.config.tracker_veto else (lambda safety, clear: safety)
+
+        def veto(safety_nk: np.ndarray, clear_nk: np.ndarray) -> np.ndarray:
+            safety = vetoed(safety_nk, clear_nk)
+            boxed = ~(safety > 0.0).any(axis=1)
+            return np.where(boxed[:, None], clear_nk, safety)
+
+        agent.veto = veto
+        agent.config = C.merged(agent.config, tracker_veto=True)
     return agent
 
 

@@ -134,6 +134,14 @@ def test_safe_heading_is_the_nearest_safe_one_else_the_least_unsafe():
     np.testing.assert_array_equal(LayeredRQNAgent.safe_heading(s, np.array([5, 1, 7])), [3, 15, 0])
 
 
+def test_safe_heading_ranks_the_unsafe_exactly_in_float32():
+    # nothing safe: the safest is heading 2 even though 1e6 - s rounds -0.115 and -0.102 to one float32 value
+    s = np.full((1, 16), -0.5, dtype=np.float32)
+    s[0, 1], s[0, 2] = -0.115, -0.102
+    assert np.float32(1e6) - s[0, 1] == np.float32(1e6) - s[0, 2]
+    assert LayeredRQNAgent.safe_heading(s, np.array([9]))[0] == 2
+
+
 @pytest.mark.parametrize("critic", ["truth", "track"])
 def test_dense_labels_are_stored_with_their_frame(critic):
     agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic=critic, history=1))

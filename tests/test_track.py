@@ -88,7 +88,9 @@ def test_track_dodges_better_than_greedy():
     assert all(r["reached"] for r in track)
 
 
-@pytest.mark.parametrize("kw", [{"horizon": 0}, {"margin": -1.0}, {"gate": float("nan")}, {"max_misses": 1.5}])
+@pytest.mark.parametrize("kw", [{"horizon": 0}, {"margin": -1.0}, {"gate": float("nan")}, {"max_misses": 1.5},
+                                {"bearing": "uniform"}, {"speeds": (5.0, -1.0)}, {"fallback": ((1.0, 2.0),)},
+                                {"boxed": (1.0, 2.0)}])
 def test_bad_settings_name_the_field(kw):
     with pytest.raises(ValueError, match=next(iter(kw))):
         TrackPlanner(**kw)
@@ -117,3 +119,64 @@ def test_teacher_mode_is_act_and_follows_other_headings():
         assert not (term | trunc).any()
         np.testing.assert_allclose(np.stack([e.pos for e in sb.envs]) + start, env.unwrapped.world.uav_pos_n2,
                                    atol=1e-9)
+
+
+def _one_track(planner: TrackPlanner, bearing_deg: float, dist: float = 60.0, std_deg: float = 1.0):
+    """An env state with the UAV at the origin and one track at ``bearing_deg`` (lateral std ``std_deg``)."""
+    from uavnav.planners.track import _Env
+
+    b = np.radians(bearing_deg)
+    e = _Env()
+    e.x = np.array([[dist * np.cos(b), dist * np.sin(b), 0.0, 0.0]])
+    lat = (dist * np.radians(std_deg)) ** 2
+    u = np.array([-np.sin(b), np.cos(b)])
+    e.p = np.zeros((1, 4, 4))
+    e.p[0, :2, :2] = lat * np.outer(u, u) + 0.3 ** 2 * np.eye(2)
+    e.p[0, 2, 2] = e.p[0, 3, 3] = 4.0
+    e.misses = np.zeros(1, dtype=np.int64)
+    return e
+
+
+def test_interval_bearing_keeps_an_off_centre_track_where_it_is():
+    """A track 8 deg off a sector's centre, detected in that sector for 10 frames: the Gaussian model pulls it
+    toward the centre; the interval model, whose likelihood is flat inside the sector, leaves it near 8 deg."""
+    r = np.full(16, 100.0)
+    r[0] = 59.0                                    # sector 0 (centred on 0 deg) reads the disc's near side
+    got = {}
+    for model in ("gaussian", "interval"):
+        p = TrackPlanner(bearing=model)
+        e = _one_track(p, 8.0, std_deg=3.0)
+        for _ in range(10):
+            p._observe(e, r, 16)
+        got[model] = np.degrees(np.arctan2(e.x[0, 1], e.x[0, 0]))
+        assert abs(np.hypot(e.x[0, 0], e.x[0, 1]) - 60.0) < 0.5       # the range is used by both
+    assert got["gaussian"] < 4.0
+    assert abs(got["interval"] - 8.0) < 1.5
+
+
+def test_interval_bearing_pulls_a_track_outside_the_sector_to_its_edge():
+    """The same detection with the track predicted at 14 deg (outside sector 0's 11.25 deg edge): the
+    interval update moves it inside, near the edge, not to the centre."""
+    r = np.full(16, 100.0)
+    r[0] = 59.0
+    p = TrackPlanner(bearing="interval")
+    e = _one_track(p, 14.0, std_deg=3.0)
+    p._observe(e, r, 16)
+    b = np.degrees(np.arctan2(e.x[0, 1], e.x[0, 0]))
+    assert 8.0 < b < 12.5
+
+
+def test_speed_hypotheses_have_the_known_speed_and_the_measured_range_rate():
+    p = TrackPlanner(speeds=(15.0, 25.0), hyp_sigma=10.0)
+    e = _one_track(p, 30.0)
+    b = np.radians(30.0)
+    e.x[0, 2:] = -10.0 * np.array([np.cos(b), np.sin(b)])      # closing at 10 m/frame, no lateral estimate
+    e.p[0, 2:, 2:] = 100.0 * np.eye(2)
+    xs, ps = p._hypotheses(e)
+    assert xs.shape == (5, 4) and ps.shape == (5, 4, 4)           # the estimate + 2 speeds x 2 sides
+    u = np.array([np.cos(b), np.sin(b)])
+    np.testing.assert_allclose(xs[1:, 2:] @ u, -10.0, atol=1e-9)
+    np.testing.assert_allclose(np.sort(np.hypot(xs[1:, 2], xs[1:, 3])), [15, 15, 25, 25], atol=1e-9)
+    # a track whose lateral velocity is already known keeps only the hypotheses near it
+    e.p[0, 2:, 2:] = 0.01 * np.eye(2)
+    assert p._hypotheses(e)[0].shape[0] == 1

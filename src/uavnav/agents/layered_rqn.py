@@ -228,12 +228,15 @@ class LayeredRQNAgent(Agent):
 
     @staticmethod
     def safe_heading(safety_nk: np.ndarray, wanted_n: np.ndarray) -> np.ndarray:
-        """Per row, the heading nearest ``wanted`` among those with safety > 0, else the safest (N,)."""
-        ks = np.arange(safety_nk.shape[1])
-        steps = np.abs(ks[None, :] - np.asarray(wanted_n)[:, None]) % safety_nk.shape[1]
-        steps = np.minimum(steps, safety_nk.shape[1] - steps)
-        score = np.where(safety_nk > 0.0, steps, 1e6 - safety_nk)
-        return np.argmin(score, axis=1)
+        """Per row, the heading nearest ``wanted`` among those with safety > 0 (ties: the lower index), else the
+        safest (N,)."""
+        k = safety_nk.shape[1]
+        ks = np.arange(k)
+        steps = np.abs(ks[None, :] - np.asarray(wanted_n)[:, None]) % k
+        steps = np.minimum(steps, k - steps)
+        safe = safety_nk > 0.0
+        # two argmins, not one over a "1e6 - safety" score: in float32 that ties every heading within 1/16 of the safest
+        return np.where(safe.any(axis=1), np.where(safe, steps, k).argmin(axis=1), safety_nk.argmax(axis=1))
 
     def label(self, rec: dict, obs: np.ndarray, actions: np.ndarray, env) -> None:
         """Training only: put the Avoid Network's dense labels of this frame into ``rec`` (before env.step)."""

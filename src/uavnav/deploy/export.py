@@ -437,7 +437,6 @@ def _layered_step(step: type, agent: Any) -> Any:
             ks = torch.arange(n_act, dtype=torch.int64)
             self.register_buffer("ks", ks)
             self.register_buffer("n_act", torch.tensor(n_act, dtype=torch.int64))
-            self.register_buffer("big", torch.tensor(1e6, dtype=torch.float32))
             self.register_buffer("veto_eps", torch.tensor(1e-3, dtype=torch.float32))
 
         def step(self, obs, st):
@@ -515,15 +514,14 @@ def _history_input(m: Any, now: Any, st: dict, nxt: dict, history: int) -> list[
 
 
 def _safe_heading(m: Any, safety: Any, wanted: Any) -> Any:
-    """``LayeredRQNAgent.safe_heading``: the heading nearest ``wanted`` with safety > 0, else the safest.
-
-    The score 1e6 - safety is float32, as numpy computes it; argmin: the first on ties.
-    """
+    """``LayeredRQNAgent.safe_heading``: the heading nearest ``wanted`` with safety > 0, else the safest
+    (argmin / argmax: the first on ties, as numpy's)."""
     torch, _ = _torch_modules()
     steps = torch.remainder(torch.abs(m.ks[None, :] - wanted[:, None]), m.n_act)
     steps = torch.minimum(steps, m.n_act - steps)
-    score = torch.where(safety > 0.0, steps.float(), m.big - safety)
-    return torch.argmin(score, dim=1)
+    safe = safety > 0.0
+    nearest = torch.argmin(torch.where(safe, steps, m.n_act), dim=1)
+    return torch.where(safe.any(dim=1), nearest, torch.argmax(safety, dim=1))
 
 
 def _layered_fusion(m: Any, x: Any, q_v: Any, q_q: Any, q_p: Any, acquire: Any, veto: bool, dense: bool,
@@ -711,24 +709,17 @@ def _gap(v: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
 def _safe_margin(safety: np.ndarray, wanted: np.ndarray) -> np.ndarray:
     """How far ``LayeredRQNAgent.safe_heading(safety, wanted)`` is from another answer, per row: the smallest
     |safety| of a heading whose sign could change it (the chosen one and every nearer or equally near one);
-    with none safe, also how near the candidates' float32 scores 1e6 - safety are to a rounding boundary
-    (spacing 1/16 there: headings in one bin tie, the first wins)."""
+    with none safe, also the gap between the two safest (the argmax)."""
     s = np.asarray(safety, dtype=np.float64)
     n, k = s.shape
     ks = np.arange(k)
     steps = np.abs(ks[None, :] - np.asarray(wanted)[:, None]) % k
     steps = np.minimum(steps, k - steps)
     safe = s > 0.0
-    score = np.where(safe, steps, 1e6 - np.asarray(safety, dtype=np.float32)).astype(np.float64)
-    chosen = np.argmin(score, axis=1)
-    rows = np.arange(n)
-    near = steps <= steps[rows, chosen][:, None]
+    chosen = np.where(safe, steps, k).argmin(axis=1)
+    near = steps <= steps[np.arange(n), chosen][:, None]
     sign = np.where(near, np.abs(s), np.inf).min(axis=1)
-    frac = ((1e6 - s) * 16.0) % 1.0
-    to_edge = np.abs(frac - 0.5) / 16.0
-    cand = score <= score[rows, chosen][:, None] + 1.0 / 16.0
-    bins = np.minimum(np.where(cand, to_edge, np.inf).min(axis=1), np.abs(s).min(axis=1))
-    return np.where(safe.any(axis=1), sign, bins)
+    return np.where(safe.any(axis=1), sign, np.minimum(_gap(s), np.abs(s).min(axis=1)))
 
 
 def agent_q(agent: Any, obs: np.ndarray, state: dict) -> dict[str, np.ndarray]:

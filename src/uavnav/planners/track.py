@@ -27,6 +27,12 @@ Uses the observation only (``uses_ground_truth = False``; it runs with ``world=N
    steps touch a known wall. The UAV flies the clear heading closest to the (dead-reckoned) target
    bearing, ties to its current heading; with none clear, the one with the smallest worst shortfall.
 
+Options tried and dropped (off by default; docs/reconstruction.md, section 6, lists their measured SR):
+``bearing = "interval"`` (a one-sector bearing as a uniform likelihood, the track truncated to the sector),
+``speeds`` (also plan against each track moving at every known obstacle speed that fits its measured range
+rate), ``fallback`` (with no heading clear, relaxed clearances in turn) and ``boxed`` (with none clear, the
+least bad heading under other clearance settings).
+
 The design and its measured results are in docs/reconstruction.md ("The sensor-only tracker").
 """
 
@@ -77,6 +83,21 @@ class TrackState:
     envs: list
 
 
+BEARING_MODELS = ("gaussian", "interval")
+"""How a one-sector detection's bearing updates a track: ``gaussian`` = a measurement at the sector's centre with
+std width / sqrt(12), every frame; ``interval`` = the bearing is known to lie inside the sector (a uniform
+likelihood): the track's predicted bearing is truncated to the sector and the update matches the truncated
+normal's mean and variance, so a track sitting off-centre in one sector for many frames is not pulled to the centre."""
+
+
+def _phi(x: float) -> float:
+    return math.exp(-0.5 * x * x) / math.sqrt(2.0 * math.pi)
+
+
+def _cdf(x: float) -> float:
+    return 0.5 * (1.0 + math.erf(x / math.sqrt(2.0)))
+
+
 class TrackPlanner:
     """Sensor-only obstacle tracking (Kalman filters on rangefinder detections) + velocity-obstacle search."""
 
@@ -89,7 +110,29 @@ class TrackPlanner:
                  drift_std: float = 0.05, horizon: int = 5, margin: float = 1.5, widen: float = 2.0,
                  widen_cap: float = 8.0, gate: float = 16.0, birth_vel_std: float = 15.0, q_floor: float = 0.3,
                  range_std: float = 0.3, group_tol: float = 3.0, wall_tol: float = 0.3, max_misses: int = 1,
-                 wall_frames: int = 2) -> None:
+                 wall_frames: int = 2, bearing: str = "gaussian", speeds: tuple = (), hyp_sigma: float = 2.0,
+                 fallback: tuple = (), boxed: tuple = ()) -> None:
+        try:
+            self.speeds = tuple(float(v) for v in speeds)
+        except (TypeError, ValueError):
+            raise ValueError(f"track: speeds must be a list of non-negative numbers, got {speeds!r}") from None
+        if any(not np.isfinite(v) or v < 0 for v in self.speeds):
+            raise ValueError(f"track: speeds must be a list of non-negative numbers, got {speeds!r}")
+        self.hyp_sigma = float(hyp_sigma)
+        try:
+            self.fallback = tuple((float(m), float(g), int(h)) for m, g, h in fallback)
+        except (TypeError, ValueError):
+            raise ValueError(f"track: fallback must be a list of (margin, widen gain, horizon) triples, got "
+                             f"{fallback!r}") from None
+        try:
+            self.boxed = () if not boxed else tuple(float(v) for v in boxed)
+        except (TypeError, ValueError):
+            self.boxed = (0.0,)
+        if len(self.boxed) not in (0, 4):
+            raise ValueError(f"track: boxed must be () or (margin, widen gain, horizon, widen cap), got {boxed!r}")
+        if bearing not in BEARING_MODELS:
+            raise ValueError(f"track: bearing must be one of {', '.join(BEARING_MODELS)}, got {bearing!r}")
+        self.bearing = bearing
         for key, v in (("horizon", horizon), ("max_misses", max_misses), ("wall_frames", wall_frames)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (1 if key == "horizon" else 0):
                 raise ValueError(f"track: {key} must be an integer >= {1 if key == 'horizon' else 0}, got {v!r}")
@@ -130,6 +173,11 @@ class TrackPlanner:
         for i in rows:
             e = envs[i]
             clear = self._assess(e, readings(obs[i]) * self.range, num_sectors)
+            if self.fallback and not (clear > 0).any():
+                clear = self._relaxed(e, clear)
+            if self.boxed and not (clear > 0).any():
+                m_, g_, h_, c_ = self.boxed
+                clear = np.where(clear <= -1e8, clear, self.clearance(e, float(m_), float(g_), int(h_), float(c_)))
             a[i] = self._pick(clear, float(want[i]), e.last)
             self._advance(e, int(a[i]))
         return a, TrackState(off - self.uav_speed * UNIT_HEADINGS[a], envs)
@@ -255,7 +303,7 @@ class TrackPlanner:
         """Centres (D, 2) relative to the UAV and their covariances (D, 2, 2) from the obstacle sectors."""
         ks = np.flatnonzero(obstacle)
         if ks.size == 0:
-            return np.zeros((0, 2)), np.zeros((0, 2, 2))
+            return np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros((0, 3))
         groups: list[list[int]] = []
         if ks.size == s:
             groups = [[int(k)] for k in ks]
@@ -276,7 +324,7 @@ class TrackPlanner:
                     cur = []
             if cur:
                 groups.append(cur)
-        zs, rs = [], []
+        zs, rs, spans = [], [], []
         for g in groups:
             near = min(g, key=lambda k: r[k])
             dist = r[near] + self.obstacle_radius
@@ -286,22 +334,25 @@ class TrackPlanner:
                 bearing = (k0 + 0.5) * width if (k0 + 1) % s == k1 else (k1 + 0.5) * width
                 half = math.asin(min(self.obstacle_radius / max(dist, 1e-9), 1.0))
                 sb = max(half, 1e-3) / math.sqrt(3.0)
+                spans.append([np.nan, np.nan, dist])
             else:
                 bearing = near * width
                 sb = width / math.sqrt(12.0)
+                pad = math.asin(min(self.obstacle_radius / max(dist, 1e-9), 1.0))
+                spans.append([bearing - 0.5 * width - pad, bearing + 0.5 * width + pad, dist])
             c, sn = math.cos(bearing), math.sin(bearing)
             rot = np.array([[c, -sn], [sn, c]])
             cov = rot @ np.diag([self.range_std ** 2, (dist * sb) ** 2 + self.range_std ** 2]) @ rot.T
             zs.append([dist * c, dist * sn])
             rs.append(cov)
-        return np.array(zs), np.array(rs)
+        return np.array(zs), np.array(rs), np.array(spans)
 
     def _observe(self, e: _Env, r: np.ndarray, s: int) -> None:
         width, _, scale = self._table(s)
         self._fix_walls(e, r, scale)
         wall = self._wall_pred(e, scale)
         obstacle = (r < self.range - 1e-6) & (r < wall - self.wall_tol)
-        z_rel, rz = self._detections(r, obstacle, s, width)
+        z_rel, rz, spans = self._detections(r, obstacle, s, width)
         z = z_rel + e.pos[None, :]
         t, d = e.x.shape[0], z.shape[0]
         used_t = np.zeros(t, dtype=bool)
@@ -318,6 +369,11 @@ class TrackPlanner:
                 if used_t[ti] or used_d[di]:
                     continue
                 used_t[ti] = used_d[di] = True
+                if self.bearing == "interval" and np.isfinite(spans[di, 0]):
+                    zi, ri = self._interval_measurement(e, ti, spans[di])
+                    if zi is not None:
+                        self._update(e, ti, zi, ri)
+                        continue
                 self._update(e, ti, z[di], rz[di])
         e.misses = np.where(used_t, 0, e.misses + 1)
         keep = e.misses <= self.max_misses
@@ -333,6 +389,41 @@ class TrackPlanner:
             e.misses = np.concatenate([e.misses[keep], np.zeros(nb, dtype=np.int64)])
         else:
             e.x, e.p, e.misses = e.x[keep], e.p[keep], e.misses[keep]
+
+    def _interval_measurement(self, e: _Env, ti: int, span: np.ndarray):
+        """The Cartesian pseudo-measurement (2,), (2, 2) of a one-sector detection under the interval model.
+
+        With the track's bearing N(mu, s^2) (linearised from its position covariance) and the detection's bearing
+        uniform on [lo, hi], the posterior bearing is a truncated normal; the pseudo-measurement N(z_b, R_b) gives
+        a Kalman update with exactly its mean and variance. None when the prior puts almost no mass in the
+        interval (then the caller falls back to the sector-centre measurement).
+        """
+        lo, hi, dist = float(span[0]), float(span[1]), float(span[2])
+        rel = e.x[ti, :2] - e.pos
+        mu = math.atan2(rel[1], rel[0])
+        d = max(math.hypot(rel[0], rel[1]), 1.0)
+        u = np.array([-math.sin(mu), math.cos(mu)])
+        s2 = max(float(u @ e.p[ti, :2, :2] @ u) / (d * d), 1e-12)
+        s = math.sqrt(s2)
+        a = math.remainder(lo - mu, 2.0 * math.pi)
+        b = a + (hi - lo)
+        al, be = a / s, b / s
+        z = _cdf(be) - _cdf(al)
+        if z < 1e-9:
+            return None, None
+        pa, pb = _phi(al), _phi(be)
+        m = s * (pa - pb) / z
+        v = s2 * max(1.0 + (al * pa - be * pb) / z - ((pa - pb) / z) ** 2, 1e-12)
+        if v >= s2 * (1.0 - 1e-9):
+            rb = 1e6
+            zb = mu
+        else:
+            rb = s2 * v / (s2 - v)
+            zb = mu + m * (s2 + rb) / s2
+        c, sn = math.cos(zb), math.sin(zb)
+        rot = np.array([[c, -sn], [sn, c]])
+        cov = rot @ np.diag([self.range_std ** 2, dist * dist * rb + self.range_std ** 2]) @ rot.T
+        return e.pos + dist * np.array([c, sn]), cov
 
     @staticmethod
     def _update(e: _Env, ti: int, z: np.ndarray, rz: np.ndarray) -> None:
@@ -370,24 +461,66 @@ class TrackPlanner:
         e.x, e.p, e.misses = x[~far], p[~far], e.misses[~far]
 
     # ------------------------------------------------------------ planning
-    def clearance(self, e: _Env) -> np.ndarray:
-        """Worst clearance (metres, negative = predicted contact) of each of the 16 headings over the tracks."""
+    def clearance(self, e: _Env, margin: float | None = None, widen_gain: float | None = None,
+                  horizon: int | None = None, cap: float | None = None) -> np.ndarray:
+        """Worst clearance (metres, negative = predicted contact) of each of the 16 headings over the tracks
+        (``margin``, ``widen_gain``, ``horizon``: the planner's settings unless given)."""
+        margin = self.margin if margin is None else margin
+        widen_gain = self.widen if widen_gain is None else widen_gain
+        horizon = self.horizon if horizon is None else horizon
+        cap = self.widen_cap if cap is None else cap
         t = e.x.shape[0]
         if t == 0:
             return np.full(NUM_HEADINGS, np.inf)
+        xs, ps = e.x, e.p
+        if self.speeds:
+            xs, ps = self._hypotheses(e)
         step = self.uav_speed * UNIT_HEADINGS                                       # (16, 2)
-        d0 = e.pos[None, None, :] - e.x[None, :, :2]                                # (1, T, 2)
-        dv = step[:, None, :] - e.x[None, :, 2:]                                    # (16, T, 2)
-        reach = self.uav_radius + self.obstacle_radius + self.margin
+        d0 = e.pos[None, None, :] - xs[None, :, :2]                                 # (1, T, 2)
+        dv = step[:, None, :] - xs[None, :, 2:]                                     # (16, T, 2)
+        reach = self.uav_radius + self.obstacle_radius + margin
         worst = np.full(NUM_HEADINGS, np.inf)
-        pv, pc, vv = e.p[:, 0, 0] + e.p[:, 1, 1], e.p[:, 0, 2] + e.p[:, 1, 3], e.p[:, 2, 2] + e.p[:, 3, 3]
-        for k in range(self.horizon):
+        pv, pc, vv = ps[:, 0, 0] + ps[:, 1, 1], ps[:, 0, 2] + ps[:, 1, 3], ps[:, 2, 2] + ps[:, 3, 3]
+        for k in range(horizon):
             var = pv + 2 * (k + 1) * pc + (k + 1) ** 2 * vv
             sigma = np.sqrt(np.maximum(0.5 * var, 0.0))
-            widen = np.minimum(self.widen * sigma, self.widen_cap)                  # (T,)
+            widen = np.minimum(widen_gain * sigma, cap)                  # (T,)
             ca = segment_closest_approach(d0 + k * dv, dv)                          # frame k+1's segments
             worst = np.minimum(worst, (ca - reach - widen[None, :]).min(axis=1))
         return worst
+
+    def _relaxed(self, e: _Env, clear: np.ndarray) -> np.ndarray:
+        """With no heading clear: the clearances under each (margin, widen gain, horizon) of ``fallback`` in turn,
+        the first that finds a heading clear (known walls stay excluded); else the original ones."""
+        walls = clear <= -1e8
+        for margin, gain, horizon in self.fallback:
+            c = np.where(walls, clear, self.clearance(e, float(margin), float(gain), int(horizon)))
+            if (c > 0).any():
+                return c
+        return clear
+
+    def _hypotheses(self, e: _Env) -> tuple[np.ndarray, np.ndarray]:
+        """Tracks (H, 4), covariances (H, 4, 4): each track at its estimate, plus its velocities that have a known
+        obstacle speed (``speeds``): the radial component as estimated, the lateral one +-sqrt(s^2 - v_r^2), where
+        within ``hyp_sigma`` lateral-velocity stds of the estimate. A fresh track's lateral velocity is almost
+        unknown (the bearing is one sector wide) while its range rate is measured; these are the ways it can move."""
+        rel = e.x[:, :2] - e.pos[None, :]
+        u = rel / np.maximum(np.hypot(rel[:, 0], rel[:, 1]), 1e-9)[:, None]          # (T, 2) line of sight
+        w = np.stack([-u[:, 1], u[:, 0]], axis=1)                                   # (T, 2) lateral
+        vr = (e.x[:, 2:] * u).sum(1)
+        vl = (e.x[:, 2:] * w).sum(1)
+        sl = np.sqrt(np.maximum(np.einsum("ti,tij,tj->t", w, e.p[:, 2:, 2:], w), 0.0))
+        xs, ps = [e.x], [e.p]
+        for sp in self.speeds:
+            lat = np.sqrt(np.maximum(sp * sp - vr * vr, 0.0))
+            for sign in (1.0, -1.0):
+                keep = np.abs(sign * lat - vl) <= self.hyp_sigma * sl
+                if keep.any():
+                    x = e.x[keep].copy()
+                    x[:, 2:] = vr[keep, None] * u[keep] + sign * lat[keep, None] * w[keep]
+                    xs.append(x)
+                    ps.append(e.p[keep])
+        return np.concatenate(xs), np.concatenate(ps)
 
     @staticmethod
     def _pick(clear: np.ndarray, want: float, last: int) -> int:
