@@ -12,6 +12,8 @@ protocol) with the rule that picks its heading changed, one variant after the ot
                    clear heading nearest the wanted one, else its least blocked), not the learnt logits
     tiebreak       headings as near the wanted one break their tie by the target's exact (remembered) bearing, as
                    ``track`` does, instead of by the lower index
+    boxlearned     where the front end finds no heading clear, the Avoid Network's output decides alone (it was
+                   taught by the simulator's truth, the tracker's fallback only ranks its own predictions)
     exact          the safe-heading rule's "else the safest" ranked exactly (float64), not by float32 scores
                    1e6 - safety that tie every heading within 1/16 of the safest (the first then wins)
     exacttie       exact, and among equally near safe headings the safer one (not the lower index)
@@ -39,7 +41,7 @@ from uavnav.eval.runner import run_episodes
 from uavnav.planners.base import heading_index
 from uavnav.sim.world import NUM_HEADINGS
 
-PARTS = ("base", "greedy", "veto", "trackrule", "boxtrack", "tiebreak", "exact", "exacttie")
+PARTS = ("base", "greedy", "veto", "trackrule", "boxtrack", "tiebreak", "exact", "exacttie", "boxlearned")
 
 
 def flown(model: str, variant: str) -> LayeredRQNAgent:
@@ -92,6 +94,13 @@ def flown(model: str, variant: str) -> LayeredRQNAgent:
             return np.where(safe.any(axis=1), a_safe, s.argmax(axis=1))
 
         agent.safe_heading = safe_heading
+    if "boxlearned" in parts:
+        def veto_learned(safety_nk: np.ndarray, clear_nk: np.ndarray) -> np.ndarray:
+            boxed = ~(clear_nk > 0.0).any(axis=1)
+            return np.where(boxed[:, None], safety_nk, LayeredRQNAgent.veto(safety_nk, clear_nk))
+
+        agent.veto = veto_learned
+        agent.config = C.merged(agent.config, tracker_veto=True)
     if "boxtrack" in parts:
         vetoed = LayeredRQNAgent.veto if agent.config.tracker_veto else (lambda safety, clear: safety)
 

@@ -190,6 +190,8 @@ class LayeredRQNConfig(CommonConfig):
     """Explore the Packed Network's choice with its own epsilon coin (besides the heading's coin)."""
     avoid_gamma: float = 0.95
     """Discount of the Avoid Network (paper: 0.99 for all; avoiding is a task of a few frames)."""
+    acquire_gamma: float = 0.99
+    """Discount of the Acquire Network (paper: 0.99; its Q-values' gap between neighbouring headings is small)."""
     avoid_bootstrap_at_target: bool = True
     """The Avoid Network bootstraps through reaching the target (that ends the episode, not its safety task)."""
     avoid_continuing: bool = True
@@ -425,7 +427,7 @@ SAVED_BEFORE: dict[str, dict[str, Any]] = {
                     "avoid_n_step": 1, "avoid_continuing": False, "avoid_proximity": "sensors",
                     "avoid_prioritized": False, "heading_head": False, "sensor_delta": False,
                     "history": 0, "avoid_critic": "td", "tracker_input": False, "packed_sees_avoid": False,
-                    "fusion": "packed", "tracker_veto": False},
+                    "fusion": "packed", "tracker_veto": False, "acquire_gamma": 0.99},
     **{algo: {"bearing_encoding": "angle", "proximity": "sensors", "sensor_delta": False, "tracker_input": False,
               "tracker_veto": False} for algo in registry.with_network("stack", "lstm")},
 }

@@ -366,7 +366,7 @@ class LayeredRQNAgent(Agent):
                                       weights=weights, slots=slots if c.avoid_prioritized else None))
         if c.avoid_prioritized:      # the Acquire Network keeps its own uniform batch
             b = self.replay.get(self.replay.sample_uniform(c.batch_size, self.rng))
-        stats.update(self.td_step("acquire", b, b["a"], b["r_acquire"]))
+        stats.update(self.td_step("acquire", b, b["a"], b["r_acquire"], c.acquire_gamma))
         if c.fusion == "packed":      # with "verdict" the Packed Network chooses nothing and is not trained
             bp = self.replay.get(self.replay.sample_uniform(c.batch_size, self.rng, exclude_newest=skip))
             r_p = self.lag_reward(bp["lag_fail"], bp["lag_d0"], bp["lag_d1"], bp["lag_frames"])
