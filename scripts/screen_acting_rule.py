@@ -22,7 +22,9 @@ protocol) with the rule that picks its heading changed, one variant after the ot
     python scripts/screen_acting_rule.py --model DIR --seed 5 --episodes 150 base veto threshold=1 greedy trackrule
     python scripts/screen_acting_rule.py --model DIR --scenario fast --speed 40 --seed 5 base veto
 
-Prints one JSON line per variant. Tune on seeds you never report (docs/reconstruction.md, section 9).
+Prints one JSON line per variant (``acquire_on_target``: the share of frames where the Acquire Network's
+argmax is the heading nearest the remembered target bearing, the heading its reward pays most for).
+Tune on seeds you never report (docs/reconstruction.md, section 9).
 """
 
 from __future__ import annotations
@@ -58,6 +60,9 @@ def flown(model: str, variant: str) -> LayeredRQNAgent:
     def q_values(self, x: np.ndarray, state: dict):
         qs, nxt = plain(self, x, state)
         self._bearing_n = x[:, ns + 1].astype(np.float64) * np.pi
+        on = qs["acquire"].argmax(dim=1).numpy() == heading_index(self._bearing_n)
+        self.on_target = getattr(self, "on_target", (0, 0))
+        self.on_target = (self.on_target[0] + int(on.sum()), self.on_target[1] + len(on))
         clear = torch.from_numpy(np.ascontiguousarray(x[:, -NUM_HEADINGS:]))   # the front end's clearance / 20
         if "greedy" in parts:
             h = heading_index(x[:, ns + 1].astype(np.float64) * np.pi)
@@ -129,13 +134,17 @@ def main() -> None:
             raise SystemExit(f"unknown variant part {bad[0]!r}; combine {', '.join(PARTS)} and threshold=T with +")
     extra = {} if args.speed is None else {"obstacle_speed": args.speed}
     for v in args.variants:
-        s = summarize(run_episodes(flown(args.model, v), args.scenario, mode="validation", episodes=args.episodes,
+        agent = flown(args.model, v)
+        s = summarize(run_episodes(agent, args.scenario, mode="validation", episodes=args.episodes,
                                    seed=args.seed, **extra))
         print(json.dumps({"variant": v, "scenario": args.scenario, "speed": args.speed, "seed": args.seed,
                           "episodes": args.episodes,
                           "success_rate": round(s["success_rate"], 3),
                           "collisions_mean": round(s["collisions_mean"], 3),
-                          "out_of_bounds": s["out_of_bounds"], "timeouts": s["timeouts"]}), flush=True)
+                          "out_of_bounds": s["out_of_bounds"], "timeouts": s["timeouts"],
+                          # frames where the Acquire Network's heading is the one nearest the (remembered) target
+                          "acquire_on_target": round(agent.on_target[0] / max(agent.on_target[1], 1), 3)}),
+              flush=True)
 
 
 if __name__ == "__main__":

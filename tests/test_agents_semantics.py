@@ -621,3 +621,22 @@ def test_a_one_frame_unroll_is_the_one_step_stored_state_update():
     for p, q in zip(agent.nets["avoid"].parameters(), other.nets["avoid"].parameters()):
         torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
     assert any(not torch.equal(p, q) for p, q in zip(agent.nets["avoid"].parameters(), before.parameters()))
+
+
+@pytest.mark.parametrize("g", [0.0, 0.5])
+def test_acquire_updates_discount_by_acquire_gamma(g):
+    """The Acquire Network's TD target is r + acquire_gamma * max Q_target(x', s'); the others keep theirs."""
+    agent = agents.make_agent("layered-rqn", "convergence",
+                              dict(SMALL_TD, buffer_size=4096, learning_starts=32, acquire_gamma=g))
+    _drive(agent, train.make_env("convergence", 2, max_frames_training=9), 40)
+    seen = {}
+    real = agent.td_step
+
+    def spy(name, b, a, r, gamma=None, done=None, last=None, weights=None, slots=None):
+        seen[name] = gamma
+        return real(name, b, a, r, gamma, done, last, weights=weights, slots=slots)
+
+    agent.td_step = spy
+    agent.update(np.zeros(2, bool))
+    assert seen["acquire"] == g
+    assert seen["avoid"] == agent.config.avoid_gamma
