@@ -190,8 +190,8 @@ class LayeredRQNConfig(CommonConfig):
     """Explore the Packed Network's choice with its own epsilon coin (besides the heading's coin)."""
     avoid_gamma: float = 0.95
     """Discount of the Avoid Network (paper: 0.99 for all; avoiding is a task of a few frames)."""
-    acquire_gamma: float = 0.9
-    """Discount of the Acquire Network (paper: 0.99; 0.9 sharpens its choice between neighbouring headings)."""
+    acquire_gamma: float = 0.99
+    """Discount of the Acquire Network (paper: 0.99; 0.9 sharpens its heading choice, but did not raise SR)."""
     avoid_bootstrap_at_target: bool = True
     """The Avoid Network bootstraps through reaching the target (that ends the episode, not its safety task)."""
     avoid_continuing: bool = True
