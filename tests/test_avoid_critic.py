@@ -411,3 +411,22 @@ def test_fusion_is_checked_and_the_options_it_would_ignore_are_errors():
         with pytest.raises(ValueError, match=key):
             from_mapping("layered-rqn", {"fusion": "verdict", key: True})
         assert getattr(from_mapping("layered-rqn", {"fusion": "packed", key: True}), key) is True
+
+
+def test_boxed_weight_weights_the_frames_the_front_end_finds_boxed_in():
+    agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, boxed_weight=4.0))
+    x = np.zeros((3, agent.in_dim), dtype=np.float32)
+    x[0, -16:] = -0.2                    # boxed in: no heading clear
+    x[1, -16:] = -0.2
+    x[1, -3] = 0.5                       # one heading clear
+    x[2, -16:] = 0.0                     # a clearance of exactly 0 is not clear either
+    b = {"x": x, "s_avoid": agent.initial_state(3)["s_avoid"], "y_avoid": np.ones((3, 16), dtype=np.float32)}
+    seen = {}
+    agent.safety_loss_step = lambda out, y, rows=None: seen.setdefault("rows", rows)
+    agent.safety_step(b)
+    np.testing.assert_array_equal(seen["rows"].numpy()[:, 0], [4.0, 1.0, 4.0])
+
+
+def test_boxed_weight_needs_the_front_end_and_the_truth_critic():
+    with pytest.raises(ValueError, match="boxed_weight"):
+        agents.make_agent("layered-rqn", "mixed", dict(SMALL, boxed_weight=4.0, avoid_critic="track"))

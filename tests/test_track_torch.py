@@ -74,7 +74,7 @@ def _assoc_tie(planner: TrackPlanner, arrays: dict, obs: np.ndarray, i: int, eps
     r = np.asarray(obs[i, :s], dtype=np.float64) * planner.range
     planner._fix_walls(e, r, scale)
     wall = planner._wall_pred(e, scale)
-    z, rz = planner._detections(r, (r < planner.range - 1e-6) & (r < wall - planner.wall_tol), s, width)
+    z, rz, _ = planner._detections(r, (r < planner.range - 1e-6) & (r < wall - planner.wall_tol), s, width)
     if not len(z) or not len(e.x):
         return None
     nu = z[None] + e.pos[None, None] - e.x[:, None, :2]

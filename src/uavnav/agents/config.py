@@ -222,6 +222,8 @@ class LayeredRQNConfig(CommonConfig):
     """Frames of holding a heading that the "truth" labels look ahead (the simulator's true future)."""
     safety_unsafe_weight: float = 10.0
     """Loss weight of "unsafe" labels in the "truth" critic's cross-entropy (they are rare)."""
+    boxed_weight: float = 1.0
+    """Loss weight of frames where the front end finds no heading clear ("truth" critic, tracker_input; 1: none)."""
     packed_sees_avoid: bool = False
     """The Packed Network also sees the Avoid Network's verdict on the Acquire Network's heading (2 inputs)."""
     tracker_input: bool = True
@@ -244,11 +246,11 @@ CONFIG_CLASSES: dict[str, type[CommonConfig]] = {name: registry.config_class(nam
 _POSITIVE_INT = {"batch_size", "buffer_size", "train_every", "frame_stack", "beta_episodes", "hidden", "layers",
                  "seq_len", "packed_hidden", "packed_layers", "tau", "torch_threads", "frames_per_update",
                  "avoid_n_step", "avoid_sequences", "safety_horizon", "tracker_tracks"}
-_UNIT = {"gamma", "avoid_gamma", "avoid_priority_alpha", "avoid_priority_beta",
+_UNIT = {"gamma", "avoid_gamma", "acquire_gamma", "avoid_priority_alpha", "avoid_priority_beta",
          "packed_gamma", "soft_update_keep", "eps_start", "eps_final", "eps_decay",
          "beta_start"}
 _POSITIVE = {"lr", "reward_scale", "avoid_reward_scale", "lr_avoid", "lr_acquire", "lr_packed", "huber_delta",
-             "safety_unsafe_weight", "safety_clip", "tracker_clip"}
+             "safety_unsafe_weight", "safety_clip", "tracker_clip", "boxed_weight"}
 _NONNEG = {"avoid_unroll", "grad_clip_norm", "zeta", "failure_punishment", "avoid_reward_offset", "alpha",
            "priority_eps", "learning_starts", "history"}
 
@@ -405,6 +407,10 @@ def _check_avoid_updates(cfg: LayeredRQNConfig) -> None:
 
 def _check_fusion(cfg: LayeredRQNConfig) -> None:
     """``fusion`` and the fields it makes meaningless (an error naming both, never silently ignored)."""
+    if cfg.boxed_weight != 1.0 and not (cfg.tracker_input and cfg.avoid_critic == "truth"):
+        raise ValueError("config key 'boxed_weight' needs tracker_input = true and avoid_critic = 'truth' (it weights "
+                         f"the frames the front end finds boxed in), got tracker_input = "
+                         f"{str(cfg.tracker_input).lower()}, avoid_critic = {cfg.avoid_critic!r}")
     if cfg.tracker_veto and not (cfg.tracker_input and cfg.avoid_critic != "td"):
         raise ValueError("config key 'tracker_veto' needs tracker_input = true and a dense avoid_critic ('truth' or "
                          f"'track'), got tracker_input = {str(cfg.tracker_input).lower()}, avoid_critic = "

@@ -443,13 +443,21 @@ class LayeredRQNAgent(Agent):
     def safety_step(self, b: dict[str, np.ndarray]) -> dict[str, float]:
         """One supervised Avoid step on the dense labels, one LSTM step from each stored state."""
         out, _ = self.nets["avoid"].step(torch.from_numpy(b["x"]), torch.from_numpy(b["s_avoid"]))
-        return self.safety_loss_step(out, torch.from_numpy(b["y_avoid"]))
+        rows = None
+        if self.config.boxed_weight != 1.0:    # frames the front end finds boxed in (its clearances: the last 16)
+            boxed = (b["x"][:, -NUM_HEADINGS:] <= 0.0).all(axis=1)
+            rows = torch.from_numpy(np.where(boxed, self.config.boxed_weight, 1.0).astype(np.float32))[:, None]
+        return self.safety_loss_step(out, torch.from_numpy(b["y_avoid"]), rows)
 
-    def safety_loss_step(self, out: torch.Tensor, y: torch.Tensor) -> dict[str, float]:
-        """The dense critic's loss on outputs (B, 16) and labels (B, 16), one gradient step; its stats."""
+    def safety_loss_step(self, out: torch.Tensor, y: torch.Tensor,
+                         rows: torch.Tensor | None = None) -> dict[str, float]:
+        """The dense critic's loss on outputs (B, 16) and labels (B, 16) (``rows``: (B, 1) frame weights of
+        the "truth" critic), one gradient step; its stats."""
         c = self.config
         if c.avoid_critic == "truth":
             w = 1.0 + (c.safety_unsafe_weight - 1.0) * (1.0 - y)
+            if rows is not None:
+                w = w * rows
             loss = torch.nn.functional.binary_cross_entropy_with_logits(out, y, weight=w)
         else:
             loss = torch.nn.functional.smooth_l1_loss(out, y, beta=0.1)
