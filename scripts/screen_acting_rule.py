@@ -14,8 +14,8 @@ protocol) with the rule that picks its heading changed, one variant after the ot
                    ``track`` does, instead of by the lower index
     boxlearned     where the front end finds no heading clear, the Avoid Network's output decides alone (it was
                    taught by the simulator's truth, the tracker's fallback only ranks its own predictions)
-    exact          the safe-heading rule's "else the safest" ranked exactly (float64), not by float32 scores
-                   1e6 - safety that tie every heading within 1/16 of the safest (the first then wins)
+    exact          the safe-heading rule's "else the safest" ranked exactly: the agent's own rule since session 7
+                   (a no-op now; before, its float32 score 1e6 - safety tied every heading within 1/16 of the safest)
     exacttie       exact, and among equally near safe headings the safer one (not the lower index)
     A+B            both changes, e.g. greedy+trackrule, veto+threshold=1
 
@@ -73,30 +73,20 @@ def flown(model: str, variant: str) -> LayeredRQNAgent:
         return qs, nxt
 
     agent.q_values = q_values.__get__(agent)
-    if "tiebreak" in parts:
+    tie = "safer" if "exacttie" in parts else "bearing" if "tiebreak" in parts else None
+    if tie:
         def safe_heading(safety_nk: np.ndarray, wanted_n: np.ndarray) -> np.ndarray:
-            ks = np.arange(safety_nk.shape[1])
-            steps = np.abs(ks[None, :] - np.asarray(wanted_n)[:, None]) % safety_nk.shape[1]
-            steps = np.minimum(steps, safety_nk.shape[1] - steps)
-            exact = np.angle(np.exp(1j * (2 * np.pi * ks[None, :] / NUM_HEADINGS - agent._bearing_n[:, None])))
-            score = np.where(safety_nk > 0.0, steps + 1e-3 * np.abs(exact), 1e6 - safety_nk)
-            return np.argmin(score, axis=1)
-
-        agent.safe_heading = safe_heading
-    if "exact" in parts or "exacttie" in parts:
-        def safe_heading(safety_nk: np.ndarray, wanted_n: np.ndarray) -> np.ndarray:
-            s = np.asarray(safety_nk, dtype=np.float64)
-            ks = np.arange(s.shape[1])
-            steps = np.abs(ks[None, :] - np.asarray(wanted_n)[:, None]) % s.shape[1]
-            steps = np.minimum(steps, s.shape[1] - steps)
-            safe = s > 0.0
-            st = np.where(safe, steps, 10 ** 6)
-            if "exacttie" in parts:
-                best = st == st.min(axis=1, keepdims=True)
-                a_safe = np.where(best, s, -np.inf).argmax(axis=1)
-            else:
-                a_safe = st.argmin(axis=1)
-            return np.where(safe.any(axis=1), a_safe, s.argmax(axis=1))
+            """``LayeredRQNAgent.safe_heading`` with another tie-break among equally near safe headings."""
+            k = safety_nk.shape[1]
+            ks = np.arange(k)
+            steps = np.abs(ks[None, :] - np.asarray(wanted_n)[:, None]) % k
+            steps = np.minimum(steps, k - steps)
+            safe = safety_nk > 0.0
+            st = np.where(safe, steps, k)
+            nearest = st == st.min(axis=1, keepdims=True)
+            key = (np.asarray(safety_nk, dtype=np.float64) if tie == "safer" else
+                   -np.abs(np.angle(np.exp(1j * (2 * np.pi * ks[None, :] / k - agent._bearing_n[:, None])))))
+            return np.where(safe.any(axis=1), np.where(nearest, key, -np.inf).argmax(axis=1), safety_nk.argmax(axis=1))
 
         agent.safe_heading = safe_heading
     if "boxlearned" in parts:

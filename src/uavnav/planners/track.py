@@ -118,18 +118,19 @@ class TrackPlanner:
             raise ValueError(f"track: speeds must be a list of non-negative numbers, got {speeds!r}") from None
         if any(not np.isfinite(v) or v < 0 for v in self.speeds):
             raise ValueError(f"track: speeds must be a list of non-negative numbers, got {speeds!r}")
-        self.hyp_sigma = float(hyp_sigma)
         try:
             self.fallback = tuple((float(m), float(g), int(h)) for m, g, h in fallback)
         except (TypeError, ValueError):
             raise ValueError(f"track: fallback must be a list of (margin, widen gain, horizon) triples, got "
                              f"{fallback!r}") from None
         try:
-            self.boxed = () if not boxed else tuple(float(v) for v in boxed)
+            self.boxed: tuple = ()
+            if boxed:
+                m, g, h, c = boxed
+                self.boxed = (float(m), float(g), int(h), float(c))
         except (TypeError, ValueError):
-            self.boxed = (0.0,)
-        if len(self.boxed) not in (0, 4):
-            raise ValueError(f"track: boxed must be () or (margin, widen gain, horizon, widen cap), got {boxed!r}")
+            raise ValueError(f"track: boxed must be () or (margin, widen gain, horizon, widen cap), got "
+                             f"{boxed!r}") from None
         if bearing not in BEARING_MODELS:
             raise ValueError(f"track: bearing must be one of {', '.join(BEARING_MODELS)}, got {bearing!r}")
         self.bearing = bearing
@@ -138,7 +139,8 @@ class TrackPlanner:
                 raise ValueError(f"track: {key} must be an integer >= {1 if key == 'horizon' else 0}, got {v!r}")
         for key, v in (("margin", margin), ("widen", widen), ("widen_cap", widen_cap), ("gate", gate),
                        ("birth_vel_std", birth_vel_std), ("q_floor", q_floor), ("range_std", range_std),
-                       ("group_tol", group_tol), ("wall_tol", wall_tol), ("drift_std", drift_std)):
+                       ("group_tol", group_tol), ("wall_tol", wall_tol), ("drift_std", drift_std),
+                       ("hyp_sigma", hyp_sigma)):
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not np.isfinite(v) or v < 0:
                 raise ValueError(f"track: {key} must be a non-negative number, got {v!r}")
         self.target = GreedyPlanner(diagonal=diagonal, uav_speed=uav_speed)
@@ -147,6 +149,7 @@ class TrackPlanner:
         self.size, self.range, self.drift_std = float(size), float(sensor_range), float(drift_std)
         self.horizon, self.margin, self.widen, self.widen_cap = int(horizon), float(margin), float(widen), \
             float(widen_cap)
+        self.hyp_sigma = float(hyp_sigma)
         self.gate, self.birth_vel_std, self.q_floor, self.range_std = float(gate), float(birth_vel_std), \
             float(q_floor), float(range_std)
         self.group_tol, self.wall_tol, self.max_misses, self.wall_frames = float(group_tol), float(wall_tol), \
@@ -175,9 +178,8 @@ class TrackPlanner:
             clear = self._assess(e, readings(obs[i]) * self.range, num_sectors)
             if self.fallback and not (clear > 0).any():
                 clear = self._relaxed(e, clear)
-            if self.boxed and not (clear > 0).any():
-                m_, g_, h_, c_ = self.boxed
-                clear = np.where(clear <= -1e8, clear, self.clearance(e, float(m_), float(g_), int(h_), float(c_)))
+            if self.boxed and not (clear > 0).any():           # known walls (-1e9) stay excluded
+                clear = np.where(clear <= -1e8, clear, self.clearance(e, *self.boxed))
             a[i] = self._pick(clear, float(want[i]), e.last)
             self._advance(e, int(a[i]))
         return a, TrackState(off - self.uav_speed * UNIT_HEADINGS[a], envs)
@@ -300,7 +302,8 @@ class TrackPlanner:
         return out
 
     def _detections(self, r: np.ndarray, obstacle: np.ndarray, s: int, width: float):
-        """Centres (D, 2) relative to the UAV and their covariances (D, 2, 2) from the obstacle sectors."""
+        """Centres (D, 2) relative to the UAV, their covariances (D, 2, 2) and bearing spans (D, 3) from the
+        obstacle sectors: (lo, hi, range) of a one-sector detection's bearing interval, NaN bounds otherwise."""
         ks = np.flatnonzero(obstacle)
         if ks.size == 0:
             return np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros((0, 3))
@@ -328,18 +331,17 @@ class TrackPlanner:
         for g in groups:
             near = min(g, key=lambda k: r[k])
             dist = r[near] + self.obstacle_radius
+            half = math.asin(min(self.obstacle_radius / max(dist, 1e-9), 1.0))     # the disc's angular radius
             if len(g) == 2:
                 k0, k1 = g
                 # shared edge between consecutive sectors k0 and k1 (k1 = k0 + 1 mod s)
                 bearing = (k0 + 0.5) * width if (k0 + 1) % s == k1 else (k1 + 0.5) * width
-                half = math.asin(min(self.obstacle_radius / max(dist, 1e-9), 1.0))
                 sb = max(half, 1e-3) / math.sqrt(3.0)
                 spans.append([np.nan, np.nan, dist])
             else:
                 bearing = near * width
                 sb = width / math.sqrt(12.0)
-                pad = math.asin(min(self.obstacle_radius / max(dist, 1e-9), 1.0))
-                spans.append([bearing - 0.5 * width - pad, bearing + 0.5 * width + pad, dist])
+                spans.append([bearing - 0.5 * width - half, bearing + 0.5 * width + half, dist])
             c, sn = math.cos(bearing), math.sin(bearing)
             rot = np.array([[c, -sn], [sn, c]])
             cov = rot @ np.diag([self.range_std ** 2, (dist * sb) ** 2 + self.range_std ** 2]) @ rot.T
@@ -464,7 +466,7 @@ class TrackPlanner:
     def clearance(self, e: _Env, margin: float | None = None, widen_gain: float | None = None,
                   horizon: int | None = None, cap: float | None = None) -> np.ndarray:
         """Worst clearance (metres, negative = predicted contact) of each of the 16 headings over the tracks
-        (``margin``, ``widen_gain``, ``horizon``: the planner's settings unless given)."""
+        (``margin``, ``widen_gain``, ``horizon``, ``cap``: the planner's settings unless given)."""
         margin = self.margin if margin is None else margin
         widen_gain = self.widen if widen_gain is None else widen_gain
         horizon = self.horizon if horizon is None else horizon
@@ -484,7 +486,7 @@ class TrackPlanner:
         for k in range(horizon):
             var = pv + 2 * (k + 1) * pc + (k + 1) ** 2 * vv
             sigma = np.sqrt(np.maximum(0.5 * var, 0.0))
-            widen = np.minimum(widen_gain * sigma, cap)                  # (T,)
+            widen = np.minimum(widen_gain * sigma, cap)                            # (T,)
             ca = segment_closest_approach(d0 + k * dv, dv)                          # frame k+1's segments
             worst = np.minimum(worst, (ca - reach - widen[None, :]).min(axis=1))
         return worst
@@ -494,7 +496,7 @@ class TrackPlanner:
         the first that finds a heading clear (known walls stay excluded); else the original ones."""
         walls = clear <= -1e8
         for margin, gain, horizon in self.fallback:
-            c = np.where(walls, clear, self.clearance(e, float(margin), float(gain), int(horizon)))
+            c = np.where(walls, clear, self.clearance(e, margin, gain, horizon))
             if (c > 0).any():
                 return c
         return clear
