@@ -101,6 +101,33 @@ def heading_features(pl, e, clear: np.ndarray, r: np.ndarray) -> np.ndarray:
     return f
 
 
+def tree_clearance(pl, e, first: int = 1) -> np.ndarray:
+    """(16, 16) worst clearance of flying heading h1 for ``first`` frames, then h2 for the rest of the horizon,
+    with ``track``'s widened clearance per frame (h1 == h2: ``track``'s own clearance of holding h1)."""
+    t = e.x.shape[0]
+    if t == 0:
+        return np.full((NUM_HEADINGS, NUM_HEADINGS), np.inf)
+    step = pl.uav_speed * UNIT_HEADINGS                                          # (16, 2)
+    d0 = (e.pos[None, :] - e.x[:, :2])[None, None]                               # (1, 1, T, 2)
+    v = e.x[None, None, :, 2:]
+    dv1 = step[:, None, None, :] - v                                             # (16, 1, T, 2)
+    dv2 = step[None, :, None, :] - v                                             # (1, 16, T, 2)
+    reach = pl.uav_radius + pl.obstacle_radius + pl.margin
+    ps = e.p
+    pv, pc, vv = ps[:, 0, 0] + ps[:, 1, 1], ps[:, 0, 2] + ps[:, 1, 3], ps[:, 2, 2] + ps[:, 3, 3]
+    worst = np.full((NUM_HEADINGS, NUM_HEADINGS), np.inf)
+    for k in range(pl.horizon):
+        var = pv + 2 * (k + 1) * pc + (k + 1) ** 2 * vv
+        widen = np.minimum(pl.widen * np.sqrt(np.maximum(0.5 * var, 0.0)), pl.widen_cap)
+        if k < first:
+            start, dv = d0 + k * dv1, np.broadcast_to(dv1, (16, 16, t, 2))
+        else:
+            start, dv = d0 + first * dv1 + (k - first) * dv2, np.broadcast_to(dv2, (16, 16, t, 2))
+        ca = segment_closest_approach(np.broadcast_to(start, (16, 16, t, 2)), dv)
+        worst = np.minimum(worst, (ca - reach - widen).min(axis=2))
+    return worst
+
+
 class Collect:
     """``track`` flying, logging (features, truth) every frame; ``explore`` of the headings random."""
 
@@ -145,8 +172,8 @@ class Collect:
 class FeaturePlanner:
     """A TrackPlanner that stores each env's heading features (``e.feat``) before it picks a heading."""
 
-    def __init__(self, planner, critic=None, tau: float = 0.2) -> None:
-        self.p, self.critic, self.tau = planner, critic, tau
+    def __init__(self, planner, critic=None, tau: float = 0.2, boxed_only: bool = False, tree: int = 0) -> None:
+        self.p, self.critic, self.tau, self.boxed_only, self.tree = planner, critic, tau, boxed_only, tree
         self.name = "track-critic"
         self.uses_ground_truth = False
         self.accepts_active = True
@@ -170,7 +197,11 @@ class FeaturePlanner:
             r = readings(obs64[i]) * pl.range
             clear = pl._assess(e, r, s)
             e.feat = heading_features(pl, e, clear, r)
-            if self.critic is None:
+            boxed = not (clear > 0).any()
+            if self.tree and (boxed or not self.boxed_only):
+                tree = tree_clearance(pl, e, self.tree).max(axis=1)
+                a[i] = pl._pick(np.where(clear <= -1e8, clear, tree), float(want[i]), e.last)
+            elif self.critic is None or (self.boxed_only and not boxed):
                 a[i] = pl._pick(clear, float(want[i]), e.last)
             else:
                 with torch.no_grad():
@@ -214,7 +245,21 @@ def main() -> None:
     ap.add_argument("--drop", nargs="*", default=[], help="feature names to leave out (ablation)")
     ap.add_argument("--epochs", type=int, default=8)
     ap.add_argument("--cache", default=None, help="npz of the collected samples: written once, then read")
+    ap.add_argument("--boxed-only", action="store_true", help="the critic decides only where track finds none clear")
+    ap.add_argument("--tree", type=int, default=0,
+                    help="no critic: fly the heading whose best two-segment plan (it TREE frames, then any) is clear")
     a = ap.parse_args()
+    if a.tree:
+        out = {"tree": a.tree, "boxed_only": a.boxed_only}
+        for sd in a.seeds:
+            for name, pol in (("track", FeaturePlanner(make_planner("track", "mixed"))),
+                              ("tree", FeaturePlanner(make_planner("track", "mixed"), boxed_only=a.boxed_only,
+                                                      tree=a.tree))):
+                res = run_episodes(pol, "mixed", "validation", a.episodes, sd, num_envs=a.episodes)
+                out[f"seed{sd}_{name}"] = float(np.mean([r["success"] for r in res]))
+                out[f"seed{sd}_{name}_coll"] = float(np.mean([r["collisions"] for r in res]))
+            print(json.dumps(out), flush=True)
+        return
     t0 = time.time()
     xs, ys = [], []
     cache = Path(a.cache) if a.cache else None
@@ -236,6 +281,7 @@ def main() -> None:
     x = x[:, keep]
     print(f"{len(x)} heading samples, unsafe share {y.mean():.3f}", flush=True)
     net = fit(x, y, a.epochs)
+
     class Pick(nn.Module):
         def forward(self, f):
             return net(f[:, keep])
@@ -246,8 +292,8 @@ def main() -> None:
                             num_envs=a.episodes)
         out[f"seed{sd}_track"] = float(np.mean([r["success"] for r in base]))
         for tau in a.taus:
-            res = run_episodes(FeaturePlanner(make_planner("track", "mixed"), full, tau), "mixed", "validation",
-                               a.episodes, sd, num_envs=a.episodes)
+            res = run_episodes(FeaturePlanner(make_planner("track", "mixed"), full, tau, a.boxed_only), "mixed",
+                               "validation", a.episodes, sd, num_envs=a.episodes)
             out[f"seed{sd}_tau{tau}"] = float(np.mean([r["success"] for r in res]))
             out[f"seed{sd}_tau{tau}_coll"] = float(np.mean([r["collisions"] for r in res]))
         print(json.dumps(out), flush=True)

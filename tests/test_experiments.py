@@ -198,3 +198,13 @@ def test_shipping_models_keeps_only_what_evaluation_needs(tmp_path, capsys):
     agent = load(str(d))
     assert agent.metadata["algo"] in d.name
     assert load(str(tmp_path / "models" / "layered-rqn-paper-mixed")).in_dim == 18
+
+
+def test_shipped_seed_follows_the_tuning_choice_only_where_the_grid_trained_it():
+    from uavnav.experiments.reproduce import SHIP_SEEDS, shipped_seed
+
+    assert SHIP_SEEDS[("table3", "layered-rqn")] == 1             # the choice on tuning seeds (rung 4q)
+    assert shipped_seed("table3", "layered-rqn", (0, 1, 2)) == 1
+    assert shipped_seed("table3", "layered-rqn", (0,)) == 0       # --quick trains seed 0 only
+    assert shipped_seed("table3", "dqn", (0, 1, 2)) == 0          # everything else ships seed 0
+    assert shipped_seed("fig8", "layered-rqn", (0, 1, 2)) == 0

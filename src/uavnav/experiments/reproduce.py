@@ -1,7 +1,7 @@
 """One of the paper's experiments end to end (what ``uavnav reproduce NAME`` does), and the shipped models.
 
 :func:`reproduce` plans the experiment's jobs, runs those not done yet, renders its figures and its RESULTS.md
-section; :func:`ship_models` trains (or reuses) the seed-0 runs that models/ is copied from.
+section; :func:`ship_models` trains (or reuses) the runs that models/ is copied from (seed 0 unless SHIP_SEEDS says).
 """
 
 from __future__ import annotations
@@ -21,7 +21,11 @@ ROOT = paths.work_root()
 NAMES = ("fig5", "table2", "fig6", "fig7", "table3", "fig8", "smoke", "models")
 """What ``uavnav reproduce`` accepts: the experiments (configs/experiments/NAME.toml) and 'models'."""
 MODEL_SOURCES = ("table3", "fig8")
-"""Shipped models are the seed-0 runs of these experiments' training grids (mixed and fast)."""
+"""Shipped models are runs of these experiments' training grids (mixed and fast): seed 0 unless SHIP_SEEDS says."""
+SHIP_SEEDS = {("table3", "layered-rqn"): 1}
+"""(experiment, algo) -> the training seed shipped instead of 0, chosen by SR on tuning evaluation seeds that are
+never reported: ``python scripts/select_shipped.py table3 layered-rqn --seeds 5 6 8 9 --episodes 300``
+(docs/reconstruction.md, section 9, rung 4q). A grid without that seed (``--quick``) ships its seed 0."""
 SHIPPED = (*registry.ALGOS, "layered-rqn-paper")
 """Which of those runs are shipped: our algorithms and the paper's Layered-RQN (not the peers or other variants)."""
 
@@ -100,10 +104,16 @@ def reproduce(name: str, *, executor: str = "local", workers: int = 2, ray_addre
     return summary, body
 
 
+def shipped_seed(experiment: str, algo: str, seeds: Any) -> int:
+    """The training seed of ``algo`` in ``experiment``'s grid (training seeds ``seeds``) that models/ ships."""
+    seed = SHIP_SEEDS.get((experiment, algo), 0)
+    return seed if seed in tuple(seeds) else 0
+
+
 def ship_models(runs: Path, out: str | Path | None = None, *, quick: bool = False, executor: str = "local",
                 workers: int = 2, ray_address: str | None = None, progress: bool = True) -> dict[str, Any]:
-    """Train (or reuse) the seed-0 runs of the mixed and fast grids and copy their models into ``out``
-    (default models/, models/quick/); ``{"models": [the directories written]}``."""
+    """Train (or reuse) the shipped runs of the mixed and fast grids (:func:`shipped_seed`) and copy their models
+    into ``out`` (default models/, models/quick/); ``{"models": [the directories written]}``."""
     from uavnav.agents import load
     from uavnav.experiments import spec
     from uavnav.experiments.jobs import plan
@@ -112,7 +122,8 @@ def ship_models(runs: Path, out: str | Path | None = None, *, quick: bool = Fals
     for name in MODEL_SOURCES:
         exp = spec.load(name, quick=quick)
         trains, _ = plan(exp, runs)
-        jobs += [j for j in trains if j["seed"] == 0 and j["algo"] in SHIPPED]
+        jobs += [j for j in trains if j["algo"] in SHIPPED
+                 and j["seed"] == shipped_seed(name, j["algo"], exp.train.seeds)]
     done = execute(jobs, executor, workers, ray_address, what="models: training", progress=progress)
     dest_root = Path(out) if out else ROOT / "models" / ("quick" if quick else "")
     shipped = []
