@@ -172,8 +172,10 @@ class Collect:
 class FeaturePlanner:
     """A TrackPlanner that stores each env's heading features (``e.feat``) before it picks a heading."""
 
-    def __init__(self, planner, critic=None, tau: float = 0.2, boxed_only: bool = False, tree: int = 0) -> None:
+    def __init__(self, planner, critic=None, tau: float = 0.2, boxed_only: bool = False, tree: int = 0,
+                 prefer: tuple = ()) -> None:
         self.p, self.critic, self.tau, self.boxed_only, self.tree = planner, critic, tau, boxed_only, tree
+        self.prefer = tuple(prefer)
         self.name = "track-critic"
         self.uses_ground_truth = False
         self.accepts_active = True
@@ -201,6 +203,13 @@ class FeaturePlanner:
             if self.tree and (boxed or not self.boxed_only):
                 tree = tree_clearance(pl, e, self.tree).max(axis=1)
                 a[i] = pl._pick(np.where(clear <= -1e8, clear, tree), float(want[i]), e.last)
+            elif self.prefer and not boxed:      # among clear headings: near the target, and clear by C metres
+                w, c = self.prefer
+                ks = np.arange(NUM_HEADINGS)
+                dist = np.abs(float(want[i]) - ks) % NUM_HEADINGS
+                dist = np.minimum(dist, NUM_HEADINGS - dist)
+                cost = dist + w * np.maximum(0.0, c - np.minimum(clear, c)) / c + np.where(ks == e.last, -1e-3, 0.0)
+                a[i] = int(np.argmin(np.where(clear > 0.0, cost, np.inf)))
             elif self.critic is None or (self.boxed_only and not boxed):
                 a[i] = pl._pick(clear, float(want[i]), e.last)
             else:
@@ -248,7 +257,18 @@ def main() -> None:
     ap.add_argument("--boxed-only", action="store_true", help="the critic decides only where track finds none clear")
     ap.add_argument("--tree", type=int, default=0,
                     help="no critic: fly the heading whose best two-segment plan (it TREE frames, then any) is clear")
+    ap.add_argument("--prefer", type=float, nargs=2, default=(), metavar=("W", "C"),
+                    help="no critic: among clear headings minimise steps to the target + W * (C - clearance)+ / C")
     a = ap.parse_args()
+    if a.prefer:
+        out = {"prefer": list(a.prefer)}
+        for sd in a.seeds:
+            res = run_episodes(FeaturePlanner(make_planner("track", "mixed"), prefer=a.prefer), "mixed", "validation",
+                               a.episodes, sd, num_envs=a.episodes)
+            out[f"seed{sd}"] = float(np.mean([r["success"] for r in res]))
+            out[f"seed{sd}_coll"] = float(np.mean([r["collisions"] for r in res]))
+        print(json.dumps(out), flush=True)
+        return
     if a.tree:
         out = {"tree": a.tree, "boxed_only": a.boxed_only}
         for sd in a.seeds:
