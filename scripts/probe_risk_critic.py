@@ -152,8 +152,7 @@ class Collect:
         rows = range(len(obs)) if active is None else np.flatnonzero(active)
         for i in rows:
             e = state.envs[i]
-            # features of the frame as the tracker saw it before moving: undo nothing; recompute from e
-            self.xs.append(e.feat)
+            self.xs.append(e.feat)          # the features of the frame, stored by FeaturePlanner before it moved
             self.ys.append(~truth[i])
         coin = self.rng.random(len(a)) < self.explore
         if coin.any():       # explored frames fly another heading: re-advance those envs' trackers
@@ -170,12 +169,14 @@ class Collect:
 
 
 class FeaturePlanner:
-    """A TrackPlanner that stores each env's heading features (``e.feat``) before it picks a heading."""
+    """A TrackPlanner that picks by ``track``'s rule, the critic, ``tree`` or ``prefer``; with a critic or
+    ``features`` it stores each env's heading features (``e.feat``) before it picks a heading."""
 
     def __init__(self, planner, critic=None, tau: float = 0.2, boxed_only: bool = False, tree: int = 0,
                  prefer: tuple = ()) -> None:
         self.p, self.critic, self.tau, self.boxed_only, self.tree = planner, critic, tau, boxed_only, tree
         self.prefer = tuple(prefer)
+        self.features = critic is not None            # Collect sets it; the other rules do not read them
         self.name = "track-critic"
         self.uses_ground_truth = False
         self.accepts_active = True
@@ -198,7 +199,8 @@ class FeaturePlanner:
             e = state.envs[i]
             r = readings(obs64[i]) * pl.range
             clear = pl._assess(e, r, s)
-            e.feat = heading_features(pl, e, clear, r)
+            if self.features:
+                e.feat = heading_features(pl, e, clear, r)
             boxed = not (clear > 0).any()
             if self.tree and (boxed or not self.boxed_only):
                 tree = tree_clearance(pl, e, self.tree).max(axis=1)
@@ -289,6 +291,7 @@ def main() -> None:
         print(f"loaded {cache}", flush=True)
     for cs in (a.collect_seeds if not xs else []):
         fp = FeaturePlanner(make_planner("track", "mixed"))
+        fp.features = True
         col = Collect(fp, a.horizon, a.explore, cs)
         run_episodes(col, "mixed", "validation", a.collect_episodes, cs, num_envs=a.collect_episodes)
         xs.append(np.concatenate(col.xs))
