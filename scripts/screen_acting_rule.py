@@ -17,10 +17,14 @@ protocol) with the rule that picks its heading changed, one variant after the ot
     exact          the safe-heading rule's "else the safest" ranked exactly: the agent's own rule since session 7
                    (a no-op now; before, its float32 score 1e6 - safety tied every heading within 1/16 of the safest)
     exacttie       exact, and among equally near safe headings the safer one (not the lower index)
+    front:K=V      the front end (``track``) built with its setting K = V (a Python literal), e.g.
+                   front:birth_vel_std=30; the networks are unchanged (eval only: they were trained on the default)
     A+B            both changes, e.g. greedy+trackrule, veto+threshold=1
 
     python scripts/screen_acting_rule.py --model DIR --seed 5 --episodes 150 base veto threshold=1 greedy trackrule
     python scripts/screen_acting_rule.py --model DIR --scenario fast --speed 40 --seed 5 base veto
+    python scripts/screen_acting_rule.py --model models/layered-rqn-fast --scenario fast --speed 40 --seed 5 \
+        --episodes 300 veto veto+front:birth_vel_std=30
 
 Prints one JSON line per variant (``acquire_on_target``: the share of frames where the Acquire Network's
 argmax is the heading nearest the remembered target bearing, the heading its reward pays most for).
@@ -30,7 +34,9 @@ Tune on seeds you never report (docs/reconstruction.md, section 9).
 from __future__ import annotations
 
 import argparse
+import ast
 import json
+import math
 
 import numpy as np
 import torch
@@ -41,9 +47,20 @@ from uavnav.agents.layered_rqn import LayeredRQNAgent
 from uavnav.eval.metrics import summarize
 from uavnav.eval.runner import run_episodes
 from uavnav.planners.base import heading_index
+from uavnav.planners.track import TrackPlanner
 from uavnav.sim.world import NUM_HEADINGS
 
 PARTS = ("base", "greedy", "veto", "trackrule", "boxtrack", "tiebreak", "exact", "exacttie", "boxlearned")
+
+
+def _front_setting(part: str) -> tuple[str, object]:
+    """("key", value) of a ``front:key=value`` variant part."""
+    key, sep, value = part[len("front:"):].partition("=")
+    try:
+        return key, ast.literal_eval(value) if sep else None
+    except (ValueError, SyntaxError):
+        raise SystemExit(f"variant part {part!r}: the value must be a Python literal, "
+                         "e.g. front:birth_vel_std=30") from None
 
 
 def flown(model: str, variant: str) -> LayeredRQNAgent:
@@ -53,6 +70,11 @@ def flown(model: str, variant: str) -> LayeredRQNAgent:
         raise SystemExit(f"--model {model}: needs a Layered-RQN model trained with tracker_input = true")
     parts = set(variant.split("+"))
     agent.config = C.merged(agent.config, tracker_veto="veto" in parts)
+    front = dict(_front_setting(p) for p in parts if p.startswith("front:"))
+    if front:
+        sc = agent.spec          # the geometry of LayeredRQNAgent.make_tracker, with the settings changed
+        agent.front = TrackPlanner(diagonal=sc.diagonal, uav_speed=sc.uav_speed, size=sc.diagonal / math.sqrt(2.0),
+                                   sensor_range=sc.sensor_range, **front)
     threshold = sum(float(p.split("=", 1)[1]) for p in parts if p.startswith("threshold="))
     ns = agent.spec.num_sectors
     plain = LayeredRQNAgent.q_values
@@ -119,9 +141,19 @@ def main() -> None:
     p.add_argument("variants", nargs="+")
     args = p.parse_args()
     for v in args.variants:
-        bad = [p for p in v.split("+") if p not in PARTS and not p.startswith("threshold=")]
+        bad = [p for p in v.split("+") if p not in PARTS and not p.startswith(("threshold=", "front:"))]
         if bad:
-            raise SystemExit(f"unknown variant part {bad[0]!r}; combine {', '.join(PARTS)} and threshold=T with +")
+            raise SystemExit(f"unknown variant part {bad[0]!r}; combine {', '.join(PARTS)}, threshold=T and "
+                             "front:K=V with +")
+        for part in v.split("+"):
+            if part.startswith("front:"):
+                key, value = _front_setting(part)
+                try:
+                    TrackPlanner(**{key: value})
+                except TypeError:
+                    raise SystemExit(f"variant part {part!r}: track has no setting {key!r}") from None
+                except ValueError as e:
+                    raise SystemExit(f"variant part {part!r}: {e}") from None
     extra = {} if args.speed is None else {"obstacle_speed": args.speed}
     for v in args.variants:
         agent = flown(args.model, v)

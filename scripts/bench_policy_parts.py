@@ -1,0 +1,154 @@
+"""Where does the exported policy step's batch-1 time go: the networks or the ``track`` front end? (issue 11)
+
+    .venv/bin/python scripts/bench_policy_parts.py [--model DIR] [--frames 800] [--rounds 3] [--json]
+
+Exports a Layered-RQN model with the tracker front end three ways and times the bare ``InferenceSession.run``
+at batch 1 on the same recorded frames (the agent flying validation episodes of ``mixed``, one env; state
+carried through the graph, reset at episode starts), interleaved in ``--rounds`` rounds so that machine
+load hits all alike:
+
+- ``full``: the graph ``uavnav export`` writes;
+- ``networks``: the same graph with the front end's clearance ring replaced by zeros (no tracker nodes): the
+  three LSTM networks, their heads, the veto and the fusion;
+- ``front_end``: the front end (clearances, then advance on the heading its ring prefers) with the
+  networks removed (the preprocessing and the target's dead reckoning stay).
+
+The two parts are not exact complements (``full`` - ``networks`` is the front end in place), but together
+they show which part a faster graph must shrink. Node counts are after onnxruntime's graph optimisation.
+Needs torch, onnx and onnxruntime (``uavnav[deploy]``). The variants are for timing only: their
+outputs are not the agent's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+
+def _variant(agent, name: str):
+    """The step module of ``agent`` changed to ``name`` (see the module docstring)."""
+    import torch
+
+    from uavnav.deploy import export as ex
+
+    module, heads = ex.build_step_module(agent)
+    module.eval()
+    if name == "networks":
+        module.track_ring = lambda obs, st: (obs[:, :16].float() * 0.0, None)
+    elif name == "front_end":
+        def step(obs, st):
+            nxt: dict = {}
+            x, offset, mid = ex._layered_input(module, obs, st, nxt, 0)
+            q = x[:, -16:]
+            a = torch.argmax(q, dim=1)
+            nxt["memory"] = module.fly(offset, a)
+            for k in ("s_avoid", "s_acquire", "s_packed"):
+                nxt[k] = st[k]
+            module.track_advance(mid, a, nxt)
+            return (a, q, a, q, q, q), nxt
+        module.step = step
+    inner = module.step
+
+    def carried(obs, st):                   # state the variant does not compute passes through
+        out, nxt = inner(obs, st)
+        for k in ex.TRACK_STATE:
+            nxt.setdefault(k, st[k])
+        return out, nxt
+
+    module.step = carried
+    return module, heads
+
+
+def _session(agent, name: str, folder: Path):
+    import onnx
+    import onnxruntime as ort
+    import torch
+
+    from uavnav.deploy import export as ex
+    from uavnav.deploy.policy import session_options
+
+    module, heads = _variant(agent, name)
+    states = ex.state_spec(agent)
+    st = agent.initial_state(2)
+    args = (torch.from_numpy(ex.probe_batch(agent, 2)),) + tuple(
+        torch.from_numpy(np.ascontiguousarray(st[s["name"]])) for s in states)
+    inputs = ["obs"] + [s["name"] for s in states]
+    outputs = heads + [s["next"] for s in states]
+    path = folder / f"{name}.onnx"
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(module, args, str(path), input_names=inputs, output_names=outputs, opset_version=17,
+                          dynamic_axes={k: {0: "batch"} for k in inputs + outputs}, dynamo=False)
+    so = session_options()
+    so.optimized_model_filepath = str(folder / f"{name}_opt.onnx")
+    sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    nodes = len(onnx.load(so.optimized_model_filepath).graph.node)
+    return sess, outputs, nodes
+
+
+def _time(sess, outputs, agent, states, xs, starts) -> np.ndarray:
+    init = {s["name"]: np.ascontiguousarray(agent.initial_state(1)[s["name"]]) for s in states}
+    present = {i.name for i in sess.get_inputs()}
+    feeds, ns = dict(init), []
+    for t in range(xs.shape[0]):
+        if starts[t, 0]:
+            feeds = dict(init)
+        feeds["obs"] = xs[t].astype(np.float32)
+        f = {k: v for k, v in feeds.items() if k in present}
+        t0 = time.perf_counter_ns()
+        res = sess.run(None, f)
+        ns.append(time.perf_counter_ns() - t0)
+        r = dict(zip(outputs, res))
+        for s in states:
+            feeds[s["name"]] = r[s["next"]]
+    return np.asarray(ns) / 1e3
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--model", default="models/layered-rqn-mixed", help="a Layered-RQN model with tracker_input")
+    ap.add_argument("--frames", type=int, default=800, help="recorded frames timed per round (default 800)")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (default 3)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    a = ap.parse_args(argv)
+    if a.frames < 1 or a.rounds < 1:
+        ap.error("--frames and --rounds must be >= 1")
+    import os
+
+    from uavnav import agents
+    from uavnav.deploy import export as ex
+    from uavnav.deploy.bench import _record
+
+    agent = agents.load(a.model)
+    if agent.algo != "layered-rqn" or not agent.config.tracker_input:
+        ap.error(f"--model {a.model!r}: needs a Layered-RQN model with tracker_input = true")
+    states = ex.state_spec(agent)
+    xs, starts = _record(agent, "mixed", 1, a.frames, 3)
+    names = ("full", "networks", "front_end")
+    with tempfile.TemporaryDirectory() as tmp:
+        built = {k: _session(agent, k, Path(tmp)) for k in names}
+        for k in names:                                        # warm-up
+            _time(built[k][0], built[k][1], agent, states, xs[:50], starts[:50])
+        times: dict = {k: [] for k in names}
+        for _ in range(a.rounds):
+            for k in names:
+                times[k].append(_time(built[k][0], built[k][1], agent, states, xs, starts))
+    out = {"model": a.model, "frames": a.frames, "rounds": a.rounds, "loadavg_1min_at_start": os.getloadavg()[0]}
+    for k in names:
+        us = np.concatenate(times[k])
+        out[k] = {"nodes": built[k][2], "us_p50": round(float(np.median(us)), 1),
+                  "us_p99": round(float(np.percentile(us, 99)), 1)}
+        print(f"{k:10s} {built[k][2]:4d} nodes  batch 1 p50 {out[k]['us_p50']:7.1f} us  p99 {out[k]['us_p99']:7.1f} us")
+    if a.json:
+        print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
