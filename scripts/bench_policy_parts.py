@@ -13,6 +13,10 @@ load hits all alike:
 - ``front_end``: the front end (clearances, then advance on the heading its ring prefers) with the
   networks removed (the preprocessing and the target's dead reckoning stay).
 
+On the same frames, in the same rounds, it also times the PyTorch agent (``numpy_front_end``: the agent's own
+numpy front end, ``front_pass`` then ``advance`` and ``pack`` as ``policy_step`` runs them; ``torch_act``: the
+whole ``act``), so that the front end's share of each side is measured, not guessed.
+
 The two parts are not exact complements (``full`` - ``networks`` is the front end in place), but together
 they show which part a faster graph must shrink. Node counts are after onnxruntime's graph optimisation.
 Needs torch, onnx and onnxruntime (``uavnav[deploy]``). The variants are for timing only: their
@@ -110,6 +114,27 @@ def _time(sess, outputs, agent, states, xs, starts) -> np.ndarray:
     return np.asarray(ns) / 1e3
 
 
+def _time_agent(agent, xs, starts) -> tuple[np.ndarray, np.ndarray]:
+    """Microseconds per frame of the agent's numpy front end and of its whole ``act`` (batch 1, state carried)."""
+    front, tracks = agent.front, int(agent.config.tracker_tracks)
+    state = agent.initial_state(1)
+    fe, act = [], []
+    for t in range(xs.shape[0]):
+        if starts[t, 0]:
+            state = agent.initial_state(1)
+        obs = xs[t]
+        t0 = time.perf_counter_ns()
+        a, nxt = agent.act(obs[0], state)                          # one observation, as bench act times it
+        t1 = time.perf_counter_ns()
+        _, after = agent.front_pass(front, obs, state)            # what act's front end did, once more
+        front.pack(front.advance(obs, after, np.atleast_1d(a)), tracks)
+        t2 = time.perf_counter_ns()
+        act.append(t1 - t0)
+        fe.append(t2 - t1)
+        state = nxt
+    return np.asarray(fe) / 1e3, np.asarray(act) / 1e3
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--model", default="models/layered-rqn-mixed", help="a Layered-RQN model with tracker_input")
@@ -122,10 +147,12 @@ def main(argv: list[str] | None = None) -> int:
     import os
 
     from uavnav import agents
+    from uavnav.agents.base import torch_threads
     from uavnav.deploy import export as ex
     from uavnav.deploy.bench import _record
 
     agent = agents.load(a.model)
+    torch_threads(int(agent.config.torch_threads))                 # as bench act and training run it
     if agent.algo != "layered-rqn" or not agent.config.tracker_input:
         ap.error(f"--model {a.model!r}: needs a Layered-RQN model with tracker_input = true")
     states = ex.state_spec(agent)
@@ -135,16 +162,22 @@ def main(argv: list[str] | None = None) -> int:
         built = {k: _session(agent, k, Path(tmp)) for k in names}
         for k in names:                                        # warm-up
             _time(built[k][0], built[k][1], agent, states, xs[:50], starts[:50])
-        times: dict = {k: [] for k in names}
+        _time_agent(agent, xs[:50], starts[:50])
+        times: dict = {k: [] for k in (*names, "numpy_front_end", "torch_act")}
         for _ in range(a.rounds):
             for k in names:
                 times[k].append(_time(built[k][0], built[k][1], agent, states, xs, starts))
+            fe, act = _time_agent(agent, xs, starts)
+            times["numpy_front_end"].append(fe)
+            times["torch_act"].append(act)
     out = {"model": a.model, "frames": a.frames, "rounds": a.rounds, "loadavg_1min_at_start": os.getloadavg()[0]}
-    for k in names:
+    for k in times:
         us = np.concatenate(times[k])
-        out[k] = {"nodes": built[k][2], "us_p50": round(float(np.median(us)), 1),
-                  "us_p99": round(float(np.percentile(us, 99)), 1)}
-        print(f"{k:10s} {built[k][2]:4d} nodes  batch 1 p50 {out[k]['us_p50']:7.1f} us  p99 {out[k]['us_p99']:7.1f} us")
+        out[k] = {"us_p50": round(float(np.median(us)), 1), "us_p99": round(float(np.percentile(us, 99)), 1)}
+        label = f"onnx {k}, {built[k][2]} nodes" if k in built else f"agent {k}"
+        if k in built:
+            out[k]["nodes"] = built[k][2]
+        print(f"{label:28s} batch 1 p50 {out[k]['us_p50']:7.1f} us  p99 {out[k]['us_p99']:7.1f} us")
     if a.json:
         print(json.dumps(out))
     return 0
