@@ -249,8 +249,21 @@ def test_the_shipped_scenarios_still_fit_and_the_placement_fraction_is_the_world
     w.reset(range(4))
     d = np.hypot(*(w.target_pos_n2 - w.uav_pos_n2).T)
     assert np.all((d >= 300.0) & (d <= 301.0))
-    # the largest radii the checks allow still make a world
-    World(make_scenario("convergence", obstacle_radius=249.0, uav_radius=20.0), 1).reset([0])
+    # the largest radii the checks allow still make a world, on every seed: where a start or target drawn first
+    # leaves the obstacles' 2 m square no room (within the spawn clearances), the world draws another pair
+    sc = make_scenario("convergence", obstacle_radius=249.0, uav_radius=20.0)
+    w, redrawn = World(sc, 1), 0
+    for seed in range(100):
+        rng = np.random.default_rng(seed)
+        start, target = w._draw_start_target(rng)
+        redrawn += w._draw_obstacles(rng, start, target) is None
+        w.seed(0, seed)
+        w.reset([0])
+        c = w.obs_pos_nm2[0]
+        assert np.all(np.hypot(*(c - w.uav_pos_n2[0]).T) >= sc.spawn_clear_start)
+        assert np.all(np.hypot(*(c - w.target_pos_n2[0]).T) >= sc.spawn_clear_target)
+        assert np.all((c >= 249.0) & (c <= 251.0))
+    assert redrawn > 0          # some of these seeds did need a second pair
 
 
 # ---------------------------------------------------------------------------------------- TOML files

@@ -21,6 +21,10 @@ import numpy as np
 
 from uavnav.sim.scenarios import MODES, PLACEMENT_BATCH, PLACEMENT_ROUNDS, Scenario, check_choice
 
+START_REDRAWS = 50
+"""Start/target pairs drawn before giving up when the obstacles find no room away from them (only huge obstacles
+ever need a second pair; the first pair's episode, and so every seeded stream, is unchanged otherwise)."""
+
 NUM_HEADINGS = 16
 HEADINGS = 2.0 * np.pi * np.arange(NUM_HEADINGS) / NUM_HEADINGS
 """Action k flies heading HEADINGS[k] (radians, counter-clockwise from +x)."""
@@ -106,14 +110,20 @@ class World:
 
     def _reset_one(self, i: int) -> None:
         s, rng = self.scenario, self.rngs[i]
-        start, target = self._draw_start_target(rng)
+        for _ in range(START_REDRAWS):
+            start, target = self._draw_start_target(rng)
+            obstacles = self._draw_obstacles(rng, start, target)
+            if obstacles is not None:
+                break
+        else:
+            raise RuntimeError("could not place obstacles; the spawn clearances leave no room")
         self.uav_pos_n2[i] = start
         self.target_pos_n2[i] = target
         b = math.atan2(target[1] - start[1], target[0] - start[0])
         k0 = int(round(b / (2 * math.pi) * NUM_HEADINGS)) % NUM_HEADINGS
         self.uav_heading_n[i] = HEADINGS[k0]
         self.last_action_n[i] = -1
-        self.obs_pos_nm2[i] = self._draw_obstacles(rng, start, target)
+        self.obs_pos_nm2[i] = obstacles
         self.obs_heading_nm[i] = rng.uniform(-math.pi, math.pi, self.m)
         self.obs_vel_nm2[i] = self.obstacle_speed_m[:, None] * np.stack(
             [np.cos(self.obs_heading_nm[i]), np.sin(self.obs_heading_nm[i])], axis=1)
@@ -154,7 +164,9 @@ class World:
         u = rng.uniform(s.margin, s.corner_size, (k, 2))
         return np.where(bits == 1, s.size - u, u)
 
-    def _draw_obstacles(self, rng: np.random.Generator, start: np.ndarray, target: np.ndarray) -> np.ndarray:
+    def _draw_obstacles(self, rng: np.random.Generator, start: np.ndarray, target: np.ndarray) -> np.ndarray | None:
+        """The obstacles' start centres (M, 2), or None where this start and target leave them no room (huge
+        obstacles: their centres' square can lie inside a spawn clearance); the caller then draws another pair."""
         s = self.scenario
         r = s.obstacle_radius
         out = np.zeros((0, 2))
@@ -165,7 +177,7 @@ class World:
             ok = (np.hypot(*(c - start).T) >= s.spawn_clear_start) & (np.hypot(*(c - target).T) >= s.spawn_clear_target)
             out = np.concatenate([out, c[ok]])
         if len(out) < self.m:
-            raise RuntimeError("could not place obstacles; the spawn clearances leave no room")
+            return None
         return out[: self.m].copy()
 
     # ------------------------------------------------------------------- step
