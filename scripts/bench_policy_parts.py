@@ -146,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--frames and --rounds must be >= 1")
     import os
 
+    load0 = round(os.getloadavg()[0], 2)
     from uavnav import agents
     from uavnav.agents.base import torch_threads
     from uavnav.deploy import export as ex
@@ -170,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
             fe, act = _time_agent(agent, xs, starts)
             times["numpy_front_end"].append(fe)
             times["torch_act"].append(act)
-    out = {"model": a.model, "frames": a.frames, "rounds": a.rounds, "loadavg_1min_at_start": os.getloadavg()[0]}
+    out = {"model": a.model, "frames": a.frames, "rounds": a.rounds, "loadavg_1min_at_start": load0}
     for k in times:
         us = np.concatenate(times[k])
         out[k] = {"us_p50": round(float(np.median(us)), 1), "us_p99": round(float(np.percentile(us, 99)), 1)}
