@@ -272,3 +272,39 @@ def test_onnx_export_runs_in_onnxruntime(rollouts, tmp_path):
                          tuple(torch.from_numpy(g) for g in got[1:]))
     assert ok.all(), f"onnxruntime's next state differs from torch's in rows {np.flatnonzero(~ok)}"
     print(f"onnx vs torch: max |dclear| {dc:.3g}, max |dstate| {ds:.3g}")
+
+
+def _greedy_reference(cost: np.ndarray, gate: float) -> np.ndarray:
+    """The planner's association written the slow way: the cheapest pair left within the gate (the first in
+    (track, detection) order on equal costs), drop its row and column, again."""
+    c = np.array(cost, dtype=np.float64)
+    out = np.zeros(c.shape, dtype=bool)
+    while True:
+        k = int(np.argmin(np.where(np.isnan(c), np.inf, c)))          # flat, C order: first on ties
+        i, j = divmod(k, c.shape[1])
+        if not c[i, j] <= gate:
+            return out
+        out[i, j] = True
+        c[i, :] = np.inf
+        c[:, j] = np.inf
+
+
+def test_mutual_best_association_is_greedy_on_ties_gates_and_nan():
+    from uavnav.deploy.track_torch import _mutual_best
+
+    rng = np.random.default_rng(0)
+    cases = 0
+    for trial in range(400):
+        t, d = int(rng.integers(1, 9)), int(rng.integers(1, 9))
+        # small integer costs tie often; inf marks no pair; a few NaN
+        cost = rng.integers(0, 6, (t, d)).astype(np.float64) if trial % 2 else rng.random((t, d)) * 8
+        cost[rng.random((t, d)) < 0.2] = np.inf
+        cost[rng.random((t, d)) < 0.03] = np.nan
+        want = _greedy_reference(cost, 4.0)
+        got = _mutual_best(torch.from_numpy(cost)[None], 4.0)[0].numpy()
+        assert (got == want).all(), (cost, want, got)
+        cases += int(want.sum() > 1)
+    assert cases > 100                  # most cases take several pairs, many through ties
+    batch = rng.random((5, 6, 7)) * 6     # rows of a batch are independent
+    got = _mutual_best(torch.from_numpy(batch), 4.0).numpy()
+    assert all((got[k] == _greedy_reference(batch[k], 4.0)).all() for k in range(5))

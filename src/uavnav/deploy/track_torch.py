@@ -2,10 +2,10 @@
 
 :class:`TrackFrontEnd` computes what the Layered-RQN agent's front end computes each frame
 (``clearances`` then ``advance``, with the acting state packed to ``max_tracks`` tracks between frames),
-on a batch of N envs, with fixed shapes and tensor ops only: no control flow on tensor values, no
-``.item()``, no data-dependent shapes; the one loop left runs over a constant range (the association
-rounds, 3 nodes each) and is unrolled when traced (the group walk, the walls' signatures, both axes and the
-horizon are tensor axes), so ``torch.onnx.export(..., opset_version=17, dynamo=False)`` (the exporter
+on a batch of N envs, with fixed shapes and tensor ops only: no ``.item()``, no data-dependent shapes, and
+one loop on tensor values, the association's rounds, scripted (``_mutual_best``) into one ONNX ``Loop`` that
+ends when no pair is left (the group walk, the walls' signatures, both axes and the horizon are tensor
+axes), so ``torch.onnx.export(..., opset_version=17, dynamo=False)`` (the exporter
 ``deploy/export.py`` uses) turns it into one graph with a dynamic batch axis that onnxruntime runs on CPU.
 Everything is float64. Written for onnxruntime at batch 1, where a node costs ~0.3-0.6 us before any work:
 scalar fills instead of ``full_like`` (no Shape/ConstantOfShape pairs), compaction as a 0/1 matrix product
@@ -15,7 +15,9 @@ broadcast leaves an innermost span of 5 elements runs ~7x slower than one whose 
 nodes after onnxruntime's graph optimisation, batch-1 p50 720-798 -> 462-549 us for ``forward``
 (``clearances`` and ``advance``) on recorded ``mixed`` frames, the same agreement with numpy
 (``scripts/bench_front_end.py [--parts]``, old (commit 358e993's ``src`` on ``PYTHONPATH``) and new
-alternating on the 2-core dev box). That is about the
+alternating on the 2-core dev box). Session 9: the association's 16 unrolled greedy rounds became
+``_mutual_best``'s few rounds in a ``Loop``: 584 -> 555 nodes, p50 410-413 -> 382-395 us (the same
+command, commit 54cd84a's ``src`` and the new one alternating). That is still about the
 numpy planner's own speed: the node count, not the arithmetic, is now most of the cost.
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
@@ -84,6 +86,7 @@ gate, of the drop distance or of a cut could in principle go either way; none wa
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import torch
@@ -109,6 +112,42 @@ def _inv2(a, b, c, d):
     """Entries of the inverse of [[a, b], [c, d]]."""
     det = a * d - b * c
     return d / det, -b / det, -c / det, a / det
+
+
+def _mutual_best(cost: torch.Tensor, gate: float) -> torch.Tensor:
+    """The planner's greedy gated association on (N, T, D) costs (inf: no pair): assign (N, T, D) bool.
+
+    Greedy takes the cheapest pair left within the gate (first in (track, detection) order on equal costs),
+    drops its track's and detection's other pairs, and again. Every pair that is the first minimum of both its
+    row and its column (in that order) is one greedy takes: a pair greedy takes before it is cheaper, or as
+    cheap and earlier, so it shares neither its track nor its detection. Taking all of them at once, dropping
+    their rows and columns and repeating therefore gives greedy's pairs exactly, in a few rounds instead of
+    min(T, D) (the global minimum is always one of them, so each round takes at least one pair). Scripted, the
+    loop is one ONNX ``Loop`` that stops when no pair is left within the gate (or after min(T, D) rounds, greedy's
+    most; a NaN cost counts as no pair, so that it cannot hide a row's or column's minimum).
+    """
+    t, d = cost.shape[1], cost.shape[2]
+    dropped = torch.full_like(cost, math.inf)
+    cost = torch.where(torch.isnan(cost), dropped, cost)
+    dets = torch.arange(d).view(1, 1, d)
+    tracks = torch.arange(t).view(1, t, 1)
+    assign = cost < -1.0                                   # all False (costs are >= 0 or inf)
+    live = cost <= gate
+    rounds, most = 0, min(t, d)
+    while bool(live.any()) and rounds < most:
+        rounds += 1
+        row_first = torch.argmin(cost, dim=2).unsqueeze(2)  # (N, T, 1): first on ties
+        col_first = torch.argmin(cost, dim=1).unsqueeze(1)  # (N, 1, D): first on ties
+        take = (dets == row_first) & (tracks == col_first) & live
+        assign = assign | take
+        cost = torch.where(take.any(2, keepdim=True) | take.any(1, keepdim=True), dropped, cost)
+        live = cost <= gate
+    return assign
+
+
+with warnings.catch_warnings():     # scripted, not traced: a traced loop would keep the probe's round count
+    warnings.simplefilter("ignore", DeprecationWarning)   # torch 2.13 calls torch.jit deprecated; it is pinned
+    _mutual_best = torch.jit.script(_mutual_best)
 
 
 def _compact(dest: torch.Tensor, size: int, tensors: list[torch.Tensor]) -> list[torch.Tensor]:
@@ -168,11 +207,6 @@ class TrackFrontEnd(nn.Module):
         self.register_buffer("wall_sks", torch.tensor(self.wall_sk, dtype=_F64))
         self.register_buffer("wall_axis", torch.tensor([w % 2 for w in range(4)], dtype=torch.int64))
         self.register_buffer("wall_far", torch.tensor([w < 2 for w in range(4)])[None, :])  # walls at size
-        row, col = torch.arange(t * s) // s, torch.arange(t * s) % s                # flat pair -> track, detection
-        conflict = torch.zeros(t * s + 1, t * s + 1, dtype=torch.bool)             # slot 0: the sentinel "stop"
-        conflict[1:, 1:] = (row[:, None] == row[None, :]) | (col[:, None] == col[None, :])
-        self.register_buffer("conflict", conflict)
-        self.stop = float(np.nextafter(self.gate, math.inf))
         self.register_buffer("inf", torch.tensor(math.inf, dtype=_F64))
         self.register_buffer("cov_pick", torch.tensor([0, 5, 2, 7, 10, 15], dtype=torch.int64))  # 00 11 02 13 22 33
         h = self.horizon                                              # the horizon frames as one axis
@@ -270,19 +304,7 @@ class TrackFrontEnd(nn.Module):
         n0, n1 = nu[:, 0], nu[:, 1]
         cost = n0 * (i00 * n0 + i01 * n1) + n1 * (i10 * n0 + i11 * n1)               # (N, T, D)
         cost = torch.where(tvalid[:, :, None] & dvalid[:, None, :], cost, self.inf)
-        # greedy: pick the cheapest pair left, within the gate, and drop its track's and detection's other
-        # pairs; again. Slot 0 is a sentinel costing the next float above the gate: argmin (first on ties)
-        # takes it exactly when no pair left is within the gate, and it removes nothing, so every later
-        # round takes it too. Pair (i, j) is slot 1 + i * S + j.
-        cm = nn.functional.pad(cost.reshape(-1, 1, t * s), (1, 0), value=self.stop)  # (N, 1, 1 + T * S)
-        picks = []
-        for _ in range(min(t, s)):
-            idx = torch.argmin(cm, dim=2)                                            # (N, 1): first on ties
-            picks.append(idx)
-            cm = torch.where(self.conflict[idx], self.inf, cm)                       # its track's, its detection's
-        pick = torch.cat(picks, 1)                                                   # (N, rounds)
-        flat_ids = torch.arange(1, t * s + 1, dtype=torch.int64)
-        return (flat_ids[None, None, :] == pick[..., None]).any(1).reshape(-1, t, s)
+        return _mutual_best(cost, self.gate)
 
     def _kalman(self, z, rz, x, p, assign):
         """The Kalman update of the assigned tracks: (x, p, used_t (N, T), used_d (N, S))."""
