@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import ast
 import json
-import math
 
 import numpy as np
 import torch
@@ -72,9 +71,7 @@ def flown(model: str, variant: str) -> LayeredRQNAgent:
     agent.config = C.merged(agent.config, tracker_veto="veto" in parts)
     front = dict(_front_setting(p) for p in parts if p.startswith("front:"))
     if front:
-        sc = agent.spec          # the geometry of LayeredRQNAgent.make_tracker, with the settings changed
-        agent.front = TrackPlanner(diagonal=sc.diagonal, uav_speed=sc.uav_speed, size=sc.diagonal / math.sqrt(2.0),
-                                   sensor_range=sc.sensor_range, **front)
+        agent.front = agent.make_tracker(**front)
     threshold = sum(float(p.split("=", 1)[1]) for p in parts if p.startswith("threshold="))
     ns = agent.spec.num_sectors
     plain = LayeredRQNAgent.q_values

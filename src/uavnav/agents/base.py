@@ -197,13 +197,14 @@ class Agent:
         """(network input (N, obs_dim), target offset now (N, 2)) with the target memory applied."""
         return network_input(obs, state["memory"], self.spec, self.config.target_memory)
 
-    def make_tracker(self):
-        """A ``track`` planner for this agent's geometry (a peer of the agents: a teacher or a front end)."""
+    def make_tracker(self, **settings: Any):
+        """A ``track`` planner for this agent's geometry (a peer of the agents: a teacher or a front end);
+        ``settings``: other ``TrackPlanner`` settings than its defaults (screens only: the agents use none)."""
         from uavnav.planners.track import TrackPlanner
 
         sc = self.spec
         return TrackPlanner(diagonal=sc.diagonal, uav_speed=sc.uav_speed, size=sc.diagonal / math.sqrt(2.0),
-                            sensor_range=sc.sensor_range)
+                            sensor_range=sc.sensor_range, **settings)
 
     def remember(self, offset: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """The memory after flying ``actions``: the offset dead-reckoned one frame."""
