@@ -6,10 +6,11 @@ Exports ``uavnav.deploy.track_torch.TrackFrontEnd.forward`` (``clearances`` then
 exported policy step runs per frame besides the networks) for the scenario's geometry, counts the nodes
 onnxruntime keeps after its graph optimisation (by op type), and times ``InferenceSession.run`` at batch 1
 on recorded frames of the numpy planner flying validation episodes (its state carried through the graph).
-``--parts`` also exports and times each stage (walls, detections, association, Kalman update, births,
-clearance, wall check, advance) on its own. ``--node-cost`` times onnxruntime's cost per node: chains of 400
-float64 Adds on a small (1, 16) and a clearance-sized (1, 3840) tensor, and a broadcast Add whose innermost
-span is 5 elements against one whose broadcast axis leads. Needs torch, onnx and onnxruntime (``uavnav[deploy]``).
+``--parts`` also exports and times each stage (walls, detections, association cost, association, Kalman update,
+packing the kept tracks and births, clearance, wall check, predict) on its own. ``--node-cost`` times onnxruntime's
+cost per node: chains of 400 float64 Adds on a small (1, 16) and a clearance-sized (1, 3840) tensor, and a
+broadcast Add whose innermost span is 5 elements against one whose broadcast axis leads.
+Needs torch, onnx and onnxruntime (``uavnav[deploy]``).
 """
 
 from __future__ import annotations
@@ -73,25 +74,34 @@ class _Part:
 def _parts(fe, obs, state, folder: Path) -> dict:
     import torch
 
+    from uavnav.deploy.track_torch import _mutual_best
+
     pos, origin, x, p, mis = state
-    r = obs[:, :fe.num_sectors].double() * fe.range
+    t, s = fe.max_tracks, fe.num_sectors
+    r = obs[:, :s].double() * fe.range
     with torch.no_grad():
+        rows = fe.rows(x, p, mis, t)
         org, known, obstacle = fe._walls(r, pos, origin)
-        z, rz, dv = fe._detections(r, obstacle, pos)
-        tvalid = mis >= 0
-        assign = fe._associate(z, rz, dv, tvalid, x, p)
-        x2, p2, m2 = fe._track_update(z, rz, dv, x, p, mis)
-        cl = fe._clearance(pos, x2, p2, m2 >= 0)
+        det, dv = fe._detections(r, obstacle, pos)
+        cost = fe._cost(det, dv, rows)
+        af = _mutual_best(cost, fe.gate).double()
+        used = af.amax(2, keepdim=True) > 0.5
+        zr = torch.matmul(af, det)
+        mid = fe._track_update(det, dv, rows)
+        cl = fe._clearance(pos, mid)
+        keep = torch.cat([rows[..., 20] > 0.5, dv], 1)
+        both = torch.cat([rows, torch.matmul(det, fe.det_row) + fe.birth_row], 1)
     stages = {
         "walls": (lambda r, pos, origin: fe._walls(r, pos, origin), (r, pos, origin)),
         "detections": (lambda r, ob, pos: fe._detections(r, ob, pos), (r, obstacle, pos)),
-        "associate": (lambda z, rz, dv, tv, x, p: (fe._associate(z, rz, dv, tv, x, p),), (z, rz, dv, tvalid, x, p)),
-        "kalman": (lambda z, rz, x, p, a: fe._kalman(z, rz, x, p, a), (z, rz, x, p, assign)),
-        "births": (lambda z, rz, b, k, x, p, m: fe._births(z, rz, b, k, x, p, m), (z, rz, dv, tvalid, x, p, mis)),
-        "clearance": (lambda pos, x, p, v: (fe._clearance(pos, x, p, v),), (pos, x2, p2, m2 >= 0)),
+        "cost": (lambda d, v, rows: (fe._cost(d, v, rows),), (det, dv, rows)),
+        "association": (lambda c: (_mutual_best(c, fe.gate),), (cost,)),
+        "kalman": (lambda zr, rows, used: (fe._kalman(zr, rows, used),), (zr, rows, used)),
+        "pack": (lambda k, b: (fe._pack(k, b, fe.slots_mid),), (keep, both)),
+        "clearance": (lambda pos, mid: (fe._clearance(pos, mid),), (pos, mid)),
         "wall_check": (lambda c, pos, o, k: (fe._wall_check(c, pos, o, k),), (cl, pos, org, known)),
-        "advance": (lambda pos, o, x, p, m, a: fe.advance(pos, o, x, p, m, a),
-                    (pos, origin, x2, p2, m2, torch.zeros(len(pos), dtype=torch.int64))),
+        "predict": (lambda pos, o, mid, a: fe.predict((pos, o, mid), a),
+                    (pos, origin, mid, torch.zeros(len(pos), dtype=torch.int64))),
     }
     out = {}
     for label, (fn, args) in stages.items():

@@ -250,12 +250,12 @@ def _step_base(nn: Any, agent: Any, encoding: str) -> type:
 
         def track_ring(self, obs, st):
             """(the front end's clearance ring (B, 16) float32, its state after taking in the frame)."""
-            clear, *mid = self.front.clearances(obs, *(st[k] for k in TRACK_STATE))
+            clear, mid = self.front.observe(obs, *(st[k] for k in TRACK_STATE))
             ring = (torch.clamp(clear, -self.clip, self.clip) / self.clip).float()
             return ring, mid
 
         def track_advance(self, mid, action, nxt):
-            nxt.update(zip(TRACK_STATE, self.front.advance(*mid, action)))
+            nxt.update(zip(TRACK_STATE, self.front.predict(mid, action)))
 
         def greedy(self, q, ring):
             """argmax of q (B, 16), with ``tracker_veto`` vetoed by the ring: see :func:`_greedy_heading`."""

@@ -99,19 +99,12 @@ _F64 = torch.float64
 
 
 def _asin(x: torch.Tensor) -> torch.Tensor:
-    """asin of x in [0, 1] in float64 (float32 asin, two Newton steps; cos >= 0.86 at every step)."""
+    """asin of x in [0, 1] in float64 (float32 asin, one Newton step; cos >= 0.86 at every step)."""
     high = x > 0.5
-    u = torch.where(high, torch.sqrt(torch.clamp((1.0 - x) * 0.5, min=0.0)), x)       # u in [0, 0.5]
+    u = torch.where(high, torch.sqrt((1.0 - x) * 0.5), x)                              # u in [0, 0.5]
     y = torch.asin(u.float()).double()
-    for _ in range(2):
-        y = y - (torch.sin(y) - u) / torch.cos(y)
+    y = y - (torch.sin(y) - u) / torch.cos(y)                      # one step: float32's 1e-7 -> ~1e-15
     return torch.where(high, math.pi / 2 - 2.0 * y, y)
-
-
-def _inv2(a, b, c, d):
-    """Entries of the inverse of [[a, b], [c, d]]."""
-    det = a * d - b * c
-    return d / det, -b / det, -c / det, a / det
 
 
 def _mutual_best(cost: torch.Tensor, gate: float) -> torch.Tensor:
@@ -150,20 +143,52 @@ with warnings.catch_warnings():     # scripted, not traced: a traced loop would 
     _mutual_best = torch.jit.script(_mutual_best)
 
 
-def _compact(dest: torch.Tensor, size: int, tensors: list[torch.Tensor]) -> list[torch.Tensor]:
-    """Move source m of each row to slot dest[:, m] (``size``: nowhere); unfilled slots are 0.
+ROW = 21
+"""Width of a track row, the layout every stage works on: x (columns 0-3: x, y, vx, vy), p (4-19: the 4 x 4
+covariance row by row), m1 (20: misses + 1, so 0 = an empty slot; a float, like the rest)."""
 
-    ``tensors`` are float64 (N, M, ...) with M = dest.shape[1] and finite values; out (N, size, ...). A
-    batched product with a 0/1 selection matrix: each output is one source plus exact zeros, so it is
-    exact (up to the sign of a zero).
+
+def _row_maps(birth_var: float) -> dict[str, np.ndarray]:
+    """Constant 0/1 matrices on track rows (row vectors: ``rows @ m``); each output is one input or a sum of two
+    plus exact zeros, so the products are exact (up to the sign of a zero)."""
+    f = lambda i, j: 4 + 4 * i + j          # noqa: E731 (p's column of entry (i, j))
+    left, right = np.zeros((ROW, ROW)), np.zeros((ROW, ROW))
+    for a, b in ((0, 0), (2, 0), (1, 1), (3, 1), (2, 2), (3, 3)):      # F = I + (0 <- 2) + (1 <- 3)
+        left[a, b] = 1.0                                                # x: F x
+        for j in range(4):
+            left[f(a, j), f(b, j)] = 1.0                                # p: F p (a row of p: one of F's sums)
+            right[f(j, a), f(j, b)] = 1.0                               # then (F p) F^T
+    for c in range(4):
+        right[c, c] = 1.0
+    left[20, 20] = right[20, 20] = 1.0
+    det = np.zeros((6, ROW))                # a detection (z0, z1, r00, r01, r10, r11) as a newborn track's row
+    for a, b in ((0, 0), (1, 1), (2, f(0, 0)), (3, f(0, 1)), (4, f(1, 0)), (5, f(1, 1))):
+        det[a, b] = 1.0
+    birth = np.zeros(ROW)
+    birth[f(2, 2)] = birth[f(3, 3)] = birth_var
+    birth[20] = 1.0                         # misses 0
+    noise = np.zeros(ROW)
+    noise[f(2, 2)] = noise[f(3, 3)] = 1.0
+    return {"pred_left": left, "pred_right": right, "det_row": det, "birth_row": birth, "noise_row": noise}
+
+
+def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int) -> torch.Tensor:
+    """``pack``'s capacity rule on (N, K) kept tracks: with more than t, the t nearest (stable on equal distances).
+
+    Scripted: one ONNX ``If``, so the (N, K, K) ranking runs only in the rare frames that have more than t tracks.
     """
-    m = dest.shape[1]
-    sel = (dest[:, None, :] == torch.arange(size, dtype=torch.int64)[None, :, None]).to(_F64)   # (N, size, M)
-    out = []
-    for t in tensors:
-        trail = tuple(t.shape[2:])
-        out.append(torch.matmul(sel, t.reshape(-1, m, math.prod(trail))).reshape(-1, size, *trail))
-    return out
+    if bool((keep.long().sum(1) > t).any()):
+        ids = torch.arange(keep.shape[1])
+        before = (dist[:, None, :] < dist[:, :, None]) | ((dist[:, None, :] == dist[:, :, None])
+                                                          & (ids[None, None, :] < ids[None, :, None]))
+        rank = (keep[:, None, :] & before).long().sum(2)                             # among the kept, stable
+        keep = keep & (rank < t)
+    return keep
+
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore", DeprecationWarning)
+    _nearest = torch.jit.script(_nearest)
 
 
 class TrackFrontEnd(nn.Module):
@@ -183,6 +208,7 @@ class TrackFrontEnd(nn.Module):
             pl.range_std
         self.group_tol, self.wall_tol, self.max_misses, self.wall_frames = pl.group_tol, pl.wall_tol, \
             pl.max_misses, pl.wall_frames
+        buf = lambda name, a, dtype=_F64: self.register_buffer(name, torch.tensor(np.asarray(a), dtype=dtype))  # noqa: E731
 
         width = 2.0 * np.pi / s                                       # the planner's _table, to the bit
         scale = wall_scale(s)
@@ -190,33 +216,48 @@ class TrackFrontEnd(nn.Module):
         self.width = width
         self.wall_k = [int(np.argmin(scale[w])) for w in range(4)]
         self.wall_sk = [float(scale[w, self.wall_k[w]]) for w in range(4)]
-        self.register_buffer("scale_fin", torch.from_numpy(np.where(finite, scale, 0.0)))
-        self.register_buffer("scale_seen", torch.from_numpy(finite))
-        self.register_buffer("cos_c", torch.tensor([math.cos(k * width) for k in range(s)], dtype=_F64))
-        self.register_buffer("sin_c", torch.tensor([math.sin(k * width) for k in range(s)], dtype=_F64))
-        self.register_buffer("cos_e", torch.tensor([math.cos((k + 0.5) * width) for k in range(s)], dtype=_F64))
-        self.register_buffer("sin_e", torch.tensor([math.sin((k + 0.5) * width) for k in range(s)], dtype=_F64))
-        self.register_buffer("roll", torch.tensor([[(k + j) % s for k in range(s)] for j in range(s)],
-                                                  dtype=torch.int64))
-        self.register_buffer("vel_diag", torch.diag(torch.tensor([0.0, 0.0, 1.0, 1.0], dtype=_F64)))
-        self.register_buffer("step", torch.from_numpy(np.ascontiguousarray(self.uav_speed * UNIT_HEADINGS)))
-        self.register_buffer("ahead", torch.from_numpy(
-            np.ascontiguousarray(self.wall_frames * self.uav_speed * UNIT_HEADINGS)))
-        self.register_buffer("roll_t", self.roll.t().contiguous())                  # [k, j] = (k + j) % s
-        self.register_buffer("wall_ks", torch.tensor(self.wall_k, dtype=torch.int64))
-        self.register_buffer("wall_sks", torch.tensor(self.wall_sk, dtype=_F64))
-        self.register_buffer("wall_axis", torch.tensor([w % 2 for w in range(4)], dtype=torch.int64))
-        self.register_buffer("wall_far", torch.tensor([w < 2 for w in range(4)])[None, :])  # walls at size
-        self.register_buffer("inf", torch.tensor(math.inf, dtype=_F64))
-        self.register_buffer("cov_pick", torch.tensor([0, 5, 2, 7, 10, 15], dtype=torch.int64))  # 00 11 02 13 22 33
+        buf("scale_fin", np.where(finite, scale, 0.0))
+        buf("scale_seen", finite, torch.bool)
+        buf("wall_ks", self.wall_k, torch.int64)
+        buf("wall_sks", self.wall_sk)
+        buf("wall_axis", [w % 2 for w in range(4)], torch.int64)
+        buf("wall_sign", [[-1.0, -1.0, 1.0, 1.0]])                  # walls 0, 1 lie at size: size - d = -d + size
+        buf("wall_off", [[self.size, self.size, 0.0, 0.0]])
+        buf("ks", np.arange(s), torch.int64)
+        buf("nxt", [(k + 1) % s for k in range(s)], torch.int64)
+        buf("prv", [(k - 1) % s for k in range(s)], torch.int64)
+        buf("roll_t", [[(k + j) % s for j in range(s)] for k in range(s)], torch.int64)     # [k, j] = (k + j) % s
+        buf("walk_j", np.arange(s).reshape(1, 1, s), torch.int64)
+        # per sector, the bearing's (c, sn) and the covariance's parts: rot diag(va, vb) rot^T row by row is
+        # (c va) [c, sn, ...] + (rot's other column) vb (signed), so that cov = pvaq + (rr * vb) * ts
+        va = self.range_std ** 2
+
+        def table(bearings):
+            rows = []
+            for b in bearings:
+                c, sn = math.cos(b), math.sin(b)
+                ca, sa = c * va, sn * va
+                rows.append([c, sn, ca * c, ca * sn, sa * c, sa * sn, sn, sn, c, c, sn, -c, -sn, c])
+            return rows
+        buf("tab_c", table([k * width for k in range(s)]))           # a group's nearest sector's centre
+        buf("tab_e", table([(k + 0.5) * width for k in range(s)]))   # a two-sector group's shared edge (head k)
+        for name, m in _row_maps(self.birth_vel_std ** 2).items():
+            buf(name, m)
+        buf("assoc_cols", [0, 1, 4, 5, 8, 9, 20], torch.int64)       # x, y, p00, p01, p10, p11, m1
+        buf("kal_cols", [4, 5, 8, 9], torch.int64)                   # p00, p01, p10, p11
+        buf("clear_cols", [0, 1, 2, 3, 4, 9, 6, 11, 14, 19, 20], torch.int64)   # x y vx vy p00 p11 p02 p13 p22 p33 m1
+        buf("slots_t", np.arange(1, t + 1).reshape(1, t, 1), torch.int64)
+        buf("slots_mid", np.arange(1, t + s + 1).reshape(1, t + s, 1), torch.int64)
+        buf("step", self.uav_speed * UNIT_HEADINGS)
+        buf("ahead", self.wall_frames * self.uav_speed * UNIT_HEADINGS)
+        buf("step_x", (self.uav_speed * UNIT_HEADINGS)[:, :1])        # (16, 1)
+        buf("step_y", (self.uav_speed * UNIT_HEADINGS)[:, 1:])
+        buf("inf", math.inf)
         h = self.horizon                                              # the horizon frames as one axis
-        self.register_buffer("hk2", torch.tensor([float(2 * (k + 1)) for k in range(h)], dtype=_F64))
-        self.register_buffer("hk3", torch.tensor([float((k + 1) ** 2) for k in range(h)], dtype=_F64))
-        self.register_buffer("hk_lo", torch.tensor([float(k) for k in range(h)], dtype=_F64)[:, None, None])
-        self.register_buffer("hk_hi", torch.tensor([float(k + 1) for k in range(h)], dtype=_F64)[:, None, None])
-        self.register_buffer("step_t", self.step.t().contiguous())                     # (2, 16)
-        self.register_buffer("cv_f", torch.tensor([[1.0, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]],
-                                                  dtype=_F64))                       # constant velocity, one frame
+        buf("hk2", np.array([float(2 * (k + 1)) for k in range(h)]).reshape(h, 1, 1))
+        buf("hk3", np.array([float((k + 1) ** 2) for k in range(h)]).reshape(h, 1, 1))
+        buf("hk_lo", np.array([float(k) for k in range(h)]).reshape(h, 1, 1))
+        buf("hk_hi", np.array([float(k + 1) for k in range(h)]).reshape(h, 1, 1))
 
     # ------------------------------------------------------------------ state helpers
     def initial_state(self, n: int, slots: int | None = None) -> tuple[torch.Tensor, ...]:
@@ -231,28 +272,48 @@ class TrackFrontEnd(nn.Module):
         init = self.initial_state(state[0].shape[0], state[2].shape[1])
         return tuple(torch.where(mask.reshape((-1,) + (1,) * (s.dim() - 1)), i, s) for s, i in zip(state, init))
 
+    @staticmethod
+    def rows(x, p, misses, k: int):
+        """Track rows (N, k, 21) from (x, p, misses) with k slots (empty slots: zeros, misses -1)."""
+        return torch.cat([x.to(_F64), p.to(_F64).reshape(-1, k, 16), (misses + 1).to(_F64).reshape(-1, k, 1)], 2)
+
+    @staticmethod
+    def unrows(rows, k: int):
+        """(x (N, k, 4), p (N, k, 4, 4), misses (N, k) int64) from track rows."""
+        x, p, m1 = torch.split(rows, [4, 16, 1], dim=2)
+        return x, p.reshape(-1, k, 4, 4), m1.reshape(-1, k).long() - 1
+
     # ------------------------------------------------------------------ the graph
     def forward(self, obs, pos, origin, x, p, misses, actions):
-        clear, *after = self.clearances(obs, pos, origin, x, p, misses)
-        return (clear, *self.advance(*after, actions))
+        clear, mid = self.observe(obs, pos, origin, x, p, misses)
+        return (clear, *self.predict(mid, actions))
 
     def clearances(self, obs, pos, origin, x, p, misses):
         """(clear (N, 16), the state after taking in the frame, T + S slots): ``TrackPlanner.clearances``."""
-        s, r_ = self.num_sectors, self.range
-        t = self.max_tracks
+        clear, (pos, origin, mid) = self.observe(obs, pos, origin, x, p, misses)
+        return (clear, pos, origin, *self.unrows(mid, self.max_tracks + self.num_sectors))
+
+    def advance(self, pos, origin, x, p, misses, actions):
+        """The next carried state (T slots) after flying ``actions`` (N,) int64: ``TrackPlanner.advance``'s
+        tracker part, then ``pack``'s capacity rule. Any number of slots in."""
+        return self.predict((pos, origin, self.rows(x, p, misses, x.shape[1])), actions)
+
+    def observe(self, obs, pos, origin, x, p, misses):
+        """(clear (N, 16), mid): ``clearances`` with the state after the frame as (pos, origin, rows (N, T + S, 21))."""
+        s, t = self.num_sectors, self.max_tracks
         if not torch.jit.is_tracing() and (obs.dim() != 2 or obs.shape[1] != s + 2 or x.shape[1] != t):
             raise ValueError(f"track front end: obs must be (N, {s + 2}) and the tracks (N, {t}, ...), got "
                              f"{tuple(obs.shape)} and {tuple(x.shape)}")
-        r = obs[:, :s].to(_F64) * r_
+        r = obs[:, :s].to(_F64) * self.range
         pos = pos.to(_F64)
         # 1. walls; 2. detections, one per group head (a group: a run of linked circularly adjacent sectors)
         org, known, obstacle = self._walls(r, pos, origin)
-        z, rz, dvalid = self._detections(r, obstacle, pos)
+        det, dvalid = self._detections(r, obstacle, pos)
         # 3. association, update, misses, births
-        x, p, mis = self._track_update(z, rz, dvalid, x, p, misses)
+        mid = self._track_update(det, dvalid, self.rows(x, p, misses, t))
         # 4. clearances over every track, then the wall check
-        clear = self._wall_check(self._clearance(pos, x, p, mis >= 0), pos, org, known)
-        return clear, pos, torch.where(known, org, math.nan), x, p, mis
+        clear = self._wall_check(self._clearance(pos, mid), pos, org, known)
+        return clear, (pos, torch.where(known, org, math.nan), mid)
 
     def _walls(self, r, pos, origin):
         """Wall fixes of the origin and the obstacle sectors: (org (N, 2), known (N, 2), obstacle (N, S))."""
@@ -269,74 +330,95 @@ class TrackFrontEnd(nn.Module):
         matches = (seen & (torch.abs(r3 - pred) < self.wall_tol)).long().sum(2)
         bad = (seen & (r3 > pred + self.wall_tol)).any(2)
         sign = (rk < r_ - 1e-6) & (matches >= 2) & ~bad                              # (N, 4)
-        fixed = torch.where(self.wall_far, self.size - d, d) - pos[:, self.wall_axis]   # (N, 4): each wall's fix
+        fixed = (d * self.wall_sign + self.wall_off) - pos[:, self.wall_axis]         # (N, 4): each wall's fix
         # in wall order, a fix counting at once: walls 0, 1 fix axes 0, 1; walls 2, 3 only what is still unknown
         first, second = sign[:, :2], sign[:, 2:]
         org = torch.where(known, org, torch.where(first, fixed[:, :2], torch.where(second, fixed[:, 2:], org)))
         known = known | first | second
         a = (org + pos)[:, self.wall_axis]                                           # (N, 4)
-        perp = torch.clamp(torch.where(self.wall_far, self.size - a, a), min=0.0)
+        perp = torch.clamp(a * self.wall_sign + self.wall_off, min=0.0)
         known4 = known[:, self.wall_axis]
         cand = torch.where(self.scale_seen & known4[..., None], perp[..., None] * self.scale_fin, self.inf)
         wall = cand.min(1).values                                                    # (N, S)
         obstacle = (r < r_ - 1e-6) & (r < wall - self.wall_tol)
         return org, known, obstacle
 
-    def _track_update(self, z, rz, dvalid, x, p, misses):
-        """Association, Kalman update, misses and births: the tracks (x, p, misses) with T + S slots."""
-        tvalid = misses >= 0
-        x = torch.where(tvalid[..., None], x.to(_F64), 0.0)
-        p = torch.where(tvalid[..., None, None], p.to(_F64), 0.0)
-        assign = self._associate(z, rz, dvalid, tvalid, x, p)
-        x, p, used_t, used_d = self._kalman(z, rz, x, p, assign)
-        mis = torch.where(used_t, 0, misses + 1)
-        keep = tvalid & (mis <= self.max_misses)
-        return self._births(z, rz, dvalid & ~used_d, keep, x, p, mis)
+    def _detections(self, r, obstacle, pos):
+        """(det (N, S, 6): world-fixed centre and covariance row by row, valid (N, S)) in detection order (the
+        planner's walk from its first free sector), valid slots first; the other slots hold finite values."""
+        s, rad = self.num_sectors, self.obstacle_radius
+        n_obs = obstacle.long().sum(1, keepdim=True)
+        link = obstacle & obstacle[:, self.nxt] & (torch.abs(r[:, self.nxt] - r) < self.group_tol) & (n_obs < s)
+        head = obstacle & ~link[:, self.prv]
+        start = torch.where(obstacle, s, self.ks).amin(1, keepdim=True)            # first free sector (s: none)
+        key = torch.remainder(self.ks - start, s)                                    # walk position
+        # the group walked from k: sectors k .. k + first, first = the first j whose link breaks (every row
+        # has one: a free sector's link never holds, and with none free no link does)
+        first = torch.argmax((~link[:, self.roll_t]).to(_F64), dim=2, keepdim=True)  # (N, S, 1)
+        walked = torch.where(self.walk_j <= first, r[:, self.roll_t], self.inf)    # (N, S, S)
+        near = torch.remainder(self.ks + torch.argmin(walked, dim=2), s)            # the first nearest (N, S)
+        dist = walked.amin(2, keepdim=True) + rad                                    # (N, S, 1)
+        two = first == 1
+        if rad >= 1e-9:                                                              # dist >= rad: ratio <= 1
+            ratio = rad / dist
+        else:
+            ratio = torch.clamp(rad / torch.clamp(dist, min=1e-9), max=1.0)
+        sb = torch.where(two, torch.clamp(_asin(ratio), min=1e-3) / math.sqrt(3.0), self.width / math.sqrt(12.0))
+        ds = dist * sb
+        vb = ds * ds + self.range_std ** 2
+        cs, pvaq, rr, ts = torch.split(torch.where(two, self.tab_e, self.tab_c[near]), [2, 4, 4, 4], dim=2)
+        rows = torch.cat([dist * cs + pos[:, None, :], pvaq + (rr * vb) * ts], 2)   # (N, S, 6)
+        # detection order: heads by walk position, then the rest (distinct keys: no ties)
+        keys, order = torch.topk(torch.where(head, key, key + s), s, dim=1, largest=False, sorted=True)
+        sel = (order[:, :, None] == self.ks).to(_F64)                                # (N, slot, sector)
+        return torch.matmul(sel, rows), keys < s
 
-    def _associate(self, z, rz, dvalid, tvalid, x, p):
-        """The greedy gated association by Mahalanobis cost: assign (N, T, S) bool."""
-        s, t = self.num_sectors, self.max_tracks
-        # components first, (N, C, T, D), so that the element-wise kernels run on whole (T, D) planes
-        nu = z.transpose(1, 2)[:, :, None, :] - x[:, :, :2].transpose(1, 2)[:, :, :, None]      # (N, 2, T, D)
-        sm = (p[:, :, :2, :2].reshape(-1, t, 4).transpose(1, 2)[:, :, :, None]
-              + rz.reshape(-1, s, 4).transpose(1, 2)[:, :, None, :])                 # (N, 4, T, D): S row by row
-        i00, i01, i10, i11 = _inv2(sm[:, 0], sm[:, 1], sm[:, 2], sm[:, 3])            # each (N, T, D)
-        n0, n1 = nu[:, 0], nu[:, 1]
-        cost = n0 * (i00 * n0 + i01 * n1) + n1 * (i10 * n0 + i11 * n1)               # (N, T, D)
-        cost = torch.where(tvalid[:, :, None] & dvalid[:, None, :], cost, self.inf)
-        return _mutual_best(cost, self.gate)
-
-    def _kalman(self, z, rz, x, p, assign):
-        """The Kalman update of the assigned tracks: (x, p, used_t (N, T), used_d (N, S))."""
-        s, t = self.num_sectors, self.max_tracks
-        eye2 = torch.eye(2, dtype=_F64)
-        used_t, used_d = assign.any(2), assign.any(1)
+    def _track_update(self, det, dvalid, rows):
+        """Association, Kalman update, misses and births: the track rows (N, T + S, 21) after the frame."""
+        assign = _mutual_best(self._cost(det, dvalid, rows), self.gate)              # (N, T, D)
         af = assign.to(_F64)
-        zt = torch.matmul(af, z)                                                     # (N, T, 2)
-        rzt = torch.matmul(af, rz.reshape(-1, s, 4)).reshape(-1, t, 2, 2)
-        rzt = torch.where(used_t[..., None, None], rzt, eye2)
-        sk = (p[..., :2, :2] + rzt).reshape(-1, t, 4)
-        inv = torch.cat(_inv2(*torch.split(sk, 1, dim=2)), 2).reshape(-1, t, 2, 2)
-        gain = torch.matmul(p[..., :, :2], inv)                                      # (N, T, 4, 2)
-        x_new = x + torch.matmul(gain, (zt - x[..., :2])[..., None])[..., 0]
-        p_new = p - torch.matmul(gain, p[..., :2, :])
-        p_new = 0.5 * (p_new + p_new.transpose(-1, -2))
-        x = torch.where(used_t[..., None], x_new, x)
-        p = torch.where(used_t[..., None, None], p_new, p)
-        return x, p, used_t, used_d
+        used = af.amax(2, keepdim=True) > 0.5                                        # (N, T, 1)
+        upd = self._kalman(torch.matmul(af, det), rows, used)                        # (N, T, 20)
+        m1 = rows[..., 20:]
+        m1n = torch.where(used, 1.0, m1 + 1.0)                                       # misses + 1 after the frame
+        keep = (m1 > 0.5) & (m1n < self.max_misses + 1.5)
+        birth = dvalid & ~(af.amax(1) > 0.5)
+        born = torch.matmul(det, self.det_row) + self.birth_row                      # (N, D, 21)
+        return self._pack(torch.cat([keep[..., 0], birth], 1), torch.cat([torch.cat([upd, m1n], 2), born], 1),
+                          self.slots_mid)
 
-    def _births(self, z, rz, birth, keep, x, p, mis):
-        """The kept tracks in order, then the births in detection order, packed into T + S slots."""
-        s, t = self.num_sectors, self.max_tracks
-        xb = nn.functional.pad(z, (0, 2))                                            # (N, D, 4)
-        pb = nn.functional.pad(rz, (0, 2, 0, 2)) + self.birth_vel_std ** 2 * self.vel_diag   # (N, D, 4, 4)
-        n_kept = keep.long().sum(1, keepdim=True)
-        dest_t = torch.where(keep, torch.cumsum(keep.long(), 1) - 1, t + s)
-        dest_b = torch.where(birth, n_kept + torch.cumsum(birth.long(), 1) - 1, t + s)
-        dest = torch.cat([dest_t, dest_b], dim=1)
-        count = nn.functional.pad((mis + 1).to(_F64), (0, s), value=1.0)           # misses + 1; births: 0 + 1
-        x, p, mis1 = _compact(dest, t + s, [torch.cat([x, xb], 1), torch.cat([p, pb], 1), count])
-        return x, p, mis1.long() - 1
+    def _cost(self, det, dvalid, rows):
+        """Mahalanobis cost (N, T, D) of every (track, detection) pair; inf where either slot is empty."""
+        x0, x1, a0, b0, c0, d0, m1 = torch.split(rows[..., self.assoc_cols], 1, dim=2)      # (N, T, 1) each
+        z0, z1, ra, rb, rc, rd = torch.split(det.transpose(1, 2), 1, dim=1)                 # (N, 1, D) each
+        n0, n1 = z0 - x0, z1 - x1
+        a, b, c, d = a0 + ra, b0 + rb, c0 + rc, d0 + rd                              # S = P[:2, :2] + R
+        cost = (n0 * (d * n0 - b * n1) + n1 * (a * n1 - c * n0)) / (a * d - b * c)  # nu^T S^-1 nu
+        return torch.where((m1 > 0.5) & dvalid[:, None, :], cost, self.inf)
+
+    def _kalman(self, zr, rows, used):
+        """The first 20 columns (x, p) of the rows after the Kalman update of the tracks ``used`` (N, T, 1),
+        with ``zr`` (N, T, 6) their detections (anything where not used)."""
+        t = self.max_tracks
+        x = rows[..., :4]
+        p = rows[..., 4:20].reshape(-1, t, 4, 4)
+        a, b, c, d = torch.split(rows[..., self.kal_cols] + zr[..., 2:], 1, dim=2)  # S = P[:2, :2] + R
+        inv = (torch.cat([d, -b, -c, a], 2) / (a * d - b * c)).reshape(-1, t, 2, 2)
+        gain = torch.matmul(p[..., :2], inv)                                         # (N, T, 4, 2)
+        rhs = torch.cat([(zr[..., :2] - x[..., :2])[..., None], p[..., :2, :]], 3)  # (N, T, 2, 1 + 4)
+        step = torch.matmul(gain, rhs)                                               # K nu, K P[:2, :]
+        x_new = x + step[..., 0]
+        p_new = p - step[..., 1:]
+        p_new = 0.5 * (p_new + p_new.transpose(2, 3))
+        return torch.where(used, torch.cat([x_new, p_new.reshape(-1, t, 16)], 2), rows[..., :20])
+
+    @staticmethod
+    def _pack(mask, rows, slots):
+        """The rows where ``mask`` (N, M) is set, in order, in slots.shape[1] slots (the rest zeros): a product
+        with a 0/1 selection matrix, each output one source row plus exact zeros (finite rows only)."""
+        ml = mask.long()
+        dest = torch.cumsum(ml, 1) * ml                                              # 1-based slot, 0: none
+        return torch.matmul((dest[:, None, :] == slots).to(_F64), rows)
 
     def _wall_check(self, clear, pos, org, known):
         """``clear`` with -1e9 where the heading's next ``wall_frames`` steps leave the airspace on a fixed axis."""
@@ -346,112 +428,61 @@ class TrackFrontEnd(nn.Module):
             clear = torch.where((~known[:, None, :] | inside).all(2), clear, -1e9)
         return clear
 
-    def _detections(self, r, obstacle, pos):
-        """Centres (N, S, 2) in the world-fixed frame, covariances (N, S, 2, 2), valid (N, S), in detection
-        order (the planner's walk from its first free sector), valid slots first."""
-        s = self.num_sectors
-        ks = torch.arange(s, dtype=torch.int64)
-        roll = self.roll                                              # roll[j, k] = (k + j) % s
-        nxt, prv = roll[1], roll[s - 1]
-        all_obs = obstacle.all(1, keepdim=True)
-        link = obstacle & obstacle[:, nxt] & (torch.abs(r[:, nxt] - r) < self.group_tol) & ~all_obs
-        head = obstacle & ~link[:, prv]
-        start = torch.where(obstacle, s, ks[None, :]).min(1).values
-        start = torch.where(start >= s, 0, start)
-        key = torch.remainder(ks[None, :] - start[:, None], s)                       # walk position
-        # walk each head's group: length, nearest sector (the first on equal readings)
-        # member[:, k, j]: sector k + j is in the group walked from k (every link k .. k + j - 1 holds)
-        broken = (~link[:, self.roll_t]).long()                                      # (N, S, S): [k, j]
-        member = (torch.cumsum(broken, 2) - broken) == 0
-        length = member.long().sum(2)
-        walked = torch.where(member, r[:, self.roll_t], self.inf)
-        rmin = walked.min(2).values
-        near = torch.remainder(ks[None, :] + torch.argmin(walked, dim=2), s)        # the first nearest
-        dist = rmin + self.obstacle_radius
-        two = length == 2
-        ratio = torch.clamp(self.obstacle_radius / torch.clamp(dist, min=1e-9), max=1.0)
-        sb = torch.where(two, torch.clamp(_asin(ratio), min=1e-3) / math.sqrt(3.0), self.width / math.sqrt(12.0))
-        c = torch.where(two, self.cos_e, self.cos_c[near])
-        sn = torch.where(two, self.sin_e, self.sin_c[near])
-        va = self.range_std ** 2
-        ds = dist * sb
-        vb = ds * ds + va
-        ca, sa, cb, sbb = c * va, sn * va, c * vb, sn * vb             # rot @ diag(va, vb) = [[ca, -sbb], [sa, cb]]
-        cov = torch.stack([ca * c + sbb * sn, ca * sn - sbb * c, sa * c - cb * sn, sa * sn + cb * c],
-                          -1).reshape(-1, s, 2, 2)
-        zc = torch.stack([dist * c, dist * sn], -1) + pos[:, None, :]
-        # detection order: rank of each head by walk position
-        rank = (head[:, None, :] & (key[:, None, :] < key[:, :, None])).long().sum(2)     # (N, S)
-        dest = torch.where(head, rank, s)
-        z, cov = _compact(dest, s, [zc, cov])
-        dvalid = ks[None, :] < head.long().sum(1, keepdim=True)
-        cov = torch.where(dvalid[..., None, None], cov, torch.eye(2, dtype=_F64))
-        return z, cov, dvalid
-
-    def _clearance(self, pos, x, p, valid):
+    def _clearance(self, pos, rows):
         """Worst clearance (N, 16) of each heading over the valid tracks (``TrackPlanner.clearance``).
 
         Frame k's segment is d0 + u dv for u in [k, k + 1] (d0: the UAV relative to the track, dv: the
         relative velocity), so its closest approach is at u = clamp(-(d0 . dv) / |dv|^2, k, k + 1): the
         planner's ``segment_closest_approach(d0 + k dv, dv)`` in another order of the same arithmetic (the
-        clearances agree to ~1e-13 m). The big tensors are (N, H, 16, K), broadcast dims leading, so that
+        clearances agree to ~1e-13 m). The big tensors are (N, 1, H, 16, K), broadcast dims leading, so that
         onnxruntime's element-wise kernels run on long contiguous spans.
         """
-        k = x.shape[1]
-        xt = x.transpose(1, 2)                                                       # (N, 4, K)
-        d0x, d0y = torch.split((pos[:, :, None] - xt[:, :2])[:, :, None, None, :], 1, dim=1)   # (N, 1, 1, 1, K)
-        dv = self.step_t[None, :, None, :, None] - xt[:, 2:, None, None, :]          # (N, 2, 1, 16, K)
-        dvx, dvy = dv[:, 0], dv[:, 1]                                                # (N, 1, 16, K)
-        d0x, d0y = d0x[:, 0], d0y[:, 0]                                              # (N, 1, 1, K)
+        k = rows.shape[1] if not torch.jit.is_tracing() else self.max_tracks + self.num_sectors
+        cols = rows[..., self.clear_cols].transpose(1, 2).reshape(-1, 11, 1, 1, k)
+        px, py, vx, vy, p00, p11, p02, p13, p22, p33, m1 = torch.split(cols, 1, dim=1)   # (N, 1, 1, 1, K)
+        ux, uy = torch.split(pos.reshape(-1, 2, 1, 1, 1), 1, dim=1)
+        d0x, d0y = ux - px, uy - py
+        dvx, dvy = self.step_x - vx, self.step_y - vy                                # (N, 1, 1, 16, K)
         dd = dvx * dvx + dvy * dvy
-        pos_dd = dd > 0.0
-        s_min = torch.where(pos_dd, -(d0x * dvx + d0y * dvy) / torch.where(pos_dd, dd, 1.0), 0.0)
-        u = torch.maximum(torch.minimum(s_min, self.hk_hi), self.hk_lo)              # (N, H, 16, K)
+        # dd = 0 (dv = 0): s = -0 / 1e-300, clamped to the frame start like the planner's 0 (only relative
+        # speeds below 1e-150 m/s could differ)
+        s_min = -(d0x * dvx + d0y * dvy) / torch.clamp(dd, min=1e-300)
+        u = torch.maximum(torch.minimum(s_min, self.hk_hi), self.hk_lo)              # (N, 1, H, 16, K)
         cx, cy = d0x + u * dvx, d0y + u * dvy
         ca = torch.sqrt(cx * cx + cy * cy)
-        pf = p.reshape(-1, k, 16).transpose(1, 2)[:, self.cov_pick]                  # (N, 6, K): 00 11 02 13 22 33
-        pv, pc, vv = pf[:, 0] + pf[:, 1], pf[:, 2] + pf[:, 3], pf[:, 4] + pf[:, 5]     # (N, K)
-        var = pv[:, None] + self.hk2[:, None] * pc[:, None] + self.hk3[:, None] * vv[:, None]   # (N, H, K)
+        var = (p00 + p11) + self.hk2 * (p02 + p13) + self.hk3 * (p22 + p33)          # (N, 1, H, 1, K)
         widen = torch.clamp(self.widen * torch.sqrt(torch.clamp(0.5 * var, min=0.0)), max=self.widen_cap)
         reach = self.uav_radius + self.obstacle_radius + self.margin
-        bar = torch.where(valid[:, None, :], widen + reach, -math.inf)[:, :, None, :]  # (N, H, 1, K): -inf: no track
-        return torch.amin(ca - bar, dim=(1, 3))
+        bar = torch.where(m1 > 0.5, widen + reach, -math.inf)                        # -inf: no track
+        return torch.amin(ca - bar, dim=(1, 2, 4))
 
-    def advance(self, pos, origin, x, p, misses, actions):
-        """The next carried state (T slots) after flying ``actions`` (N,) int64: ``TrackPlanner.advance``'s
-        tracker part, then ``pack``'s capacity rule."""
+    def predict(self, mid, actions):
+        """The next carried state (pos, origin, x, p, misses), T slots, from ``observe``'s mid state after
+        flying ``actions`` (N,) int64: ``TrackPlanner.advance``'s tracker part, then ``pack``'s capacity rule."""
+        pos, origin, rows = mid
+        t = self.max_tracks
         pos = pos + self.step[actions]
-        valid = misses >= 0
         known = ~torch.isnan(origin)
         org = torch.where(known, origin, 0.0)[:, None, :]                           # (N, 1, 2)
-        xy, v = x[..., :2] + x[..., 2:], x[..., 2:]                                  # (N, K, 2)
-        q = torch.matmul(torch.matmul(self.cv_f, p), self.cv_f.t())                   # F P F^T (0/1 F: exact)
-        vx, vy = torch.split(v, 1, dim=2)
-        speed = torch.sqrt(vx * vx + vy * vy)[..., 0]
-        qv = speed * self.drift_std + self.q_floor
-        qv = qv * qv
-        q = q + qv[..., None, None] * self.vel_diag
+        pred = torch.matmul(torch.matmul(rows, self.pred_left), self.pred_right)    # x: F x; p: (F p) F^T
+        v = pred[..., 2:4]
+        qv = torch.sqrt((v * v).sum(2, keepdim=True)) * self.drift_std + self.q_floor
+        pred = pred + (qv * qv) * self.noise_row                                     # p22, p33 += qv
+        valid = rows[..., 20:] > 0.5                                                 # (N, K, 1)
         lo, hi = self.obstacle_radius, self.size - self.obstacle_radius
+        xy = pred[..., :2]
         a = xy + org
         over, under = a > hi, a < lo
-        flip = (over | under) & valid[..., None] & known[:, None, :]                 # (N, K, 2)
+        flip = (over | under) & valid & known[:, None, :]                            # (N, K, 2)
         a2 = torch.where(over, 2 * hi - a, torch.where(under, 2 * lo - a, a))
         xy = torch.where(flip.any(1, keepdim=True), a2 - org, xy)                    # the whole row, per axis
-        xn = torch.cat([xy, torch.where(flip, -v, v)], -1)
-        dx, dy = torch.split(xy - pos[:, None, :], 1, dim=2)
-        dist = torch.sqrt(dx * dx + dy * dy)[..., 0]
-        keep = valid & ~(dist > self.range + 2 * self.obstacle_radius + 25.0)
-        t, k = self.max_tracks, x.shape[1]
-        ids = torch.arange(k, dtype=torch.int64)
-        before = (dist[:, None, :] < dist[:, :, None]) | ((dist[:, None, :] == dist[:, :, None])
-                                                          & (ids[None, None, :] < ids[None, :, None]))
-        rank = (keep[:, None, :] & before).long().sum(2)                             # among the kept, stable
-        keep = keep & (rank < t)
-        dest = torch.where(keep, torch.cumsum(keep.long(), 1) - 1, t)
-        xn = torch.where(valid[..., None], xn, 0.0)
-        q = torch.where(valid[..., None, None], q, 0.0)
-        xo, po, mo = _compact(dest, t, [xn, q, (misses + 1).to(_F64)])
-        return pos, origin, xo, po, mo.long() - 1
+        pred = torch.cat([xy, torch.where(flip, -v, v), pred[..., 4:]], 2)
+        d = xy - pos[:, None, :]
+        dist = torch.sqrt((d * d).sum(2))
+        keep = valid[..., 0] & ~(dist > self.range + 2 * self.obstacle_radius + 25.0)
+        keep = _nearest(keep, dist, t)
+        out = self._pack(keep, pred, self.slots_t)
+        return (pos, origin, *self.unrows(out, t))
 
 
 def state_tensors(arrays: dict) -> tuple[torch.Tensor, ...]:
