@@ -115,26 +115,23 @@ def _mutual_best(cost: torch.Tensor, gate: float) -> torch.Tensor:
     row and its column (in that order) is one greedy takes: a pair greedy takes before it is cheaper, or as
     cheap and earlier, so it shares neither its track nor its detection. Taking all of them at once, dropping
     their rows and columns and repeating therefore gives greedy's pairs exactly, in a few rounds instead of
-    min(T, D) (the global minimum is always one of them, so each round takes at least one pair). Scripted, the
-    loop is one ONNX ``Loop`` that stops when no pair is left within the gate (or after min(T, D) rounds, greedy's
-    most; a NaN cost counts as no pair, so that it cannot hide a row's or column's minimum).
+    min(T, D): the first global minimum is always one of them, so each round takes at least one pair and the
+    loop ends. Costs beyond the gate (and NaN, which must not hide a row's or column's minimum) are inf from
+    the start, so a pair is live while its cost is finite. Scripted, the loop is one ONNX ``Loop`` (on recorded
+    ``mixed`` frames: no round in half of them, one in the rest, two in 0.3%).
     """
     t, d = cost.shape[1], cost.shape[2]
-    dropped = torch.full_like(cost, math.inf)
-    cost = torch.where(torch.isnan(cost), dropped, cost)
+    cost = torch.where(cost <= gate, cost, math.inf)
     dets = torch.arange(d).view(1, 1, d)
     tracks = torch.arange(t).view(1, t, 1)
-    assign = cost < -1.0                                   # all False (costs are >= 0 or inf)
-    live = cost <= gate
-    rounds, most = 0, min(t, d)
-    while bool(live.any()) and rounds < most:
-        rounds += 1
+    assign = cost < -1.0                                   # all False
+    while bool((cost < math.inf).any()):
         row_first = torch.argmin(cost, dim=2).unsqueeze(2)  # (N, T, 1): first on ties
         col_first = torch.argmin(cost, dim=1).unsqueeze(1)  # (N, 1, D): first on ties
-        take = (dets == row_first) & (tracks == col_first) & live
+        take = (dets == row_first) & (tracks == col_first) & (cost < math.inf)
         assign = assign | take
-        cost = torch.where(take.any(2, keepdim=True) | take.any(1, keepdim=True), dropped, cost)
-        live = cost <= gate
+        tf = take.to(torch.float64)
+        cost = torch.where((tf.amax(2, keepdim=True) + tf.amax(1, keepdim=True)) > 0.5, math.inf, cost)
     return assign
 
 
@@ -177,7 +174,7 @@ def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int) -> torch.Tensor:
 
     Scripted: one ONNX ``If``, so the (N, K, K) ranking runs only in the rare frames that have more than t tracks.
     """
-    if bool((keep.long().sum(1) > t).any()):
+    if bool(keep.long().sum(1).max() > t):
         ids = torch.arange(keep.shape[1])
         before = (dist[:, None, :] < dist[:, :, None]) | ((dist[:, None, :] == dist[:, :, None])
                                                           & (ids[None, None, :] < ids[None, :, None]))
@@ -186,9 +183,58 @@ def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int) -> torch.Tensor:
     return keep
 
 
+def _fix_walls(r: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, known: torch.Tensor, tab: torch.Tensor,
+               wall_ks: torch.Tensor, wall_sks: torch.Tensor, scale_fin: torch.Tensor, scale_seen: torch.Tensor,
+               wall_axis: torch.Tensor, rng: float, tol: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The planner's ``_fix_walls`` on (N, 2) origins: an unknown axis fixed from a wall's signature (in wall
+    order; a fix counts at once). ``tab`` (2, 4): each wall's (sign, offset), its fix = sign d + offset.
+
+    Scripted: one ONNX ``If`` that skips the signature tests once every axis of the batch is fixed (on recorded
+    ``mixed`` frames, all but the first few of an episode).
+    """
+    if bool((~known).any()):
+        rk = r[:, wall_ks]                                                           # (N, 4)
+        d = rk / wall_sks
+        pred = d[:, :, None] * scale_fin                                             # (N, 4, S): each wall at once
+        seen = scale_seen & (pred < rng - 0.5)
+        r3 = r[:, None, :]
+        matches = (seen & (torch.abs(r3 - pred) < tol)).long().sum(2)
+        bad = (seen & (r3 > pred + tol)).any(2)
+        sign = (rk < rng - 1e-6) & (matches >= 2) & ~bad                             # (N, 4)
+        fixed = (d * tab[0] + tab[1]) - pos[:, wall_axis]                            # (N, 4): each wall's fix
+        # walls 0, 1 fix axes 0, 1; walls 2, 3 only what is still unknown
+        first, second = sign[:, :2], sign[:, 2:]
+        org = torch.where(known, org, torch.where(first, fixed[:, :2], torch.where(second, fixed[:, 2:], org)))
+        known = known | first | second
+    return org, known
+
+
+def _kalman(zr: torch.Tensor, rows: torch.Tensor, used: torch.Tensor, cols: torch.Tensor,
+            t: int) -> torch.Tensor:
+    """The first 20 columns (x, p) of the track rows (N, T, 21) after the Kalman update of the tracks ``used``
+    (N, T, 1), ``zr`` (N, T, 6) their detections (anything where not used); ``cols``: p00, p01, p10, p11.
+
+    (An ONNX ``If`` skipping it in the half of the frames where no track is associated made the front end's p50
+    ~8 us slower: the ``If`` costs more than the update it skips.)
+    """
+    x = rows[..., :4]
+    p = rows[..., 4:20].reshape(-1, t, 4, 4)
+    sk = rows[..., cols] + zr[..., 2:]                                           # S = P[:2, :2] + R
+    a, b, c, d = torch.split(sk, 1, dim=2)
+    inv = (torch.cat([d, -b, -c, a], 2) / (a * d - b * c)).reshape(-1, t, 2, 2)
+    gain = torch.matmul(p[..., :2], inv)                                         # (N, T, 4, 2)
+    rhs = torch.cat([(zr[..., :2] - x[..., :2])[..., None], p[..., :2, :]], 3)  # (N, T, 2, 1 + 4)
+    step = torch.matmul(gain, rhs)                                               # K nu, K P[:2, :]
+    x_new = x + step[..., 0]
+    p_new = p - step[..., 1:]
+    p_new = 0.5 * (p_new + p_new.transpose(2, 3))
+    return torch.where(used, torch.cat([x_new, p_new.reshape(-1, t, 16)], 2), rows[..., :20])
+
+
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)
     _nearest = torch.jit.script(_nearest)
+    _fix_walls = torch.jit.script(_fix_walls)
 
 
 class TrackFrontEnd(nn.Module):
@@ -221,8 +267,8 @@ class TrackFrontEnd(nn.Module):
         buf("wall_ks", self.wall_k, torch.int64)
         buf("wall_sks", self.wall_sk)
         buf("wall_axis", [w % 2 for w in range(4)], torch.int64)
-        buf("wall_sign", [[-1.0, -1.0, 1.0, 1.0]])                  # walls 0, 1 lie at size: size - d = -d + size
-        buf("wall_off", [[self.size, self.size, 0.0, 0.0]])
+        buf("wall_tab", [[-1.0, -1.0, 1.0, 1.0], [self.size, self.size, 0.0, 0.0]])   # walls 0, 1 lie at size:
+        # a wall's distance from the low side is sign d + offset (size - d = -d + size exactly)
         buf("ks", np.arange(s), torch.int64)
         buf("nxt", [(k + 1) % s for k in range(s)], torch.int64)
         buf("prv", [(k - 1) % s for k in range(s)], torch.int64)
@@ -317,41 +363,27 @@ class TrackFrontEnd(nn.Module):
 
     def _walls(self, r, pos, origin):
         """Wall fixes of the origin and the obstacle sectors: (org (N, 2), known (N, 2), obstacle (N, S))."""
-        r_ = self.range
         known = ~torch.isnan(origin)
-        org = torch.where(known, origin, 0.0)
-        # fix an unknown axis from a wall's signature (in wall order; a fix counts at once). Each
-        # wall's signature test on all four at once (N, 4, S), then the fixes in order.
-        rk = r[:, self.wall_ks]                                                      # (N, 4)
-        d = rk / self.wall_sks
-        pred = d[..., None] * self.scale_fin                                         # (N, 4, S)
-        seen = self.scale_seen & (pred < r_ - 0.5)
-        r3 = r[:, None, :]
-        matches = (seen & (torch.abs(r3 - pred) < self.wall_tol)).long().sum(2)
-        bad = (seen & (r3 > pred + self.wall_tol)).any(2)
-        sign = (rk < r_ - 1e-6) & (matches >= 2) & ~bad                              # (N, 4)
-        fixed = (d * self.wall_sign + self.wall_off) - pos[:, self.wall_axis]         # (N, 4): each wall's fix
-        # in wall order, a fix counting at once: walls 0, 1 fix axes 0, 1; walls 2, 3 only what is still unknown
-        first, second = sign[:, :2], sign[:, 2:]
-        org = torch.where(known, org, torch.where(first, fixed[:, :2], torch.where(second, fixed[:, 2:], org)))
-        known = known | first | second
+        org, known = _fix_walls(r, pos, torch.where(known, origin, 0.0), known, self.wall_tab, self.wall_ks,
+                                self.wall_sks, self.scale_fin, self.scale_seen, self.wall_axis, self.range,
+                                self.wall_tol)
         a = (org + pos)[:, self.wall_axis]                                           # (N, 4)
-        perp = torch.clamp(a * self.wall_sign + self.wall_off, min=0.0)
+        perp = torch.clamp(a * self.wall_tab[0] + self.wall_tab[1], min=0.0)
         known4 = known[:, self.wall_axis]
         cand = torch.where(self.scale_seen & known4[..., None], perp[..., None] * self.scale_fin, self.inf)
         wall = cand.min(1).values                                                    # (N, S)
-        obstacle = (r < r_ - 1e-6) & (r < wall - self.wall_tol)
+        obstacle = (r < self.range - 1e-6) & (r < wall - self.wall_tol)
         return org, known, obstacle
 
     def _detections(self, r, obstacle, pos):
         """(det (N, S, 6): world-fixed centre and covariance row by row, valid (N, S)) in detection order (the
         planner's walk from its first free sector), valid slots first; the other slots hold finite values."""
         s, rad = self.num_sectors, self.obstacle_radius
-        n_obs = obstacle.long().sum(1, keepdim=True)
-        link = obstacle & obstacle[:, self.nxt] & (torch.abs(r[:, self.nxt] - r) < self.group_tol) & (n_obs < s)
-        head = obstacle & ~link[:, self.prv]
         start = torch.where(obstacle, s, self.ks).amin(1, keepdim=True)            # first free sector (s: none)
         key = torch.remainder(self.ks - start, s)                                    # walk position
+        # with no free sector, every obstacle sector is a group of its own
+        link = obstacle & obstacle[:, self.nxt] & (torch.abs(r[:, self.nxt] - r) < self.group_tol) & (start < s)
+        head = obstacle & ~link[:, self.prv]
         # the group walked from k: sectors k .. k + first, first = the first j whose link breaks (every row
         # has one: a free sector's link never holds, and with none free no link does)
         first = torch.argmax((~link[:, self.roll_t]).to(_F64), dim=2, keepdim=True)  # (N, S, 1)
@@ -378,7 +410,7 @@ class TrackFrontEnd(nn.Module):
         assign = _mutual_best(self._cost(det, dvalid, rows), self.gate)              # (N, T, D)
         af = assign.to(_F64)
         used = af.amax(2, keepdim=True) > 0.5                                        # (N, T, 1)
-        upd = self._kalman(torch.matmul(af, det), rows, used)                        # (N, T, 20)
+        upd = _kalman(torch.matmul(af, det), rows, used, self.kal_cols, self.max_tracks)   # (N, T, 20)
         m1 = rows[..., 20:]
         m1n = torch.where(used, 1.0, m1 + 1.0)                                       # misses + 1 after the frame
         keep = (m1 > 0.5) & (m1n < self.max_misses + 1.5)
@@ -395,22 +427,6 @@ class TrackFrontEnd(nn.Module):
         a, b, c, d = a0 + ra, b0 + rb, c0 + rc, d0 + rd                              # S = P[:2, :2] + R
         cost = (n0 * (d * n0 - b * n1) + n1 * (a * n1 - c * n0)) / (a * d - b * c)  # nu^T S^-1 nu
         return torch.where((m1 > 0.5) & dvalid[:, None, :], cost, self.inf)
-
-    def _kalman(self, zr, rows, used):
-        """The first 20 columns (x, p) of the rows after the Kalman update of the tracks ``used`` (N, T, 1),
-        with ``zr`` (N, T, 6) their detections (anything where not used)."""
-        t = self.max_tracks
-        x = rows[..., :4]
-        p = rows[..., 4:20].reshape(-1, t, 4, 4)
-        a, b, c, d = torch.split(rows[..., self.kal_cols] + zr[..., 2:], 1, dim=2)  # S = P[:2, :2] + R
-        inv = (torch.cat([d, -b, -c, a], 2) / (a * d - b * c)).reshape(-1, t, 2, 2)
-        gain = torch.matmul(p[..., :2], inv)                                         # (N, T, 4, 2)
-        rhs = torch.cat([(zr[..., :2] - x[..., :2])[..., None], p[..., :2, :]], 3)  # (N, T, 2, 1 + 4)
-        step = torch.matmul(gain, rhs)                                               # K nu, K P[:2, :]
-        x_new = x + step[..., 0]
-        p_new = p - step[..., 1:]
-        p_new = 0.5 * (p_new + p_new.transpose(2, 3))
-        return torch.where(used, torch.cat([x_new, p_new.reshape(-1, t, 16)], 2), rows[..., :20])
 
     @staticmethod
     def _pack(mask, rows, slots):
