@@ -74,7 +74,7 @@ class _Part:
 def _parts(fe, obs, state, folder: Path) -> dict:
     import torch
 
-    from uavnav.deploy.track_torch import _mutual_best
+    from uavnav.deploy.track_torch import _kalman, _mutual_best, _used
 
     pos, origin, x, p, mis = state
     t, s = fe.max_tracks, fe.num_sectors
@@ -96,8 +96,8 @@ def _parts(fe, obs, state, folder: Path) -> dict:
         "detections": (lambda r, ob, pos: fe._detections(r, ob, pos), (r, obstacle, pos)),
         "cost": (lambda d, v, rows: (fe._cost(d, v, rows),), (det, dv, rows)),
         "association": (lambda c: (_mutual_best(c, fe.gate),), (cost,)),
-        "kalman": (lambda zr, rows, used: (fe._kalman(zr, rows, used),), (zr, rows, used)),
-        "pack": (lambda k, b: (fe._pack(k, b, fe.slots_mid),), (keep, both)),
+        "kalman": (lambda zr, rows, used: (_kalman(zr, rows, used, fe.kal_cols),), (zr, rows, used)),
+        "pack": (lambda k, b: (fe._pack(k, b, (_used(k) + 1)[None, :, None]),), (keep, both)),
         "clearance": (lambda pos, mid: (fe._clearance(pos, mid),), (pos, mid)),
         "wall_check": (lambda c, pos, o, k: (fe._wall_check(c, pos, o, k),), (cl, pos, org, known)),
         "predict": (lambda pos, o, mid, a: fe.predict((pos, o, mid), a),

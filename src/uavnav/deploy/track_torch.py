@@ -169,6 +169,13 @@ def _row_maps(birth_var: float) -> dict[str, np.ndarray]:
     return {"pred_left": left, "pred_right": right, "det_row": det, "birth_row": birth, "noise_row": noise}
 
 
+def _used(mask: torch.Tensor) -> torch.Tensor:
+    """The slot index 0 .. n - 1 (int64) that the rows of ``mask`` (N, M) bool use, used slots first in every
+    row; n = the most any row uses, at least 1 (a data-dependent size: the stages after it work on the slots
+    in use, not on all M)."""
+    return torch.arange(torch.clamp(mask.long().sum(1).max(), min=1))
+
+
 def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int) -> torch.Tensor:
     """``pack``'s capacity rule on (N, K) kept tracks: with more than t, the t nearest (stable on equal distances).
 
@@ -209,26 +216,27 @@ def _fix_walls(r: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, known: tor
     return org, known
 
 
-def _kalman(zr: torch.Tensor, rows: torch.Tensor, used: torch.Tensor, cols: torch.Tensor,
-            t: int) -> torch.Tensor:
-    """The first 20 columns (x, p) of the track rows (N, T, 21) after the Kalman update of the tracks ``used``
-    (N, T, 1), ``zr`` (N, T, 6) their detections (anything where not used); ``cols``: p00, p01, p10, p11.
+def _kalman(zr: torch.Tensor, rows: torch.Tensor, used: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
+    """The first 20 columns (x, p) of the track rows (N, K, 21) after the Kalman update of the tracks ``used``
+    (N, K, 1), ``zr`` (N, K, 6) their detections (anything where not used); ``cols``: p00, p01, p10, p11.
+    Computed on the N K rows flattened (shapes with no batch axis to carry).
 
     (An ONNX ``If`` skipping it in the half of the frames where no track is associated made the front end's p50
     ~8 us slower: the ``If`` costs more than the update it skips.)
     """
-    x = rows[..., :4]
-    p = rows[..., 4:20].reshape(-1, t, 4, 4)
-    sk = rows[..., cols] + zr[..., 2:]                                           # S = P[:2, :2] + R
-    a, b, c, d = torch.split(sk, 1, dim=2)
-    inv = (torch.cat([d, -b, -c, a], 2) / (a * d - b * c)).reshape(-1, t, 2, 2)
-    gain = torch.matmul(p[..., :2], inv)                                         # (N, T, 4, 2)
-    rhs = torch.cat([(zr[..., :2] - x[..., :2])[..., None], p[..., :2, :]], 3)  # (N, T, 2, 1 + 4)
+    r2, z2 = rows.reshape(-1, ROW), zr.reshape(-1, 6)
+    x = r2[:, :4]
+    p = r2[:, 4:20].reshape(-1, 4, 4)
+    a, b, c, d = torch.split(r2[:, cols] + z2[:, 2:], 1, dim=1)                 # S = P[:2, :2] + R
+    inv = (torch.cat([d, -b, -c, a], 1) / (a * d - b * c)).reshape(-1, 2, 2)
+    gain = torch.matmul(p[:, :, :2], inv)                                        # (NK, 4, 2)
+    rhs = torch.cat([(z2[:, :2] - x[:, :2])[:, :, None], p[:, :2, :]], 2)       # (NK, 2, 1 + 4)
     step = torch.matmul(gain, rhs)                                               # K nu, K P[:2, :]
-    x_new = x + step[..., 0]
-    p_new = p - step[..., 1:]
-    p_new = 0.5 * (p_new + p_new.transpose(2, 3))
-    return torch.where(used, torch.cat([x_new, p_new.reshape(-1, t, 16)], 2), rows[..., :20])
+    x_new = x + step[:, :, 0]
+    p_new = p - step[:, :, 1:]
+    p_new = 0.5 * (p_new + p_new.transpose(1, 2))
+    new = torch.cat([x_new, p_new.reshape(-1, 16)], 1).view_as(rows[..., :20])
+    return torch.where(used, new, rows[..., :20])
 
 
 with warnings.catch_warnings():
@@ -293,7 +301,6 @@ class TrackFrontEnd(nn.Module):
         buf("kal_cols", [4, 5, 8, 9], torch.int64)                   # p00, p01, p10, p11
         buf("clear_cols", [0, 1, 2, 3, 4, 9, 6, 11, 14, 19, 20], torch.int64)   # x y vx vy p00 p11 p02 p13 p22 p33 m1
         buf("slots_t", np.arange(1, t + 1).reshape(1, t, 1), torch.int64)
-        buf("slots_mid", np.arange(1, t + s + 1).reshape(1, t + s, 1), torch.int64)
         buf("step", self.uav_speed * UNIT_HEADINGS)
         buf("ahead", self.wall_frames * self.uav_speed * UNIT_HEADINGS)
         buf("step_x", (self.uav_speed * UNIT_HEADINGS)[:, :1])        # (16, 1)
@@ -337,7 +344,8 @@ class TrackFrontEnd(nn.Module):
     def clearances(self, obs, pos, origin, x, p, misses):
         """(clear (N, 16), the state after taking in the frame, T + S slots): ``TrackPlanner.clearances``."""
         clear, (pos, origin, mid) = self.observe(obs, pos, origin, x, p, misses)
-        return (clear, pos, origin, *self.unrows(mid, self.max_tracks + self.num_sectors))
+        k = self.max_tracks + self.num_sectors
+        return (clear, pos, origin, *self.unrows(nn.functional.pad(mid, (0, 0, 0, k - mid.shape[1])), k))
 
     def advance(self, pos, origin, x, p, misses, actions):
         """The next carried state (T slots) after flying ``actions`` (N,) int64: ``TrackPlanner.advance``'s
@@ -345,7 +353,8 @@ class TrackFrontEnd(nn.Module):
         return self.predict((pos, origin, self.rows(x, p, misses, x.shape[1])), actions)
 
     def observe(self, obs, pos, origin, x, p, misses):
-        """(clear (N, 16), mid): ``clearances`` with the state after the frame as (pos, origin, rows (N, T + S, 21))."""
+        """(clear (N, 16), mid): ``clearances`` with the state after the frame as (pos, origin, rows (N, K, 21)),
+        K <= T + S the slots in use (at least 1)."""
         s, t = self.num_sectors, self.max_tracks
         if not torch.jit.is_tracing() and (obs.dim() != 2 or obs.shape[1] != s + 2 or x.shape[1] != t):
             raise ValueError(f"track front end: obs must be (N, {s + 2}) and the tracks (N, {t}, ...), got "
@@ -355,8 +364,11 @@ class TrackFrontEnd(nn.Module):
         # 1. walls; 2. detections, one per group head (a group: a run of linked circularly adjacent sectors)
         org, known, obstacle = self._walls(r, pos, origin)
         det, dvalid = self._detections(r, obstacle, pos)
-        # 3. association, update, misses, births
-        mid = self._track_update(det, dvalid, self.rows(x, p, misses, t))
+        used_d = _used(dvalid)
+        # 3. association, update, misses, births, on the slots in use
+        rows = self.rows(x, p, misses, t)
+        rows = rows.index_select(1, _used(rows[..., 20] > 0.5))
+        mid = self._track_update(det.index_select(1, used_d), dvalid.index_select(1, used_d), rows)
         # 4. clearances over every track, then the wall check
         clear = self._wall_check(self._clearance(pos, mid), pos, org, known)
         return clear, (pos, torch.where(known, org, math.nan), mid)
@@ -406,18 +418,19 @@ class TrackFrontEnd(nn.Module):
         return torch.matmul(sel, rows), keys < s
 
     def _track_update(self, det, dvalid, rows):
-        """Association, Kalman update, misses and births: the track rows (N, T + S, 21) after the frame."""
-        assign = _mutual_best(self._cost(det, dvalid, rows), self.gate)              # (N, T, D)
+        """Association, Kalman update, misses and births: the track rows (N, K, 21) after the frame (K: the slots in
+        use, the kept tracks in order, then the births) from the (N, T', 21) tracks and (N, D', 6) detections."""
+        assign = _mutual_best(self._cost(det, dvalid, rows), self.gate)              # (N, T', D')
         af = assign.to(_F64)
-        used = af.amax(2, keepdim=True) > 0.5                                        # (N, T, 1)
-        upd = _kalman(torch.matmul(af, det), rows, used, self.kal_cols, self.max_tracks)   # (N, T, 20)
+        used = af.amax(2, keepdim=True) > 0.5                                        # (N, T', 1)
+        upd = _kalman(torch.matmul(af, det), rows, used, self.kal_cols)              # (N, T', 20)
         m1 = rows[..., 20:]
         m1n = torch.where(used, 1.0, m1 + 1.0)                                       # misses + 1 after the frame
         keep = (m1 > 0.5) & (m1n < self.max_misses + 1.5)
         birth = dvalid & ~(af.amax(1) > 0.5)
-        born = torch.matmul(det, self.det_row) + self.birth_row                      # (N, D, 21)
-        return self._pack(torch.cat([keep[..., 0], birth], 1), torch.cat([torch.cat([upd, m1n], 2), born], 1),
-                          self.slots_mid)
+        born = torch.matmul(det, self.det_row) + self.birth_row                      # (N, D', 21)
+        mask = torch.cat([keep[..., 0], birth], 1)
+        return self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), (_used(mask) + 1)[None, :, None])
 
     def _cost(self, det, dvalid, rows):
         """Mahalanobis cost (N, T, D) of every (track, detection) pair; inf where either slot is empty."""
@@ -430,8 +443,9 @@ class TrackFrontEnd(nn.Module):
 
     @staticmethod
     def _pack(mask, rows, slots):
-        """The rows where ``mask`` (N, M) is set, in order, in slots.shape[1] slots (the rest zeros): a product
-        with a 0/1 selection matrix, each output one source row plus exact zeros (finite rows only)."""
+        """The rows where ``mask`` (N, M) is set, in order, in the slots ``slots`` (1, K, 1) numbers 1 .. K (the
+        rest zeros): a product with a 0/1 selection matrix, each output one source row plus exact zeros (finite
+        rows only)."""
         ml = mask.long()
         dest = torch.cumsum(ml, 1) * ml                                              # 1-based slot, 0: none
         return torch.matmul((dest[:, None, :] == slots).to(_F64), rows)
@@ -453,8 +467,7 @@ class TrackFrontEnd(nn.Module):
         clearances agree to ~1e-13 m). The big tensors are (N, 1, H, 16, K), broadcast dims leading, so that
         onnxruntime's element-wise kernels run on long contiguous spans.
         """
-        k = rows.shape[1] if not torch.jit.is_tracing() else self.max_tracks + self.num_sectors
-        cols = rows[..., self.clear_cols].transpose(1, 2).reshape(-1, 11, 1, 1, k)
+        cols = rows[..., self.clear_cols].transpose(1, 2)[:, :, None, None, :]
         px, py, vx, vy, p00, p11, p02, p13, p22, p33, m1 = torch.split(cols, 1, dim=1)   # (N, 1, 1, 1, K)
         ux, uy = torch.split(pos.reshape(-1, 2, 1, 1, 1), 1, dim=1)
         d0x, d0y = ux - px, uy - py
