@@ -1,24 +1,32 @@
-"""The ``track`` front end (:class:`uavnav.planners.track.TrackPlanner`) as a fixed-shape torch module.
+"""The ``track`` front end (:class:`uavnav.planners.track.TrackPlanner`) as a torch module for ONNX.
 
 :class:`TrackFrontEnd` computes what the Layered-RQN agent's front end computes each frame
 (``clearances`` then ``advance``, with the acting state packed to ``max_tracks`` tracks between frames),
-on a batch of N envs, with fixed shapes and tensor ops only: no ``.item()``, no data-dependent shapes, and
-one loop on tensor values, the association's rounds, scripted (``_mutual_best``) into one ONNX ``Loop`` that
-ends when no pair is left (the group walk, the walls' signatures, both axes and the horizon are tensor
-axes), so ``torch.onnx.export(..., opset_version=17, dynamo=False)`` (the exporter
-``deploy/export.py`` uses) turns it into one graph with a dynamic batch axis that onnxruntime runs on CPU.
-Everything is float64. Written for onnxruntime at batch 1, where a node costs ~0.3-0.6 us before any work:
-scalar fills instead of ``full_like`` (no Shape/ConstantOfShape pairs), compaction as a 0/1 matrix product
-instead of expand + gather, and big tensors laid out with their broadcast axes leading (an Add whose
-broadcast leaves an innermost span of 5 elements runs ~7x slower than one whose broadcast axis leads:
-``scripts/bench_front_end.py --node-cost``). Session 6: 859 -> 584
-nodes after onnxruntime's graph optimisation, batch-1 p50 720-798 -> 462-549 us for ``forward``
-(``clearances`` and ``advance``) on recorded ``mixed`` frames, the same agreement with numpy
-(``scripts/bench_front_end.py [--parts]``, old (commit 358e993's ``src`` on ``PYTHONPATH``) and new
-alternating on the 2-core dev box). Session 9: the association's 16 unrolled greedy rounds became
-``_mutual_best``'s few rounds in a ``Loop``: 584 -> 555 nodes, p50 410-413 -> 382-395 us (the same
-command, commit 54cd84a's ``src`` and the new one alternating). That is still about the
-numpy planner's own speed: the node count, not the arithmetic, is now most of the cost.
+on a batch of N envs, with tensor ops only (no ``.item()``), so that ``torch.onnx.export(...,
+opset_version=17, dynamo=False)`` (the exporter ``deploy/export.py`` uses) turns it into one graph with a
+dynamic batch axis that onnxruntime runs on CPU. Everything is float64.
+
+Written for onnxruntime at batch 1, where a node costs ~0.25-0.4 us before any work and a broadcast or a
+``Where`` 1-2 us (``scripts/bench_front_end.py --node-cost``):
+
+- every stage works on track rows (N, K, 21) = x (4), p row by row (16), misses + 1 (0: an empty slot), so
+  that keeping, compacting and births are one 0/1 selection product, and the prediction is two exact 0/1
+  products (x: F x; p: (F p) F^T, each output a sum of two entries, as the planner sums them);
+- the tracks and detections are cut to the slots in use (the most any row of the batch uses, at least 1;
+  used slots come first): a data-dependent size, so the association, the Kalman update, the births, the
+  clearance and the prediction cost what the frame holds, not the T + S slots it could hold;
+- the detection order is one ``TopK`` of the walk positions; the detection covariances come from per-sector
+  tables of the planner's own ``math.cos``/``math.sin`` products;
+- three data-dependent parts are scripted (``torch.jit.script``) into ONNX control flow: the association's
+  rounds (``_mutual_best``, one ``Loop``), the wall-signature fix (``_fix_walls``, an ``If`` that skips it
+  once every axis of the batch is fixed) and the capacity ranking (``_nearest``, an ``If`` for the rare
+  frames with more than T tracks). An ``If`` around the Kalman update cost more than it saved.
+
+History (``python scripts/bench_front_end.py``, batch-1 p50 on recorded ``mixed`` frames, old and new
+alternating on the 2-core dev box): session 6 859 -> 584 nodes, 720-798 -> 462-549 us; session 9 (the
+association as mutual-best rounds in a ``Loop``) 584 -> 555 nodes, 410 -> 382-395 us; session 10 (the rows,
+the tables, ``TopK``, two ``If`` nodes, then the slots in use) 555 -> 366 nodes, 380 -> 197-200 us, about 2.7x
+faster than the numpy planner's front end in the agent (~540 us).
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
@@ -35,8 +43,9 @@ name           shape              dtype     meaning
 
 K is ``max_tracks`` (T) for the carried state (the agent's ``tracker_tracks``, 32), and ``T + S`` for the
 state between :meth:`TrackFrontEnd.clearances` and :meth:`TrackFrontEnd.advance` (S = ``num_sectors``:
-the kept tracks plus at most S births). Used slots come first, in ``pack``'s order: the tracks kept,
-in their order, then the births in detection order (the order the planner's sector walk finds them);
+the kept tracks plus at most S births; inside the graph, :meth:`TrackFrontEnd.observe` hands
+:meth:`TrackFrontEnd.predict` only the slots in use, as rows). Used slots come first, in ``pack``'s order:
+the tracks kept, in their order, then the births in detection order (the order the planner's sector walk finds them);
 empty slots are zeros with ``misses`` = -1. ``trk_offset`` and ``trk_last`` (the target part of the
 agent's state) are not inputs: nothing here reads them.
 
@@ -50,7 +59,8 @@ agent's state) are not inputs: nothing here reads them.
   the headings flown. Dead reckoning, every track predicted one frame (constant velocity, drift noise,
   mirrored at fixed walls, far tracks dropped), then ``pack``'s capacity rule: with more than T tracks,
   the T nearest the UAV (stable on equal distances) in their order. Any K in, T out.
-- ``forward(obs, pos, origin, x, p, misses, actions)``: both, ``(clear, next state)``.
+- ``forward(obs, pos, origin, x, p, misses, actions)``: both, ``(clear, next state)``; ``observe`` /
+  ``predict``: the same two steps with the mid state as ``(pos, origin, rows)`` (what the exported step uses).
 - ``initial_state(n)`` and ``reset(state, mask)``: the episode-start state (``pack(initial_state(n), T)``).
 
 - ``state_tensors(arrays)``: (pos, origin, x, p, misses) from ``pack``'s ``trk_*`` arrays.
@@ -67,10 +77,13 @@ are the planner's own ``math.cos``/``math.sin`` values, tabulated. What differs 
 algebra: the 2x2 inverses (closed form here, LAPACK there), the order of the few-term sums inside
 numpy's einsum/matmul, ``hypot`` (here ``sqrt(dx^2 + dy^2)``), each horizon frame's closest approach (here
 ``d0 + clamp(-(d0 . dv) / |dv|^2, k, k + 1) dv``, the planner's ``segment_closest_approach(d0 + k dv, dv)``
-in another order) and ``asin`` (here float32 asin refined by two float64 Newton steps, via
-``asin x = pi/2 - 2 asin sqrt((1 - x) / 2)`` above 0.5: onnxruntime has no float64 Asin). Measured:
-clearances and tracks within 2e-12 of numpy's over 16,800 compared env frames of ``mixed`` and ``fast``
-(40 m/s) at T = 32, with no discrete difference.
+in another order) and ``asin`` (here float32 asin refined by one float64 Newton step, via
+``asin x = pi/2 - 2 asin sqrt((1 - x) / 2)`` above 0.5: onnxruntime has no float64 Asin; one step takes
+float32's ~1e-7 to ~1e-15), and where the relative speed is below 1e-150 m/s (the closest approach's
+|dv|^2 is clamped at 1e-300). Measured (session 10, ``pytest tests/test_track_torch.py -s``): clearances
+and tracks within 1.9e-12 of numpy's over the test's 2,720 env frames of ``mixed``, ``fast`` (40 m/s) and
+300 obstacles at T = 8 (269 frames cut by the capacity rule), with no discrete difference; within 2e-12
+over 16,800 env frames of ``mixed`` and ``fast`` in session 6.
 
 The one known divergence is an EXACT tie in the association: two (track, detection) pairs with
 bit-for-bit equal Mahalanobis costs (mirror-symmetric tracks, e.g. births from a ring of detections
@@ -143,6 +156,22 @@ with warnings.catch_warnings():     # scripted, not traced: a traced loop would 
 ROW = 21
 """Width of a track row, the layout every stage works on: x (columns 0-3: x, y, vx, vy), p (4-19: the 4 x 4
 covariance row by row), m1 (20: misses + 1, so 0 = an empty slot; a float, like the rest)."""
+
+
+def _sector_tables(s: int, va: float) -> dict[str, list]:
+    """Per sector (S, 14): the bearing's (c, sn) and the parts of the detection covariance rot diag(va, vb)
+    rot^T row by row, so that cov = pvaq + (rr * vb) * ts: ``tab_c`` at a group's nearest sector's centre,
+    ``tab_e`` at a two-sector group's shared edge (head k). The planner's own ``math.cos``/``math.sin``."""
+    width = 2.0 * np.pi / s
+
+    def table(bearings):
+        rows = []
+        for b in bearings:
+            c, sn = math.cos(b), math.sin(b)
+            ca, sa = c * va, sn * va
+            rows.append([c, sn, ca * c, ca * sn, sa * c, sa * sn, sn, sn, c, c, sn, -c, -sn, c])
+        return rows
+    return {"tab_c": table([k * width for k in range(s)]), "tab_e": table([(k + 0.5) * width for k in range(s)])}
 
 
 def _row_maps(birth_var: float) -> dict[str, np.ndarray]:
@@ -282,20 +311,7 @@ class TrackFrontEnd(nn.Module):
         buf("prv", [(k - 1) % s for k in range(s)], torch.int64)
         buf("roll_t", [[(k + j) % s for j in range(s)] for k in range(s)], torch.int64)     # [k, j] = (k + j) % s
         buf("walk_j", np.arange(s).reshape(1, 1, s), torch.int64)
-        # per sector, the bearing's (c, sn) and the covariance's parts: rot diag(va, vb) rot^T row by row is
-        # (c va) [c, sn, ...] + (rot's other column) vb (signed), so that cov = pvaq + (rr * vb) * ts
-        va = self.range_std ** 2
-
-        def table(bearings):
-            rows = []
-            for b in bearings:
-                c, sn = math.cos(b), math.sin(b)
-                ca, sa = c * va, sn * va
-                rows.append([c, sn, ca * c, ca * sn, sa * c, sa * sn, sn, sn, c, c, sn, -c, -sn, c])
-            return rows
-        buf("tab_c", table([k * width for k in range(s)]))           # a group's nearest sector's centre
-        buf("tab_e", table([(k + 0.5) * width for k in range(s)]))   # a two-sector group's shared edge (head k)
-        for name, m in _row_maps(self.birth_vel_std ** 2).items():
+        for name, m in {**_sector_tables(s, self.range_std ** 2), **_row_maps(self.birth_vel_std ** 2)}.items():
             buf(name, m)
         buf("assoc_cols", [0, 1, 4, 5, 8, 9, 20], torch.int64)       # x, y, p00, p01, p10, p11, m1
         buf("kal_cols", [4, 5, 8, 9], torch.int64)                   # p00, p01, p10, p11
