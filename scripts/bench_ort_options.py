@@ -8,7 +8,9 @@ reset at episode starts) for each session variant, interleaved in ``--rounds`` r
 hits all alike: ``base`` (``uavnav.deploy.policy.session_options``: one intra-op thread, sequential, every
 graph optimisation), ``static_batch`` (the symbolic batch axis fixed to 1, so shapes are known ahead),
 ``no_arena`` (no CPU memory arena), ``no_spinning`` (intra-op threads do not spin), ``extended`` and
-``basic`` (lower graph optimisation levels). p50 and p99 in microseconds.
+``basic`` (lower graph optimisation levels), ``no_mem_pattern``, ``no_mem_reuse`` (onnxruntime's memory
+planning off), ``denormal_zero`` (denormals flushed to zero), ``no_prepacking`` (weights not pre-packed).
+p50 and p99 in microseconds.
 """
 
 from __future__ import annotations
@@ -35,12 +37,20 @@ def _variants(ort, path: str) -> dict:
             so.enable_cpu_mem_arena = False
         if kw.get("no_spin"):
             so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        for key, value in kw.get("entries", ()):
+            so.add_session_config_entry(key, value)
+        for key, value in kw.get("attrs", ()):
+            setattr(so, key, value)
         return ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
 
     lv = ort.GraphOptimizationLevel
     return {"base": make(), "static_batch": make(static=True), "no_arena": make(no_arena=True),
             "no_spinning": make(no_spin=True), "extended": make(level=lv.ORT_ENABLE_EXTENDED),
-            "basic": make(level=lv.ORT_ENABLE_BASIC)}
+            "basic": make(level=lv.ORT_ENABLE_BASIC),
+            "no_mem_pattern": make(attrs=[("enable_mem_pattern", False)]),
+            "no_mem_reuse": make(attrs=[("enable_mem_reuse", False)]),
+            "denormal_zero": make(entries=[("session.set_denormal_as_zero", "1")]),
+            "no_prepacking": make(entries=[("session.disable_prepacking", "1")])}
 
 
 def _run(sess, pol, xs: np.ndarray, starts: np.ndarray) -> np.ndarray:

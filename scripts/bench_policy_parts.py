@@ -11,7 +11,10 @@ load hits all alike:
 - ``networks``: the same graph with the front end's clearance ring replaced by zeros (no tracker nodes): the
   three LSTM networks, their heads, the veto and the fusion;
 - ``front_end``: the front end (clearances, then advance on the heading its ring prefers) with the
-  networks removed (the preprocessing and the target's dead reckoning stay).
+  networks removed (the preprocessing and the target's dead reckoning stay);
+- ``full_no_lstm``, ``networks_no_lstm``: ``full`` and ``networks`` with every ONNX ``LSTM`` node replaced by
+  identities (the state passes through): their difference to ``full`` / ``networks`` is what the six LSTM
+  layers cost in each graph.
 
 On the same frames, in the same rounds, it also times the PyTorch agent (``numpy_front_end``: the agent's own
 numpy front end, ``front_pass`` then ``advance`` and ``pack`` as ``policy_step`` runs them; ``torch_act``: the
@@ -69,6 +72,30 @@ def _variant(agent, name: str):
     return module, heads
 
 
+def _without_lstm(path: Path) -> Path:
+    """A copy of the graph at ``path`` with every ``LSTM`` node replaced by identities (its outputs: the state it
+    was given): the graph minus the LSTMs' own time, for timing only."""
+    import onnx
+    from onnx import helper, numpy_helper
+
+    m = onnx.load(str(path))
+    nodes = []
+    for n in m.graph.node:
+        if n.op_type != "LSTM":
+            nodes.append(n)
+            continue
+        h0, c0 = n.input[5], n.input[6]
+        if n.output[0]:
+            nodes.append(helper.make_node("Unsqueeze", [h0, "no_lstm_axis0"], [n.output[0]]))
+        nodes += [helper.make_node("Identity", [h0], [n.output[1]]), helper.make_node("Identity", [c0], [n.output[2]])]
+    del m.graph.node[:]
+    m.graph.node.extend(nodes)
+    m.graph.initializer.append(numpy_helper.from_array(np.array([0], dtype=np.int64), "no_lstm_axis0"))
+    out = path.with_name(path.stem + "_no_lstm.onnx")
+    onnx.save(m, str(out))
+    return out
+
+
 def _session(agent, name: str, folder: Path):
     import onnx
     import onnxruntime as ort
@@ -77,6 +104,13 @@ def _session(agent, name: str, folder: Path):
     from uavnav.deploy import export as ex
     from uavnav.deploy.policy import session_options
 
+    if name.endswith("_no_lstm"):
+        _, outputs, _ = _session(agent, name[:-len("_no_lstm")], folder)
+        path = _without_lstm(folder / f"{name[:-len('_no_lstm')]}.onnx")
+        so = session_options()
+        so.optimized_model_filepath = str(folder / f"{name}_opt.onnx")
+        sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+        return sess, outputs, len(onnx.load(so.optimized_model_filepath).graph.node)
     module, heads = _variant(agent, name)
     states = ex.state_spec(agent)
     st = agent.initial_state(2)
@@ -158,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--model {a.model!r}: needs a Layered-RQN model with tracker_input = true")
     states = ex.state_spec(agent)
     xs, starts = _record(agent, "mixed", 1, a.frames, 3)
-    names = ("full", "networks", "front_end")
+    names = ("full", "networks", "front_end", "full_no_lstm", "networks_no_lstm")
     with tempfile.TemporaryDirectory() as tmp:
         built = {k: _session(agent, k, Path(tmp)) for k in names}
         for k in names:                                        # warm-up
