@@ -2,10 +2,11 @@
 
     .venv/bin/python scripts/bench_policy_parts.py [--model DIR] [--frames 800] [--rounds 3] [--json]
 
-Exports a Layered-RQN model with the tracker front end three ways and times the bare ``InferenceSession.run``
-at batch 1 on the same recorded frames (the agent flying validation episodes of ``mixed``, one env; state
-carried through the graph, reset at episode starts), interleaved in ``--rounds`` rounds so that machine
-load hits all alike:
+Exports a Layered-RQN model with the tracker front end five ways and times the bare ``InferenceSession.run``
+at batch 1 on the same recorded frames (the agent flying validation episodes of ``mixed``, one env), every
+variant fed the same inputs: each frame's observation and the agent's own state at that frame (a variant's
+outputs, which are not the agent's, never feed back, so its front end sees the tracks the agent's saw),
+interleaved in ``--rounds`` rounds so that machine load hits all alike:
 
 - ``full``: the graph ``uavnav export`` writes;
 - ``networks``: the same graph with the front end's clearance ring replaced by zeros (no tracker nodes): the
@@ -130,21 +131,43 @@ def _session(agent, name: str, folder: Path):
     return sess, outputs, nodes
 
 
-def _time(sess, outputs, agent, states, xs, starts) -> np.ndarray:
-    init = {s["name"]: np.ascontiguousarray(agent.initial_state(1)[s["name"]]) for s in states}
+def _recorded(agent, states, frames: int, seed: int) -> tuple[list, np.ndarray, np.ndarray]:
+    """(feeds, obs (frames, 1, W), episode starts (frames, 1)): the agent flying validation episodes of ``mixed``
+    (one env); each feed is a frame's observation and the agent's own state at that frame (graph keys)."""
+    import gymnasium as gym
+
+    import uavnav  # noqa: F401  (registers the env)
+    from uavnav.envs import ENV_ID
+
+    env = gym.make_vec(ENV_ID, num_envs=1, vectorization_mode="vector_entry_point", scenario="mixed",
+                       mode="validation")
+    try:
+        obs, _ = env.reset(seed=[seed * 1000])
+        state, start = agent.initial_state(1), np.ones(1, dtype=bool)
+        feeds, xs, ss = [], [], []
+        for _ in range(frames):
+            feeds.append({"obs": obs.astype(np.float32),
+                          **{s["name"]: np.ascontiguousarray(state[s["name"]]) for s in states}})
+            xs.append(obs.copy())
+            ss.append(start.copy())
+            a, state = agent.act(obs, state)
+            obs, _, term, trunc, _ = env.step(a)
+            start = np.asarray(term) | np.asarray(trunc)
+            state = agent.reset_state(state, start)
+    finally:
+        env.close()
+    return feeds, np.stack(xs), np.stack(ss)
+
+
+def _time(sess, feeds: list) -> np.ndarray:
+    """Microseconds of ``sess.run`` on each feed (the graph's inputs of it)."""
     present = {i.name for i in sess.get_inputs()}
-    feeds, ns = dict(init), []
-    for t in range(xs.shape[0]):
-        if starts[t, 0]:
-            feeds = dict(init)
-        feeds["obs"] = xs[t].astype(np.float32)
-        f = {k: v for k, v in feeds.items() if k in present}
+    ns = []
+    for feed in feeds:
+        f = {k: v for k, v in feed.items() if k in present}
         t0 = time.perf_counter_ns()
-        res = sess.run(None, f)
+        sess.run(None, f)
         ns.append(time.perf_counter_ns() - t0)
-        r = dict(zip(outputs, res))
-        for s in states:
-            feeds[s["name"]] = r[s["next"]]
     return np.asarray(ns) / 1e3
 
 
@@ -184,24 +207,23 @@ def main(argv: list[str] | None = None) -> int:
     from uavnav import agents
     from uavnav.agents.base import torch_threads
     from uavnav.deploy import export as ex
-    from uavnav.deploy.bench import _record
 
     agent = agents.load(a.model)
     torch_threads(int(agent.config.torch_threads))                 # as bench act and training run it
     if agent.algo != "layered-rqn" or not agent.config.tracker_input:
         ap.error(f"--model {a.model!r}: needs a Layered-RQN model with tracker_input = true")
     states = ex.state_spec(agent)
-    xs, starts = _record(agent, "mixed", 1, a.frames, 3)
+    feeds, xs, starts = _recorded(agent, states, a.frames, 3)
     names = ("full", "networks", "front_end", "full_no_lstm", "networks_no_lstm")
     with tempfile.TemporaryDirectory() as tmp:
         built = {k: _session(agent, k, Path(tmp)) for k in names}
         for k in names:                                        # warm-up
-            _time(built[k][0], built[k][1], agent, states, xs[:50], starts[:50])
+            _time(built[k][0], feeds[:50])
         _time_agent(agent, xs[:50], starts[:50])
         times: dict = {k: [] for k in (*names, "numpy_front_end", "torch_act")}
         for _ in range(a.rounds):
             for k in names:
-                times[k].append(_time(built[k][0], built[k][1], agent, states, xs, starts))
+                times[k].append(_time(built[k][0], feeds))
             fe, act = _time_agent(agent, xs, starts)
             times["numpy_front_end"].append(fe)
             times["torch_act"].append(act)
