@@ -134,29 +134,13 @@ def _session(agent, name: str, folder: Path):
 def _recorded(agent, states, frames: int, seed: int) -> tuple[list, np.ndarray, np.ndarray]:
     """(feeds, obs (frames, 1, W), episode starts (frames, 1)): the agent flying validation episodes of ``mixed``
     (one env); each feed is a frame's observation and the agent's own state at that frame (graph keys)."""
-    import gymnasium as gym
+    from uavnav.deploy.bench import _record
 
-    import uavnav  # noqa: F401  (registers the env)
-    from uavnav.envs import ENV_ID
-
-    env = gym.make_vec(ENV_ID, num_envs=1, vectorization_mode="vector_entry_point", scenario="mixed",
-                       mode="validation")
-    try:
-        obs, _ = env.reset(seed=[seed * 1000])
-        state, start = agent.initial_state(1), np.ones(1, dtype=bool)
-        feeds, xs, ss = [], [], []
-        for _ in range(frames):
-            feeds.append({"obs": obs.astype(np.float32),
-                          **{s["name"]: np.ascontiguousarray(state[s["name"]]) for s in states}})
-            xs.append(obs.copy())
-            ss.append(start.copy())
-            a, state = agent.act(obs, state)
-            obs, _, term, trunc, _ = env.step(a)
-            start = np.asarray(term) | np.asarray(trunc)
-            state = agent.reset_state(state, start)
-    finally:
-        env.close()
-    return feeds, np.stack(xs), np.stack(ss)
+    seen: list = []
+    xs, starts = _record(agent, "mixed", 1, frames, seed, states_out=seen)
+    feeds = [{"obs": x.astype(np.float32), **{s["name"]: np.ascontiguousarray(st[s["name"]]) for s in states}}
+             for x, st in zip(xs, seen)]
+    return feeds, xs, starts
 
 
 def _time(sess, feeds: list) -> np.ndarray:

@@ -30,8 +30,10 @@ from typing import Any
 import numpy as np
 
 
-def _record(agent: Any, scenario: str, n: int, frames: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """(obs (frames, n, W), episode start (frames, n)) of the agent flying n validation envs."""
+def _record(agent: Any, scenario: str, n: int, frames: int, seed: int,
+            states_out: list | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(obs (frames, n, W), episode start (frames, n)) of the agent flying n validation envs; with ``states_out``
+    (a list), the agent's state at each frame, before it acts, is appended to it."""
     import gymnasium as gym
 
     import uavnav  # noqa: F401  (registers the env)
@@ -47,6 +49,8 @@ def _record(agent: Any, scenario: str, n: int, frames: int, seed: int) -> tuple[
         for _ in range(frames):
             xs.append(obs.copy())
             ss.append(starts.copy())
+            if states_out is not None:
+                states_out.append(state)
             a, state = agent.act(obs, state)
             obs, _, term, trunc, _ = env.step(a)
             starts = np.asarray(term) | np.asarray(trunc)
