@@ -15,7 +15,9 @@ interleaved in ``--rounds`` rounds so that machine load hits all alike:
   networks removed (the preprocessing and the target's dead reckoning stay);
 - ``full_no_lstm``, ``networks_no_lstm``: ``full`` and ``networks`` with every ONNX ``LSTM`` node replaced by
   identities (the state passes through): their difference to ``full`` / ``networks`` is what the six LSTM
-  layers cost in each graph.
+  layers cost in each graph;
+- ``full_ring0``: ``full`` with the clearance ring the networks see replaced by zeros (the front end still runs
+  and advances): whether the ring's values matter to the networks' time.
 
 On the same frames, in the same rounds, it also times the PyTorch agent (``numpy_front_end``: the agent's own
 numpy front end, ``front_pass`` then ``advance`` and ``pack`` as ``policy_step`` runs them; ``torch_act``: the
@@ -49,6 +51,13 @@ def _variant(agent, name: str):
     module.eval()
     if name == "networks":
         module.track_ring = lambda obs, st: (obs[:, :16].float() * 0.0, None)
+    elif name == "full_ring0":
+        ring_of = module.track_ring
+
+        def ring0(obs, st):                 # the front end runs (its tracks advance), the networks see zeros
+            ring, mid = ring_of(obs, st)
+            return ring * 0.0, mid
+        module.track_ring = ring0
     elif name == "front_end":
         def step(obs, st):
             nxt: dict = {}
@@ -198,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--model {a.model!r}: needs a Layered-RQN model with tracker_input = true")
     states = ex.state_spec(agent)
     feeds, xs, starts = _recorded(agent, states, a.frames, 3)
-    names = ("full", "networks", "front_end", "full_no_lstm", "networks_no_lstm")
+    names = ("full", "networks", "front_end", "full_no_lstm", "networks_no_lstm", "full_ring0")
     with tempfile.TemporaryDirectory() as tmp:
         built = {k: _session(agent, k, Path(tmp)) for k in names}
         for k in names:                                        # warm-up
