@@ -130,8 +130,8 @@ def _mutual_best(cost: torch.Tensor, gate: float) -> torch.Tensor:
     their rows and columns and repeating therefore gives greedy's pairs exactly, in a few rounds instead of
     min(T, D): the first global minimum is always one of them, so each round takes at least one pair and the
     loop ends. Costs beyond the gate (and NaN, which must not hide a row's or column's minimum) are inf from
-    the start, so a pair is live while its cost is finite. Scripted, the loop is one ONNX ``Loop`` (on recorded
-    ``mixed`` frames: no round in half of them, one in the rest, two in 0.3%).
+    the start, so a pair is live while its cost is finite. Scripted, the loop is one ONNX ``Loop`` (most frames
+    need no round or one).
     """
     t, d = cost.shape[1], cost.shape[2]
     cost = torch.where(cost <= gate, cost, math.inf)
