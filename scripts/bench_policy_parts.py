@@ -17,7 +17,11 @@ interleaved in ``--rounds`` rounds so that machine load hits all alike:
   identities (the state passes through): their difference to ``full`` / ``networks`` is what the six LSTM
   layers cost in each graph;
 - ``full_ring0``: ``full`` with the clearance ring the networks see replaced by zeros (the front end still runs
-  and advances): whether the ring's values matter to the networks' time.
+  and advances): whether the ring's values matter to the networks' time;
+- ``full_no_clearance``: the same with a ring that does not depend on the tracks, so the clearance and the wall
+  check are pruned (the tracker still takes in the frame and predicts); ``observe_only``: also without the
+  prediction (the tracks pass through): with their ``_no_lstm`` twins, how the LSTMs' time changes as the front
+  end's work shrinks.
 
 On the same frames, in the same rounds, it also times the PyTorch agent (``numpy_front_end``: the agent's own
 numpy front end, ``front_pass`` then ``advance`` and ``pack`` as ``policy_step`` runs them; ``torch_act``: the
@@ -58,6 +62,16 @@ def _variant(agent, name: str):
             ring, mid = ring_of(obs, st)
             return ring * 0.0, mid
         module.track_ring = ring0
+    elif name in ("full_no_clearance", "observe_only"):
+        ring_of = module.track_ring
+
+        def ring_const(obs, st):            # a ring not derived from the tracks: the clearance is pruned
+            _, mid = ring_of(obs, st)
+            zero = obs[:, :16].float() * 0.0
+            return (zero + 0.0 * mid[2].sum().float() if name == "observe_only" else zero), mid
+        module.track_ring = ring_const
+        if name == "observe_only":          # the tracker takes in the frame; the prediction is skipped
+            module.track_advance = lambda mid, a, nxt: None
     elif name == "front_end":
         def step(obs, st):
             nxt: dict = {}
@@ -207,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--model {a.model!r}: needs a Layered-RQN model with tracker_input = true")
     states = ex.state_spec(agent)
     feeds, xs, starts = _recorded(agent, states, a.frames, 3)
-    names = ("full", "networks", "front_end", "full_no_lstm", "networks_no_lstm", "full_ring0")
+    names = ("full", "networks", "front_end", "full_no_lstm", "networks_no_lstm", "full_ring0", "full_no_clearance",
+             "full_no_clearance_no_lstm", "observe_only", "observe_only_no_lstm")
     with tempfile.TemporaryDirectory() as tmp:
         built = {k: _session(agent, k, Path(tmp)) for k in names}
         for k in names:                                        # warm-up
