@@ -9,7 +9,8 @@ hits all alike: ``base`` (``uavnav.deploy.policy.session_options``: one intra-op
 graph optimisation), ``static_batch`` (the symbolic batch axis fixed to 1, so shapes are known ahead),
 ``no_arena`` (no CPU memory arena), ``no_spinning`` (intra-op threads do not spin), ``extended`` and
 ``basic`` (lower graph optimisation levels), ``no_mem_pattern``, ``no_mem_reuse`` (onnxruntime's memory
-planning off), ``denormal_zero`` (denormals flushed to zero), ``no_prepacking`` (weights not pre-packed).
+planning off), ``denormal_zero`` (denormals flushed to zero), ``no_prepacking`` (weights not pre-packed), ``priority_order``
+(onnxruntime's ``PRIORITY_BASED`` node order; ``MEMORY_EFFICIENT`` needs a training build).
 p50 and p99 in microseconds.
 """
 
@@ -50,7 +51,8 @@ def _variants(ort, path: str) -> dict:
             "no_mem_pattern": make(attrs=[("enable_mem_pattern", False)]),
             "no_mem_reuse": make(attrs=[("enable_mem_reuse", False)]),
             "denormal_zero": make(entries=[("session.set_denormal_as_zero", "1")]),
-            "no_prepacking": make(entries=[("session.disable_prepacking", "1")])}
+            "no_prepacking": make(entries=[("session.disable_prepacking", "1")]),
+            "priority_order": make(attrs=[("execution_order", ort.ExecutionOrder.PRIORITY_BASED)])}
 
 
 def _run(sess, pol, xs: np.ndarray, starts: np.ndarray) -> np.ndarray:

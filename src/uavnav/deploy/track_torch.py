@@ -120,6 +120,23 @@ def _asin(x: torch.Tensor) -> torch.Tensor:
     return torch.where(high, math.pi / 2 - 2.0 * y, y)
 
 
+def _rounds(cost: torch.Tensor, assign: torch.Tensor) -> torch.Tensor:
+    """The association's later rounds (see :func:`_mutual_best`), scripted: an ONNX ``If`` that skips them when the
+    first round left no live pair (most frames), holding the ``Loop`` of the rounds for the frames that need more."""
+    if bool((cost < math.inf).any()):
+        t, d = cost.shape[1], cost.shape[2]
+        dets = torch.arange(d).view(1, 1, d)
+        tracks = torch.arange(t).view(1, t, 1)
+        while bool((cost < math.inf).any()):
+            row_first = torch.argmin(cost, dim=2).unsqueeze(2)  # (N, T, 1): first on ties
+            col_first = torch.argmin(cost, dim=1).unsqueeze(1)  # (N, 1, D): first on ties
+            take = (dets == row_first) & (tracks == col_first) & (cost < math.inf)
+            assign = assign | take
+            tf = take.to(torch.float64)
+            cost = torch.where((tf.amax(2, keepdim=True) + tf.amax(1, keepdim=True)) > 0.5, math.inf, cost)
+    return assign
+
+
 def _mutual_best(cost: torch.Tensor, gate: float) -> torch.Tensor:
     """The planner's greedy gated association on (N, T, D) costs (inf: no pair): assign (N, T, D) bool.
 
@@ -130,27 +147,23 @@ def _mutual_best(cost: torch.Tensor, gate: float) -> torch.Tensor:
     their rows and columns and repeating therefore gives greedy's pairs exactly, in a few rounds instead of
     min(T, D): the first global minimum is always one of them, so each round takes at least one pair and the
     loop ends. Costs beyond the gate (and NaN, which must not hide a row's or column's minimum) are inf from
-    the start, so a pair is live while its cost is finite. Scripted, the loop is one ONNX ``Loop`` (most frames
-    need no round or one).
+    the start, so a pair is live while its cost is finite. The first round is plain graph nodes (most frames
+    need none after it); the rest are :func:`_rounds`.
     """
     t, d = cost.shape[1], cost.shape[2]
     cost = torch.where(cost <= gate, cost, math.inf)
-    dets = torch.arange(d).view(1, 1, d)
-    tracks = torch.arange(t).view(1, t, 1)
-    assign = cost < -1.0                                   # all False
-    while bool((cost < math.inf).any()):
-        row_first = torch.argmin(cost, dim=2).unsqueeze(2)  # (N, T, 1): first on ties
-        col_first = torch.argmin(cost, dim=1).unsqueeze(1)  # (N, 1, D): first on ties
-        take = (dets == row_first) & (tracks == col_first) & (cost < math.inf)
-        assign = assign | take
-        tf = take.to(torch.float64)
-        cost = torch.where((tf.amax(2, keepdim=True) + tf.amax(1, keepdim=True)) > 0.5, math.inf, cost)
-    return assign
+    live = cost < math.inf
+    row_first = torch.argmin(cost, dim=2).unsqueeze(2)
+    col_first = torch.argmin(cost, dim=1).unsqueeze(1)
+    take = (torch.arange(d).view(1, 1, d) == row_first) & (torch.arange(t).view(1, t, 1) == col_first) & live
+    tf = take.to(torch.float64)
+    cost = torch.where((tf.amax(2, keepdim=True) + tf.amax(1, keepdim=True)) > 0.5, math.inf, cost)
+    return _rounds(cost, take)
 
 
 with warnings.catch_warnings():     # scripted, not traced: a traced loop would keep the probe's round count
     warnings.simplefilter("ignore", DeprecationWarning)   # torch 2.13 calls torch.jit deprecated; it is pinned
-    _mutual_best = torch.jit.script(_mutual_best)
+    _rounds = torch.jit.script(_rounds)
 
 
 ROW = 21
@@ -196,6 +209,20 @@ def _row_maps(birth_var: float) -> dict[str, np.ndarray]:
     noise = np.zeros(ROW)
     noise[f(2, 2)] = noise[f(3, 3)] = 1.0
     return {"pred_left": left, "pred_right": right, "det_row": det, "birth_row": birth, "noise_row": noise}
+
+
+def _clear_map(horizon: int) -> np.ndarray:
+    """(21, 5 + horizon) on track rows: x, y, vx, vy, m1 (exact: one entry each), then frame k's half position
+    variance 0.5 (p00 + p11) + (k + 1) (p02 + p13) + 0.5 (k + 1)^2 (p22 + p33) (the planner's 0.5 var_k)."""
+    f = lambda i, j: 4 + 4 * i + j          # noqa: E731 (p's column of entry (i, j))
+    m = np.zeros((ROW, 5 + horizon))
+    for c, col in enumerate((0, 1, 2, 3, 20)):
+        m[col, c] = 1.0
+    for k in range(horizon):
+        m[f(0, 0), 5 + k] = m[f(1, 1), 5 + k] = 0.5
+        m[f(0, 2), 5 + k] = m[f(1, 3), 5 + k] = float(k + 1)
+        m[f(2, 2), 5 + k] = m[f(3, 3), 5 + k] = 0.5 * (k + 1) ** 2
+    return m
 
 
 def _used(mask: torch.Tensor) -> torch.Tensor:
@@ -315,7 +342,7 @@ class TrackFrontEnd(nn.Module):
             buf(name, m)
         buf("assoc_cols", [0, 1, 4, 5, 8, 9, 20], torch.int64)       # x, y, p00, p01, p10, p11, m1
         buf("kal_cols", [4, 5, 8, 9], torch.int64)                   # p00, p01, p10, p11
-        buf("clear_cols", [0, 1, 2, 3, 4, 9, 6, 11, 14, 19, 20], torch.int64)   # x y vx vy p00 p11 p02 p13 p22 p33 m1
+        buf("clear_map", _clear_map(self.horizon))
         buf("slots_t", np.arange(1, t + 1).reshape(1, t, 1), torch.int64)
         buf("step", self.uav_speed * UNIT_HEADINGS)
         buf("ahead", self.wall_frames * self.uav_speed * UNIT_HEADINGS)
@@ -323,8 +350,6 @@ class TrackFrontEnd(nn.Module):
         buf("step_y", (self.uav_speed * UNIT_HEADINGS)[:, 1:])
         buf("inf", math.inf)
         h = self.horizon                                              # the horizon frames as one axis
-        buf("hk2", np.array([float(2 * (k + 1)) for k in range(h)]).reshape(h, 1, 1))
-        buf("hk3", np.array([float((k + 1) ** 2) for k in range(h)]).reshape(h, 1, 1))
         buf("hk_lo", np.array([float(k) for k in range(h)]).reshape(h, 1, 1))
         buf("hk_hi", np.array([float(k + 1) for k in range(h)]).reshape(h, 1, 1))
 
@@ -480,26 +505,29 @@ class TrackFrontEnd(nn.Module):
         Frame k's segment is d0 + u dv for u in [k, k + 1] (d0: the UAV relative to the track, dv: the
         relative velocity), so its closest approach is at u = clamp(-(d0 . dv) / |dv|^2, k, k + 1): the
         planner's ``segment_closest_approach(d0 + k dv, dv)`` in another order of the same arithmetic (the
-        clearances agree to ~1e-13 m). The big tensors are (N, 1, H, 16, K), broadcast dims leading, so that
-        onnxruntime's element-wise kernels run on long contiguous spans.
+        clearances agree to ~1e-13 m); w = -dv, so that no negation is needed (the same values, bit for bit). One
+        product with the constant ``clear_map`` takes each track's x, y, vx, vy, m1 and its half position
+        variance 0.5 var_k of every horizon frame (a sum of the covariance's six entries, in another order than
+        the planner's). The big tensors are (N, H, 16, K), broadcast dims leading, so that onnxruntime's
+        element-wise kernels run on long contiguous spans.
         """
-        cols = rows[..., self.clear_cols].transpose(1, 2)[:, :, None, None, :]
-        px, py, vx, vy, p00, p11, p02, p13, p22, p33, m1 = torch.split(cols, 1, dim=1)   # (N, 1, 1, 1, K)
-        ux, uy = torch.split(pos.reshape(-1, 2, 1, 1, 1), 1, dim=1)
+        h = self.horizon
+        cols = torch.matmul(rows, self.clear_map).transpose(1, 2).unsqueeze(2)      # (N, 5 + H, 1, K)
+        px, py, vx, vy, m1, half_var = torch.split(cols, [1, 1, 1, 1, 1, h], dim=1)  # (N, 1, 1, K); (N, H, 1, K)
+        ux, uy = torch.split(pos.reshape(-1, 2, 1, 1), 1, dim=1)
         d0x, d0y = ux - px, uy - py
-        dvx, dvy = self.step_x - vx, self.step_y - vy                                # (N, 1, 1, 16, K)
-        dd = dvx * dvx + dvy * dvy
-        # dd = 0 (dv = 0): s = -0 / 1e-300, clamped to the frame start like the planner's 0 (only relative
+        wx, wy = vx - self.step_x, vy - self.step_y                                  # -dv, (N, 1, 16, K)
+        dd = wx * wx + wy * wy
+        # dd = 0 (dv = 0): s = 0 / 1e-300, clamped to the frame start like the planner's 0 (only relative
         # speeds below 1e-150 m/s could differ)
-        s_min = -(d0x * dvx + d0y * dvy) / torch.clamp(dd, min=1e-300)
-        u = torch.maximum(torch.minimum(s_min, self.hk_hi), self.hk_lo)              # (N, 1, H, 16, K)
-        cx, cy = d0x + u * dvx, d0y + u * dvy
+        s_min = (d0x * wx + d0y * wy) / torch.clamp(dd, min=1e-300)                  # -(d0 . dv) / |dv|^2
+        u = torch.maximum(torch.minimum(s_min, self.hk_hi), self.hk_lo)              # (N, H, 16, K)
+        cx, cy = d0x - u * wx, d0y - u * wy
         ca = torch.sqrt(cx * cx + cy * cy)
-        var = (p00 + p11) + self.hk2 * (p02 + p13) + self.hk3 * (p22 + p33)          # (N, 1, H, 1, K)
-        widen = torch.clamp(self.widen * torch.sqrt(torch.clamp(0.5 * var, min=0.0)), max=self.widen_cap)
+        widen = torch.clamp(self.widen * torch.sqrt(torch.clamp(half_var, min=0.0)), max=self.widen_cap)
         reach = self.uav_radius + self.obstacle_radius + self.margin
         bar = torch.where(m1 > 0.5, widen + reach, -math.inf)                        # -inf: no track
-        return torch.amin(ca - bar, dim=(1, 2, 4))
+        return torch.amin(ca - bar, dim=(1, 3))
 
     def predict(self, mid, actions):
         """The next carried state (pos, origin, x, p, misses), T slots, from ``observe``'s mid state after
