@@ -9,8 +9,8 @@ hits all alike: ``base`` (``uavnav.deploy.policy.session_options``: one intra-op
 graph optimisation), ``static_batch`` (the symbolic batch axis fixed to 1, so shapes are known ahead),
 ``no_arena`` (no CPU memory arena), ``no_spinning`` (intra-op threads do not spin), ``extended`` and
 ``basic`` (lower graph optimisation levels), ``no_mem_pattern``, ``no_mem_reuse`` (onnxruntime's memory
-planning off), ``denormal_zero`` (denormals flushed to zero), ``no_prepacking`` (weights not pre-packed), ``priority_order``
-(onnxruntime's ``PRIORITY_BASED`` node order; ``MEMORY_EFFICIENT`` needs a training build).
+planning off), ``denormal_zero`` (denormals flushed to zero), ``no_prepacking`` (weights not pre-packed),
+``priority_order`` (onnxruntime's ``PRIORITY_BASED`` node order; ``MEMORY_EFFICIENT`` needs a training build).
 p50 and p99 in microseconds.
 """
 
