@@ -328,6 +328,7 @@ class TrackFrontEnd(nn.Module):
         self.wall_sk = [float(scale[w, self.wall_k[w]]) for w in range(4)]
         buf("scale_fin", np.where(finite, scale, 0.0))
         buf("scale_seen", finite, torch.bool)
+        buf("scale_inf", np.where(finite, scale, np.inf))              # inf: the sector never sees the wall
         buf("wall_ks", self.wall_k, torch.int64)
         buf("wall_sks", self.wall_sk)
         buf("wall_axis", [w % 2 for w in range(4)], torch.int64)
@@ -384,7 +385,7 @@ class TrackFrontEnd(nn.Module):
 
     def clearances(self, obs, pos, origin, x, p, misses):
         """(clear (N, 16), the state after taking in the frame, T + S slots): ``TrackPlanner.clearances``."""
-        clear, (pos, origin, mid) = self.observe(obs, pos, origin, x, p, misses)
+        clear, (pos, origin, mid, _, _) = self.observe(obs, pos, origin, x, p, misses)
         k = self.max_tracks + self.num_sectors
         return (clear, pos, origin, *self.unrows(nn.functional.pad(mid, (0, 0, 0, k - mid.shape[1])), k))
 
@@ -394,8 +395,9 @@ class TrackFrontEnd(nn.Module):
         return self.predict((pos, origin, self.rows(x, p, misses, x.shape[1])), actions)
 
     def observe(self, obs, pos, origin, x, p, misses):
-        """(clear (N, 16), mid): ``clearances`` with the state after the frame as (pos, origin, rows (N, K, 21)),
-        K <= T + S the slots in use (at least 1)."""
+        """(clear (N, 16), mid): ``clearances`` with the state after the frame as (pos, origin, rows (N, K, 21),
+        org, known), K <= T + S the slots in use (at least 1); org (N, 2): origin with 0 on the axes not known
+        (known (N, 2) bool), which :meth:`predict` needs too."""
         s, t = self.num_sectors, self.max_tracks
         if not torch.jit.is_tracing() and (obs.dim() != 2 or obs.shape[1] != s + 2 or x.shape[1] != t):
             raise ValueError(f"track front end: obs must be (N, {s + 2}) and the tracks (N, {t}, ...), got "
@@ -412,7 +414,7 @@ class TrackFrontEnd(nn.Module):
         mid = self._track_update(det.index_select(1, used_d), dvalid.index_select(1, used_d), rows)
         # 4. clearances over every track, then the wall check
         clear = self._wall_check(self._clearance(pos, mid), pos, org, known)
-        return clear, (pos, torch.where(known, org, math.nan), mid)
+        return clear, (pos, torch.where(known, org, math.nan), mid, org, known)
 
     def _walls(self, r, pos, origin):
         """Wall fixes of the origin and the obstacle sectors: (org (N, 2), known (N, 2), obstacle (N, S))."""
@@ -421,11 +423,13 @@ class TrackFrontEnd(nn.Module):
                                 self.wall_sks, self.scale_fin, self.scale_seen, self.wall_axis, self.range,
                                 self.wall_tol)
         a = (org + pos)[:, self.wall_axis]                                           # (N, 4)
-        perp = torch.clamp(a * self.wall_tab[0] + self.wall_tab[1], min=0.0)
-        known4 = known[:, self.wall_axis]
-        cand = torch.where(self.scale_seen & known4[..., None], perp[..., None] * self.scale_fin, self.inf)
-        wall = cand.min(1).values                                                    # (N, S)
-        obstacle = (r < self.range - 1e-6) & (r < wall - self.wall_tol)
+        # perp >= 1e-300, not 0, so that an unseen sector's inf scale gives inf (0 * inf would be NaN); the wall
+        # is only compared with r + tol, where 1e-300 and 0 give the same answer
+        perp = torch.clamp(a * self.wall_tab[0] + self.wall_tab[1], min=1e-300)
+        perp = torch.where(known[:, self.wall_axis], perp, self.inf)               # an unknown axis: no wall
+        wall = (perp[..., None] * self.scale_inf).min(1).values                      # (N, S)
+        # (r < range - 1e-6) & (r < wall - tol), as one comparison
+        obstacle = r < torch.clamp(wall - self.wall_tol, max=self.range - 1e-6)
         return org, known, obstacle
 
     def _detections(self, r, obstacle, pos):
@@ -532,14 +536,19 @@ class TrackFrontEnd(nn.Module):
     def predict(self, mid, actions):
         """The next carried state (pos, origin, x, p, misses), T slots, from ``observe``'s mid state after
         flying ``actions`` (N,) int64: ``TrackPlanner.advance``'s tracker part, then ``pack``'s capacity rule."""
-        pos, origin, rows = mid
+        pos, origin, rows = mid[:3]
         t = self.max_tracks
         pos = pos + self.step[actions]
-        known = ~torch.isnan(origin)
-        org = torch.where(known, origin, 0.0)[:, None, :]                           # (N, 1, 2)
+        if len(mid) == 5:                                                            # observe's, as it has them
+            org, known = mid[3], mid[4]
+        else:
+            known = ~torch.isnan(origin)
+            org = torch.where(known, origin, 0.0)
+        org = org[:, None, :]                                                        # (N, 1, 2)
         pred = torch.matmul(torch.matmul(rows, self.pred_left), self.pred_right)    # x: F x; p: (F p) F^T
         v = pred[..., 2:4]
-        qv = torch.sqrt((v * v).sum(2, keepdim=True)) * self.drift_std + self.q_floor
+        # vector_norm: one ReduceL2 node, sqrt(vx^2 + vy^2) bit for bit
+        qv = torch.linalg.vector_norm(v, dim=2, keepdim=True) * self.drift_std + self.q_floor
         pred = pred + (qv * qv) * self.noise_row                                     # p22, p33 += qv
         valid = rows[..., 20:] > 0.5                                                 # (N, K, 1)
         lo, hi = self.obstacle_radius, self.size - self.obstacle_radius
@@ -550,9 +559,8 @@ class TrackFrontEnd(nn.Module):
         a2 = torch.where(over, 2 * hi - a, torch.where(under, 2 * lo - a, a))
         xy = torch.where(flip.any(1, keepdim=True), a2 - org, xy)                    # the whole row, per axis
         pred = torch.cat([xy, torch.where(flip, -v, v), pred[..., 4:]], 2)
-        d = xy - pos[:, None, :]
-        dist = torch.sqrt((d * d).sum(2))
-        keep = valid[..., 0] & ~(dist > self.range + 2 * self.obstacle_radius + 25.0)
+        dist = torch.linalg.vector_norm(xy - pos[:, None, :], dim=2)
+        keep = valid[..., 0] & (dist <= self.range + 2 * self.obstacle_radius + 25.0)
         keep = _nearest(keep, dist, t)
         out = self._pack(keep, pred, self.slots_t)
         return (pos, origin, *self.unrows(out, t))
