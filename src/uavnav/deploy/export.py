@@ -262,7 +262,7 @@ def _step_base(nn: Any, agent: Any, encoding: str) -> type:
             return _greedy_heading(q, ring, bool(getattr(cfg, "tracker_veto", False)))
 
         def fly(self, offset, action):
-            return offset - self.speed * self.unit[action]
+            return offset - self.step_unit[action]                 # speed * unit[a], the same product
 
     return Step
 
@@ -275,6 +275,7 @@ def _step_init(m: Any, agent: Any, names: list[str], tracker: bool, clip: float)
     spec, cfg = agent.spec, agent.config
     sectors = int(spec.num_sectors)
     m.register_buffer("unit", torch.from_numpy(np.ascontiguousarray(UNIT_HEADINGS, dtype=np.float64)))
+    m.register_buffer("step_unit", float(spec.uav_speed) * m.unit)
     m.register_buffer("scale", torch.tensor([[float(spec.diagonal), math.pi]], dtype=torch.float64))
     m.register_buffer("phase", torch.tensor([[0.0, math.pi / 2]], dtype=torch.float64))
     m.register_buffer("one", torch.ones((), dtype=torch.float32))
@@ -329,7 +330,7 @@ def _preprocess(m: Any, obs: Any, memory: Any, width: int) -> tuple[Any, Any]:
     offset = torch.where(visible, seen, memory)
     if not m.target_memory:
         return obs, offset
-    r = torch.sqrt((offset * offset).sum(dim=1, keepdim=True))
+    r = torch.linalg.vector_norm(offset, dim=1, keepdim=True)       # one ReduceL2: sqrt(x^2 + y^2) bit for bit
     dist = torch.clamp(r / m.diag, max=1.0).float()
     t = offset[:, 1:] / (r + offset[:, :1])
     bear = torch.atan(t.float()) * (2.0 / math.pi)
@@ -434,16 +435,20 @@ def _layered_step(step: type, agent: Any) -> Any:
             self.avoid, self.acquire, self.packed = (agent.nets[k] for k in ("avoid", "acquire", "packed"))
             self.cells = {k: _LSTMExport(self, agent.nets[k], k) for k in ("avoid", "acquire", "packed")}
             self.shared_view = all(isinstance(n, HeadingLSTMQ) for n in (self.avoid, self.acquire))
+            if self.shared_view:
+                _view_buffers(self, self.avoid)
             ks = torch.arange(n_act, dtype=torch.int64)
             self.register_buffer("ks", ks)
             self.register_buffer("n_act", torch.tensor(n_act, dtype=torch.int64))
+            gap = torch.remainder(torch.abs(ks[None, :] - ks[:, None]), n_act)
+            self.register_buffer("circ", torch.minimum(gap, n_act - gap))    # [w, k]: steps between headings
             self.register_buffer("veto_eps", torch.tensor(1e-3, dtype=torch.float32))
 
         def step(self, obs, st):
             nxt: dict = {}
             x, offset, mid = _layered_input(self, obs, st, nxt, history)
             x3 = x[None]
-            z = self.avoid.local_view(x) if self.shared_view else None
+            z = _local_view(self, x) if self.shared_view else None
             h_v, nxt["s_avoid"] = self.cells["avoid"].step(self, x3, st["s_avoid"])
             h_q, nxt["s_acquire"] = self.cells["acquire"].step(self, x3, st["s_acquire"])
             q_v = _net_head(self.avoid, h_v[0], x, z)
@@ -464,6 +469,35 @@ def _layered_step(step: type, agent: Any) -> Any:
             return (a, q, choice, q_v, q_q, q_p), nxt
 
     return LayeredStep()
+
+
+def _view_buffers(m: Any, net: Any) -> None:
+    """The buffers of :func:`_local_view` for a ``HeadingLSTMQ`` ``net``: ``view_idx`` (n, z_dim - 3), every
+    rolled input's column of x per heading, in ``local_view``'s order; ``view_angles`` (n, 2): each heading's
+    angle and that angle + pi/2."""
+    torch, _ = _torch_modules()
+    ns, n = net.ns, net.n
+    cols = [net.roll_idx] + ([net.roll_idx + ns + 2] if net.delta else [])
+    at = net.base
+    for _ in range(net.history):                              # past readings, rolled like the readings
+        cols.append(net.roll_idx + at)
+        at += ns
+    for _ in range(net.history + net.rings):                  # past flown headings and rings, rolled by heading
+        cols.append(net.act_idx + at)
+        at += n
+    m.register_buffer("view_idx", torch.cat(cols, dim=1).long())
+    m.register_buffer("view_angles", torch.stack([net.angles, net.angles + math.pi / 2], dim=1).float())
+
+
+def _local_view(m: Any, x: Any) -> Any:
+    """``HeadingLSTMQ.local_view`` (B, n, z_dim) in few nodes: one gather of every rolled input, and the target's
+    (cos, sin) relative to each heading as one cos (sin t = cos(t - pi/2): within ~1e-7 of the agent's float32 sin)."""
+    torch, _ = _torch_modules()
+    ns = m.sectors
+    d = x[:, ns:ns + 1]
+    rel = x[:, ns + 1:ns + 2, None] * math.pi - m.view_angles            # (B, n, 2): bearing - heading (- pi/2)
+    cs = torch.cos(rel) * (d >= 0).float()[:, :, None]
+    return torch.cat([x[:, m.view_idx], d[:, None].expand(-1, m.view_idx.shape[0], 1), cs], dim=2)
 
 
 def _net_head(net: Any, h: Any, x: Any, z: Any) -> Any:
@@ -517,8 +551,7 @@ def _safe_heading(m: Any, safety: Any, wanted: Any) -> Any:
     """``LayeredRQNAgent.safe_heading``: the heading nearest ``wanted`` with safety > 0, else the safest
     (argmin / argmax: the first on ties, as numpy's)."""
     torch, _ = _torch_modules()
-    steps = torch.remainder(torch.abs(m.ks[None, :] - wanted[:, None]), m.n_act)
-    steps = torch.minimum(steps, m.n_act - steps)
+    steps = m.circ[wanted]                                   # (B, n): min(|k - wanted| mod n, n - that)
     safe = safety > 0.0
     nearest = torch.argmin(torch.where(safe, steps, m.n_act), dim=1)
     return torch.where(safe.any(dim=1), nearest, torch.argmax(safety, dim=1))
