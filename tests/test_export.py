@@ -28,7 +28,15 @@ torch = pytest.importorskip("torch")
 from uavnav import agents  # noqa: E402
 from uavnav.deploy import FORMAT  # noqa: E402
 from uavnav.deploy.check import TIE, TOL_Q, SideBySide  # noqa: E402
-from uavnav.deploy.export import AGENT_ONLY_STATE, export_onnx, graph_state_names, state_spec, unsupported  # noqa: E402
+from uavnav.deploy.export import (  # noqa: E402
+    AGENT_ONLY_STATE,
+    agent_only_state,
+    export_onnx,
+    graph_state_names,
+    packed_in_graph,
+    state_spec,
+    unsupported,
+)
 from uavnav.deploy.policy import OnnxPolicy  # noqa: E402
 from uavnav.eval.runner import run_episodes  # noqa: E402
 
@@ -72,7 +80,9 @@ def test_every_shipped_model_is_covered():
         names = [s["name"] for s in state_spec(agent)]
         assert names == graph_state_names(agent)
         trk = [k for k in agent.initial_state(1) if k.startswith("trk_")]
-        assert set(agent.initial_state(1)) - set(names) == (set(AGENT_ONLY_STATE) if trk else set())
+        packed = () if packed_in_graph(agent) else ("s_packed",)
+        assert set(agent.initial_state(1)) - set(names) == set((AGENT_ONLY_STATE if trk else ()) + packed)
+        assert set(agent.initial_state(1)) - set(names) == set(agent_only_state(agent)) & set(agent.initial_state(1))
         assert (name in TRACKER) == bool(trk)
 
 
@@ -150,12 +160,16 @@ def test_metadata_and_initial_state(name, exported):
     assert "2*pi*k/16" in meta["action_headings"] and meta["action_count"] == "16"
     ins = [i.name for i in pol.session.get_inputs()]
     outs = pol.output_names
-    assert ins[0] == "obs" and ins[1:] == [k for k in agent.initial_state(1) if k not in AGENT_ONLY_STATE]
+    assert ins[0] == "obs" and ins[1:] == [k for k in agent.initial_state(1) if k not in agent_only_state(agent)]
     assert outs[:2] == ["action", "q"] and all(f"next_{k}" in outs for k in ins[1:])
     assert ("choice" in outs) == (agent.algo == "layered-rqn")
     assert json.loads(meta["state"]) == state_spec(agent)
     a, o = agent.initial_state(3), pol.initial_state(3)
-    assert [k for k in a if k in o] == list(o) and set(a) - set(o) <= set(AGENT_ONLY_STATE)
+    assert [k for k in a if k in o] == list(o) and set(a) - set(o) <= set(agent_only_state(agent))
+    if agent.algo == "layered-rqn":      # the Packed Network is in the graph unless the verdict chooses
+        verdict = agent.config.fusion == "verdict"
+        assert ("q_packed" in outs) != verdict and ("s_packed" in ins) != verdict
+        assert meta["packed_network"].startswith("left out" if verdict else "in the graph")
     if name in TRACKER:          # the front end's state: NaN origin, empty slots (misses -1), documented
         spec = {s["name"]: s for s in json.loads(meta["state"])}
         assert spec["trk_origin"]["initial"] == "nan" and spec["trk_misses"]["initial"] == -1

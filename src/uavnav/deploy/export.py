@@ -12,7 +12,8 @@ inputs
     DRQN:
     s          (B, 2L, H) float32 LSTM state: rows 0..L-1 are h of each layer, L..2L-1 are c
     Layered-RQN:
-    s_avoid, s_acquire (B, 2L, H), s_packed (B, 2Lp, Hp) float32   the three networks' LSTM states
+    s_avoid, s_acquire (B, 2L, H), s_packed (B, 2Lp, Hp) float32   the three networks' LSTM states (no
+                       s_packed with fusion = "verdict": the Packed Network chooses nothing, the graph leaves it out)
     hist_range (B, K, S) float32  the K previous frames' readings, newest first (NaN before; history K > 0)
     hist_act   (B, K) int64       the K previous flown headings (-1: none yet; history K > 0)
     with sensor_delta (any algorithm):
@@ -29,7 +30,8 @@ outputs
     action     (B,) int64       heading index k: fly 2*pi*k/16 (greedy: argmax, first on ties; with
                                 tracker_veto among the clear headings; Layered-RQN: see below)
     q          (B, 16) float32  Q-values of the headings (Layered-RQN: of the network its choice picked)
-    Layered-RQN: choice (B,) int64 (0 avoid, 1 acquire), q_avoid, q_acquire (B, 16), q_packed (B, 2)
+    Layered-RQN: choice (B,) int64 (0 avoid, 1 acquire), q_avoid, q_acquire (B, 16), q_packed (B, 2) (not with
+                 fusion = "verdict")
     next_<name> for every state input <name>, same shape and dtype: feed it back on the next frame.
 
 What happens inside, in the agent's order: target dead reckoning while covered (``features.py``,
@@ -44,7 +46,8 @@ the front end's tracks predicted after flying the chosen heading.
 
 ``metadata_props`` (all strings; JSON where structured): ``format`` (``uavnav-policy-step/1``),
 ``algorithm``, ``uavnav_version``, ``training_scenario``, ``observation_width``,
-``observation_sectors``, ``observation_layout``, ``action_count``, ``action_headings``
+``observation_sectors``, ``observation_layout``, ``action_count``, ``action_headings``, ``packed_network``
+(Layered-RQN: ``in the graph``, or why not),
 (``2*pi*k/16``), ``state`` (JSON list of {name, next, dtype, shape, initial, doc}: the per-row
 ``initial`` value is ``0``, ``-1``, ``"nan"`` or ``true``: a caller builds the episode-start state from
 it), ``outputs``, ``env_spec``, ``source_model``.
@@ -179,9 +182,23 @@ def unsupported(agent: Any) -> str | None:
     return None
 
 
+def packed_in_graph(agent: Any) -> bool:
+    """Whether the graph holds the Packed Network: not for a Layered-RQN with ``fusion = "verdict"``, where it
+    chooses nothing (nor is it trained): the heading, the choice and every state the heading depends on are the
+    same without it, so the graph leaves out its two LSTM layers, its head and its state."""
+    return not (agent.algo == "layered-rqn" and agent.config.fusion == "verdict")
+
+
+def agent_only_state(agent: Any) -> tuple[str, ...]:
+    """The agent's acting state keys the graph neither reads nor writes: :data:`AGENT_ONLY_STATE` (with the front
+    end) and, where :func:`packed_in_graph` is False, the Packed Network's ``s_packed``."""
+    return AGENT_ONLY_STATE + (() if packed_in_graph(agent) else ("s_packed",))
+
+
 def graph_state_names(agent: Any) -> list[str]:
     """The agent's state keys that are graph inputs (and, as ``next_<name>``, outputs), in the agent's order."""
-    return [k for k in agent.initial_state(1) if k not in AGENT_ONLY_STATE]
+    skip = agent_only_state(agent)
+    return [k for k in agent.initial_state(1) if k not in skip]
 
 
 def build_step_module(agent: Any):
@@ -208,7 +225,8 @@ def build_step_module(agent: Any):
         return _dqn_step(step, agent), ["action", "q"]
     if algo == "drqn":
         return _drqn_step(step, agent), ["action", "q"]
-    return _layered_step(step, agent), ["action", "q", "choice", "q_avoid", "q_acquire", "q_packed"]
+    heads = ["action", "q", "choice", "q_avoid", "q_acquire"] + (["q_packed"] if packed_in_graph(agent) else [])
+    return _layered_step(step, agent), heads
 
 
 TRACK_STATE = ("trk_pos", "trk_origin", "trk_x", "trk_p", "trk_misses")
@@ -427,13 +445,15 @@ def _layered_step(step: type, agent: Any) -> Any:
     history = int(cfg.history)
     fusion = (bool(cfg.tracker_veto), cfg.avoid_critic != "td", cfg.fusion == "verdict")
     sees_avoid = bool(cfg.packed_sees_avoid)
+    packed = packed_in_graph(agent)
     n_act = int(agent.spec.n_actions)
 
     class LayeredStep(step):
         def __init__(self) -> None:
             super().__init__()
             self.avoid, self.acquire, self.packed = (agent.nets[k] for k in ("avoid", "acquire", "packed"))
-            self.cells = {k: _LSTMExport(self, agent.nets[k], k) for k in ("avoid", "acquire", "packed")}
+            self.cells = {k: _LSTMExport(self, agent.nets[k], k)
+                          for k in ("avoid", "acquire", "packed")[:3 if packed else 2]}
             self.shared_view = all(isinstance(n, HeadingLSTMQ) for n in (self.avoid, self.acquire))
             if self.shared_view:
                 _view_buffers(self, self.avoid)
@@ -454,19 +474,21 @@ def _layered_step(step: type, agent: Any) -> Any:
             q_v = _net_head(self.avoid, h_v[0], x, z)
             q_q = _net_head(self.acquire, h_q[0], x, z)
             acquire = torch.argmax(q_q, dim=1)
-            xp = x
-            if sees_avoid:     # LayeredRQNAgent.packed_input
-                at = torch.gather(q_v, 1, acquire[:, None])
-                xp = torch.cat([x, torch.tanh(at), torch.tanh(q_v.max(dim=1, keepdim=True).values)], dim=1)
-            h_p, nxt["s_packed"] = self.cells["packed"].step(self, xp[None], st["s_packed"])
-            q_p = self.packed.q_from(h_p[0], xp)
+            q_p = None
+            if packed:
+                xp = x
+                if sees_avoid:     # LayeredRQNAgent.packed_input
+                    at = torch.gather(q_v, 1, acquire[:, None])
+                    xp = torch.cat([x, torch.tanh(at), torch.tanh(q_v.max(dim=1, keepdim=True).values)], dim=1)
+                h_p, nxt["s_packed"] = self.cells["packed"].step(self, xp[None], st["s_packed"])
+                q_p = self.packed.q_from(h_p[0], xp)
             a, q, choice = _layered_fusion(self, x, q_v, q_q, q_p, acquire, *fusion)
             nxt["memory"] = self.fly(offset, a)
             if history:
                 nxt["hist_act"] = torch.cat([a[:, None], st["hist_act"][:, :-1]], dim=1)
             if mid is not None:
                 self.track_advance(mid, a, nxt)
-            return (a, q, choice, q_v, q_q, q_p), nxt
+            return (a, q, choice, q_v, q_q) + ((q_p,) if packed else ()), nxt
 
     return LayeredStep()
 
@@ -616,7 +638,7 @@ STATE_DOCS = {
 def state_spec(agent: Any) -> list[dict[str, Any]]:
     """The state inputs in graph order: {name, next, dtype, shape (per row: "batch" first), initial, doc}.
 
-    Every agent state key except :data:`AGENT_ONLY_STATE` (the graph does not need those).
+    Every agent state key except :func:`agent_only_state` (the graph does not need those).
     """
     init = agent.initial_state(1)
     out = []
@@ -643,7 +665,7 @@ def _metadata(agent: Any, states: list[dict], outputs: list[str]) -> dict[str, s
               f"counter-clockwise from +x) / range {spec.sensor_range:g} m, 1 = nothing in range; "
               f"obs[{sectors}]: target distance / {spec.diagonal:.6f} m (-1 while the target is covered); "
               f"obs[{sectors + 1}]: target bearing / pi in [-1, 1] (0 while covered)")
-    return {
+    out = {
         "format": FORMAT,
         "algorithm": agent.algo,
         "uavnav_version": uavnav.__version__,
@@ -659,6 +681,11 @@ def _metadata(agent: Any, states: list[dict], outputs: list[str]) -> dict[str, s
         "env_spec": json.dumps(spec.to_dict(), sort_keys=True),
         "source_model": json.dumps(source, sort_keys=True, default=str),
     }
+    if agent.algo == "layered-rqn":
+        out["packed_network"] = ("in the graph" if packed_in_graph(agent) else
+                                 "left out: fusion = verdict, so the Packed Network chooses nothing (its state "
+                                 "s_packed and its q_packed are not in the graph)")
+    return out
 
 
 def probe_batch(agent: Any, n: int = 8, seed: int = 0) -> np.ndarray:
