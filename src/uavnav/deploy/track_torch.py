@@ -272,27 +272,73 @@ def _fix_walls(r: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, known: tor
     return org, known
 
 
-def _kalman(zr: torch.Tensor, rows: torch.Tensor, used: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
+class _Reshape0(torch.autograd.Function):
+    """``x`` reshaped to ``shape``, where a 0 keeps x's size on that axis (ONNX ``Reshape``'s rule; one -1 at most,
+    and the exporter needs one beside a 0): exported as one
+    ``Reshape`` with a constant shape, where a traced ``reshape(x.shape[0], ...)`` would add the nodes that compute
+    the shape."""
+
+    @staticmethod
+    def forward(ctx, x, shape):
+        return x.reshape([x.shape[i] if d == 0 else d for i, d in enumerate(shape)])
+
+    @staticmethod
+    def symbolic(g, x, shape):
+        return g.op("Reshape", x, g.op("Constant", value_t=torch.tensor(list(shape), dtype=torch.int64)))
+
+
+def _kalman_maps() -> dict[str, np.ndarray]:
+    """The Kalman update's constant 0/1 (and -1) matrices, exact products (one term, or a sum of two):
+
+    ``kal_in`` (27, 26) on [track row (21), detection (6)]: S = P[:2, :2] + R (a, b, c, d), its adjugate
+    (d, -b, -c, a), nu = z - x[:2], P[:, :2] (row-major, 8), P[:2, :] (row-major, 8); ``kal_out`` (20, 20) from
+    the step K [nu | P[:2, :]] (4 x 5, row-major) to the row's x (+ K nu) and p (- K P[:2, :]); ``kal_sym``
+    (20, 20): the row with p transposed (x as it is)."""
+    f = lambda i, j: 4 + 4 * i + j          # noqa: E731 (p's column of entry (i, j))
+    z0 = ROW                                # the detection's columns: z0, z1, r00, r01, r10, r11
+    m_in = np.zeros((ROW + 6, 26))
+    for c, (i, j) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+        m_in[f(i, j), c] = m_in[z0 + 2 + c, c] = 1.0                              # a, b, c, d
+    for c, (src, sign) in enumerate(((3, 1.0), (1, -1.0), (2, -1.0), (0, 1.0))):   # d, -b, -c, a
+        i, j = divmod(src, 2)
+        m_in[f(i, j), 4 + c] = m_in[z0 + 2 + src, 4 + c] = sign
+    for a in range(2):
+        m_in[z0 + a, 8 + a], m_in[a, 8 + a] = 1.0, -1.0                            # nu
+    for i in range(4):
+        for j in range(2):
+            m_in[f(i, j), 10 + 2 * i + j] = 1.0                                     # P[:, :2]
+    for a in range(2):
+        for j in range(4):
+            m_in[f(a, j), 18 + 4 * a + j] = 1.0                                     # P[:2, :]
+    m_out, m_sym = np.zeros((20, 20)), np.zeros((20, 20))
+    for i in range(4):
+        m_out[5 * i, i] = 1.0                                                       # x_i += (K nu)_i
+        m_sym[i, i] = 1.0
+        for j in range(4):
+            m_out[5 * i + 1 + j, f(i, j)] = -1.0                                    # p_ij -= (K P[:2, :])_ij
+            m_sym[f(j, i), f(i, j)] = 1.0
+    return {"kal_in": m_in, "kal_out": m_out, "kal_sym": m_sym}
+
+
+def _kalman(zr: torch.Tensor, rows: torch.Tensor, used: torch.Tensor, m_in: torch.Tensor, m_out: torch.Tensor,
+            m_sym: torch.Tensor) -> torch.Tensor:
     """The first 20 columns (x, p) of the track rows (N, K, 21) after the Kalman update of the tracks ``used``
-    (N, K, 1), ``zr`` (N, K, 6) their detections (anything where not used); ``cols``: p00, p01, p10, p11.
-    Computed on the N K rows flattened (shapes with no batch axis to carry).
+    (N, K, 1), ``zr`` (N, K, 6) their detections (anything where not used); ``m_in``, ``m_out``, ``m_sym``: the
+    matrices of :func:`_kalman_maps`. The planner's ``_update`` with the 2x2 inverse in closed form: x + K nu,
+    then p - K P[:2, :] and 0.5 (p + p^T), the same operations on the same values as ``_update`` but the
+    inverse (LAPACK there) and the order of the few-term sums inside the products.
 
     (An ONNX ``If`` skipping it in the half of the frames where no track is associated made the front end's p50
     ~8 us slower: the ``If`` costs more than the update it skips.)
     """
-    r2, z2 = rows.reshape(-1, ROW), zr.reshape(-1, 6)
-    x = r2[:, :4]
-    p = r2[:, 4:20].reshape(-1, 4, 4)
-    a, b, c, d = torch.split(r2[:, cols] + z2[:, 2:], 1, dim=1)                 # S = P[:2, :2] + R
-    inv = (torch.cat([d, -b, -c, a], 1) / (a * d - b * c)).reshape(-1, 2, 2)
-    gain = torch.matmul(p[:, :, :2], inv)                                        # (NK, 4, 2)
-    rhs = torch.cat([(z2[:, :2] - x[:, :2])[:, :, None], p[:, :2, :]], 2)       # (NK, 2, 1 + 4)
-    step = torch.matmul(gain, rhs)                                               # K nu, K P[:2, :]
-    x_new = x + step[:, :, 0]
-    p_new = p - step[:, :, 1:]
-    p_new = 0.5 * (p_new + p_new.transpose(1, 2))
-    new = torch.cat([x_new, p_new.reshape(-1, 16)], 1).view_as(rows[..., :20])
-    return torch.where(used, new, rows[..., :20])
+    r = _Reshape0.apply
+    lin = torch.matmul(torch.cat([rows, zr], 2), m_in)                           # (N, K, 26)
+    a, b, c, d, adj, nu, p_c, p_r = torch.split(lin, [1, 1, 1, 1, 4, 2, 8, 8], dim=2)
+    inv = r(adj / (a * d - b * c), (0, -1, 2, 2))                                 # S^-1
+    gain = torch.matmul(r(p_c, (0, -1, 4, 2)), inv)                                # K = P[:, :2] S^-1
+    step = torch.matmul(gain, torch.cat([r(nu, (0, -1, 2, 1)), r(p_r, (0, -1, 2, 4))], 3))   # (N, K, 4, 5)
+    raw = rows[..., :20] + torch.matmul(r(step, (0, -1, 20)), m_out)              # x + K nu, p - K P[:2, :]
+    return torch.where(used, 0.5 * (raw + torch.matmul(raw, m_sym)), rows[..., :20])
 
 
 with warnings.catch_warnings():
@@ -339,10 +385,10 @@ class TrackFrontEnd(nn.Module):
         buf("prv", [(k - 1) % s for k in range(s)], torch.int64)
         buf("roll_t", [[(k + j) % s for j in range(s)] for k in range(s)], torch.int64)     # [k, j] = (k + j) % s
         buf("walk_j", np.arange(s).reshape(1, 1, s), torch.int64)
-        for name, m in {**_sector_tables(s, self.range_std ** 2), **_row_maps(self.birth_vel_std ** 2)}.items():
+        for name, m in {**_sector_tables(s, self.range_std ** 2), **_row_maps(self.birth_vel_std ** 2),
+                        **_kalman_maps()}.items():
             buf(name, m)
         buf("assoc_cols", [0, 1, 4, 5, 8, 9, 20], torch.int64)       # x, y, p00, p01, p10, p11, m1
-        buf("kal_cols", [4, 5, 8, 9], torch.int64)                   # p00, p01, p10, p11
         buf("clear_map", _clear_map(self.horizon))
         buf("slots_t", np.arange(1, t + 1).reshape(1, t, 1), torch.int64)
         buf("step", self.uav_speed * UNIT_HEADINGS)
@@ -468,7 +514,7 @@ class TrackFrontEnd(nn.Module):
         assign = _mutual_best(self._cost(det, dvalid, rows), self.gate)              # (N, T', D')
         af = assign.to(_F64)
         used = af.amax(2, keepdim=True) > 0.5                                        # (N, T', 1)
-        upd = _kalman(torch.matmul(af, det), rows, used, self.kal_cols)              # (N, T', 20)
+        upd = _kalman(torch.matmul(af, det), rows, used, self.kal_in, self.kal_out, self.kal_sym)   # (N, T', 20)
         m1 = rows[..., 20:]
         m1n = torch.where(used, 1.0, m1 + 1.0)                                       # misses + 1 after the frame
         keep = (m1 > 0.5) & (m1n < self.max_misses + 1.5)
