@@ -83,8 +83,8 @@ def _parts(fe, obs, state, folder: Path) -> dict:
         rows = fe.rows(x, p, mis, t)
         org, known, obstacle = fe._walls(r, pos, origin)
         det, dv = fe._detections(r, obstacle, pos)
-        cost = fe._cost(det, dv, rows)
-        af = _mutual_best(cost, fe.gate).double()
+        cost, valid = fe._cost(det, dv, rows)
+        af = _mutual_best(cost, fe.gate, valid).double()
         used = af.amax(2, keepdim=True) > 0.5
         zr = torch.matmul(af, det)
         mid = fe._track_update(det, dv, rows)
@@ -94,8 +94,8 @@ def _parts(fe, obs, state, folder: Path) -> dict:
     stages = {
         "walls": (lambda r, pos, origin: fe._walls(r, pos, origin), (r, pos, origin)),
         "detections": (lambda r, ob, pos: fe._detections(r, ob, pos), (r, obstacle, pos)),
-        "cost": (lambda d, v, rows: (fe._cost(d, v, rows),), (det, dv, rows)),
-        "association": (lambda c: (_mutual_best(c, fe.gate),), (cost,)),
+        "cost": (lambda d, v, rows: fe._cost(d, v, rows), (det, dv, rows)),
+        "association": (lambda c, v: (_mutual_best(c, fe.gate, v),), (cost, valid)),
         "kalman": (lambda zr, rows, used: (_kalman(zr, rows, used, fe.kal_in, fe.kal_out, fe.kal_sym),),
                    (zr, rows, used)),
         "pack": (lambda k, b: (fe._pack(k, b, (_used(k) + 1)[None, :, None]),), (keep, both)),

@@ -328,8 +328,8 @@ def _greedy_heading(q: Any, ring: Any, veto: bool) -> Any:
     if not veto:
         return a
     ok = ring > 0.0
-    by_q = torch.argmax(torch.where(ok, q, torch.full_like(q, -math.inf)), dim=1)
-    return torch.where(ok.any(dim=1), by_q, torch.argmax(ring, dim=1))
+    by_q = torch.argmax(torch.where(ok, q, -math.inf), dim=1)
+    return torch.where(ring.amax(dim=1) > 0.0, by_q, torch.argmax(ring, dim=1))         # any clear
 
 
 def _preprocess(m: Any, obs: Any, memory: Any, width: int) -> tuple[Any, Any]:
@@ -528,7 +528,7 @@ def _net_head(net: Any, h: Any, x: Any, z: Any) -> Any:
     if z is None:
         return net.q_from(h, x)
     hid = torch.relu(net.head(h)[:, None, :] + net.head_z(z))        # HeadingLSTMQ.q_from, z shared
-    return net.head_out(hid)[..., 0]
+    return torch.matmul(hid, net.head_out.weight[0]) + net.head_out.bias[0]   # head_out(hid)[..., 0]
 
 
 def _layered_input(m: Any, obs: Any, st: dict, nxt: dict, history: int) -> tuple[Any, Any, Any]:
@@ -576,7 +576,7 @@ def _safe_heading(m: Any, safety: Any, wanted: Any) -> Any:
     steps = m.circ[wanted]                                   # (B, n): min(|k - wanted| mod n, n - that)
     safe = safety > 0.0
     nearest = torch.argmin(torch.where(safe, steps, m.n_act), dim=1)
-    return torch.where(safe.any(dim=1), nearest, torch.argmax(safety, dim=1))
+    return torch.where(safety.amax(dim=1) > 0.0, nearest, torch.argmax(safety, dim=1))    # any safe
 
 
 def _layered_fusion(m: Any, x: Any, q_v: Any, q_q: Any, q_p: Any, acquire: Any, veto: bool, dense: bool,

@@ -137,8 +137,9 @@ def _rounds(cost: torch.Tensor, assign: torch.Tensor) -> torch.Tensor:
     return assign
 
 
-def _mutual_best(cost: torch.Tensor, gate: float) -> torch.Tensor:
-    """The planner's greedy gated association on (N, T, D) costs (inf: no pair): assign (N, T, D) bool.
+def _mutual_best(cost: torch.Tensor, gate: float, valid: torch.Tensor | None = None) -> torch.Tensor:
+    """The planner's greedy gated association on (N, T, D) costs (inf, or not ``valid``: no pair): assign
+    (N, T, D) bool.
 
     Greedy takes the cheapest pair left within the gate (first in (track, detection) order on equal costs),
     drops its track's and detection's other pairs, and again. Every pair that is the first minimum of both its
@@ -151,8 +152,10 @@ def _mutual_best(cost: torch.Tensor, gate: float) -> torch.Tensor:
     need none after it); the rest are :func:`_rounds`.
     """
     t, d = cost.shape[1], cost.shape[2]
-    cost = torch.where(cost <= gate, cost, math.inf)
-    live = cost < math.inf
+    live = cost <= gate                                      # NaN: False
+    if valid is not None:
+        live = live & valid
+    cost = torch.where(live, cost, math.inf)
     row_first = torch.argmin(cost, dim=2).unsqueeze(2)
     col_first = torch.argmin(cost, dim=1).unsqueeze(1)
     take = (torch.arange(d).view(1, 1, d) == row_first) & (torch.arange(t).view(1, t, 1) == col_first) & live
@@ -223,6 +226,11 @@ def _clear_map(horizon: int) -> np.ndarray:
         m[f(0, 2), 5 + k] = m[f(1, 3), 5 + k] = float(k + 1)
         m[f(2, 2), 5 + k] = m[f(3, 3), 5 + k] = 0.5 * (k + 1) ** 2
     return m
+
+
+def _slots(mask: torch.Tensor) -> torch.Tensor:
+    """(1, n, 1) int64 slot numbers 1 .. n for :meth:`TrackFrontEnd._pack`, n as in :func:`_used`."""
+    return torch.arange(1, torch.clamp(mask.long().sum(1).max(), min=1) + 1).reshape(1, -1, 1)
 
 
 def _used(mask: torch.Tensor) -> torch.Tensor:
@@ -511,7 +519,8 @@ class TrackFrontEnd(nn.Module):
     def _track_update(self, det, dvalid, rows):
         """Association, Kalman update, misses and births: the track rows (N, K, 21) after the frame (K: the slots in
         use, the kept tracks in order, then the births) from the (N, T', 21) tracks and (N, D', 6) detections."""
-        assign = _mutual_best(self._cost(det, dvalid, rows), self.gate)              # (N, T', D')
+        cost, valid = self._cost(det, dvalid, rows)
+        assign = _mutual_best(cost, self.gate, valid)                                # (N, T', D')
         af = assign.to(_F64)
         used = af.amax(2, keepdim=True) > 0.5                                        # (N, T', 1)
         upd = _kalman(torch.matmul(af, det), rows, used, self.kal_in, self.kal_out, self.kal_sym)   # (N, T', 20)
@@ -521,16 +530,16 @@ class TrackFrontEnd(nn.Module):
         birth = dvalid & ~(af.amax(1) > 0.5)
         born = torch.matmul(det, self.det_row) + self.birth_row                      # (N, D', 21)
         mask = torch.cat([keep[..., 0], birth], 1)
-        return self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), (_used(mask) + 1)[None, :, None])
+        return self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _slots(mask))
 
     def _cost(self, det, dvalid, rows):
-        """Mahalanobis cost (N, T, D) of every (track, detection) pair; inf where either slot is empty."""
+        """(Mahalanobis cost (N, T, D) of every (track, detection) pair, where both slots are in use (N, T, D))."""
         x0, x1, a0, b0, c0, d0, m1 = torch.split(rows[..., self.assoc_cols], 1, dim=2)      # (N, T, 1) each
         z0, z1, ra, rb, rc, rd = torch.split(det.transpose(1, 2), 1, dim=1)                 # (N, 1, D) each
         n0, n1 = z0 - x0, z1 - x1
         a, b, c, d = a0 + ra, b0 + rb, c0 + rc, d0 + rd                              # S = P[:2, :2] + R
         cost = (n0 * (d * n0 - b * n1) + n1 * (a * n1 - c * n0)) / (a * d - b * c)  # nu^T S^-1 nu
-        return torch.where((m1 > 0.5) & dvalid[:, None, :], cost, self.inf)
+        return cost, (m1 > 0.5) & dvalid[:, None, :]
 
     @staticmethod
     def _pack(mask, rows, slots):
@@ -545,8 +554,10 @@ class TrackFrontEnd(nn.Module):
         """``clear`` with -1e9 where the heading's next ``wall_frames`` steps leave the airspace on a fixed axis."""
         if self.wall_frames > 0:
             a = (pos[:, None, :] + self.ahead) + org[:, None, :]                     # (N, 16, 2)
-            inside = (a >= self.uav_radius) & (a <= self.size - self.uav_radius)
-            clear = torch.where((~known[:, None, :] | inside).all(2), clear, -1e9)
+            # > 0 exactly where a < r or a > size - r (the planner's not (a >= r and a <= size - r))
+            out = torch.maximum(self.uav_radius - a, a - (self.size - self.uav_radius))
+            blocked = torch.where(known[:, None, :], out, -1.0).amax(2) > 0.0          # on a fixed axis
+            clear = torch.where(blocked, -1e9, clear)
         return clear
 
     def _clearance(self, pos, rows):
