@@ -137,7 +137,7 @@ def _session(agent, name: str, folder: Path):
         return sess, outputs, len(onnx.load(so.optimized_model_filepath).graph.node)
     module, heads = _variant(agent, name)
     states = ex.state_spec(agent)
-    st = agent.initial_state(2)
+    st = ex.graph_state(agent, agent.initial_state(2))
     args = (torch.from_numpy(ex.probe_batch(agent, 2)),) + tuple(
         torch.from_numpy(np.ascontiguousarray(st[s["name"]])) for s in states)
     inputs = ["obs"] + [s["name"] for s in states]
@@ -156,12 +156,13 @@ def _session(agent, name: str, folder: Path):
 
 def _recorded(agent, states, frames: int, seed: int) -> tuple[list, np.ndarray, np.ndarray]:
     """(feeds, obs (frames, 1, W), episode starts (frames, 1)): the agent flying validation episodes of ``mixed``
-    (one env); each feed is a frame's observation and the agent's own state at that frame (graph keys)."""
+    (one env); each feed is a frame's observation and the agent's own state at that frame (``graph_state``)."""
     from uavnav.deploy.bench import _record
+    from uavnav.deploy.export import graph_state
 
     seen: list = []
     xs, starts = _record(agent, "mixed", 1, frames, seed, states_out=seen)
-    feeds = [{"obs": x.astype(np.float32), **{s["name"]: np.ascontiguousarray(st[s["name"]]) for s in states}}
+    feeds = [{"obs": x.astype(np.float32), **{k: np.ascontiguousarray(v) for k, v in graph_state(agent, st).items()}}
              for x, st in zip(xs, seen)]
     return feeds, xs, starts
 

@@ -30,8 +30,10 @@ from uavnav.deploy import FORMAT  # noqa: E402
 from uavnav.deploy.check import TIE, TOL_Q, SideBySide  # noqa: E402
 from uavnav.deploy.export import (  # noqa: E402
     AGENT_ONLY_STATE,
+    ROWS_OF,
     agent_only_state,
     export_onnx,
+    graph_state,
     graph_state_names,
     packed_in_graph,
     state_spec,
@@ -72,7 +74,8 @@ def exported(tmp_path_factory):
 
 def test_every_shipped_model_is_covered():
     """Every shipped model exports, the baselines with or without the front end (plain ones are shipped now,
-    ones with the front end may replace them): the graph's state is the agent's less its AGENT_ONLY_STATE."""
+    ones with the front end may replace them): the graph's state is the agent's less its AGENT_ONLY_STATE, the
+    track arrays as one trk_rows."""
     assert len(MODELS) >= 11 and set(EXPORTABLE) == set(MODELS), sorted(set(MODELS) - set(EXPORTABLE))
     assert {LRQN, DEFAULT_LRQN} <= set(EXPORTABLE) and DEFAULT_LRQN in TRACKER
     for name in MODELS:
@@ -81,8 +84,8 @@ def test_every_shipped_model_is_covered():
         assert names == graph_state_names(agent)
         trk = [k for k in agent.initial_state(1) if k.startswith("trk_")]
         packed = () if packed_in_graph(agent) else ("s_packed",)
-        assert set(agent.initial_state(1)) - set(names) == set((AGENT_ONLY_STATE if trk else ()) + packed)
-        assert set(agent.initial_state(1)) - set(names) == set(agent_only_state(agent)) & set(agent.initial_state(1))
+        assert set(agent.initial_state(1)) - set(names) == set((AGENT_ONLY_STATE + ROWS_OF if trk else ()) + packed)
+        assert set(names) - set(agent.initial_state(1)) == ({"trk_rows"} if trk else set())
         assert (name in TRACKER) == bool(trk)
 
 
@@ -160,23 +163,25 @@ def test_metadata_and_initial_state(name, exported):
     assert "2*pi*k/16" in meta["action_headings"] and meta["action_count"] == "16"
     ins = [i.name for i in pol.session.get_inputs()]
     outs = pol.output_names
-    assert ins[0] == "obs" and ins[1:] == [k for k in agent.initial_state(1) if k not in agent_only_state(agent)]
+    assert ins[0] == "obs" and ins[1:] == list(graph_state(agent, agent.initial_state(1)))
     assert outs[:2] == ["action", "q"] and all(f"next_{k}" in outs for k in ins[1:])
     assert ("choice" in outs) == (agent.algo == "layered-rqn")
     assert json.loads(meta["state"]) == state_spec(agent)
     a, o = agent.initial_state(3), pol.initial_state(3)
-    assert [k for k in a if k in o] == list(o) and set(a) - set(o) <= set(agent_only_state(agent))
+    ga = graph_state(agent, a)
+    assert list(ga) == list(o) and set(a) - set(o) <= set(agent_only_state(agent) + ROWS_OF)
     if agent.algo == "layered-rqn":      # the Packed Network is in the graph unless the verdict chooses
         verdict = agent.config.fusion == "verdict"
         assert ("q_packed" in outs) != verdict and ("s_packed" in ins) != verdict
         assert meta["packed_network"].startswith("left out" if verdict else "in the graph")
     if name in TRACKER:          # the front end's state: NaN origin, empty slots (misses -1), documented
         spec = {s["name"]: s for s in json.loads(meta["state"])}
-        assert spec["trk_origin"]["initial"] == "nan" and spec["trk_misses"]["initial"] == -1
-        assert spec["trk_x"]["shape"] == ["batch", agent.config.tracker_tracks, 4] and spec["trk_p"]["doc"]
+        assert spec["trk_origin"]["initial"] == "nan" and spec["trk_rows"]["initial"] == 0
+        assert spec["trk_rows"]["shape"] == ["batch", agent.config.tracker_tracks, 21] and spec["trk_rows"]["doc"]
+        assert not ga["trk_rows"].any()                   # empty slots: misses + 1 = 0, all zeros
     for k in o:
-        assert a[k].dtype == o[k].dtype and a[k].shape == o[k].shape
-        np.testing.assert_array_equal(a[k], o[k])          # NaN where the agent has NaN
+        assert ga[k].dtype == o[k].dtype and ga[k].shape == o[k].shape
+        np.testing.assert_array_equal(ga[k], o[k])          # NaN where the agent has NaN
     mask = np.array([True, False, True])
     _, st = pol.act(np.full((3, 18), 0.5, np.float32), o)
     _, st_from_agent = pol.act(np.full((3, 18), 0.5, np.float32), a)     # the agent's state (more keys) will do
@@ -330,7 +335,7 @@ def test_other_layouts_export(algo, config, scenario, frames, tmp_path):
     pol = OnnxPolicy(tmp_path / "p.onnx")
     width = scen.num_sectors + 2
     assert pol.width == width and res["check"]["max_abs_q_diff"] <= 1e-5
-    assert ("trk_x" in pol.state_names) == bool(agent.config.tracker_input)
+    assert ("trk_rows" in pol.state_names) == bool(agent.config.tracker_input)
     sbs = SideBySide(agent, pol)
     limit = {} if frames is None else {"max_frames_validation": frames}
     eps = run_episodes(sbs, scen, mode="validation", episodes=3, seed=0, num_envs=3, **limit)

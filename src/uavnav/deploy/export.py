@@ -21,9 +21,9 @@ inputs
     with tracker_input (any algorithm): the track front end's state (``deploy/track_torch.py``, T = tracker_tracks)
     trk_pos    (B, 2) float64     UAV position dead-reckoned from the start (0 at the start)
     trk_origin (B, 2) float64     absolute coordinate of the start per axis (NaN: not fixed by a wall yet)
-    trk_x      (B, T, 4) float64  track means (x, y, vx, vy) (0 in empty slots)
-    trk_p      (B, T, 4, 4) float64  track covariances (0 in empty slots)
-    trk_misses (B, T) int64       consecutive misses (-1: empty slot; used slots first)
+    trk_rows   (B, T, 21) float64 one row per track slot, used slots first: 0-3 the mean (x, y, vx, vy), 4-19 the
+                                covariance row by row, 20 consecutive misses + 1 (0: an empty slot, all zeros);
+                                the agent's trk_x, trk_p, trk_misses as one tensor (``graph_state``)
     The inputs come in the agent's state order (``graph_state_names``); the agent's ``trk_offset`` and
     ``trk_last`` (the front end's own target part, read by nothing) are not inputs.
 outputs
@@ -133,7 +133,9 @@ class _LSTMExport:
 
         fn = module.lstm_fn
         L = self.layers
-        parts = state.transpose(0, 1).split(1, dim=0)         # 2L tensors (1, B, H): h of each layer, then c
+        # 2L tensors (1, B, H): h of each layer, then c (the reshape, a no-op, keeps onnxruntime from moving the
+        # transpose past the split, which would make it 2L transposes)
+        parts = state.transpose(0, 1).reshape(2 * L, -1, self.hidden).split(1, dim=0)
         inp, hs, cs = x3, [], []
         for k in range(L):
             n = self.names[k]
@@ -196,9 +198,23 @@ def agent_only_state(agent: Any) -> tuple[str, ...]:
 
 
 def graph_state_names(agent: Any) -> list[str]:
-    """The agent's state keys that are graph inputs (and, as ``next_<name>``, outputs), in the agent's order."""
-    skip = agent_only_state(agent)
-    return [k for k in agent.initial_state(1) if k not in skip]
+    """The graph's state inputs (and, as ``next_<name>``, outputs), in the agent's order: its acting state keys
+    less :func:`agent_only_state`, with :data:`ROWS_OF` as one ``trk_rows`` where ``trk_x`` is."""
+    skip, out = agent_only_state(agent), []
+    for k in agent.initial_state(1):
+        if k in ROWS_OF:
+            out += ["trk_rows"] if k == ROWS_OF[0] else []
+        elif k not in skip:
+            out.append(k)
+    return out
+
+
+def graph_state(agent: Any, state: dict) -> dict[str, np.ndarray]:
+    """The exported graph's state (``graph_state_names``) from the agent's acting ``state``: the same arrays, with
+    ``trk_x``, ``trk_p``, ``trk_misses`` as ``trk_rows`` (see :data:`ROWS_OF`, ``policy.rows_of``)."""
+    from uavnav.deploy.policy import rows_of
+
+    return {k: rows_of(state) if k == "trk_rows" else state[k] for k in graph_state_names(agent)}
 
 
 def build_step_module(agent: Any):
@@ -229,8 +245,13 @@ def build_step_module(agent: Any):
     return _layered_step(step, agent), heads
 
 
-TRACK_STATE = ("trk_pos", "trk_origin", "trk_x", "trk_p", "trk_misses")
-"""The track front end's state tensors (``TrackPlanner.pack``'s arrays), in ``TrackFrontEnd``'s argument order."""
+TRACK_STATE = ("trk_pos", "trk_origin", "trk_rows")
+"""The track front end's state tensors in the graph, in ``TrackFrontEnd.observe_rows``' argument order."""
+
+ROWS_OF = ("trk_x", "trk_p", "trk_misses")
+"""The agent's track arrays (``TrackPlanner.pack``'s) that the graph carries as one tensor, ``trk_rows`` (B, T, 21):
+x (columns 0-3), p row-major (4-19), misses + 1 (20; 0 = an empty slot): one input and one output instead of three,
+and none of the nodes that would split and join them."""
 
 
 def _step_base(nn: Any, agent: Any, encoding: str) -> type:
@@ -268,12 +289,12 @@ def _step_base(nn: Any, agent: Any, encoding: str) -> type:
 
         def track_ring(self, obs, st):
             """(the front end's clearance ring (B, 16) float32, its state after taking in the frame)."""
-            clear, mid = self.front.observe(obs, *(st[k] for k in TRACK_STATE))
+            clear, mid = self.front.observe_rows(obs, *(st[k] for k in TRACK_STATE))
             ring = (torch.clamp(clear, -self.clip, self.clip) / self.clip).float()
             return ring, mid
 
         def track_advance(self, mid, action, nxt):
-            nxt.update(zip(TRACK_STATE, self.front.predict(mid, action)))
+            nxt.update(zip(TRACK_STATE, self.front.predict(mid, action, as_rows=True)))
 
         def greedy(self, q, ring):
             """argmax of q (B, 16), with ``tracker_veto`` vetoed by the ring: see :func:`_greedy_heading`."""
@@ -628,9 +649,9 @@ STATE_DOCS = {
     "hist_act": "the K previous flown headings, newest first (-1: none yet; history)",
     "trk_pos": "track front end: UAV position dead-reckoned from the start, metres",
     "trk_origin": "track front end: absolute coordinate of the start per axis (NaN: not fixed by a wall yet)",
-    "trk_x": "track front end: track means (x, y, vx, vy), world-fixed frame, T = tracker_tracks slots",
-    "trk_p": "track front end: track covariances (4x4 per slot)",
-    "trk_misses": "track front end: consecutive misses per slot (-1: empty slot; used slots first)",
+    "trk_rows": "track front end: one row per track slot (T = tracker_tracks; used slots first): columns 0-3 the "
+                "mean (x, y, vx, vy), world-fixed frame; 4-19 the 4x4 covariance row by row; 20 consecutive "
+                "misses + 1 (0: an empty slot, all zeros)",
 }
 """What each state tensor holds (the ``doc`` of its ``state`` metadata entry)."""
 
@@ -638,9 +659,10 @@ STATE_DOCS = {
 def state_spec(agent: Any) -> list[dict[str, Any]]:
     """The state inputs in graph order: {name, next, dtype, shape (per row: "batch" first), initial, doc}.
 
-    Every agent state key except :func:`agent_only_state` (the graph does not need those).
+    Every agent state key except :func:`agent_only_state` (the graph does not need those), the track arrays as
+    ``trk_rows`` (:func:`graph_state`).
     """
-    init = agent.initial_state(1)
+    init = graph_state(agent, agent.initial_state(1))
     out = []
     for name in graph_state_names(agent):
         v = np.asarray(init[name])
@@ -720,7 +742,7 @@ def export_onnx(model_dir: Any, out: Any, opset: int = OPSET, check: bool = True
     module.eval()
     states = state_spec(agent)
     n = 2
-    st = agent.initial_state(n)
+    st = graph_state(agent, agent.initial_state(n))
     args = (torch.from_numpy(probe_batch(agent, n)),) + tuple(torch.from_numpy(np.ascontiguousarray(st[s["name"]]))
                                                              for s in states)
     input_names = ["obs"] + [s["name"] for s in states]

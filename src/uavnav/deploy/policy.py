@@ -2,9 +2,11 @@
 
 Needs numpy and onnxruntime only (no torch, no onnx). The state is a dict of numpy arrays keyed by
 the graph's state input names (the agent's own acting state keys, less the ones the graph does not need:
-``trk_offset`` and ``trk_last`` of the track front end); ``initial_state`` is built from the file's
+``trk_offset`` and ``trk_last`` of the track front end, ``s_packed`` of a verdict Layered-RQN; the front end's
+``trk_x``, ``trk_p``, ``trk_misses`` as one ``trk_rows``); ``initial_state`` is built from the file's
 ``state`` metadata, so nothing but the file is needed. ``act`` reads only the graph's keys of the state it
-is given (an agent's state with more keys works) and returns the graph's.
+is given (an agent's state with more keys works, its track arrays turned into ``trk_rows``: :func:`rows_of`)
+and returns the graph's.
 """
 
 from __future__ import annotations
@@ -164,7 +166,12 @@ class OnnxPolicy:
                 if type(v) is not np.ndarray or v.dtype != dt or v.shape[0] != n:
                     v = self._coerce_state(k, v, dt, n)
                 feed[k] = v
-        except (KeyError, TypeError, IndexError):
+        except KeyError:
+            if "trk_rows" in self.state_names and "trk_rows" not in state and "trk_x" in state:
+                return self.act(obs, {**state, "trk_rows": rows_of(state)})     # an agent's own state
+            raise ValueError(f"state must be a dict with {', '.join(self.state_names)} "
+                             "(use initial_state(n))") from None
+        except (TypeError, IndexError):
             raise ValueError(f"state must be a dict with {', '.join(self.state_names)} "
                              "(use initial_state(n))") from None
         res = self._run(self.output_names, feed, None)
@@ -184,6 +191,15 @@ class OnnxPolicy:
         """The head outputs of the latest ``act`` (``action``, ``q``; Layered-RQN: ``choice``, ``q_avoid``...)."""
         res = getattr(self, "_res", None)
         return {} if res is None else {k: res[i] for i, k in self._head_index}
+
+
+def rows_of(state: dict) -> np.ndarray:
+    """The graph's ``trk_rows`` (N, T, 21) float64 from an agent's ``trk_x`` (N, T, 4), ``trk_p`` (N, T, 4, 4) and
+    ``trk_misses`` (N, T): x, p row by row, misses + 1 (0: an empty slot)."""
+    x, p, misses = (np.asarray(state[k]) for k in ("trk_x", "trk_p", "trk_misses"))
+    n, t = misses.shape
+    return np.concatenate([x.astype(np.float64), p.reshape(n, t, 16).astype(np.float64),
+                           (misses + 1).astype(np.float64)[..., None]], axis=2)
 
 
 def onnx_policy_for(path: str | Path, scenario: Any = None) -> tuple[OnnxPolicy, str, dict[str, Any]]:

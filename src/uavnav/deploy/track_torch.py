@@ -452,10 +452,14 @@ class TrackFrontEnd(nn.Module):
         """(clear (N, 16), mid): ``clearances`` with the state after the frame as (pos, origin, rows (N, K, 21),
         org, known), K <= T + S the slots in use (at least 1); org (N, 2): origin with 0 on the axes not known
         (known (N, 2) bool), which :meth:`predict` needs too."""
+        return self.observe_rows(obs, pos, origin, self.rows(x, p, misses, x.shape[1]))
+
+    def observe_rows(self, obs, pos, origin, rows):
+        """:meth:`observe` with the carried tracks as rows (N, T, 21) (the exported step's ``trk_rows``)."""
         s, t = self.num_sectors, self.max_tracks
-        if not torch.jit.is_tracing() and (obs.dim() != 2 or obs.shape[1] != s + 2 or x.shape[1] != t):
+        if not torch.jit.is_tracing() and (obs.dim() != 2 or obs.shape[1] != s + 2 or rows.shape[1:] != (t, ROW)):
             raise ValueError(f"track front end: obs must be (N, {s + 2}) and the tracks (N, {t}, ...), got "
-                             f"{tuple(obs.shape)} and {tuple(x.shape)}")
+                             f"{tuple(obs.shape)} and {tuple(rows.shape)}")
         r = obs[:, :s].to(_F64) * self.range
         pos = pos.to(_F64)
         # 1. walls; 2. detections, one per group head (a group: a run of linked circularly adjacent sectors)
@@ -463,8 +467,7 @@ class TrackFrontEnd(nn.Module):
         det, dvalid = self._detections(r, obstacle, pos)
         used_d = _used(dvalid)
         # 3. association, update, misses, births, on the slots in use
-        rows = self.rows(x, p, misses, t)
-        rows = rows.index_select(1, _used(rows[..., 20] > 0.5))
+        rows = rows.to(_F64).index_select(1, _used(rows[..., 20] > 0.5))
         mid = self._track_update(det.index_select(1, used_d), dvalid.index_select(1, used_d), rows)
         # 4. clearances over every track, then the wall check
         clear = self._wall_check(self._clearance(pos, mid), pos, org, known)
@@ -590,9 +593,10 @@ class TrackFrontEnd(nn.Module):
         bar = torch.where(m1 > 0.5, widen + reach, -math.inf)                        # -inf: no track
         return torch.amin(ca - bar, dim=(1, 3))
 
-    def predict(self, mid, actions):
+    def predict(self, mid, actions, as_rows: bool = False):
         """The next carried state (pos, origin, x, p, misses), T slots, from ``observe``'s mid state after
-        flying ``actions`` (N,) int64: ``TrackPlanner.advance``'s tracker part, then ``pack``'s capacity rule."""
+        flying ``actions`` (N,) int64: ``TrackPlanner.advance``'s tracker part, then ``pack``'s capacity rule;
+        ``as_rows``: (pos, origin, rows (N, T, 21))."""
         pos, origin, rows = mid[:3]
         t = self.max_tracks
         pos = pos + self.step[actions]
@@ -620,7 +624,7 @@ class TrackFrontEnd(nn.Module):
         keep = valid[..., 0] & (dist <= self.range + 2 * self.obstacle_radius + 25.0)
         keep = _nearest(keep, dist, t)
         out = self._pack(keep, pred, self.slots_t)
-        return (pos, origin, *self.unrows(out, t))
+        return (pos, origin, out) if as_rows else (pos, origin, *self.unrows(out, t))
 
 
 def state_tensors(arrays: dict) -> tuple[torch.Tensor, ...]:
