@@ -8,6 +8,10 @@ process, interleaved in rounds so that machine load hits both alike:
 - batch 256: 256 envs, throughput in env-steps/s (and the per-call p50): keys ``torch_batch256_steps_per_s``,
   ``onnx_batch256_steps_per_s``, ``batch256_ratio`` (onnx / torch throughput).
 
+Batch 1 and batch 256 each have their own agent and their own onnxruntime session (the same model and file,
+loaded twice): a flight stack's session only ever sees batch 1, and a session that also served batch 256 keeps
+its arena grown and fragmented, which made batch-1 calls ~4% slower (session 11, layered-rqn-mixed).
+
 Torch runs with ``torch.set_num_threads(config.torch_threads)`` (1 for every shipped model, as training
 runs it; ``torch_threads=`` / ``--torch-threads`` to change it), onnxruntime with one intra-op thread
 (``policy.session_options``). The garbage collector is paused during timed loops.
@@ -111,17 +115,20 @@ def bench_act(model: str | Path, onnx: str | Path | None = None, steps: int = 20
 
     from uavnav import agents
     from uavnav.agents.base import torch_threads as set_threads
+    from uavnav.deploy.policy import OnnxPolicy
 
     load0 = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
     agent = agents.load(str(model))
     set_threads(int(torch_threads) if torch_threads else int(getattr(agent.config, "torch_threads", 1)))
     with tempfile.TemporaryDirectory() as tmp:
         pol = _onnx_policy(model, onnx, agent, Path(tmp))
+        pols = (pol, OnnxPolicy(pol.path))                     # batch 1, batch 256: a session each
+        ags = (agent, agents.load(str(model)))
         scenario = agent.spec.scenario or "mixed"
         xs1, st1 = _record(agent, scenario, 1, warmup + steps, seed)
         xsb, stb = _record(agent, scenario, batch, batch_steps, seed + 1)
         chunks = np.array_split(np.arange(warmup, warmup + steps), rounds)
-        lat, thr, sched = _measure(agent, pol, (xs1, st1), (xsb, stb), warmup, chunks, realtime)
+        lat, thr, sched = _measure(ags, pols, (xs1, st1), (xsb, stb), warmup, chunks, realtime)
     us = {k: np.concatenate(v) / 1000.0 for k, v in lat.items()}
     bt = {k: np.concatenate(v) / 1e9 for k, v in thr.items()}
     out = _figures(agent, model, onnx, steps, rounds, batch, us, bt)
@@ -149,12 +156,14 @@ def _onnx_policy(model: str | Path, onnx: str | Path | None, agent: Any, tmp: Pa
     return pol
 
 
-def _measure(agent: Any, pol: Any, single: tuple[np.ndarray, np.ndarray], batched: tuple[np.ndarray, np.ndarray],
-             warmup: int, chunks: list[np.ndarray], realtime: bool
+def _measure(ags: tuple[Any, Any], pols: tuple[Any, Any], single: tuple[np.ndarray, np.ndarray],
+             batched: tuple[np.ndarray, np.ndarray], warmup: int, chunks: list[np.ndarray], realtime: bool
              ) -> tuple[dict[str, list[np.ndarray]], dict[str, list[np.ndarray]], str]:
-    """(batch-1 latencies, batched call times, scheduler): the warm-up, then interleaved rounds with gc off."""
+    """(batch-1 latencies, batched call times, scheduler): the warm-up, then interleaved rounds with gc off;
+    ``ags``, ``pols``: (the agent, the ONNX policy) for batch 1 and for batch 256."""
     import torch
 
+    (agent, agent_b), (pol, pol_b) = ags, pols
     xs1, st1 = single
     xsb, stb = batched
     lat: dict[str, list[np.ndarray]] = {"torch": [], "onnx": [], "session": []}
@@ -163,6 +172,8 @@ def _measure(agent: Any, pol: Any, single: tuple[np.ndarray, np.ndarray], batche
         _time_calls(agent, xs1[:warmup], st1[:warmup])
         _time_calls(pol, xs1[:warmup], st1[:warmup])
         _time_session(pol, xs1[:warmup, 0])
+        _time_calls(agent_b, xsb[:2], stb[:2])
+        _time_calls(pol_b, xsb[:2], stb[:2])
     enabled = gc.isenabled()
     gc.disable()
     sched = _realtime_on() if realtime else "SCHED_OTHER"
@@ -171,8 +182,8 @@ def _measure(agent: Any, pol: Any, single: tuple[np.ndarray, np.ndarray], batche
             lat["torch"].append(_time_calls(agent, xs1[idx], st1[idx]))
             lat["onnx"].append(_time_calls(pol, xs1[idx], st1[idx]))
             lat["session"].append(_time_session(pol, xs1[idx, 0]))
-            thr["torch"].append(_time_calls(agent, xsb, stb))
-            thr["onnx"].append(_time_calls(pol, xsb, stb))
+            thr["torch"].append(_time_calls(agent_b, xsb, stb))
+            thr["onnx"].append(_time_calls(pol_b, xsb, stb))
     finally:
         if sched == "SCHED_FIFO":
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
