@@ -234,10 +234,10 @@ def _slots(mask: torch.Tensor) -> torch.Tensor:
 
 
 def _used(mask: torch.Tensor) -> torch.Tensor:
-    """The slot index 0 .. n - 1 (int64) that the rows of ``mask`` (N, M) bool use, used slots first in every
-    row; n = the most any row uses, at least 1 (a data-dependent size: the stages after it work on the slots
-    in use, not on all M)."""
-    return torch.arange(torch.clamp(mask.long().sum(1).max(), min=1))
+    """n (0-d int64): the slots the rows of ``mask`` (N, M) bool use, used slots first in every row, n = the most
+    any row uses, at least 1 (a data-dependent size: ``x[:, :n]``, and the stages after it work on the slots in
+    use, not on all M)."""
+    return torch.clamp(mask.long().sum(1).max(), min=1)
 
 
 def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int) -> torch.Tensor:
@@ -254,16 +254,17 @@ def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int) -> torch.Tensor:
     return keep
 
 
-def _fix_walls(r: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, known: torch.Tensor, tab: torch.Tensor,
-               wall_ks: torch.Tensor, wall_sks: torch.Tensor, scale_fin: torch.Tensor, scale_seen: torch.Tensor,
-               wall_axis: torch.Tensor, rng: float, tol: float) -> tuple[torch.Tensor, torch.Tensor]:
+def _fix_walls(r: torch.Tensor, pos: torch.Tensor, origin: torch.Tensor, org: torch.Tensor, known: torch.Tensor,
+               tab: torch.Tensor, wall_ks: torch.Tensor, wall_sks: torch.Tensor, scale_fin: torch.Tensor,
+               scale_seen: torch.Tensor, wall_axis: torch.Tensor, rng: float, tol: float
+               ) -> tuple[torch.Tensor, torch.Tensor]:
     """The planner's ``_fix_walls`` on (N, 2) origins: an unknown axis fixed from a wall's signature (in wall
     order; a fix counts at once). ``tab`` (2, 4): each wall's (sign, offset), its fix = sign d + offset.
 
     Scripted: one ONNX ``If`` that skips the signature tests once every axis of the batch is fixed (on recorded
     ``mixed`` frames, all but the first few of an episode).
     """
-    if bool((~known).any()):
+    if bool(torch.isnan(origin).any()):                  # an axis not fixed yet (origin NaN: known is its negation)
         rk = r[:, wall_ks]                                                           # (N, 4)
         d = rk / wall_sks
         pred = d[:, :, None] * scale_fin                                             # (N, 4, S): each wall at once
@@ -467,8 +468,8 @@ class TrackFrontEnd(nn.Module):
         det, dvalid = self._detections(r, obstacle, pos)
         used_d = _used(dvalid)
         # 3. association, update, misses, births, on the slots in use
-        rows = rows.to(_F64).index_select(1, _used(rows[..., 20] > 0.5))
-        mid = self._track_update(det.index_select(1, used_d), dvalid.index_select(1, used_d), rows)
+        rows = rows.to(_F64)[:, :_used(rows[..., 20] > 0.5)]
+        mid = self._track_update(det[:, :used_d], dvalid[:, :used_d], rows)
         # 4. clearances over every track, then the wall check
         clear = self._wall_check(self._clearance(pos, mid), pos, org, known)
         return clear, (pos, torch.where(known, org, math.nan), mid, org, known)
@@ -476,7 +477,7 @@ class TrackFrontEnd(nn.Module):
     def _walls(self, r, pos, origin):
         """Wall fixes of the origin and the obstacle sectors: (org (N, 2), known (N, 2), obstacle (N, S))."""
         known = ~torch.isnan(origin)
-        org, known = _fix_walls(r, pos, torch.where(known, origin, 0.0), known, self.wall_tab, self.wall_ks,
+        org, known = _fix_walls(r, pos, origin, torch.where(known, origin, 0.0), known, self.wall_tab, self.wall_ks,
                                 self.wall_sks, self.scale_fin, self.scale_seen, self.wall_axis, self.range,
                                 self.wall_tol)
         a = (org + pos)[:, self.wall_axis]                                           # (N, 4)
