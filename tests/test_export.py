@@ -36,6 +36,7 @@ from uavnav.deploy.export import (  # noqa: E402
     graph_state,
     graph_state_names,
     packed_in_graph,
+    probe_batch,
     state_spec,
     unsupported,
 )
@@ -113,6 +114,29 @@ def test_onnx_flies_like_the_agent(name, exported):
     assert rep["max_abs_q_diff"] <= TOL_Q, rep
     assert rep["mismatches_not_ties"] == 0, rep           # any differing heading is a float32 tie of the agent
     assert rep["heading_mismatches"] + rep["choice_mismatches"] <= max(1, rep["decisions"] // 1000), rep
+
+
+def test_side_by_side_resyncs_the_file_to_the_agent_after_a_mismatch(exported):
+    """Where the headings differ, the file's state follows the agent's again (its track arrays as trk_rows)."""
+    agent = agents.load(ROOT / "models" / DEFAULT_LRQN)
+    pol = OnnxPolicy(exported(DEFAULT_LRQN))
+    sbs = SideBySide(agent, pol)
+    real = pol.act
+
+    def off_by_one(obs, state, **kw):                      # the file flies another heading in env 1
+        a, nxt = real(obs, state, **kw)
+        a = a.copy()
+        a[1] = (a[1] + 1) % 16
+        return a, nxt
+    pol.act = off_by_one
+    st = sbs.initial_state(3)
+    obs = probe_batch(agent, 3)
+    for _ in range(3):
+        _, st = sbs.act(obs, st)
+    ga = graph_state(agent, st[0])
+    assert len(sbs.mismatches) == 3 and "trk_rows" in st[1]
+    for k in st[1]:                                       # env 1 is the agent's again; the others are the file's own
+        np.testing.assert_array_equal(st[1][k][1], ga[k][1])
 
 
 def _compare_evaluate(name: str, path: Path, episodes: int, seed: int) -> tuple[dict, dict, list, set]:

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from uavnav.deploy.export import agent_q
+from uavnav.deploy.export import agent_q, graph_state
 
 TOL_Q = 1e-4
 """Q-values of the file and the agent agree within this (absolute)."""
@@ -62,11 +62,12 @@ class SideBySide:
         bad = np.flatnonzero(a_ref != a_onnx)
         if len(bad):
             so2 = {k: v.copy() for k, v in so2.items()}
+            sg = graph_state(self.agent, sa2)               # the agent's state in the file's keys
             for i in bad:
                 self.mismatches.append({"frame": self.frames, "env": int(i), "agent": int(a_ref[i]),
                                         "onnx": int(a_onnx[i]), "agent_top2_gap": float(ref["margin"][i])})
-                for k in so2:           # follow the agent again from here (the file's keys: all in the agent's)
-                    so2[k][i] = sa2[k][i]
+                for k in so2:           # follow the agent again from here
+                    so2[k][i] = sg[k][i]
         return a_ref, (sa2, so2)
 
     def report(self, tie: float = TIE) -> dict[str, Any]:
