@@ -423,7 +423,7 @@ def _dqn_step(step: type, agent: Any) -> Any:
             q = self.q(stacked.reshape(stacked.shape[0], -1))
             a = self.greedy(q, x[:, -16:])
             nxt.update(memory=self.fly(offset, a), stack=stacked,
-                       fresh=torch.logical_and(fresh, torch.logical_not(fresh)))
+                       fresh=torch.logical_xor(fresh, fresh))              # all False, batch-shaped
             if mid is not None:
                 self.track_advance(mid, a, nxt)
             return (a, q), nxt
@@ -549,7 +549,7 @@ def _net_head(net: Any, h: Any, x: Any, z: Any) -> Any:
     if z is None:
         return net.q_from(h, x)
     hid = torch.relu(net.head(h)[:, None, :] + net.head_z(z))        # HeadingLSTMQ.q_from, z shared
-    return torch.matmul(hid, net.head_out.weight[0]) + net.head_out.bias[0]   # head_out(hid)[..., 0]
+    return net.head_out(hid)[..., 0]              # (a 1-D product would save a node but round otherwise than torch)
 
 
 def _layered_input(m: Any, obs: Any, st: dict, nxt: dict, history: int) -> tuple[Any, Any, Any]:

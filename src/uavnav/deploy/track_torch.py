@@ -501,7 +501,7 @@ class TrackFrontEnd(nn.Module):
         head = obstacle & ~link[:, self.prv]
         # the group walked from k: sectors k .. k + first, first = the first j whose link breaks (every row
         # has one: a free sector's link never holds, and with none free no link does)
-        first = torch.argmax((~link[:, self.roll_t]).to(_F64), dim=2, keepdim=True)  # (N, S, 1)
+        first = torch.argmin(link[:, self.roll_t].to(_F64), dim=2, keepdim=True)     # (N, S, 1): first 0
         walked = torch.where(self.walk_j <= first, r[:, self.roll_t], self.inf)    # (N, S, S)
         near = torch.remainder(self.ks + torch.argmin(walked, dim=2), s)            # the first nearest (N, S)
         dist = walked.amin(2, keepdim=True) + rad                                    # (N, S, 1)
