@@ -214,17 +214,20 @@ def _row_maps(birth_var: float) -> dict[str, np.ndarray]:
     return {"pred_left": left, "pred_right": right, "det_row": det, "birth_row": birth, "noise_row": noise}
 
 
-def _clear_map(horizon: int) -> np.ndarray:
+def _clear_map(horizon: int, gain: float = 1.0) -> np.ndarray:
     """(21, 5 + horizon) on track rows: x, y, vx, vy, m1 (exact: one entry each), then frame k's half position
-    variance 0.5 (p00 + p11) + (k + 1) (p02 + p13) + 0.5 (k + 1)^2 (p22 + p33) (the planner's 0.5 var_k)."""
+    variance 0.5 (p00 + p11) + (k + 1) (p02 + p13) + 0.5 (k + 1)^2 (p22 + p33) (the planner's 0.5 var_k) times
+    ``gain`` ** 2, so that its square root is the widening gain times sigma (bit for bit for a power-of-two gain,
+    like the planner's 2)."""
     f = lambda i, j: 4 + 4 * i + j          # noqa: E731 (p's column of entry (i, j))
     m = np.zeros((ROW, 5 + horizon))
     for c, col in enumerate((0, 1, 2, 3, 20)):
         m[col, c] = 1.0
     for k in range(horizon):
-        m[f(0, 0), 5 + k] = m[f(1, 1), 5 + k] = 0.5
-        m[f(0, 2), 5 + k] = m[f(1, 3), 5 + k] = float(k + 1)
-        m[f(2, 2), 5 + k] = m[f(3, 3), 5 + k] = 0.5 * (k + 1) ** 2
+        g2 = float(gain) ** 2
+        m[f(0, 0), 5 + k] = m[f(1, 1), 5 + k] = 0.5 * g2
+        m[f(0, 2), 5 + k] = m[f(1, 3), 5 + k] = float(k + 1) * g2
+        m[f(2, 2), 5 + k] = m[f(3, 3), 5 + k] = 0.5 * (k + 1) ** 2 * g2
     return m
 
 
@@ -398,7 +401,7 @@ class TrackFrontEnd(nn.Module):
                         **_kalman_maps()}.items():
             buf(name, m)
         buf("assoc_cols", [0, 1, 4, 5, 8, 9, 20], torch.int64)       # x, y, p00, p01, p10, p11, m1
-        buf("clear_map", _clear_map(self.horizon))
+        buf("clear_map", _clear_map(self.horizon, self.widen))
         buf("slots_t", np.arange(1, t + 1).reshape(1, t, 1), torch.int64)
         buf("step", self.uav_speed * UNIT_HEADINGS)
         buf("ahead", self.wall_frames * self.uav_speed * UNIT_HEADINGS)
@@ -531,7 +534,7 @@ class TrackFrontEnd(nn.Module):
         m1 = rows[..., 20:]
         m1n = torch.where(used, 1.0, m1 + 1.0)                                       # misses + 1 after the frame
         keep = (m1 > 0.5) & (m1n < self.max_misses + 1.5)
-        birth = dvalid & ~(af.amax(1) > 0.5)
+        birth = dvalid & (af.amax(1) < 0.5)                                          # not associated
         born = torch.matmul(det, self.det_row) + self.birth_row                      # (N, D', 21)
         mask = torch.cat([keep[..., 0], birth], 1)
         return self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _slots(mask))
@@ -589,7 +592,7 @@ class TrackFrontEnd(nn.Module):
         u = torch.maximum(torch.minimum(s_min, self.hk_hi), self.hk_lo)              # (N, H, 16, K)
         cx, cy = d0x - u * wx, d0y - u * wy
         ca = torch.sqrt(cx * cx + cy * cy)
-        widen = torch.clamp(self.widen * torch.sqrt(torch.clamp(half_var, min=0.0)), max=self.widen_cap)
+        widen = torch.clamp(torch.sqrt(torch.clamp(half_var, min=0.0)), max=self.widen_cap)    # gain^2 in the map
         reach = self.uav_radius + self.obstacle_radius + self.margin
         bar = torch.where(m1 > 0.5, widen + reach, -math.inf)                        # -inf: no track
         return torch.amin(ca - bar, dim=(1, 3))
@@ -618,7 +621,7 @@ class TrackFrontEnd(nn.Module):
         a = xy + org
         over, under = a > hi, a < lo
         flip = (over | under) & valid & known[:, None, :]                            # (N, K, 2)
-        a2 = torch.where(over, 2 * hi - a, torch.where(under, 2 * lo - a, a))
+        a2 = torch.where(over | under, torch.where(over, 2 * hi, 2 * lo) - a, a)     # mirrored where outside
         xy = torch.where(flip.any(1, keepdim=True), a2 - org, xy)                    # the whole row, per axis
         pred = torch.cat([xy, torch.where(flip, -v, v), pred[..., 4:]], 2)
         dist = torch.linalg.vector_norm(xy - pos[:, None, :], dim=2)
