@@ -8,9 +8,11 @@ reset at episode starts) for each session variant, interleaved in ``--rounds`` r
 hits all alike: ``base`` (``uavnav.deploy.policy.session_options``: one intra-op thread, sequential, every
 graph optimisation), ``static_batch`` (the symbolic batch axis fixed to 1, so shapes are known ahead),
 ``no_arena`` (no CPU memory arena), ``no_spinning`` (intra-op threads do not spin), ``extended`` and
-``basic`` (lower graph optimisation levels), ``no_mem_pattern``, ``no_mem_reuse`` (onnxruntime's memory
-planning off), ``denormal_zero`` (denormals flushed to zero), ``no_prepacking`` (weights not pre-packed),
-``priority_order`` (onnxruntime's ``PRIORITY_BASED`` node order; ``MEMORY_EFFICIENT`` needs a training build).
+``basic`` (lower graph optimisation levels), ``no_mem_pattern`` (onnxruntime's memory planning off),
+``mem_reuse`` (tensors sharing memory, onnxruntime's own default: ``session_options`` turns it off),
+``denormal_zero`` (denormals flushed to zero), ``no_prepacking`` (weights not pre-packed), ``priority_order``
+(onnxruntime's ``PRIORITY_BASED`` node order; ``MEMORY_EFFICIENT`` needs a training build),
+``two_threads`` (two intra-op threads: this box's two cores).
 p50 and p99 in microseconds.
 """
 
@@ -49,10 +51,11 @@ def _variants(ort, path: str) -> dict:
             "no_spinning": make(no_spin=True), "extended": make(level=lv.ORT_ENABLE_EXTENDED),
             "basic": make(level=lv.ORT_ENABLE_BASIC),
             "no_mem_pattern": make(attrs=[("enable_mem_pattern", False)]),
-            "no_mem_reuse": make(attrs=[("enable_mem_reuse", False)]),
+            "mem_reuse": make(attrs=[("enable_mem_reuse", True)]),
             "denormal_zero": make(entries=[("session.set_denormal_as_zero", "1")]),
             "no_prepacking": make(entries=[("session.disable_prepacking", "1")]),
-            "priority_order": make(attrs=[("execution_order", ort.ExecutionOrder.PRIORITY_BASED)])}
+            "priority_order": make(attrs=[("execution_order", ort.ExecutionOrder.PRIORITY_BASED)]),
+            "two_threads": make(attrs=[("intra_op_num_threads", 2)])}
 
 
 def _run(sess, pol, xs: np.ndarray, starts: np.ndarray) -> np.ndarray:

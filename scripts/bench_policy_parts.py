@@ -1,6 +1,6 @@
 """Where does the exported policy step's batch-1 time go: the networks or the ``track`` front end? (issue 11)
 
-    .venv/bin/python scripts/bench_policy_parts.py [--model DIR] [--frames 800] [--rounds 3] [--json]
+    .venv/bin/python scripts/bench_policy_parts.py [--model DIR] [--frames 800] [--rounds 3] [--thrash-mb 0] [--json]
 
 Exports a Layered-RQN model with the tracker front end five ways and times the bare ``InferenceSession.run``
 at batch 1 on the same recorded frames (the agent flying validation episodes of ``mixed``, one env), every
@@ -22,6 +22,11 @@ interleaved in ``--rounds`` rounds so that machine load hits all alike:
   check are pruned (the tracker still takes in the frame and predicts); ``observe_only``: also without the
   prediction (the tracks pass through): with their ``_no_lstm`` twins, how the LSTMs' time changes as the front
   end's work shrinks.
+
+With ``--thrash-mb M`` each variant is timed a second time (``<variant>_cold``) with M MB written before every
+call, so that each call starts with cold caches: how much of a variant's time is cache misses (the LSTMs' 1.57 MB
+of float32 weights stream through this box's 2 MB L2 at every step and evict the rest of the graph's working
+set).
 
 On the same frames, in the same rounds, it also times the PyTorch agent (``numpy_front_end``: the agent's own
 numpy front end, ``front_pass`` then ``advance`` and ``pack`` as ``policy_step`` runs them; ``torch_act``: the
@@ -80,9 +85,10 @@ def _variant(agent, name: str):
             a = torch.argmax(q, dim=1)
             nxt["memory"] = module.fly(offset, a)
             for k in ("s_avoid", "s_acquire", "s_packed"):
-                nxt[k] = st[k]
+                if k in st:
+                    nxt[k] = st[k]
             module.track_advance(mid, a, nxt)
-            return (a, q, a, q, q, q), nxt
+            return (a, q, a, q, q) + ((q,) if "s_packed" in st else ()), nxt
         module.step = step
     inner = module.step
 
@@ -167,12 +173,15 @@ def _recorded(agent, states, frames: int, seed: int) -> tuple[list, np.ndarray, 
     return feeds, xs, starts
 
 
-def _time(sess, feeds: list) -> np.ndarray:
-    """Microseconds of ``sess.run`` on each feed (the graph's inputs of it)."""
+def _time(sess, feeds: list, thrash: np.ndarray | None = None) -> np.ndarray:
+    """Microseconds of ``sess.run`` on each feed (the graph's inputs of it); with ``thrash``, every element of it
+    is written before each call (outside the timing), so that each call starts with the caches cold."""
     present = {i.name for i in sess.get_inputs()}
     ns = []
     for feed in feeds:
         f = {k: v for k, v in feed.items() if k in present}
+        if thrash is not None:
+            thrash += 1.0
         t0 = time.perf_counter_ns()
         sess.run(None, f)
         ns.append(time.perf_counter_ns() - t0)
@@ -205,10 +214,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", default="models/layered-rqn-mixed", help="a Layered-RQN model with tracker_input")
     ap.add_argument("--frames", type=int, default=800, help="recorded frames timed per round (default 800)")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (default 3)")
+    ap.add_argument("--thrash-mb", type=float, default=0.0,
+                    help="also time every variant with this many MB written before each call (cold caches; "
+                         "default 0: not)")
     ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     a = ap.parse_args(argv)
-    if a.frames < 1 or a.rounds < 1:
-        ap.error("--frames and --rounds must be >= 1")
+    if a.frames < 1 or a.rounds < 1 or a.thrash_mb < 0:
+        ap.error("--frames and --rounds must be >= 1, --thrash-mb >= 0")
     import os
 
     load0 = round(os.getloadavg()[0], 2)
@@ -229,10 +241,14 @@ def main(argv: list[str] | None = None) -> int:
         for k in names:                                        # warm-up
             _time(built[k][0], feeds[:50])
         _time_agent(agent, xs[:50], starts[:50])
-        times: dict = {k: [] for k in (*names, "numpy_front_end", "torch_act")}
+        cold = [f"{k}_cold" for k in names] if a.thrash_mb > 0 else []
+        buf = np.zeros(max(1, int(a.thrash_mb * 1e6 / 8)))
+        times: dict = {k: [] for k in (*names, *cold, "numpy_front_end", "torch_act")}
         for _ in range(a.rounds):
             for k in names:
                 times[k].append(_time(built[k][0], feeds))
+                if cold:
+                    times[f"{k}_cold"].append(_time(built[k][0], feeds, buf))
             fe, act = _time_agent(agent, xs, starts)
             times["numpy_front_end"].append(fe)
             times["torch_act"].append(act)
@@ -240,9 +256,10 @@ def main(argv: list[str] | None = None) -> int:
     for k in times:
         us = np.concatenate(times[k])
         out[k] = {"us_p50": round(float(np.median(us)), 1), "us_p99": round(float(np.percentile(us, 99)), 1)}
-        label = f"onnx {k}, {built[k][2]} nodes" if k in built else f"agent {k}"
-        if k in built:
-            out[k]["nodes"] = built[k][2]
+        base = k[:-len("_cold")] if k.endswith("_cold") else k
+        label = f"onnx {k}, {built[base][2]} nodes" if base in built else f"agent {k}"
+        if base in built:
+            out[k]["nodes"] = built[base][2]
         print(f"{label:28s} batch 1 p50 {out[k]['us_p50']:7.1f} us  p99 {out[k]['us_p99']:7.1f} us")
     if a.json:
         print(json.dumps(out))

@@ -10,7 +10,7 @@ process, interleaved in rounds so that machine load hits both alike:
 
 Batch 1 and batch 256 each have their own agent and their own onnxruntime session (the same model and file,
 loaded twice): a flight stack's session only ever sees batch 1, and a session that also served batch 256 keeps
-its arena grown and fragmented, which made batch-1 calls ~4% slower (session 11, layered-rqn-mixed).
+its arena grown for the batch-1 calls after it.
 
 Torch runs with ``torch.set_num_threads(config.torch_threads)`` (1 for every shipped model, as training
 runs it; ``torch_threads=`` / ``--torch-threads`` to change it), onnxruntime with one intra-op thread

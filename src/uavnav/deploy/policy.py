@@ -33,13 +33,16 @@ def _ort():
 
 
 def session_options(threads: int = 1):
-    """onnxruntime options for batch-1 latency: one intra-op thread, sequential, all graph optimisations."""
+    """onnxruntime options for batch-1 latency: one intra-op thread, sequential, all graph optimisations, and no
+    memory reuse between the graph's tensors (each gets its own place in the planned block: 2-4% faster at batch 1
+    on this box, ``python scripts/bench_ort_options.py MODEL``, variant ``mem_reuse``)."""
     ort = _ort()
     so = ort.SessionOptions()
     so.intra_op_num_threads = int(threads)
     so.inter_op_num_threads = 1
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.enable_mem_reuse = False
     so.log_severity_level = 3
     return so
 

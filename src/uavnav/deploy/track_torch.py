@@ -17,10 +17,14 @@ Written for onnxruntime at batch 1, where a node costs ~0.25-0.4 us before any w
   clearance and the prediction cost what the frame holds, not the T + S slots it could hold;
 - the detection order is one ``TopK`` of the walk positions; the detection covariances come from per-sector
   tables of the planner's own ``math.cos``/``math.sin`` products;
+- the Kalman update runs in the (N, K, ...) layout with constant-shape reshapes (``_Reshape0``: ONNX's 0 = keep
+  this axis) and three constant maps (``_kalman_maps``); the clearance takes every column it needs, the
+  widened half variances included, from one product (``_clear_map``);
 - three data-dependent parts are scripted (``torch.jit.script``) into ONNX control flow: the association's
-  rounds (``_mutual_best``, one ``Loop``), the wall-signature fix (``_fix_walls``, an ``If`` that skips it
-  once every axis of the batch is fixed) and the capacity ranking (``_nearest``, an ``If`` for the rare
-  frames with more than T tracks). An ``If`` around the Kalman update cost more than it saved.
+  later rounds (``_rounds``: an ``If`` holding the ``Loop``, the first round being plain nodes), the
+  wall-signature fix (``_fix_walls``, an ``If`` that skips it once every axis of the batch is fixed) and the
+  capacity ranking (``_nearest``, an ``If`` for the rare frames with more than T tracks). An ``If`` around the
+  Kalman update cost more than it saved (session 10).
 
 History (``python scripts/bench_front_end.py``, batch-1 p50 on recorded ``mixed`` frames, old and new
 alternating on the 2-core dev box): session 6 859 -> 584 nodes, 720-798 -> 462-549 us; session 9 (the
