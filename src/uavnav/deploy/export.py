@@ -515,9 +515,9 @@ def _layered_step(step: type, agent: Any) -> Any:
 
 
 def _view_buffers(m: Any, net: Any) -> None:
-    """The buffers of :func:`_local_view` for a ``HeadingLSTMQ`` ``net``: ``view_idx`` (n, z_dim - 3), every
-    rolled input's column of x per heading, in ``local_view``'s order; ``view_angles`` (n, 2): each heading's
-    angle and that angle + pi/2."""
+    """The buffers of :func:`_local_view` for a ``HeadingLSTMQ`` ``net``: ``view_idx`` (n, z_dim - 2), every
+    rolled input's column of x per heading, in ``local_view``'s order, then the target distance's; ``view_angles``
+    (n, 2): each heading's angle and that angle + pi/2."""
     torch, _ = _torch_modules()
     ns, n = net.ns, net.n
     cols = [net.roll_idx] + ([net.roll_idx + ns + 2] if net.delta else [])
@@ -528,6 +528,7 @@ def _view_buffers(m: Any, net: Any) -> None:
     for _ in range(net.history + net.rings):                  # past flown headings and rings, rolled by heading
         cols.append(net.act_idx + at)
         at += n
+    cols.append(torch.full((n, 1), ns))                      # the target distance, every heading alike
     m.register_buffer("view_idx", torch.cat(cols, dim=1).long())
     m.register_buffer("view_angles", torch.stack([net.angles, net.angles + math.pi / 2], dim=1).float())
 
@@ -537,10 +538,9 @@ def _local_view(m: Any, x: Any) -> Any:
     (cos, sin) relative to each heading as one cos (sin t = cos(t - pi/2): within ~1e-7 of the agent's float32 sin)."""
     torch, _ = _torch_modules()
     ns = m.sectors
-    d = x[:, ns:ns + 1]
+    z = x[:, m.view_idx]                                                 # (B, n, z_dim - 2): ..., distance
     rel = x[:, ns + 1:ns + 2, None] * math.pi - m.view_angles            # (B, n, 2): bearing - heading (- pi/2)
-    cs = torch.cos(rel) * (d >= 0).float()[:, :, None]
-    return torch.cat([x[:, m.view_idx], d[:, None].expand(-1, m.view_idx.shape[0], 1), cs], dim=2)
+    return torch.cat([z, torch.cos(rel) * (z[..., -1:] >= 0).float()], dim=2)
 
 
 def _net_head(net: Any, h: Any, x: Any, z: Any) -> Any:
