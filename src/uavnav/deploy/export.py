@@ -283,9 +283,9 @@ def _step_base(nn: Any, agent: Any, encoding: str) -> type:
             """The baselines' ``bearing_encoding``: see :func:`_encode_bearing`."""
             return _encode_bearing(self, x, encoding)
 
-        def delta(self, obs, st, nxt):
-            """``sensor_delta``: see :func:`_sensor_delta`."""
-            return _sensor_delta(self, obs, st, nxt)
+        def delta(self, now, st, nxt):
+            """``sensor_delta`` of this frame's readings ``now``: see :func:`_sensor_delta`."""
+            return _sensor_delta(self, now, st, nxt)
 
         def track_ring(self, obs, st):
             """(the front end's clearance ring (B, 16) float32, its state after taking in the frame)."""
@@ -333,10 +333,10 @@ def _step_init(m: Any, agent: Any, names: list[str], tracker: bool, clip: float)
         m.clip = clip
 
 
-def _sensor_delta(m: Any, obs: Any, st: dict, nxt: dict) -> Any:
-    """``sensor_delta``: the readings' change since the last frame (0 at an episode start), (B, S)."""
+def _sensor_delta(m: Any, now: Any, st: dict, nxt: dict) -> Any:
+    """``sensor_delta``: the readings' change since the last frame (0 at an episode start), (B, S); ``now``: this
+    frame's readings (B, S)."""
     torch, _ = _torch_modules()
-    now = obs[:, :m.sectors]
     prev = st["prev_range"]
     nxt["prev_range"] = now
     return torch.where(torch.isnan(prev), m.zero, now - prev)
@@ -397,7 +397,7 @@ def _baseline_input(m: Any, obs: Any, st: dict, nxt: dict) -> tuple[Any, Any, An
     x, offset = m.preprocess(obs, st["memory"])
     parts = [m.encode(x)]
     if "prev_range" in st:
-        parts.append(m.delta(obs, st, nxt))
+        parts.append(m.delta(obs[:, :m.sectors], st, nxt))
     mid = None
     if m.tracker:
         ring, mid = m.track_ring(obs, st)
@@ -556,7 +556,7 @@ def _layered_input(m: Any, obs: Any, st: dict, nxt: dict, history: int) -> tuple
     """(the networks' input (B, d) float32, target offset now, the front end's state after the frame or None)."""
     torch, _ = _torch_modules()
     x, offset = m.preprocess(obs, st["memory"])
-    now = x[:, :m.sectors]
+    now = obs[:, :m.sectors]                                  # x's first columns: the readings as they are
     parts = [x]
     if "prev_range" in st:
         parts.append(m.delta(now, st, nxt))
