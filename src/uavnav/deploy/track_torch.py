@@ -29,8 +29,10 @@ Written for onnxruntime at batch 1, where a node costs ~0.25-0.4 us before any w
 History (``python scripts/bench_front_end.py``, batch-1 p50 on recorded ``mixed`` frames, old and new
 alternating on the 2-core dev box): session 6 859 -> 584 nodes, 720-798 -> 462-549 us; session 9 (the
 association as mutual-best rounds in a ``Loop``) 584 -> 555 nodes, 410 -> 382-395 us; session 10 (the rows,
-the tables, ``TopK``, two ``If`` nodes, then the slots in use) 555 -> 366 nodes, 380 -> 197-200 us, about 2.7x
-faster than the numpy planner's front end in the agent (~540 us).
+the tables, ``TopK``, two ``If`` nodes, then the slots in use) 555 -> 366 nodes, 380 -> 197-200 us; session 11
+(the association's later rounds behind an ``If``, the clearance and Kalman maps, slices for the slots in use,
+fewer comparisons) 366 -> 325 nodes, 198-205 -> 179-181 us, about 2.9x faster than the numpy planner's front end
+in the agent (~516 us, ``scripts/bench_policy_parts.py``).
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
