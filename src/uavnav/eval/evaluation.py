@@ -29,7 +29,8 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
 
     Exactly one of ``model`` (directory), ``policy`` (planner name) and ``onnx`` (file). ``obstacles`` and
     ``speed`` override the scenario's ``num_obstacles`` and ``obstacle_speed``. ``choice`` (Layered-RQN models
-    only): "packed" flies the Packed Network's choice, "avoid" or "acquire" always that sub-network's heading.
+    only): "packed" flies the agent's own choice (the Packed Network's, or with ``fusion = "verdict"`` the verdict's),
+    "avoid" or "acquire" always that sub-network's heading.
     """
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} is not allowed; choose one of {', '.join(MODES)}")
@@ -42,7 +43,8 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
         overrides["obstacle_speed"] = speed
     scen = make_scenario(scenario, **overrides)          # validates the name and the overrides
     if onnx is not None and choice != "packed":
-        raise ValueError(f"--choice {choice} needs --model: an exported ONNX policy flies the Packed Network's choice")
+        raise ValueError(f"--choice {choice} needs --model: an exported ONNX policy flies its own choice (the Packed "
+                         "Network's, or with fusion = verdict the verdict's)")
     pol, name, meta = load_policy(model, policy, scen, onnx=onnx)
     if choice != "packed":
         if getattr(pol, "algo", None) != "layered-rqn":
