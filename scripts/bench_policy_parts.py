@@ -80,7 +80,7 @@ def _variant(agent, name: str):
     elif name == "front_end":
         def step(obs, st):
             nxt: dict = {}
-            x, offset, mid = ex._layered_input(module, obs, st, nxt, 0)
+            x, offset, mid, _ = ex._layered_input(module, obs, st, nxt, 0)
             q = x[:, -16:]
             a = torch.argmax(q, dim=1)
             nxt["memory"] = module.fly(offset, a)

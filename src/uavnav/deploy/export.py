@@ -390,19 +390,20 @@ def _encode_bearing(m: Any, x: Any, encoding: str) -> Any:
     return torch.cat([x[:, :-1], cs], dim=1)
 
 
-def _baseline_input(m: Any, obs: Any, st: dict, nxt: dict) -> tuple[Any, Any, Any]:
-    """(one frame's input (B, d) float32, target offset now, the front end's state after the frame or None):
-    the frame (target memory, bearing encoding), then ``sensor_delta`` and ``tracker_input`` (agents/extras.py)."""
+def _baseline_input(m: Any, obs: Any, st: dict, nxt: dict) -> tuple[Any, Any, Any, Any]:
+    """(one frame's input (B, d) float32, target offset now, the front end's state after the frame or None, its
+    clearance ring (the input's last 16 columns) or None): the frame (target memory, bearing encoding), then
+    ``sensor_delta`` and ``tracker_input`` (agents/extras.py)."""
     torch, _ = _torch_modules()
     x, offset = m.preprocess(obs, st["memory"])
     parts = [m.encode(x)]
     if "prev_range" in st:
         parts.append(m.delta(obs[:, :m.sectors], st, nxt))
-    mid = None
+    mid = ring = None
     if m.tracker:
         ring, mid = m.track_ring(obs, st)
         parts.append(ring)
-    return (torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]), offset, mid
+    return (torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]), offset, mid, ring
 
 
 def _dqn_step(step: type, agent: Any) -> Any:
@@ -416,12 +417,12 @@ def _dqn_step(step: type, agent: Any) -> Any:
 
         def step(self, obs, st):
             nxt: dict = {}
-            x, offset, mid = _baseline_input(self, obs, st, nxt)
+            x, offset, mid, ring = _baseline_input(self, obs, st, nxt)
             fresh = st["fresh"]
             x1 = x[:, None, :]
             stacked = torch.where(fresh.reshape(-1, 1, 1), x1, torch.cat([st["stack"][:, 1:], x1], dim=1))
             q = self.q(stacked.reshape(stacked.shape[0], -1))
-            a = self.greedy(q, x[:, -16:])
+            a = self.greedy(q, x[:, -16:] if ring is None else ring)
             nxt.update(memory=self.fly(offset, a), stack=stacked,
                        fresh=torch.logical_xor(fresh, fresh))              # all False, batch-shaped
             if mid is not None:
@@ -442,10 +443,10 @@ def _drqn_step(step: type, agent: Any) -> Any:
 
         def step(self, obs, st):
             nxt: dict = {}
-            x, offset, mid = _baseline_input(self, obs, st, nxt)
+            x, offset, mid, ring = _baseline_input(self, obs, st, nxt)
             h, nxt["s"] = self.cell.step(self, x[None], st["s"])
             q = self.q.q_from(h[0], x)
-            a = self.greedy(q, x[:, -16:])
+            a = self.greedy(q, x[:, -16:] if ring is None else ring)
             nxt["memory"] = self.fly(offset, a)
             if mid is not None:
                 self.track_advance(mid, a, nxt)
@@ -487,7 +488,7 @@ def _layered_step(step: type, agent: Any) -> Any:
 
         def step(self, obs, st):
             nxt: dict = {}
-            x, offset, mid = _layered_input(self, obs, st, nxt, history)
+            x, offset, mid, ring = _layered_input(self, obs, st, nxt, history)
             x3 = x[None]
             z = _local_view(self, x) if self.shared_view else None
             h_v, nxt["s_avoid"] = self.cells["avoid"].step(self, x3, st["s_avoid"])
@@ -503,7 +504,7 @@ def _layered_step(step: type, agent: Any) -> Any:
                     xp = torch.cat([x, torch.tanh(at), torch.tanh(q_v.max(dim=1, keepdim=True).values)], dim=1)
                 h_p, nxt["s_packed"] = self.cells["packed"].step(self, xp[None], st["s_packed"])
                 q_p = self.packed.q_from(h_p[0], xp)
-            a, q, choice = _layered_fusion(self, x, q_v, q_q, q_p, acquire, *fusion)
+            a, q, choice = _layered_fusion(self, x if ring is None else ring, q_v, q_q, q_p, acquire, *fusion)
             nxt["memory"] = self.fly(offset, a)
             if history:
                 nxt["hist_act"] = torch.cat([a[:, None], st["hist_act"][:, :-1]], dim=1)
@@ -552,8 +553,9 @@ def _net_head(net: Any, h: Any, x: Any, z: Any) -> Any:
     return net.head_out(hid)[..., 0]              # (a 1-D product would save a node but round otherwise than torch)
 
 
-def _layered_input(m: Any, obs: Any, st: dict, nxt: dict, history: int) -> tuple[Any, Any, Any]:
-    """(the networks' input (B, d) float32, target offset now, the front end's state after the frame or None)."""
+def _layered_input(m: Any, obs: Any, st: dict, nxt: dict, history: int) -> tuple[Any, Any, Any, Any]:
+    """(the networks' input (B, d) float32, target offset now, the front end's state after the frame or None, its
+    clearance ring (the input's last 16 columns) or None)."""
     torch, _ = _torch_modules()
     x, offset = m.preprocess(obs, st["memory"])
     now = obs[:, :m.sectors]                                  # x's first columns: the readings as they are
@@ -562,13 +564,13 @@ def _layered_input(m: Any, obs: Any, st: dict, nxt: dict, history: int) -> tuple
         parts.append(m.delta(now, st, nxt))
     if history:
         parts += _history_input(m, now, st, nxt, history)
-    mid = None
+    mid = ring = None
     if m.tracker:
         ring, mid = m.track_ring(obs, st)
         parts.append(ring)
     if len(parts) > 1:
         x = torch.cat(parts, dim=1)
-    return x, offset, mid
+    return x, offset, mid, ring
 
 
 def _history_input(m: Any, now: Any, st: dict, nxt: dict, history: int) -> list[Any]:
@@ -602,7 +604,8 @@ def _safe_heading(m: Any, safety: Any, wanted: Any) -> Any:
 
 def _layered_fusion(m: Any, x: Any, q_v: Any, q_q: Any, q_p: Any, acquire: Any, veto: bool, dense: bool,
                     verdict: bool) -> tuple[Any, Any, Any]:
-    """(heading, its network's Q row, choice: 0 = Avoid's): ``LayeredRQNAgent.policy_step``'s fusion."""
+    """(heading, its network's Q row, choice: 0 = Avoid's): ``LayeredRQNAgent.policy_step``'s fusion; the veto
+    reads the last 16 columns of ``x`` (the clearance ring itself may be given)."""
     torch, _ = _torch_modules()
     from uavnav.sim.world import NUM_HEADINGS
 
