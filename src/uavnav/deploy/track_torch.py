@@ -249,6 +249,21 @@ def _used(mask: torch.Tensor) -> torch.Tensor:
     return torch.clamp(mask.long().sum(1).max(), min=1)
 
 
+def _mirror(xy: torch.Tensor, v: torch.Tensor, a: torch.Tensor, org: torch.Tensor, over: torch.Tensor,
+            under: torch.Tensor, flip: torch.Tensor, lo: float, hi: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The planner's mirroring at the known walls, (xy, v) (N, K, 2) after it: on an axis where any track ``flip``s,
+    every track's coordinate becomes its absolute one ``a`` (mirrored if outside) minus ``org``, as the planner
+    computes it; flipped velocities change sign.
+
+    Scripted: one ONNX ``If``, so that the frames where no track crosses a known wall (nearly all) skip it.
+    """
+    if bool(flip.any()):
+        a2 = torch.where(over | under, torch.where(over, 2 * hi, 2 * lo) - a, a)  # mirrored where outside
+        xy = torch.where(flip.any(1, keepdim=True), a2 - org, xy)                 # the whole row, per axis
+        v = torch.where(flip, -v, v)
+    return xy, v
+
+
 def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int) -> torch.Tensor:
     """``pack``'s capacity rule on (N, K) kept tracks: with more than t, the t nearest (stable on equal distances).
 
@@ -362,6 +377,7 @@ def _kalman(zr: torch.Tensor, rows: torch.Tensor, used: torch.Tensor, m_in: torc
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)
     _nearest = torch.jit.script(_nearest)
+    _mirror = torch.jit.script(_mirror)
     _fix_walls = torch.jit.script(_fix_walls)
 
 
@@ -627,9 +643,8 @@ class TrackFrontEnd(nn.Module):
         a = xy + org
         over, under = a > hi, a < lo
         flip = (over | under) & valid & known[:, None, :]                            # (N, K, 2)
-        a2 = torch.where(over | under, torch.where(over, 2 * hi, 2 * lo) - a, a)     # mirrored where outside
-        xy = torch.where(flip.any(1, keepdim=True), a2 - org, xy)                    # the whole row, per axis
-        pred = torch.cat([xy, torch.where(flip, -v, v), pred[..., 4:]], 2)
+        xy, v = _mirror(xy, v, a, org, over, under, flip, lo, hi)
+        pred = torch.cat([xy, v, pred[..., 4:]], 2)
         dist = torch.linalg.vector_norm(xy - pos[:, None, :], dim=2)
         keep = valid[..., 0] & (dist <= self.range + 2 * self.obstacle_radius + 25.0)
         keep = _nearest(keep, dist, t)
