@@ -264,6 +264,22 @@ def _mirror(xy: torch.Tensor, v: torch.Tensor, a: torch.Tensor, org: torch.Tenso
     return xy, v
 
 
+def _spread(two: torch.Tensor, dist: torch.Tensor, rad: float, one: float) -> torch.Tensor:
+    """The bearing's standard deviation (N, S, 1) of each group: ``max(asin(rad / dist), 1e-3) / sqrt(3)`` for a
+    two-sector group (``two``), the sector's ``one`` = width / sqrt(12) for the rest (the planner's ``sb``).
+
+    Scripted: one ONNX ``If``, so that the frames without a two-sector group skip the asin.
+    """
+    sb = dist * 0.0 + one
+    if bool(two.any()):
+        if rad >= 1e-9:                                                          # dist >= rad: ratio <= 1
+            ratio = rad / dist
+        else:
+            ratio = torch.clamp(rad / torch.clamp(dist, min=1e-9), max=1.0)
+        sb = torch.where(two, torch.clamp(_asin(ratio), min=1e-3) / math.sqrt(3.0), sb)
+    return sb
+
+
 def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int) -> torch.Tensor:
     """``pack``'s capacity rule on (N, K) kept tracks: with more than t, the t nearest (stable on equal distances).
 
@@ -378,6 +394,7 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)
     _nearest = torch.jit.script(_nearest)
     _mirror = torch.jit.script(_mirror)
+    _spread = torch.jit.script(_spread)
     _fix_walls = torch.jit.script(_fix_walls)
 
 
@@ -531,11 +548,7 @@ class TrackFrontEnd(nn.Module):
         near = torch.remainder(self.ks + torch.argmin(walked, dim=2), s)            # the first nearest (N, S)
         dist = walked.amin(2, keepdim=True) + rad                                    # (N, S, 1)
         two = first == 1
-        if rad >= 1e-9:                                                              # dist >= rad: ratio <= 1
-            ratio = rad / dist
-        else:
-            ratio = torch.clamp(rad / torch.clamp(dist, min=1e-9), max=1.0)
-        sb = torch.where(two, torch.clamp(_asin(ratio), min=1e-3) / math.sqrt(3.0), self.width / math.sqrt(12.0))
+        sb = _spread(two, dist, float(rad), self.width / math.sqrt(12.0))
         ds = dist * sb
         vb = ds * ds + self.range_std ** 2
         cs, pvaq, rr, ts = torch.split(torch.where(two, self.tab_e, self.tab_c[near]), [2, 4, 4, 4], dim=2)
