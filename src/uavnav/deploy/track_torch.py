@@ -24,7 +24,7 @@ Written for onnxruntime at batch 1, where a node costs ~0.25-0.4 us before any w
   later rounds (``_rounds``: an ``If`` holding the ``Loop``, the first round being plain nodes), the
   wall-signature fix (``_fix_walls``, an ``If`` that skips it once every axis of the batch is fixed) and the
   capacity ranking (``_nearest``, an ``If`` for the rare frames with more than T tracks). An ``If`` around the
-  Kalman update cost more than it saved (session 10).
+  Kalman update cost more than it saved (sessions 10 and 11: the update runs in most frames).
 
 History (``python scripts/bench_front_end.py``, batch-1 p50 on recorded ``mixed`` frames, old and new
 alternating on the 2-core dev box): session 6 859 -> 584 nodes, 720-798 -> 462-549 us; session 9 (the
