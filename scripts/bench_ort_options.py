@@ -13,7 +13,7 @@ graph optimisation), ``static_batch`` (the symbolic batch axis fixed to 1, so sh
 ``denormal_zero`` (denormals flushed to zero), ``no_prepacking`` (weights not pre-packed), ``priority_order``
 (onnxruntime's ``PRIORITY_BASED`` node order; ``MEMORY_EFFICIENT`` needs a training build),
 ``two_threads`` (two intra-op threads: this box's two cores).
-p50 and p99 in microseconds.
+p50 and p99 in microseconds, and ``nodes``: the graph's node count after onnxruntime's optimisation.
 """
 
 from __future__ import annotations
@@ -58,6 +58,18 @@ def _variants(ort, path: str) -> dict:
             "two_threads": make(attrs=[("intra_op_num_threads", 2)])}
 
 
+def _nodes(ort, path: str, optimised: Path) -> int:
+    """How many nodes the default session keeps after onnxruntime's graph optimisation (the saved optimised model)."""
+    import onnx
+
+    from uavnav.deploy.policy import session_options
+
+    so = session_options()
+    so.optimized_model_filepath = str(optimised)
+    ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
+    return len(onnx.load(str(optimised)).graph.node)
+
+
 def _run(sess, pol, xs: np.ndarray, starts: np.ndarray) -> np.ndarray:
     names = [o.name for o in sess.get_outputs()]
     nxt = [(names.index(s["next"]), s["name"]) for s in pol.states]
@@ -97,6 +109,7 @@ def main() -> None:
         path = str(Path(tmp) / "policy.onnx")
         export_onnx(a.model, path, check=False)
         pol = OnnxPolicy(path)
+        nodes = _nodes(ort, path, Path(tmp) / "optimised.onnx")
         sessions = _variants(ort, path)
         for s in sessions.values():
             _run(s, pol, xs[:warm], st[:warm])
@@ -108,13 +121,15 @@ def main() -> None:
                     times[k].append(_run(s, pol, xs[warm:], st[warm:]))
         finally:
             gc.enable()
-    out = {"model": a.model, "frames": a.frames, "rounds": a.rounds, "onnxruntime": ort.__version__}
+    out = {"model": a.model, "frames": a.frames, "rounds": a.rounds, "onnxruntime": ort.__version__,
+           "nodes": nodes}
     for k, v in times.items():
         us = np.concatenate(v) / 1e3
         out[k] = {"us_p50": round(float(np.median(us)), 1), "us_p99": round(float(np.percentile(us, 99)), 1)}
     if a.json:
         print(json.dumps(out))
     else:
+        print(f"{nodes} nodes after onnxruntime's graph optimisation")
         for k in sessions:
             print(f"{k:14s} p50 {out[k]['us_p50']:8.1f} us   p99 {out[k]['us_p99']:8.1f} us")
 

@@ -391,9 +391,9 @@ def _encode_bearing(m: Any, x: Any, encoding: str) -> Any:
 
 
 def _baseline_input(m: Any, obs: Any, st: dict, nxt: dict) -> tuple[Any, Any, Any, Any]:
-    """(one frame's input (B, d) float32, target offset now, the front end's state after the frame or None, its
-    clearance ring (the input's last 16 columns) or None): the frame (target memory, bearing encoding), then
-    ``sensor_delta`` and ``tracker_input`` (agents/extras.py)."""
+    """(one frame's input (B, d) float32, target offset now, the front end's state after the frame or None, the
+    input's last 16 columns: the clearance ring with the front end): the frame (target memory, bearing encoding),
+    then ``sensor_delta`` and ``tracker_input`` (agents/extras.py)."""
     torch, _ = _torch_modules()
     x, offset = m.preprocess(obs, st["memory"])
     parts = [m.encode(x)]
@@ -403,7 +403,8 @@ def _baseline_input(m: Any, obs: Any, st: dict, nxt: dict) -> tuple[Any, Any, An
     if m.tracker:
         ring, mid = m.track_ring(obs, st)
         parts.append(ring)
-    return (torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]), offset, mid, ring
+    x = torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+    return x, offset, mid, (x[:, -16:] if ring is None else ring)
 
 
 def _dqn_step(step: type, agent: Any) -> Any:
@@ -422,7 +423,7 @@ def _dqn_step(step: type, agent: Any) -> Any:
             x1 = x[:, None, :]
             stacked = torch.where(fresh.reshape(-1, 1, 1), x1, torch.cat([st["stack"][:, 1:], x1], dim=1))
             q = self.q(stacked.reshape(stacked.shape[0], -1))
-            a = self.greedy(q, x[:, -16:] if ring is None else ring)
+            a = self.greedy(q, ring)
             nxt.update(memory=self.fly(offset, a), stack=stacked,
                        fresh=torch.logical_xor(fresh, fresh))              # all False, batch-shaped
             if mid is not None:
@@ -446,7 +447,7 @@ def _drqn_step(step: type, agent: Any) -> Any:
             x, offset, mid, ring = _baseline_input(self, obs, st, nxt)
             h, nxt["s"] = self.cell.step(self, x[None], st["s"])
             q = self.q.q_from(h[0], x)
-            a = self.greedy(q, x[:, -16:] if ring is None else ring)
+            a = self.greedy(q, ring)
             nxt["memory"] = self.fly(offset, a)
             if mid is not None:
                 self.track_advance(mid, a, nxt)
@@ -504,7 +505,7 @@ def _layered_step(step: type, agent: Any) -> Any:
                     xp = torch.cat([x, torch.tanh(at), torch.tanh(q_v.max(dim=1, keepdim=True).values)], dim=1)
                 h_p, nxt["s_packed"] = self.cells["packed"].step(self, xp[None], st["s_packed"])
                 q_p = self.packed.q_from(h_p[0], xp)
-            a, q, choice = _layered_fusion(self, x if ring is None else ring, q_v, q_q, q_p, acquire, *fusion)
+            a, q, choice = _layered_fusion(self, ring, q_v, q_q, q_p, acquire, *fusion)
             nxt["memory"] = self.fly(offset, a)
             if history:
                 nxt["hist_act"] = torch.cat([a[:, None], st["hist_act"][:, :-1]], dim=1)
@@ -554,8 +555,8 @@ def _net_head(net: Any, h: Any, x: Any, z: Any) -> Any:
 
 
 def _layered_input(m: Any, obs: Any, st: dict, nxt: dict, history: int) -> tuple[Any, Any, Any, Any]:
-    """(the networks' input (B, d) float32, target offset now, the front end's state after the frame or None, its
-    clearance ring (the input's last 16 columns) or None)."""
+    """(the networks' input (B, d) float32, target offset now, the front end's state after the frame or None, the
+    input's last 16 columns: the clearance ring with the front end)."""
     torch, _ = _torch_modules()
     x, offset = m.preprocess(obs, st["memory"])
     now = obs[:, :m.sectors]                                  # x's first columns: the readings as they are
@@ -570,7 +571,7 @@ def _layered_input(m: Any, obs: Any, st: dict, nxt: dict, history: int) -> tuple
         parts.append(ring)
     if len(parts) > 1:
         x = torch.cat(parts, dim=1)
-    return x, offset, mid, ring
+    return x, offset, mid, (x[:, -16:] if ring is None else ring)
 
 
 def _history_input(m: Any, now: Any, st: dict, nxt: dict, history: int) -> list[Any]:
@@ -602,16 +603,14 @@ def _safe_heading(m: Any, safety: Any, wanted: Any) -> Any:
     return torch.where(safety.amax(dim=1) > 0.0, nearest, torch.argmax(safety, dim=1))    # any safe
 
 
-def _layered_fusion(m: Any, x: Any, q_v: Any, q_q: Any, q_p: Any, acquire: Any, veto: bool, dense: bool,
+def _layered_fusion(m: Any, clear: Any, q_v: Any, q_q: Any, q_p: Any, acquire: Any, veto: bool, dense: bool,
                     verdict: bool) -> tuple[Any, Any, Any]:
-    """(heading, its network's Q row, choice: 0 = Avoid's): ``LayeredRQNAgent.policy_step``'s fusion; the veto
-    reads the last 16 columns of ``x`` (the clearance ring itself may be given)."""
+    """(heading, its network's Q row, choice: 0 = Avoid's): ``LayeredRQNAgent.policy_step``'s fusion; ``clear``
+    (B, 16): what the veto reads, the input's last 16 columns (the clearance ring)."""
     torch, _ = _torch_modules()
-    from uavnav.sim.world import NUM_HEADINGS
 
     safety = q_v
     if veto:           # LayeredRQNAgent.veto
-        clear = x[:, -NUM_HEADINGS:]
         blocked = torch.minimum(q_v, m.zero) + (torch.minimum(clear, m.zero) - m.veto_eps)
         safety = torch.where(clear > 0.0, q_v, blocked)
     avoid = _safe_heading(m, safety, acquire) if dense else torch.argmax(q_v, dim=1)

@@ -180,6 +180,11 @@ ROW = 21
 covariance row by row), m1 (20: misses + 1, so 0 = an empty slot; a float, like the rest)."""
 
 
+def _pcol(i: int, j: int) -> int:
+    """A track row's column of the covariance entry p[i, j] (p row by row in columns 4-19)."""
+    return 4 + 4 * i + j
+
+
 def _sector_tables(s: int, va: float) -> dict[str, list]:
     """Per sector (S, 14): the bearing's (c, sn) and the parts of the detection covariance rot diag(va, vb)
     rot^T row by row, so that cov = pvaq + (rr * vb) * ts: ``tab_c`` at a group's nearest sector's centre,
@@ -199,7 +204,7 @@ def _sector_tables(s: int, va: float) -> dict[str, list]:
 def _row_maps(birth_var: float) -> dict[str, np.ndarray]:
     """Constant 0/1 matrices on track rows (row vectors: ``rows @ m``); each output is one input or a sum of two
     plus exact zeros, so the products are exact (up to the sign of a zero)."""
-    f = lambda i, j: 4 + 4 * i + j          # noqa: E731 (p's column of entry (i, j))
+    f = _pcol
     left, right = np.zeros((ROW, ROW)), np.zeros((ROW, ROW))
     for a, b in ((0, 0), (2, 0), (1, 1), (3, 1), (2, 2), (3, 3)):      # F = I + (0 <- 2) + (1 <- 3)
         left[a, b] = 1.0                                                # x: F x
@@ -225,7 +230,7 @@ def _clear_map(horizon: int, gain: float = 1.0) -> np.ndarray:
     variance 0.5 (p00 + p11) + (k + 1) (p02 + p13) + 0.5 (k + 1)^2 (p22 + p33) (the planner's 0.5 var_k) times
     ``gain`` ** 2, so that its square root is the widening gain times sigma (bit for bit for a power-of-two gain,
     like the planner's 2)."""
-    f = lambda i, j: 4 + 4 * i + j          # noqa: E731 (p's column of entry (i, j))
+    f = _pcol
     m = np.zeros((ROW, 5 + horizon))
     for c, col in enumerate((0, 1, 2, 3, 20)):
         m[col, c] = 1.0
@@ -239,7 +244,7 @@ def _clear_map(horizon: int, gain: float = 1.0) -> np.ndarray:
 
 def _slots(mask: torch.Tensor) -> torch.Tensor:
     """(1, n, 1) int64 slot numbers 1 .. n for :meth:`TrackFrontEnd._pack`, n as in :func:`_used`."""
-    return torch.arange(1, torch.clamp(mask.long().sum(1).max(), min=1) + 1).reshape(1, -1, 1)
+    return torch.arange(1, _used(mask) + 1).reshape(1, -1, 1)
 
 
 def _used(mask: torch.Tensor) -> torch.Tensor:
@@ -343,7 +348,7 @@ def _kalman_maps() -> dict[str, np.ndarray]:
     (d, -b, -c, a), nu = z - x[:2], P[:, :2] (row-major, 8), P[:2, :] (row-major, 8); ``kal_out`` (20, 20) from
     the step K [nu | P[:2, :]] (4 x 5, row-major) to the row's x (+ K nu) and p (- K P[:2, :]); ``kal_sym``
     (20, 20): the row with p transposed (x as it is)."""
-    f = lambda i, j: 4 + 4 * i + j          # noqa: E731 (p's column of entry (i, j))
+    f = _pcol
     z0 = ROW                                # the detection's columns: z0, z1, r00, r01, r10, r11
     m_in = np.zeros((ROW + 6, 26))
     for c, (i, j) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
