@@ -98,7 +98,7 @@ def _parts(fe, obs, state, folder: Path) -> dict:
         "association": (lambda c, v: (_mutual_best(c, fe.gate, v),), (cost, valid)),
         "kalman": (lambda zr, rows, used: (_kalman(zr, rows, used, fe.kal_in, fe.kal_out, fe.kal_sym),),
                    (zr, rows, used)),
-        "pack": (lambda k, b: (fe._pack(k, b, _slots(k)),), (keep, both)),
+        "pack": (lambda k, b: (fe._pack(k, b, _slots(k, fe.slots_all)),), (keep, both)),
         "clearance": (lambda pos, mid: (fe._clearance(pos, mid),), (pos, mid)),
         "wall_check": (lambda c, pos, o, k: (fe._wall_check(c, pos, o, k),), (cl, pos, org, known)),
         "predict": (lambda pos, o, mid, a: fe.predict((pos, o, mid), a),

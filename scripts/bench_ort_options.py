@@ -55,7 +55,10 @@ def _variants(ort, path: str) -> dict:
             "denormal_zero": make(entries=[("session.set_denormal_as_zero", "1")]),
             "no_prepacking": make(entries=[("session.disable_prepacking", "1")]),
             "priority_order": make(attrs=[("execution_order", ort.ExecutionOrder.PRIORITY_BASED)]),
-            "two_threads": make(attrs=[("intra_op_num_threads", 2)])}
+            "two_threads": make(attrs=[("intra_op_num_threads", 2)]),
+            "no_arena_mem_reuse": make(no_arena=True, attrs=[("enable_mem_reuse", True)]),
+            "no_arena_static": make(no_arena=True, static=True),
+            "no_arena_static_mem_reuse": make(no_arena=True, static=True, attrs=[("enable_mem_reuse", True)])}
 
 
 def _nodes(ort, path: str, optimised: Path) -> int:

@@ -128,12 +128,13 @@ def _asin(x: torch.Tensor) -> torch.Tensor:
 
 def _rounds(cost: torch.Tensor, assign: torch.Tensor) -> torch.Tensor:
     """The association's later rounds (see :func:`_mutual_best`), scripted: an ONNX ``If`` that skips them when the
-    first round left no live pair (most frames), holding the ``Loop`` of the rounds for the frames that need more."""
-    if bool((cost < math.inf).any()):
+    first round left no live pair (most frames), holding the ``Loop`` of the rounds for the frames that need more.
+    A pair is live while its cost is finite, so "any live pair" is ``cost.min() < inf``: one ``ReduceMin``."""
+    if bool(cost.min() < math.inf):
         t, d = cost.shape[1], cost.shape[2]
         dets = torch.arange(d).view(1, 1, d)
         tracks = torch.arange(t).view(1, t, 1)
-        while bool((cost < math.inf).any()):
+        while bool(cost.min() < math.inf):
             row_first = torch.argmin(cost, dim=2).unsqueeze(2)  # (N, T, 1): first on ties
             col_first = torch.argmin(cost, dim=1).unsqueeze(1)  # (N, 1, D): first on ties
             take = (dets == row_first) & (tracks == col_first) & (cost < math.inf)
@@ -143,7 +144,8 @@ def _rounds(cost: torch.Tensor, assign: torch.Tensor) -> torch.Tensor:
     return assign
 
 
-def _mutual_best(cost: torch.Tensor, gate: float, valid: torch.Tensor | None = None) -> torch.Tensor:
+def _mutual_best(cost: torch.Tensor, gate: float, valid: torch.Tensor | None = None,
+                 index: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
     """The planner's greedy gated association on (N, T, D) costs (inf, or not ``valid``: no pair): assign
     (N, T, D) bool.
 
@@ -155,16 +157,20 @@ def _mutual_best(cost: torch.Tensor, gate: float, valid: torch.Tensor | None = N
     min(T, D): the first global minimum is always one of them, so each round takes at least one pair and the
     loop ends. Costs beyond the gate (and NaN, which must not hide a row's or column's minimum) are inf from
     the start, so a pair is live while its cost is finite. The first round is plain graph nodes (most frames
-    need none after it); the rest are :func:`_rounds`.
+    need none after it); the rest are :func:`_rounds`. ``index``: the track and detection numbers (1, T, 1) and
+    (1, 1, D) int64, if the caller has them (the front end slices them from constants: no shape nodes).
     """
-    t, d = cost.shape[1], cost.shape[2]
+    if index is None:
+        t, d = cost.shape[1], cost.shape[2]
+        index = (torch.arange(t).view(1, t, 1), torch.arange(d).view(1, 1, d))
+    tracks, dets = index
     live = cost <= gate                                      # NaN: False
     if valid is not None:
         live = live & valid
     cost = torch.where(live, cost, math.inf)
     row_first = torch.argmin(cost, dim=2).unsqueeze(2)
     col_first = torch.argmin(cost, dim=1).unsqueeze(1)
-    take = (torch.arange(d).view(1, 1, d) == row_first) & (torch.arange(t).view(1, t, 1) == col_first) & live
+    take = (dets == row_first) & (tracks == col_first) & live
     tf = take.to(torch.float64)
     cost = torch.where((tf.amax(2, keepdim=True) + tf.amax(1, keepdim=True)) > 0.5, math.inf, cost)
     return _rounds(cost, take)
@@ -187,8 +193,9 @@ def _pcol(i: int, j: int) -> int:
 
 def _sector_tables(s: int, va: float) -> dict[str, list]:
     """Per sector (S, 14): the bearing's (c, sn) and the parts of the detection covariance rot diag(va, vb)
-    rot^T row by row, so that cov = pvaq + (rr * vb) * ts: ``tab_c`` at a group's nearest sector's centre,
-    ``tab_e`` at a two-sector group's shared edge (head k). The planner's own ``math.cos``/``math.sin``."""
+    rot^T row by row, so that cov = pvaq + (rr * vb) * ts: ``tab_roll`` (S * S, 14) at a group's nearest sector's
+    centre (row k S + j: sector (k + j) % s, j steps on from the group's head k), ``tab_e`` at a two-sector group's
+    shared edge (head k). The planner's own ``math.cos``/``math.sin``."""
     width = 2.0 * np.pi / s
 
     def table(bearings):
@@ -198,7 +205,9 @@ def _sector_tables(s: int, va: float) -> dict[str, list]:
             ca, sa = c * va, sn * va
             rows.append([c, sn, ca * c, ca * sn, sa * c, sa * sn, sn, sn, c, c, sn, -c, -sn, c])
         return rows
-    return {"tab_c": table([k * width for k in range(s)]), "tab_e": table([(k + 0.5) * width for k in range(s)])}
+    centre = table([k * width for k in range(s)])
+    return {"tab_roll": [centre[(k + j) % s] for k in range(s) for j in range(s)],
+            "tab_e": table([(k + 0.5) * width for k in range(s)])}
 
 
 def _row_maps(birth_var: float) -> dict[str, np.ndarray]:
@@ -242,16 +251,36 @@ def _clear_map(horizon: int, gain: float = 1.0) -> np.ndarray:
     return m
 
 
-def _slots(mask: torch.Tensor) -> torch.Tensor:
-    """(1, n, 1) int64 slot numbers 1 .. n for :meth:`TrackFrontEnd._pack`, n as in :func:`_used`."""
-    return torch.arange(1, _used(mask) + 1).reshape(1, -1, 1)
+def _slots(mask: torch.Tensor, numbers: torch.Tensor | None = None) -> torch.Tensor:
+    """(1, n, 1) int64 slot numbers 1 .. n for :meth:`TrackFrontEnd._pack`, n as in :func:`_used`; ``numbers``:
+    a constant (1, M, 1) of 1 .. M to take them from (one ``Slice``; without it, a ``Range``)."""
+    if numbers is None:
+        return torch.arange(1, _used(mask)[0] + 1).reshape(1, -1, 1)
+    return _Head.apply(numbers, _used(mask), 1)
 
 
 def _used(mask: torch.Tensor) -> torch.Tensor:
-    """n (0-d int64): the slots the rows of ``mask`` (N, M) bool use, used slots first in every row, n = the most
-    any row uses, at least 1 (a data-dependent size: ``x[:, :n]``, and the stages after it work on the slots in
-    use, not on all M)."""
-    return torch.clamp(mask.long().sum(1).max(), min=1)
+    """n ((1,) int64): the slots the rows of ``mask`` (N, M) bool use, used slots first in every row, n = the most
+    any row uses, at least 1 (a data-dependent size: ``_Head.apply(x, n, 1)`` is ``x[:, :n]``, and the stages
+    after it work on the slots in use, not on all M)."""
+    return torch.clamp(mask.long().sum(1).amax(0, keepdim=True), min=1)
+
+
+class _Head(torch.autograd.Function):
+    """The first ``n`` ((1,) int64, as :func:`_used` gives it) entries of ``x`` along ``axis``: one ONNX ``Slice``
+    with ``n`` as its end (a traced ``x[:, :n]`` adds an ``Unsqueeze`` of n, and a slice to a traced size the
+    ``Shape`` nodes that compute it)."""
+
+    @staticmethod
+    def forward(ctx, x, n, axis):
+        with warnings.catch_warnings():          # traced, the Slice below is what the graph holds, not this int
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)
+            return x.narrow(axis, 0, int(n.reshape(-1)[0]))
+
+    @staticmethod
+    def symbolic(g, x, n, axis):
+        start = g.op("Constant", value_t=torch.tensor([0], dtype=torch.int64))
+        return g.op("Slice", x, start, n, g.op("Constant", value_t=torch.tensor([int(axis)], dtype=torch.int64)))
 
 
 def _mirror(xy: torch.Tensor, v: torch.Tensor, a: torch.Tensor, org: torch.Tensor, over: torch.Tensor,
@@ -273,16 +302,16 @@ def _spread(two: torch.Tensor, dist: torch.Tensor, rad: float, one: float) -> to
     """The bearing's standard deviation (N, S, 1) of each group: ``max(asin(rad / dist), 1e-3) / sqrt(3)`` for a
     two-sector group (``two``), the sector's ``one`` = width / sqrt(12) for the rest (the planner's ``sb``).
 
-    Scripted: one ONNX ``If``, so that the frames without a two-sector group skip the asin.
+    Scripted: one ONNX ``If``, so that the frames without a two-sector group skip the asin; those get ``one`` as a
+    (1, 1, 1) constant (it broadcasts where it is used), so that no node builds the (N, S, 1) tensor of it.
     """
-    sb = dist * 0.0 + one
     if bool(two.any()):
         if rad >= 1e-9:                                                          # dist >= rad: ratio <= 1
             ratio = rad / dist
         else:
             ratio = torch.clamp(rad / torch.clamp(dist, min=1e-9), max=1.0)
-        sb = torch.where(two, torch.clamp(_asin(ratio), min=1e-3) / math.sqrt(3.0), sb)
-    return sb
+        return torch.where(two, torch.clamp(_asin(ratio), min=1e-3) / math.sqrt(3.0), one)
+    return torch.full([1, 1, 1], one, dtype=dist.dtype)
 
 
 def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int) -> torch.Tensor:
@@ -309,7 +338,7 @@ def _fix_walls(r: torch.Tensor, pos: torch.Tensor, origin: torch.Tensor, org: to
     Scripted: one ONNX ``If`` that skips the signature tests once every axis of the batch is fixed (on recorded
     ``mixed`` frames, all but the first few of an episode).
     """
-    if bool(torch.isnan(origin).any()):                  # an axis not fixed yet (origin NaN: known is its negation)
+    if bool(torch.isnan(origin.sum())):     # an axis not fixed yet (origin: finite or NaN; known is its negation)
         rk = r[:, wall_ks]                                                           # (N, 4)
         d = rk / wall_sks
         pred = d[:, :, None] * scale_fin                                             # (N, 4, S): each wall at once
@@ -441,12 +470,16 @@ class TrackFrontEnd(nn.Module):
         buf("prv", [(k - 1) % s for k in range(s)], torch.int64)
         buf("roll_t", [[(k + j) % s for j in range(s)] for k in range(s)], torch.int64)     # [k, j] = (k + j) % s
         buf("walk_j", np.arange(s).reshape(1, 1, s), torch.int64)
+        buf("ks_s", np.arange(s) * s, torch.int64)
         for name, m in {**_sector_tables(s, self.range_std ** 2), **_row_maps(self.birth_vel_std ** 2),
                         **_kalman_maps()}.items():
             buf(name, m)
         buf("assoc_cols", [0, 1, 4, 5, 8, 9, 20], torch.int64)       # x, y, p00, p01, p10, p11, m1
         buf("clear_map", _clear_map(self.horizon, self.widen))
         buf("slots_t", np.arange(1, t + 1).reshape(1, t, 1), torch.int64)
+        buf("slots_all", np.arange(1, t + s + 1).reshape(1, t + s, 1), torch.int64)   # the mid state's slots
+        buf("index_t", np.arange(t).reshape(1, t, 1), torch.int64)                   # track and detection numbers
+        buf("index_d", np.arange(s).reshape(1, 1, s), torch.int64)
         buf("step", self.uav_speed * UNIT_HEADINGS)
         buf("ahead", self.wall_frames * self.uav_speed * UNIT_HEADINGS)
         buf("step_x", (self.uav_speed * UNIT_HEADINGS)[:, :1])        # (16, 1)
@@ -513,10 +546,11 @@ class TrackFrontEnd(nn.Module):
         # 1. walls; 2. detections, one per group head (a group: a run of linked circularly adjacent sectors)
         org, known, obstacle = self._walls(r, pos, origin)
         det, dvalid = self._detections(r, obstacle, pos)
-        used_d = _used(dvalid)
+        n_d, n_t = _used(dvalid), _used(rows[..., 20] > 0.5)
         # 3. association, update, misses, births, on the slots in use
-        rows = rows.to(_F64)[:, :_used(rows[..., 20] > 0.5)]
-        mid = self._track_update(det[:, :used_d], dvalid[:, :used_d], rows)
+        head = _Head.apply
+        index = (head(self.index_t, n_t, 1), head(self.index_d, n_d, 2))
+        mid = self._track_update(head(det, n_d, 1), head(dvalid, n_d, 1), head(rows.to(_F64), n_t, 1), index)
         # 4. clearances over every track, then the wall check
         clear = self._wall_check(self._clearance(pos, mid), pos, org, known)
         return clear, (pos, torch.where(known, org, math.nan), mid, org, known)
@@ -550,24 +584,25 @@ class TrackFrontEnd(nn.Module):
         # has one: a free sector's link never holds, and with none free no link does)
         first = torch.argmin(link[:, self.roll_t].to(_F64), dim=2, keepdim=True)     # (N, S, 1): first 0
         walked = torch.where(self.walk_j <= first, r[:, self.roll_t], self.inf)    # (N, S, S)
-        near = torch.remainder(self.ks + torch.argmin(walked, dim=2), s)            # the first nearest (N, S)
+        near = self.ks_s + torch.argmin(walked, dim=2)               # k s + j: tab_roll's row of (k + j) % s
         dist = walked.amin(2, keepdim=True) + rad                                    # (N, S, 1)
         two = first == 1
         sb = _spread(two, dist, float(rad), self.width / math.sqrt(12.0))
         ds = dist * sb
         vb = ds * ds + self.range_std ** 2
-        cs, pvaq, rr, ts = torch.split(torch.where(two, self.tab_e, self.tab_c[near]), [2, 4, 4, 4], dim=2)
+        cs, pvaq, rr, ts = torch.split(torch.where(two, self.tab_e, self.tab_roll[near]), [2, 4, 4, 4], dim=2)
         rows = torch.cat([dist * cs + pos[:, None, :], pvaq + (rr * vb) * ts], 2)   # (N, S, 6)
         # detection order: heads by walk position, then the rest (distinct keys: no ties)
         keys, order = torch.topk(torch.where(head, key, key + s), s, dim=1, largest=False, sorted=True)
         sel = (order[:, :, None] == self.ks).to(_F64)                                # (N, slot, sector)
         return torch.matmul(sel, rows), keys < s
 
-    def _track_update(self, det, dvalid, rows):
+    def _track_update(self, det, dvalid, rows, index=None):
         """Association, Kalman update, misses and births: the track rows (N, K, 21) after the frame (K: the slots in
-        use, the kept tracks in order, then the births) from the (N, T', 21) tracks and (N, D', 6) detections."""
+        use, the kept tracks in order, then the births) from the (N, T', 21) tracks and (N, D', 6) detections;
+        ``index``: their numbers (1, T', 1) and (1, 1, D'), as :func:`_mutual_best` takes them."""
         cost, valid = self._cost(det, dvalid, rows)
-        assign = _mutual_best(cost, self.gate, valid)                                # (N, T', D')
+        assign = _mutual_best(cost, self.gate, valid, index)                         # (N, T', D')
         af = assign.to(_F64)
         used = af.amax(2, keepdim=True) > 0.5                                        # (N, T', 1)
         upd = _kalman(torch.matmul(af, det), rows, used, self.kal_in, self.kal_out, self.kal_sym)   # (N, T', 20)
@@ -577,7 +612,7 @@ class TrackFrontEnd(nn.Module):
         birth = dvalid & (af.amax(1) < 0.5)                                          # not associated
         born = torch.matmul(det, self.det_row) + self.birth_row                      # (N, D', 21)
         mask = torch.cat([keep[..., 0], birth], 1)
-        return self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _slots(mask))
+        return self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _slots(mask, self.slots_all))
 
     def _cost(self, det, dvalid, rows):
         """(Mahalanobis cost (N, T, D) of every (track, detection) pair, where both slots are in use (N, T, D))."""
