@@ -482,8 +482,7 @@ class TrackFrontEnd(nn.Module):
         buf("index_d", np.arange(s).reshape(1, 1, s), torch.int64)
         buf("step", self.uav_speed * UNIT_HEADINGS)
         buf("ahead", self.wall_frames * self.uav_speed * UNIT_HEADINGS)
-        buf("step_x", (self.uav_speed * UNIT_HEADINGS)[:, :1])        # (16, 1)
-        buf("step_y", (self.uav_speed * UNIT_HEADINGS)[:, 1:])
+        buf("step_xy", (self.uav_speed * UNIT_HEADINGS).T.reshape(2, 1, NUM_HEADINGS, 1))   # (x/y, 1, 16, 1)
         buf("inf", math.inf)
         h = self.horizon                                              # the horizon frames as one axis
         buf("hk_lo", np.array([float(k) for k in range(h)]).reshape(h, 1, 1))
@@ -651,25 +650,24 @@ class TrackFrontEnd(nn.Module):
         clearances agree to ~1e-13 m); w = -dv, so that no negation is needed (the same values, bit for bit). One
         product with the constant ``clear_map`` takes each track's x, y, vx, vy, m1 and its half position
         variance 0.5 var_k of every horizon frame (a sum of the covariance's six entries, in another order than
-        the planner's). The big tensors are (N, H, 16, K), broadcast dims leading, so that onnxruntime's
-        element-wise kernels run on long contiguous spans.
+        the planner's). x and y are an axis (1) of their own, so that each step is one node for both and the dot
+        products and the norm are one reduction over it (the same two-term sums); the big tensors are
+        (N, 2, H, 16, K), broadcast dims leading, so that onnxruntime's element-wise kernels run on long spans.
         """
-        h = self.horizon
-        cols = torch.matmul(rows, self.clear_map).transpose(1, 2).unsqueeze(2)      # (N, 5 + H, 1, K)
-        px, py, vx, vy, m1, half_var = torch.split(cols, [1, 1, 1, 1, 1, h], dim=1)  # (N, 1, 1, K); (N, H, 1, K)
-        ux, uy = torch.split(pos.reshape(-1, 2, 1, 1), 1, dim=1)
-        d0x, d0y = ux - px, uy - py
-        wx, wy = vx - self.step_x, vy - self.step_y                                  # -dv, (N, 1, 16, K)
-        dd = wx * wx + wy * wy
+        h, r = self.horizon, _Reshape0.apply
+        cols = r(torch.matmul(rows, self.clear_map).transpose(1, 2), (0, 0, 1, 1, -1))  # (N, 5 + H, 1, 1, K)
+        p, v, m1, half_var = torch.split(cols, [2, 2, 1, h], dim=1)  # (N, 2, 1, 1, K) x/y; (N, 1 | H, 1, 1, K)
+        d0 = r(pos, (0, -1, 1, 1, 1)) - p                                           # (N, 2, 1, 1, K)
+        w = v - self.step_xy                                                         # -dv, (N, 2, 1, 16, K)
+        dd = (w * w).sum(1, keepdim=True)                                            # (N, 1, 1, 16, K)
         # dd = 0 (dv = 0): s = 0 / 1e-300, clamped to the frame start like the planner's 0 (only relative
         # speeds below 1e-150 m/s could differ)
-        s_min = (d0x * wx + d0y * wy) / torch.clamp(dd, min=1e-300)                  # -(d0 . dv) / |dv|^2
-        u = torch.maximum(torch.minimum(s_min, self.hk_hi), self.hk_lo)              # (N, H, 16, K)
-        cx, cy = d0x - u * wx, d0y - u * wy
-        ca = torch.sqrt(cx * cx + cy * cy)
+        s_min = (d0 * w).sum(1, keepdim=True) / torch.clamp(dd, min=1e-300)         # -(d0 . dv) / |dv|^2
+        u = torch.maximum(torch.minimum(s_min, self.hk_hi), self.hk_lo)              # (N, 1, H, 16, K)
+        ca = torch.linalg.vector_norm(d0 - u * w, dim=1)                             # (N, H, 16, K)
         widen = torch.clamp(torch.sqrt(torch.clamp(half_var, min=0.0)), max=self.widen_cap)    # gain^2 in the map
         reach = self.uav_radius + self.obstacle_radius + self.margin
-        bar = torch.where(m1 > 0.5, widen + reach, -math.inf)                        # -inf: no track
+        bar = r(torch.where(m1 > 0.5, widen + reach, -math.inf), (0, 0, 1, -1))     # (N, H, 1, K); -inf: no track
         return torch.amin(ca - bar, dim=(1, 3))
 
     def predict(self, mid, actions, as_rows: bool = False):
