@@ -276,12 +276,18 @@ def _step_base(nn: Any, agent: Any, encoding: str) -> type:
             return (*heads, *(nxt[k] for k in self.state_names))
 
         def preprocess(self, obs, memory):
-            """(network input (B, W) float32, target offset now (B, 2) float64): see :func:`_preprocess`."""
-            return _preprocess(self, obs, memory, width)
+            """(network input (B, W) float32, target offset now (B, 2) float64): the readings, then the target
+            columns of :func:`_target_columns`."""
+            x_t, offset = _target_columns(self, obs, memory, width)
+            return torch.cat([obs[:, :width - 2], x_t], dim=1), offset
 
-        def encode(self, x):
-            """The baselines' ``bearing_encoding``: see :func:`_encode_bearing`."""
-            return _encode_bearing(self, x, encoding)
+        def target(self, obs, memory):
+            """(the input's target columns (B, 2) float32, target offset now (B, 2)): see :func:`_target_columns`."""
+            return _target_columns(self, obs, memory, width)
+
+        def encode(self, x_t):
+            """The baselines' ``bearing_encoding`` of the target columns: see :func:`_encode_bearing`."""
+            return _encode_bearing(self, x_t, encoding)
 
         def delta(self, now, st, nxt):
             """``sensor_delta`` of this frame's readings ``now``: see :func:`_sensor_delta`."""
@@ -319,7 +325,7 @@ def _step_init(m: Any, agent: Any, names: list[str], tracker: bool, clip: float)
     m.register_buffer("phase", torch.tensor([[0.0, math.pi / 2]], dtype=torch.float64))
     m.register_buffer("one", torch.ones((), dtype=torch.float32))
     m.register_buffer("zero", torch.zeros((), dtype=torch.float32))
-    m.diag, m.speed = float(spec.diagonal), float(spec.uav_speed)
+    m.diag, m.speed, m.width = float(spec.diagonal), float(spec.uav_speed), int(spec.obs_dim)
     m.target_memory = bool(cfg.target_memory)
     m.lstm_fn = _onnx_lstm_layer()
     m.state_names = list(names)
@@ -353,8 +359,9 @@ def _greedy_heading(q: Any, ring: Any, veto: bool) -> Any:
     return torch.where(ring.amax(dim=1) > 0.0, by_q, torch.argmax(ring, dim=1))         # any clear
 
 
-def _preprocess(m: Any, obs: Any, memory: Any, width: int) -> tuple[Any, Any]:
-    """(network input (B, W) float32, target offset now (B, 2) float64): ``features.network_input``.
+def _target_columns(m: Any, obs: Any, memory: Any, width: int) -> tuple[Any, Any]:
+    """(the network input's target columns (B, 2) float32: distance, bearing; target offset now (B, 2) float64):
+    ``features.network_input``, whose other columns are the observation's (the step module's ``preprocess``).
 
     Written for few graph nodes: sin b as cos(b - pi/2), the bearing by the half-angle formula
     atan2(y, x) = 2 atan(y / (r + x)) (well conditioned wherever it is used; onnxruntime has no
@@ -368,26 +375,26 @@ def _preprocess(m: Any, obs: Any, memory: Any, width: int) -> tuple[Any, Any]:
     seen = d * torch.cos(b - m.phase)                          # (d cos b, d sin b)
     offset = torch.where(visible, seen, memory)
     if not m.target_memory:
-        return obs, offset
+        return tgt, offset
     r = torch.linalg.vector_norm(offset, dim=1, keepdim=True)       # one ReduceL2: sqrt(x^2 + y^2) bit for bit
     dist = torch.clamp(r / m.diag, max=1.0).float()
     t = offset[:, 1:] / (r + offset[:, :1])
     bear = torch.atan(t.float()) * (2.0 / math.pi)
     bear = torch.where(torch.isnan(bear), m.one, bear)              # straight behind: y = 0, x < 0
     keep = visible | torch.isnan(r)                          # seen now, or never seen: the sensors as they are
-    x_t = torch.where(keep, tgt, torch.cat([dist, bear], dim=1))
-    return torch.cat([obs[:, :width - 2], x_t], dim=1), offset
+    return torch.where(keep, tgt, torch.cat([dist, bear], dim=1)), offset
 
 
-def _encode_bearing(m: Any, x: Any, encoding: str) -> Any:
-    """The baselines' ``bearing_encoding`` (``features.encode_bearing``): "angle" as is, "cos_sin" widened."""
+def _encode_bearing(m: Any, x_t: Any, encoding: str) -> Any:
+    """The baselines' ``bearing_encoding`` (``features.encode_bearing``) of the target columns (B, 2): "angle" as
+    they are, "cos_sin" (B, 3): the distance, cos b and sin b (0 where the distance is negative), sin b as
+    cos(b - pi/2) so that one ``Cos`` gives both (within an ulp of sin b in float64, the same float32 values)."""
     if encoding == "angle":
-        return x
+        return x_t
     torch, _ = _torch_modules()
-    b = x[:, -1:].double() * math.pi
-    cs = torch.cat([torch.cos(b), torch.sin(b)], dim=1).float()
-    cs = torch.where(x[:, -2:-1] >= 0.0, cs, m.zero)
-    return torch.cat([x[:, :-1], cs], dim=1)
+    d = x_t[:, :1]
+    cs = torch.cos(x_t[:, 1:].double() * math.pi - m.phase).float()
+    return torch.cat([d, torch.where(d >= 0.0, cs, m.zero)], dim=1)
 
 
 def _baseline_input(m: Any, obs: Any, st: dict, nxt: dict) -> tuple[Any, Any, Any, Any]:
@@ -395,15 +402,15 @@ def _baseline_input(m: Any, obs: Any, st: dict, nxt: dict) -> tuple[Any, Any, An
     input's last 16 columns: the clearance ring with the front end): the frame (target memory, bearing encoding),
     then ``sensor_delta`` and ``tracker_input`` (agents/extras.py)."""
     torch, _ = _torch_modules()
-    x, offset = m.preprocess(obs, st["memory"])
-    parts = [m.encode(x)]
+    x_t, offset = m.target(obs, st["memory"])
+    parts = [obs[:, :m.width - 2], m.encode(x_t)]                  # the readings, then the target columns
     if "prev_range" in st:
         parts.append(m.delta(obs[:, :m.sectors], st, nxt))
     mid = ring = None
     if m.tracker:
         ring, mid = m.track_ring(obs, st)
         parts.append(ring)
-    x = torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+    x = torch.cat(parts, dim=1)
     return x, offset, mid, (x[:, -16:] if ring is None else ring)
 
 
