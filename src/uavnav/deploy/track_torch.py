@@ -474,7 +474,10 @@ class TrackFrontEnd(nn.Module):
         for name, m in {**_sector_tables(s, self.range_std ** 2), **_row_maps(self.birth_vel_std ** 2),
                         **_kalman_maps()}.items():
             buf(name, m)
-        buf("assoc_cols", [0, 1, 4, 5, 8, 9, 20], torch.int64)       # x, y, p00, p01, p10, p11, m1
+        assoc = np.zeros((ROW, 7))                                    # x, y, -p00, -p01, -p10, -p11, m1
+        for c, (col, sign) in enumerate(((0, 1.0), (1, 1.0), (4, -1.0), (5, -1.0), (8, -1.0), (9, -1.0), (20, 1.0))):
+            assoc[col, c] = sign
+        buf("assoc_map", assoc)
         buf("clear_map", _clear_map(self.horizon, self.widen))
         buf("slots_t", np.arange(1, t + 1).reshape(1, t, 1), torch.int64)
         buf("slots_all", np.arange(1, t + s + 1).reshape(1, t + s, 1), torch.int64)   # the mid state's slots
@@ -615,12 +618,12 @@ class TrackFrontEnd(nn.Module):
 
     def _cost(self, det, dvalid, rows):
         """(Mahalanobis cost (N, T, D) of every (track, detection) pair, where both slots are in use (N, T, D))."""
-        x0, x1, a0, b0, c0, d0, m1 = torch.split(rows[..., self.assoc_cols], 1, dim=2)      # (N, T, 1) each
-        z0, z1, ra, rb, rc, rd = torch.split(det.transpose(1, 2), 1, dim=1)                 # (N, 1, D) each
-        n0, n1 = z0 - x0, z1 - x1
-        a, b, c, d = a0 + ra, b0 + rb, c0 + rc, d0 + rd                              # S = P[:2, :2] + R
+        # the tracks' (x, y, -p00, -p01, -p10, -p11), so that one subtraction from the detections' (z, r) gives
+        # nu and S = P[:2, :2] + R (r - (-p) is r + p, bit for bit), then m1: one exact 0/1 product
+        track, m1 = torch.split(torch.matmul(rows, self.assoc_map), [6, 1], dim=2)   # (N, T, 6), (N, T, 1)
+        n0, n1, a, b, c, d = torch.split(det[:, None, :, :] - track[:, :, None, :], 1, dim=3)   # (N, T, D, 1)
         cost = (n0 * (d * n0 - b * n1) + n1 * (a * n1 - c * n0)) / (a * d - b * c)  # nu^T S^-1 nu
-        return cost, (m1 > 0.5) & dvalid[:, None, :]
+        return _Reshape0.apply(cost, (0, 0, -1)), (m1 > 0.5) & dvalid[:, None, :]
 
     @staticmethod
     def _pack(mask, rows, slots):
