@@ -96,7 +96,7 @@ def _parts(fe, obs, state, folder: Path) -> dict:
         "detections": (lambda r, ob, pos: fe._detections(r, ob, pos), (r, obstacle, pos)),
         "cost": (lambda d, v, rows: fe._cost(d, v, rows), (det, dv, rows)),
         "association": (lambda c, v: (_mutual_best(c, fe.gate, v),), (cost, valid)),
-        "kalman": (lambda zr, rows, used: (_kalman(zr, rows, used, fe.kal_in, fe.kal_out, fe.kal_sym),),
+        "kalman": (lambda zr, rows, used: (_kalman(zr, rows, used, fe.kal_in, fe.kal_out, fe.kal_half),),
                    (zr, rows, used)),
         "pack": (lambda k, b: (fe._pack(k, b, _slots(k, fe.slots_all)),), (keep, both)),
         "clearance": (lambda pos, mid: (fe._clearance(pos, mid),), (pos, mid)),

@@ -355,6 +355,20 @@ def _fix_walls(r: torch.Tensor, pos: torch.Tensor, origin: torch.Tensor, org: to
     return org, known
 
 
+class _Rows(torch.autograd.Function):
+    """``x`` (N, M, C) at the rows ``index`` (N, K) int64 of each batch row: (N, K, C), one ONNX ``GatherND``
+    (batch_dims 1; a traced ``torch.gather`` would add the nodes that expand the index)."""
+
+    @staticmethod
+    def forward(ctx, x, index):
+        return torch.gather(x, 1, index[:, :, None].expand(-1, -1, x.shape[2]))
+
+    @staticmethod
+    def symbolic(g, x, index):
+        axis = g.op("Constant", value_t=torch.tensor([2], dtype=torch.int64))
+        return g.op("GatherND", x, g.op("Unsqueeze", index, axis), batch_dims_i=1)
+
+
 class _Reshape0(torch.autograd.Function):
     """``x`` reshaped to ``shape``, where a 0 keeps x's size on that axis (ONNX ``Reshape``'s rule; one -1 at most,
     and the exporter needs one beside a 0): exported as one
@@ -374,9 +388,10 @@ def _kalman_maps() -> dict[str, np.ndarray]:
     """The Kalman update's constant 0/1 (and -1) matrices, exact products (one term, or a sum of two):
 
     ``kal_in`` (27, 26) on [track row (21), detection (6)]: S = P[:2, :2] + R (a, b, c, d), its adjugate
-    (d, -b, -c, a), nu = z - x[:2], P[:, :2] (row-major, 8), P[:2, :] (row-major, 8); ``kal_out`` (20, 20) from
-    the step K [nu | P[:2, :]] (4 x 5, row-major) to the row's x (+ K nu) and p (- K P[:2, :]); ``kal_sym``
-    (20, 20): the row with p transposed (x as it is)."""
+    (d, -b, -c, a), P[:, :2] (row-major, 8), then [nu | P[:2, :]] (2 x 5, row-major: nu = z - x[:2]);
+    ``kal_out`` (20, 20) from the step K [nu | P[:2, :]] (4 x 5, row-major) to the row's x (+ K nu) and
+    p (- K P[:2, :]); ``kal_half`` (20, 20): 0.5 (I + the transpose of p), so that the row times it is x and
+    0.5 (p + p^T) (0.5 p_ij + 0.5 p_ji rounds once, like 0.5 (p_ij + p_ji); the diagonal's entry is 1)."""
     f = _pcol
     z0 = ROW                                # the detection's columns: z0, z1, r00, r01, r10, r11
     m_in = np.zeros((ROW + 6, 26))
@@ -385,14 +400,13 @@ def _kalman_maps() -> dict[str, np.ndarray]:
     for c, (src, sign) in enumerate(((3, 1.0), (1, -1.0), (2, -1.0), (0, 1.0))):   # d, -b, -c, a
         i, j = divmod(src, 2)
         m_in[f(i, j), 4 + c] = m_in[z0 + 2 + src, 4 + c] = sign
-    for a in range(2):
-        m_in[z0 + a, 8 + a], m_in[a, 8 + a] = 1.0, -1.0                            # nu
     for i in range(4):
         for j in range(2):
-            m_in[f(i, j), 10 + 2 * i + j] = 1.0                                     # P[:, :2]
+            m_in[f(i, j), 8 + 2 * i + j] = 1.0                                      # P[:, :2]
     for a in range(2):
+        m_in[z0 + a, 16 + 5 * a], m_in[a, 16 + 5 * a] = 1.0, -1.0                  # nu_a
         for j in range(4):
-            m_in[f(a, j), 18 + 4 * a + j] = 1.0                                     # P[:2, :]
+            m_in[f(a, j), 17 + 5 * a + j] = 1.0                                     # P[a, :]
     m_out, m_sym = np.zeros((20, 20)), np.zeros((20, 20))
     for i in range(4):
         m_out[5 * i, i] = 1.0                                                       # x_i += (K nu)_i
@@ -400,13 +414,13 @@ def _kalman_maps() -> dict[str, np.ndarray]:
         for j in range(4):
             m_out[5 * i + 1 + j, f(i, j)] = -1.0                                    # p_ij -= (K P[:2, :])_ij
             m_sym[f(j, i), f(i, j)] = 1.0
-    return {"kal_in": m_in, "kal_out": m_out, "kal_sym": m_sym}
+    return {"kal_in": m_in, "kal_out": m_out, "kal_half": 0.5 * (np.eye(20) + m_sym)}
 
 
 def _kalman(zr: torch.Tensor, rows: torch.Tensor, used: torch.Tensor, m_in: torch.Tensor, m_out: torch.Tensor,
-            m_sym: torch.Tensor) -> torch.Tensor:
+            m_half: torch.Tensor) -> torch.Tensor:
     """The first 20 columns (x, p) of the track rows (N, K, 21) after the Kalman update of the tracks ``used``
-    (N, K, 1), ``zr`` (N, K, 6) their detections (anything where not used); ``m_in``, ``m_out``, ``m_sym``: the
+    (N, K, 1), ``zr`` (N, K, 6) their detections (anything where not used); ``m_in``, ``m_out``, ``m_half``: the
     matrices of :func:`_kalman_maps`. The planner's ``_update`` with the 2x2 inverse in closed form: x + K nu,
     then p - K P[:2, :] and 0.5 (p + p^T), the same operations on the same values as ``_update`` but the
     inverse (LAPACK there) and the order of the few-term sums inside the products.
@@ -416,12 +430,12 @@ def _kalman(zr: torch.Tensor, rows: torch.Tensor, used: torch.Tensor, m_in: torc
     """
     r = _Reshape0.apply
     lin = torch.matmul(torch.cat([rows, zr], 2), m_in)                           # (N, K, 26)
-    a, b, c, d, adj, nu, p_c, p_r = torch.split(lin, [1, 1, 1, 1, 4, 2, 8, 8], dim=2)
+    a, b, c, d, adj, p_c, nu_p = torch.split(lin, [1, 1, 1, 1, 4, 8, 10], dim=2)
     inv = r(adj / (a * d - b * c), (0, -1, 2, 2))                                 # S^-1
     gain = torch.matmul(r(p_c, (0, -1, 4, 2)), inv)                                # K = P[:, :2] S^-1
-    step = torch.matmul(gain, torch.cat([r(nu, (0, -1, 2, 1)), r(p_r, (0, -1, 2, 4))], 3))   # (N, K, 4, 5)
+    step = torch.matmul(gain, r(nu_p, (0, -1, 2, 5)))                             # K [nu | P[:2, :]] (N, K, 4, 5)
     raw = rows[..., :20] + torch.matmul(r(step, (0, -1, 20)), m_out)              # x + K nu, p - K P[:2, :]
-    return torch.where(used, 0.5 * (raw + torch.matmul(raw, m_sym)), rows[..., :20])
+    return torch.where(used, torch.matmul(raw, m_half), rows[..., :20])           # x, 0.5 (p + p^T)
 
 
 with warnings.catch_warnings():
@@ -596,8 +610,7 @@ class TrackFrontEnd(nn.Module):
         rows = torch.cat([dist * cs + pos[:, None, :], pvaq + (rr * vb) * ts], 2)   # (N, S, 6)
         # detection order: heads by walk position, then the rest (distinct keys: no ties)
         keys, order = torch.topk(torch.where(head, key, key + s), s, dim=1, largest=False, sorted=True)
-        sel = (order[:, :, None] == self.ks).to(_F64)                                # (N, slot, sector)
-        return torch.matmul(sel, rows), keys < s
+        return _Rows.apply(rows, order), keys < s
 
     def _track_update(self, det, dvalid, rows, index=None):
         """Association, Kalman update, misses and births: the track rows (N, K, 21) after the frame (K: the slots in
@@ -607,7 +620,7 @@ class TrackFrontEnd(nn.Module):
         assign = _mutual_best(cost, self.gate, valid, index)                         # (N, T', D')
         af = assign.to(_F64)
         used = af.amax(2, keepdim=True) > 0.5                                        # (N, T', 1)
-        upd = _kalman(torch.matmul(af, det), rows, used, self.kal_in, self.kal_out, self.kal_sym)   # (N, T', 20)
+        upd = _kalman(torch.matmul(af, det), rows, used, self.kal_in, self.kal_out, self.kal_half)   # (N, T', 20)
         m1 = rows[..., 20:]
         m1n = torch.where(used, 1.0, m1 + 1.0)                                       # misses + 1 after the frame
         keep = (m1 > 0.5) & (m1n < self.max_misses + 1.5)
