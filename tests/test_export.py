@@ -228,6 +228,71 @@ def test_single_obs_and_batches(exported):
     assert st["s"].shape == (5, 4, 120) and pol.last["q"].shape == (5, 16)
 
 
+def _same(st: dict, rt: dict) -> None:
+    """The two states are equal, key by key (NaN equal to NaN)."""
+    assert set(st) == set(rt)
+    for k in rt:
+        np.testing.assert_array_equal(st[k], rt[k], err_msg=k)
+
+
+def _plain(path) -> OnnxPolicy:
+    """The policy without its output pool: every act an InferenceSession.run (the reference for the pool)."""
+    pol = OnnxPolicy(path)
+    pol._poolable = False
+    return pol
+
+
+def test_output_pool_never_overwrites_a_state_someone_keeps(exported):
+    path = exported("drqn-mixed")
+    pooled, plain = OnnxPolicy(path), _plain(path)
+    rng = np.random.default_rng(0)
+    frames = [rng.uniform(0.05, 1.0, (1, 18)).astype(np.float32) for _ in range(12)]
+    kept, ref = [pooled.initial_state(1)], [plain.initial_state(1)]
+    for x in frames:                                    # every state kept: the pool must not reuse its arrays
+        a, st = pooled.act(x, kept[-1])
+        b, rt = plain.act(x, ref[-1])
+        assert a == b and np.array_equal(pooled.last["q"], plain.last["q"])
+        kept.append(st)
+        ref.append(rt)
+    for st, rt in zip(kept, ref):                       # each kept state still holds what that call returned
+        _same(st, rt)
+    assert len(pooled._pools[1].sets) == pooled._pools[1].SETS      # it ran out of free sets and went on plainly
+    # branching from an old state gives what the plain path gives from it
+    a, st = pooled.act(frames[0], kept[3])
+    b, rt = plain.act(frames[0], ref[3])
+    assert a == b
+    _same(st, rt)
+
+
+def test_output_pool_in_a_loop_matches_run_and_reads_edits(exported):
+    path = exported("dqn-mixed")
+    pooled, plain = OnnxPolicy(path), _plain(path)
+    rng = np.random.default_rng(1)
+    st, rt = pooled.initial_state(3), plain.initial_state(3)
+    for t in range(15):                                 # a flight loop: only the latest state is kept
+        x = rng.uniform(0.05, 1.0, (3, 18)).astype(np.float32)
+        a, st = pooled.act(x, st)
+        b, rt = plain.act(x, rt)
+        assert (a == b).all()
+        _same(st, rt)
+        if t == 7:                                      # a state edited in place is what the next call reads
+            st["memory"][1] = rt["memory"][1] = [40.0, -25.0]
+        if t == 10:
+            st = pooled.reset_state(st, np.array([True, False, False]))
+            rt = plain.reset_state(rt, np.array([True, False, False]))
+    assert len(pooled._pools[3].sets) <= 3              # the loop alternates between two sets (three after the reset)
+    q = pooled.last["q"]
+    q[:] = 0.0                                          # last hands out copies
+    assert not np.array_equal(pooled.last["q"], q)
+    a1, _ = pooled.act(np.full(18, 0.5, np.float32), pooled.initial_state(1))   # another batch size, its own pool
+    b1, _ = plain.act(np.full(18, 0.5, np.float32), plain.initial_state(1))
+    assert a1 == b1 and set(pooled._pools) == {1, 3}
+    bad = pooled.initial_state(3)
+    bad["trk_rows"] = np.zeros((3, 31, 21))
+    with pytest.raises(ValueError, match=r"state 'trk_rows' has shape \(3, 31, 21\), the graph's is \(N, 32, 21\)"):
+        pooled.act(np.full((3, 18), 0.5, np.float32), bad)
+
+
 def test_bad_inputs(exported, tmp_path):
     import onnx
     from onnx import TensorProto, helper

@@ -15,10 +15,13 @@ its arena grown for the batch-1 calls after it.
 Torch runs with ``torch.set_num_threads(config.torch_threads)`` (1 for every shipped model, as training
 runs it; ``torch_threads=`` / ``--torch-threads`` to change it), onnxruntime with one intra-op thread
 (``policy.session_options``). The garbage collector is paused during timed loops.
-``onnx_session_us_p50`` is the bare ``InferenceSession.run`` (no Python wrapper, no input checks): what a
-C++ caller would pay. ``loadavg_1min_at_start``: the machine's load when the run started (on a shared
-2-core box other jobs' preemptions show in the p99s); ``realtime=True`` (``--realtime``) times both under
-SCHED_FIFO, as a flight stack runs its control loop, so that they do not (``scheduler`` says which ran).
+``onnx_session_us_p50`` is the bare ``InferenceSession.run`` (no Python wrapper, no input checks, outputs
+allocated by onnxruntime each call) on the same frames, its state reset at the same episode starts;
+``onnx_us_p50`` is ``OnnxPolicy.act``: its checks, and the step writing into outputs bound once
+(``policy._Pool``), as a flight stack's loop would run it. ``loadavg_1min_at_start``: the machine's load when
+the run started (on a shared 2-core box other jobs' preemptions show in the p99s); ``realtime=True``
+(``--realtime``) times both under SCHED_FIFO, as a flight stack runs its control loop, so that they do not
+(``scheduler`` says which ran).
 """
 
 from __future__ import annotations
@@ -80,8 +83,9 @@ def _time_calls(policy: Any, xs: np.ndarray, starts: np.ndarray) -> np.ndarray:
     return out
 
 
-def _time_session(policy: Any, xs: np.ndarray) -> np.ndarray:
-    """Nanoseconds of the bare ``session.run`` at batch 1 (state carried, no checks)."""
+def _time_session(policy: Any, xs: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Nanoseconds of the bare ``session.run`` at batch 1 (state carried, reset at episode starts as
+    ``_time_calls`` resets it, so that both run the same frames; no checks)."""
     state = policy.initial_state(1)
     names = policy.output_names
     nxt_idx = [(names.index(s["next"]), s["name"]) for s in policy.states]
@@ -89,6 +93,8 @@ def _time_session(policy: Any, xs: np.ndarray) -> np.ndarray:
     out = np.empty(len(xs), dtype=np.int64)
     clock = time.perf_counter_ns
     for t in range(len(xs)):
+        if starts[t].any():
+            state = policy.reset_state(state, starts[t])
         feed = {"obs": xs[t:t + 1], **state}
         t0 = clock()
         res = run(names, feed)
@@ -171,7 +177,7 @@ def _measure(ags: tuple[Any, Any], pols: tuple[Any, Any], single: tuple[np.ndarr
     with torch.inference_mode():
         _time_calls(agent, xs1[:warmup], st1[:warmup])
         _time_calls(pol, xs1[:warmup], st1[:warmup])
-        _time_session(pol, xs1[:warmup, 0])
+        _time_session(pol, xs1[:warmup, 0], st1[:warmup])
         _time_calls(agent_b, xsb[:2], stb[:2])
         _time_calls(pol_b, xsb[:2], stb[:2])
     enabled = gc.isenabled()
@@ -181,7 +187,7 @@ def _measure(ags: tuple[Any, Any], pols: tuple[Any, Any], single: tuple[np.ndarr
         for idx in chunks:
             lat["torch"].append(_time_calls(agent, xs1[idx], st1[idx]))
             lat["onnx"].append(_time_calls(pol, xs1[idx], st1[idx]))
-            lat["session"].append(_time_session(pol, xs1[idx, 0]))
+            lat["session"].append(_time_session(pol, xs1[idx, 0], st1[idx]))
             thr["torch"].append(_time_calls(agent_b, xsb, stb))
             thr["onnx"].append(_time_calls(pol_b, xsb, stb))
     finally:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,85 @@ from uavnav.deploy import FORMAT
 
 REQUIRED_META = ("format", "algorithm", "observation_width", "action_count", "state")
 _DTYPES = {"float32": np.float32, "float64": np.float64, "bool": np.bool_, "int64": np.int64}
+_ORT_TYPES = {"tensor(float)": np.float32, "tensor(double)": np.float64, "tensor(bool)": np.bool_,
+              "tensor(int64)": np.int64}
+
+
+class _Pool:
+    """The outputs of one batch size in arrays allocated once, bound to the session with onnxruntime's
+    ``IOBinding`` (the graph writes its outputs in place and reads its state where the last call wrote it).
+
+    A flight stack's loop runs the step this way: no output is allocated per call and the state stays at the same
+    addresses (on the 2-core dev box a DRQN step through the pool took 256 us at p50 where the same ``act`` through
+    ``InferenceSession.run`` took 278, session 12; ``uavnav bench act`` prints both ways: ``onnx_us_p50``, through
+    the pool and act's checks, and ``onnx_session_us_p50``, the bare ``InferenceSession.run``). A set of outputs is
+    written only while nothing outside the pool refers to any of its arrays, so a state someone keeps is never
+    overwritten (``last`` hands out copies); at most ``SETS`` sets, beyond which ``act`` runs the plain
+    ``InferenceSession.run``.
+    """
+
+    SETS = 4
+
+    def __init__(self, sess: Any, n: int, width: int, outputs: list[tuple[str, tuple, Any]],
+                 pairs: list[tuple[str, str]]) -> None:
+        self.sess, self.outputs, self.pairs = sess, outputs, pairs        # pairs: (state input, its output)
+        self.obs = np.zeros((n, width), dtype=np.float32)
+        self.sets: list[dict[str, np.ndarray]] = []
+        self.binds: dict[tuple[int, int], Any] = {}
+        self.first = pairs[0][1] if pairs else None
+        self._base = None
+
+    def _refs(self, arrays: dict[str, np.ndarray]) -> int:
+        return max(sys.getrefcount(a) for a in arrays.values())
+
+    def new(self) -> int:
+        """A new set of outputs (uninitialised); its index."""
+        self.sets.append({name: np.empty(shape, dtype=dt) for name, shape, dt in self.outputs})
+        if self._base is None:
+            self._base = self._refs(self.sets[-1])               # the pool's own references
+        return len(self.sets) - 1
+
+    def index_of(self, state: dict) -> int:
+        """The set whose arrays ``state`` holds (every one of them), or -1."""
+        if self.first is None:
+            return -1
+        v = state.get(self.pairs[0][0]) if type(state) is dict else None
+        for i, out in enumerate(self.sets):
+            if v is out[self.first]:
+                return i if all(state.get(k) is out[o] for k, o in self.pairs) else -1
+        return -1
+
+    def free(self, exclude: int) -> int:
+        """A set nothing outside the pool refers to (a new one while fewer than ``SETS``), other than ``exclude``;
+        -1 if none."""
+        for i, out in enumerate(self.sets):
+            if i != exclude and self._refs(out) <= self._base:
+                return i
+        return self.new() if len(self.sets) < self.SETS else -1
+
+    def adopt(self, feed: dict[str, np.ndarray]) -> int:
+        """A free set holding the state ``feed`` (the graph's state inputs, checked); its index, or -1."""
+        i = self.free(-1)
+        if i >= 0:
+            for k, o in self.pairs:
+                np.copyto(self.sets[i][o], feed[k])
+        return i
+
+    def binding(self, i: int, j: int) -> Any:
+        """The IOBinding that reads the state from set ``i`` and writes the outputs to set ``j``."""
+        b = self.binds.get((i, j))
+        if b is None:
+            b = self.sess.io_binding()
+            b.bind_input("obs", "cpu", 0, np.float32, self.obs.shape, self.obs.ctypes.data)
+            for k, o in self.pairs:
+                a = self.sets[i][o]
+                b.bind_input(k, "cpu", 0, a.dtype, a.shape, a.ctypes.data)
+            for name, _, _ in self.outputs:
+                a = self.sets[j][name]
+                b.bind_output(name, "cpu", 0, a.dtype, a.shape, a.ctypes.data)
+            self.binds[(i, j)] = b._iobinding
+            b = b._iobinding
+        return b
 
 
 def _ort():
@@ -54,6 +134,9 @@ class OnnxPolicy:
     model of another layout (no uavnav metadata, missing inputs or outputs), an observation of the
     wrong width, an observation with NaN or infinity, a state for another number of envs.
     After each ``act``, ``last`` holds the graph's head outputs (``q``, and ``choice`` ... for Layered-RQN).
+    ``act`` writes the graph's outputs into arrays it allocated once per batch size (:class:`_Pool`, onnxruntime's
+    IOBinding); the state it returns lives there, and stays as returned for as long as anyone holds it (editing it
+    in place before passing it back is fine: the next call reads what it holds).
     """
 
     uses_ground_truth = False
@@ -85,6 +168,7 @@ class OnnxPolicy:
             self.width = int(meta["observation_width"])
             self.n_actions = int(meta["action_count"])
             self.states = json.loads(meta["state"])
+            self._state_shapes = {s["name"]: tuple(int(d) for d in s["shape"][1:]) for s in self.states}
             self.state_names = [s["name"] for s in self.states]
             self.next_names = [s["next"] for s in self.states]
             for s in self.states:
@@ -116,6 +200,16 @@ class OnnxPolicy:
         # the bare binding call: InferenceSession.run only adds Python-side input checks, which act does itself
         inner = getattr(sess, "_sess", None)
         self._run = inner.run if inner is not None and hasattr(inner, "run") else sess.run
+        self._run_bound = getattr(inner, "run_with_iobinding", None)
+        out_meta = {o.name: o for o in sess.get_outputs()}
+        self._out_types = {k: _ORT_TYPES.get(o.type) for k, o in out_meta.items()}
+        self._out_shapes = {k: list(o.shape) for k, o in out_meta.items()}
+        # outputs of a fixed shape but the batch axis (every uavnav step's): preallocated and bound, see _Pool
+        self._poolable = self._run_bound is not None and all(
+            self._out_types[k] is not None and len(sh) >= 1 and all(isinstance(d, int) for d in sh[1:])
+            for k, sh in self._out_shapes.items())
+        self._pools: dict[int, _Pool] = {}
+        self._last: dict[str, np.ndarray] | None = None
 
     # ------------------------------------------------------------------------------ protocol
     def initial_state(self, n: int) -> dict[str, np.ndarray]:
@@ -161,26 +255,56 @@ class OnnxPolicy:
         if not math.isfinite(total):
             bad = np.argwhere(~np.isfinite(x))[0]
             raise ValueError(f"obs holds a non-finite value (NaN or inf) at {tuple(int(i) for i in bad)}")
-        feed = {"obs": x}
         n = x.shape[0]
+        pool = self._pools.get(n) or self._pool(n)
+        i = pool.index_of(state) if pool is not None else -1        # the state the last call wrote: no checks
+        feed = None
+        if i < 0:
+            feed = self._checked_state(state, n)
+            i = pool.adopt(feed) if pool is not None else -1
+        j = pool.free(i) if i >= 0 else -1
+        if j >= 0:
+            np.copyto(pool.obs, x)
+            self._run_bound(pool.binding(i, j), None)
+            out = self._last = pool.sets[j]
+            a = out["action"]
+            return (int(a[0]) if single else a.copy()), {k: out[o] for k, o in pool.pairs}
+        if feed is None:
+            feed = self._checked_state(state, n)
+        feed["obs"] = x
+        res = self._run(self.output_names, feed, None)
+        self._last = dict(zip(self.output_names, res))
+        a = res[self._action_index]
+        return (int(a[0]) if single else a), {k: res[i] for i, k in self._next_index}
+
+    def _pool(self, n: int) -> _Pool | None:
+        """The output pool of batch size n (None if the graph's outputs cannot be preallocated)."""
+        if not self._poolable:
+            return None
+        outputs = [(k, (n, *self._out_shapes[k][1:]), self._out_types[k]) for k in self.output_names]
+        pool = self._pools[n] = _Pool(self.session, n, self.width, outputs,
+                                      [(k, s["next"]) for k, s in zip(self.state_names, self.states)])
+        return pool
+
+    def _checked_state(self, state: Any, n: int) -> dict[str, np.ndarray]:
+        """The graph's state inputs from ``state`` (ValueError naming what is wrong); an agent's own state (its
+        ``trk_x``, ``trk_p``, ``trk_misses``) gets its ``trk_rows``."""
+        feed = {}
         try:
+            if "trk_rows" in self.state_names and "trk_rows" not in state and "trk_x" in state:
+                state = {**state, "trk_rows": rows_of(state)}                 # an agent's own state
             for k, dt in self._state_dtypes:
                 v = state[k]
                 if type(v) is not np.ndarray or v.dtype != dt or v.shape[0] != n:
                     v = self._coerce_state(k, v, dt, n)
+                if v.shape[1:] != self._state_shapes[k]:
+                    raise ValueError(f"state {k!r} has shape {v.shape}, the graph's is (N, "
+                                     f"{', '.join(map(str, self._state_shapes[k]))})")
                 feed[k] = v
-        except KeyError:
-            if "trk_rows" in self.state_names and "trk_rows" not in state and "trk_x" in state:
-                return self.act(obs, {**state, "trk_rows": rows_of(state)})     # an agent's own state
+        except (KeyError, TypeError, IndexError):
             raise ValueError(f"state must be a dict with {', '.join(self.state_names)} "
                              "(use initial_state(n))") from None
-        except (TypeError, IndexError):
-            raise ValueError(f"state must be a dict with {', '.join(self.state_names)} "
-                             "(use initial_state(n))") from None
-        res = self._run(self.output_names, feed, None)
-        self._res = res
-        a = res[self._action_index]
-        return (int(a[0]) if single else a), {k: res[i] for i, k in self._next_index}
+        return feed
 
     @staticmethod
     def _coerce_state(k: str, v: Any, dt: np.dtype, n: int) -> np.ndarray:
@@ -191,9 +315,10 @@ class OnnxPolicy:
 
     @property
     def last(self) -> dict[str, np.ndarray]:
-        """The head outputs of the latest ``act`` (``action``, ``q``; Layered-RQN: ``choice``, ``q_avoid``...)."""
-        res = getattr(self, "_res", None)
-        return {} if res is None else {k: res[i] for i, k in self._head_index}
+        """The head outputs of the latest ``act`` (``action``, ``q``; Layered-RQN: ``choice``, ``q_avoid``...),
+        as copies."""
+        out = self._last
+        return {} if out is None else {k: out[k].copy() for _, k in self._head_index}
 
 
 def rows_of(state: dict) -> np.ndarray:
