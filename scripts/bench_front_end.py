@@ -83,7 +83,7 @@ def _parts(fe, obs, state, folder: Path) -> dict:
         rows = fe.rows(x, p, mis, t)
         org, known, obstacle = fe._walls(r, pos, origin)
         det, dv = fe._detections(r, obstacle, pos)
-        cost, valid = fe._cost(det, dv, rows)
+        cost, valid, _ = fe._cost(det, dv, rows)
         af = _mutual_best(cost, fe.gate, valid).double()
         used = af.amax(2, keepdim=True) > 0.5
         zr = torch.matmul(af, det)

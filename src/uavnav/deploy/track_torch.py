@@ -616,12 +616,11 @@ class TrackFrontEnd(nn.Module):
         """Association, Kalman update, misses and births: the track rows (N, K, 21) after the frame (K: the slots in
         use, the kept tracks in order, then the births) from the (N, T', 21) tracks and (N, D', 6) detections;
         ``index``: their numbers (1, T', 1) and (1, 1, D'), as :func:`_mutual_best` takes them."""
-        cost, valid = self._cost(det, dvalid, rows)
+        cost, valid, m1 = self._cost(det, dvalid, rows)
         assign = _mutual_best(cost, self.gate, valid, index)                         # (N, T', D')
         af = assign.to(_F64)
         used = af.amax(2, keepdim=True) > 0.5                                        # (N, T', 1)
         upd = _kalman(torch.matmul(af, det), rows, used, self.kal_in, self.kal_out, self.kal_half)   # (N, T', 20)
-        m1 = rows[..., 20:]
         m1n = torch.where(used, 1.0, m1 + 1.0)                                       # misses + 1 after the frame
         keep = (m1 > 0.5) & (m1n < self.max_misses + 1.5)
         birth = dvalid & (af.amax(1) < 0.5)                                          # not associated
@@ -630,13 +629,14 @@ class TrackFrontEnd(nn.Module):
         return self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _slots(mask, self.slots_all))
 
     def _cost(self, det, dvalid, rows):
-        """(Mahalanobis cost (N, T, D) of every (track, detection) pair, where both slots are in use (N, T, D))."""
+        """(Mahalanobis cost (N, T, D) of every (track, detection) pair, where both slots are in use (N, T, D), the
+        tracks' m1 (N, T, 1): misses + 1, from the same product)."""
         # the tracks' (x, y, -p00, -p01, -p10, -p11), so that one subtraction from the detections' (z, r) gives
         # nu and S = P[:2, :2] + R (r - (-p) is r + p, bit for bit), then m1: one exact 0/1 product
         track, m1 = torch.split(torch.matmul(rows, self.assoc_map), [6, 1], dim=2)   # (N, T, 6), (N, T, 1)
         n0, n1, a, b, c, d = torch.split(det[:, None, :, :] - track[:, :, None, :], 1, dim=3)   # (N, T, D, 1)
         cost = (n0 * (d * n0 - b * n1) + n1 * (a * n1 - c * n0)) / (a * d - b * c)  # nu^T S^-1 nu
-        return _Reshape0.apply(cost, (0, 0, -1)), (m1 > 0.5) & dvalid[:, None, :]
+        return _Reshape0.apply(cost, (0, 0, -1)), (m1 > 0.5) & dvalid[:, None, :], m1
 
     @staticmethod
     def _pack(mask, rows, slots):
