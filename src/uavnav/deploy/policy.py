@@ -197,6 +197,10 @@ class OnnxPolicy:
         self._next_index = [(outputs.index(s["next"]), s["name"]) for s in self.states]
         self._head_index = [(i, k) for i, k in enumerate(outputs) if k not in self._next_of]
         self._action_index = outputs.index("action")
+        self._bind_runs(sess)
+
+    def _bind_runs(self, sess: Any) -> None:
+        """The calls ``act`` makes, and whether its outputs can be pooled (:class:`_Pool`)."""
         # the bare binding call: InferenceSession.run only adds Python-side input checks, which act does itself
         inner = getattr(sess, "_sess", None)
         self._run = inner.run if inner is not None and hasattr(inner, "run") else sess.run
