@@ -32,7 +32,10 @@ association as mutual-best rounds in a ``Loop``) 584 -> 555 nodes, 410 -> 382-39
 the tables, ``TopK``, two ``If`` nodes, then the slots in use) 555 -> 366 nodes, 380 -> 197-200 us; session 11
 (the association's later rounds behind an ``If``, the clearance and Kalman maps, slices for the slots in use,
 fewer comparisons) 366 -> 325 nodes, 198-205 -> 179-181 us, about 2.9x faster than the numpy planner's front end
-in the agent (~516 us, ``scripts/bench_policy_parts.py``).
+in the agent (~516 us, ``scripts/bench_policy_parts.py``); session 12 (one ``Slice`` per cut to the slots in use,
+index constants sliced instead of ``Range``, cheaper ``If`` conditions, x/y as an axis of the clearance, the cost
+from one subtraction, the Kalman maps merged, one ``GatherND`` for the detection order) 304 -> 270 nodes,
+160 -> 149 us (session 11's and session 12's module alternating in one process).
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
