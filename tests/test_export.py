@@ -293,6 +293,38 @@ def test_output_pool_in_a_loop_matches_run_and_reads_edits(exported):
         pooled.act(np.full((3, 18), 0.5, np.float32), bad)
 
 
+def test_output_pool_under_threads(exported):
+    """Two threads flying their own envs through one policy get what each would get alone."""
+    import threading
+
+    path = exported("dqn-mixed")
+    shared, plain = OnnxPolicy(path), _plain(path)
+    rng = np.random.default_rng(2)
+    frames = [[rng.uniform(0.05, 1.0, 18).astype(np.float32) for _ in range(25)] for _ in range(2)]
+    expect = []
+    for fs in frames:
+        st, acts = plain.initial_state(1), []
+        for x in fs:
+            a, st = plain.act(x, st)
+            acts.append(a)
+        expect.append(acts)
+    got: list = [None, None]
+
+    def fly(k: int) -> None:
+        st, acts = shared.initial_state(1), []
+        for x in frames[k]:
+            a, st = shared.act(x, st)
+            acts.append(a)
+        got[k] = acts
+
+    threads = [threading.Thread(target=fly, args=(k,)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert got == expect
+
+
 def test_bad_inputs(exported, tmp_path):
     import onnx
     from onnx import TensorProto, helper

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -213,6 +214,7 @@ class OnnxPolicy:
             self._out_types[k] is not None and len(sh) >= 1 and all(isinstance(d, int) for d in sh[1:])
             for k, sh in self._out_shapes.items())
         self._pools: dict[int, _Pool] = {}
+        self._pool_lock = threading.Lock()      # one thread at a time in the pool; others run plainly
         self._last: dict[str, np.ndarray] | None = None
 
     # ------------------------------------------------------------------------------ protocol
@@ -260,19 +262,23 @@ class OnnxPolicy:
             bad = np.argwhere(~np.isfinite(x))[0]
             raise ValueError(f"obs holds a non-finite value (NaN or inf) at {tuple(int(i) for i in bad)}")
         n = x.shape[0]
-        pool = self._pools.get(n) or self._pool(n)
-        i = pool.index_of(state) if pool is not None else -1        # the state the last call wrote: no checks
         feed = None
-        if i < 0:
-            feed = self._checked_state(state, n)
-            i = pool.adopt(feed) if pool is not None else -1
-        j = pool.free(i) if i >= 0 else -1
-        if j >= 0:
-            np.copyto(pool.obs, x)
-            self._run_bound(pool.binding(i, j), None)
-            out = self._last = pool.sets[j]
-            a = out["action"]
-            return (int(a[0]) if single else a.copy()), {k: out[o] for k, o in pool.pairs}
+        if self._poolable and self._pool_lock.acquire(blocking=False):
+            try:
+                pool = self._pools.get(n) or self._pool(n)
+                i = pool.index_of(state)                             # the state the last call wrote: no checks
+                if i < 0:
+                    feed = self._checked_state(state, n)
+                    i = pool.adopt(feed)
+                j = pool.free(i) if i >= 0 else -1
+                if j >= 0:
+                    np.copyto(pool.obs, x)
+                    self._run_bound(pool.binding(i, j), None)
+                    out = self._last = pool.sets[j]
+                    a = out["action"]
+                    return (int(a[0]) if single else a.copy()), {k: out[o] for k, o in pool.pairs}
+            finally:
+                self._pool_lock.release()
         if feed is None:
             feed = self._checked_state(state, n)
         feed["obs"] = x
@@ -281,10 +287,8 @@ class OnnxPolicy:
         a = res[self._action_index]
         return (int(a[0]) if single else a), {k: res[i] for i, k in self._next_index}
 
-    def _pool(self, n: int) -> _Pool | None:
-        """The output pool of batch size n (None if the graph's outputs cannot be preallocated)."""
-        if not self._poolable:
-            return None
+    def _pool(self, n: int) -> _Pool:
+        """The output pool of batch size n (the graph's outputs can be preallocated: ``_poolable``)."""
         outputs = [(k, (n, *self._out_shapes[k][1:]), self._out_types[k]) for k in self.output_names]
         pool = self._pools[n] = _Pool(self.session, n, self.width, outputs,
                                       [(k, s["next"]) for k, s in zip(self.state_names, self.states)])
