@@ -6,7 +6,10 @@ Exports ``uavnav.deploy.track_torch.TrackFrontEnd.forward`` (``clearances`` then
 exported policy step runs per frame besides the networks) for the scenario's geometry, counts the nodes
 onnxruntime keeps after its graph optimisation (by op type), and times ``InferenceSession.run`` at batch 1
 on recorded frames of the numpy planner flying validation episodes (its state carried through the graph).
-``--parts`` also exports and times each stage (walls, detections, association cost, association, Kalman update,
+``--against FILE`` also exports the front end of another version of ``track_torch.py`` (e.g. ``git show
+REV:src/uavnav/deploy/track_torch.py > old.py``), checks that both graphs give the same outputs (to 1e-9) on
+recorded frames, and times the two alternating in ``--rounds`` rounds in this process (the fair A/B on a noisy
+box). ``--parts`` also exports and times each stage (walls, detections, association cost, association, Kalman update,
 packing the kept tracks and births, clearance, wall check, predict) on its own. ``--node-cost`` times onnxruntime's
 cost per node: chains of 400 float64 Adds on a small (1, 16) and a clearance-sized (1, 3840) tensor, and a
 broadcast Add whose innermost span is 5 elements against one whose broadcast axis leads.
@@ -113,6 +116,28 @@ def _parts(fe, obs, state, folder: Path) -> dict:
     return out
 
 
+def _against(path: str, fe, planner, probe, names, feeds: list[dict], folder: Path, rounds: int) -> dict:
+    """Nodes and p50 of this front end and of the one in the ``track_torch.py`` at ``path``, alternating."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("track_torch_other", path)
+    other = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(other)
+    fe2 = other.TrackFrontEnd(planner, num_sectors=fe.num_sectors, max_tracks=fe.max_tracks).eval()
+    built = {"this": _session(fe, probe, names, folder, "this"), "other": _session(fe2, probe, names, folder, "other")}
+    for f in feeds[::20]:
+        a, b = (sess.run(None, f) for sess, _ in built.values())
+        if not all(np.allclose(x, y, rtol=1e-12, atol=1e-9, equal_nan=True) for x, y in zip(a, b)):
+            raise SystemExit(f"--against {path}: the two front ends give different outputs")
+    p50 = {k: [] for k in built}
+    for _ in range(rounds):
+        for k, (sess, _) in built.items():
+            p50[k].append(_time(sess, feeds)["us_p50"])
+    return {"file": path, "nodes": {k: sum(ops.values()) for k, (_, ops) in built.items()},
+            "us_p50_rounds": p50, "this_over_other": round(float(np.median(np.array(p50["this"])
+                                                                            / np.array(p50["other"]))), 3)}
+
+
 def _node_cost(n: int = 400) -> dict:
     """Microseconds per node of a chain of ``n`` float64 Adds (y_k = a + y_k-1), by operand shapes (no graph
     optimisation; only the last output is fetched)."""
@@ -146,10 +171,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--calls", type=int, default=2000, help="batch-1 calls timed (default 2000)")
     ap.add_argument("--parts", action="store_true", help="also time each stage on its own")
     ap.add_argument("--node-cost", action="store_true", help="also time onnxruntime's cost per node (Add chains)")
+    ap.add_argument("--against", metavar="FILE", help="another track_torch.py to time alternating with this one")
+    ap.add_argument("--rounds", type=int, default=6, help="alternating rounds for --against (default 6)")
     ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     a = ap.parse_args(argv)
-    if a.tracks < 1 or a.calls < 1:
-        ap.error("--tracks and --calls must be >= 1")
+    if a.tracks < 1 or a.calls < 1 or a.rounds < 1:
+        ap.error("--tracks, --calls and --rounds must be >= 1")
+    if a.against and not Path(a.against).is_file():
+        ap.error(f"--against {a.against!r}: no such file")
     import torch
 
     from uavnav.deploy.track_torch import TrackFrontEnd, state_tensors
@@ -181,12 +210,18 @@ def main(argv: list[str] | None = None) -> int:
                "ops": dict(ops.most_common()), **_time(sess, feeds)}
         if a.parts:
             res["parts"] = _parts(fe, probe[0], probe[1:6], Path(tmp))
+        if a.against:
+            res["against"] = _against(a.against, fe, planner, probe, names, feeds, Path(tmp), a.rounds)
     if a.node_cost:
         res["us_per_node"] = _node_cost()
     print(f"track front end ({a.scenario}, {a.tracks} tracks): {res['nodes']} nodes after onnxruntime's "
           f"optimisation; batch 1 p50 {res['us_p50']} us, p99 {res['us_p99']} us")
     for label, r in res.get("parts", {}).items():
         print(f"  {label:12s} {r['nodes']:4d} nodes  p50 {r['us_p50']:7.1f} us")
+    if "against" in res:
+        g = res["against"]
+        print(f"  against {g['file']}: nodes {g['nodes']['this']} vs {g['nodes']['other']}; p50 per round "
+              f"{g['us_p50_rounds']['this']} vs {g['us_p50_rounds']['other']}; this / other {g['this_over_other']}")
     for label, us in res.get("us_per_node", {}).items():
         print(f"  one Add, {label}: {us} us")
     if a.json:

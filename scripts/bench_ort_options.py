@@ -12,7 +12,8 @@ graph optimisation), ``static_batch`` (the symbolic batch axis fixed to 1, so sh
 ``mem_reuse`` (tensors sharing memory, onnxruntime's own default: ``session_options`` turns it off),
 ``denormal_zero`` (denormals flushed to zero), ``no_prepacking`` (weights not pre-packed), ``priority_order``
 (onnxruntime's ``PRIORITY_BASED`` node order; ``MEMORY_EFFICIENT`` needs a training build),
-``two_threads`` (two intra-op threads: this box's two cores).
+``two_threads`` (two intra-op threads: this box's two cores), ``parallel`` (onnxruntime's parallel executor),
+``no_arena_mem_reuse``, ``no_arena_static``, ``no_arena_static_mem_reuse`` (combinations).
 p50 and p99 in microseconds, and ``nodes``: the graph's node count after onnxruntime's optimisation.
 """
 
@@ -56,6 +57,7 @@ def _variants(ort, path: str) -> dict:
             "no_prepacking": make(entries=[("session.disable_prepacking", "1")]),
             "priority_order": make(attrs=[("execution_order", ort.ExecutionOrder.PRIORITY_BASED)]),
             "two_threads": make(attrs=[("intra_op_num_threads", 2)]),
+            "parallel": make(attrs=[("execution_mode", ort.ExecutionMode.ORT_PARALLEL)]),
             "no_arena_mem_reuse": make(no_arena=True, attrs=[("enable_mem_reuse", True)]),
             "no_arena_static": make(no_arena=True, static=True),
             "no_arena_static_mem_reuse": make(no_arena=True, static=True, attrs=[("enable_mem_reuse", True)])}

@@ -36,9 +36,9 @@ from pathlib import Path
 import numpy as np
 
 
-def _stand_ins(agent, module) -> None:
+def _stand_ins(module) -> None:
     """Replace the networks of a step module by stand-ins of one or two nodes (same output shapes)."""
-    torch = __import__("torch")
+    import torch
 
     class Cheap(torch.nn.Module):
         def forward(self, x):
@@ -55,7 +55,7 @@ def _stand_ins(agent, module) -> None:
 def _network_module(agent, module):
     """(the networks alone as a module, their example inputs): the MLP on its stacked input, or DRQN's LSTM step
     and head on one frame's input and its state."""
-    torch = __import__("torch")
+    import torch
 
     if hasattr(module, "cell"):
         width = module.cell.names[0]["w_ih"]
@@ -118,7 +118,7 @@ def _sessions(agent, folder: Path) -> dict:
         module, _ = ex.build_step_module(agent)
         module.eval()
         if label == "without_networks":
-            _stand_ins(agent, module)
+            _stand_ins(module)
         sess, nodes = _export(module, args, names, folder / f"{label}.onnx")
         out[label] = (sess, nodes)
     module, _ = ex.build_step_module(agent)

@@ -254,11 +254,9 @@ def _clear_map(horizon: int, gain: float = 1.0) -> np.ndarray:
     return m
 
 
-def _slots(mask: torch.Tensor, numbers: torch.Tensor | None = None) -> torch.Tensor:
-    """(1, n, 1) int64 slot numbers 1 .. n for :meth:`TrackFrontEnd._pack`, n as in :func:`_used`; ``numbers``:
-    a constant (1, M, 1) of 1 .. M to take them from (one ``Slice``; without it, a ``Range``)."""
-    if numbers is None:
-        return torch.arange(1, _used(mask)[0] + 1).reshape(1, -1, 1)
+def _slots(mask: torch.Tensor, numbers: torch.Tensor) -> torch.Tensor:
+    """(1, n, 1) int64 slot numbers 1 .. n for :meth:`TrackFrontEnd._pack`, n as in :func:`_used`, taken from
+    ``numbers``, a constant (1, M, 1) of 1 .. M (one ``Slice``, no ``Range``)."""
     return _Head.apply(numbers, _used(mask), 1)
 
 
