@@ -33,9 +33,9 @@ class _Pool:
     ``IOBinding`` (the graph writes its outputs in place and reads its state where the last call wrote it).
 
     A flight stack's loop runs the step this way: no output is allocated per call and the state stays at the same
-    addresses (on the 2-core dev box a DRQN step through the pool took 256 us at p50 where the same ``act`` through
-    ``InferenceSession.run`` took 278, session 12; ``uavnav bench act`` prints both ways: ``onnx_us_p50``, through
-    the pool and act's checks, and ``onnx_session_us_p50``, the bare ``InferenceSession.run``). A set of outputs is
+    addresses (``python scripts/bench_onnx_act.py --model M``, 2-core dev box, session 12: ``act`` through the pool
+    at 0.93-0.96 of the same ``act`` through ``InferenceSession.run``, for drqn-mixed, dqn-mixed and
+    layered-rqn-fast). A set of outputs is
     written only while nothing outside the pool refers to any of its arrays, so a state someone keeps is never
     overwritten (``last`` hands out copies); at most ``SETS`` sets, beyond which ``act`` runs the plain
     ``InferenceSession.run``.

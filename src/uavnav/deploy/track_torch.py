@@ -35,7 +35,8 @@ fewer comparisons) 366 -> 325 nodes, 198-205 -> 179-181 us, about 2.9x faster th
 in the agent (~516 us, ``scripts/bench_policy_parts.py``); session 12 (one ``Slice`` per cut to the slots in use,
 index constants sliced instead of ``Range``, cheaper ``If`` conditions, x/y as an axis of the clearance, the cost
 from one subtraction, the Kalman maps merged, one ``GatherND`` for the detection order) 304 -> 270 nodes,
-160 -> 149 us (session 11's and session 12's module alternating in one process).
+p50 8% lower (``python scripts/bench_front_end.py --against`` session 11's ``track_torch.py``: 151.5 against
+165.5 us over 6 alternating rounds).
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
