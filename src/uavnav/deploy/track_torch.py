@@ -10,14 +10,14 @@ Written for onnxruntime at batch 1, where a node costs ~0.25-0.4 us before any w
 ``Where`` 1-2 us (``scripts/bench_front_end.py --node-cost``):
 
 - every stage works on track rows (N, K, 21) = x (4), p row by row (16), misses + 1 (0: an empty slot), so
-  that keeping, compacting and births are one 0/1 selection product, and the prediction is two exact 0/1
-  products (x: F x; p: (F p) F^T, each output a sum of two entries, as the planner sums them);
+  that keeping, compacting and births are one 0/1 selection product, and the prediction is one constant product
+  (x: F x; p: F p F^T, each output a sum of at most four entries; the planner's (F p) F^T sums them in pairs);
 - the tracks and detections are cut to the slots in use (the most any row of the batch uses, at least 1;
   used slots come first): a data-dependent size, so the association, the Kalman update, the births, the
   clearance and the prediction cost what the frame holds, not the T + S slots it could hold;
 - the detection order is one ``TopK`` of the walk positions; the detection covariances come from per-sector
   tables of the planner's own ``math.cos``/``math.sin`` products;
-- the Kalman update runs in the (N, K, ...) layout with constant-shape reshapes (``_Reshape0``: ONNX's 0 = keep
+- the Kalman update runs in the (N, K, ...) layout with constant-shape reshapes (``_reshape0``: ONNX's 0 = keep
   this axis) and three constant maps (``_kalman_maps``); the clearance takes every column it needs, the
   widened half variances included, from one product (``_clear_map``);
 - three data-dependent parts are scripted (``torch.jit.script``) into ONNX control flow: the association's
@@ -167,10 +167,13 @@ def _mutual_best(cost: torch.Tensor, gate: float, valid: torch.Tensor | None = N
     if index is None:
         t, d = cost.shape[1], cost.shape[2]
         index = (torch.arange(t).view(1, t, 1), torch.arange(d).view(1, 1, d))
-    tracks, dets = index
     live = cost <= gate                                      # NaN: False
-    if valid is not None:
-        live = live & valid
+    return _best_rounds(cost, live if valid is None else live & valid, index[0], index[1])
+
+
+def _best_rounds(cost: torch.Tensor, live: torch.Tensor, tracks: torch.Tensor, dets: torch.Tensor) -> torch.Tensor:
+    """:func:`_mutual_best` on the pairs ``live`` (N, T, D) bool, ``tracks`` (1, T, 1) and ``dets`` (1, 1, D) the
+    track and detection numbers."""
     cost = torch.where(live, cost, math.inf)
     row_first = torch.argmin(cost, dim=2).unsqueeze(2)
     col_first = torch.argmin(cost, dim=1).unsqueeze(1)
@@ -215,8 +218,10 @@ def _sector_tables(s: int, va: float) -> dict[str, list]:
 
 
 def _row_maps(birth_var: float) -> dict[str, np.ndarray]:
-    """Constant 0/1 matrices on track rows (row vectors: ``rows @ m``); each output is one input or a sum of two
-    plus exact zeros, so the products are exact (up to the sign of a zero)."""
+    """Constant matrices on track rows (row vectors: ``rows @ m``): ``pred_map`` the prediction F x, F p F^T (0/1
+    entries; each output a sum of at most four inputs plus exact zeros, so within an ulp or two of the planner's
+    pairwise sums), ``det_row`` a detection as a newborn track's row (one input each: exact), the birth and the
+    drift noise rows."""
     f = _pcol
     left, right = np.zeros((ROW, ROW)), np.zeros((ROW, ROW))
     for a, b in ((0, 0), (2, 0), (1, 1), (3, 1), (2, 2), (3, 3)):      # F = I + (0 <- 2) + (1 <- 3)
@@ -235,7 +240,7 @@ def _row_maps(birth_var: float) -> dict[str, np.ndarray]:
     birth[20] = 1.0                         # misses 0
     noise = np.zeros(ROW)
     noise[f(2, 2)] = noise[f(3, 3)] = 1.0
-    return {"pred_left": left, "pred_right": right, "det_row": det, "birth_row": birth, "noise_row": noise}
+    return {"pred_map": left @ right, "det_row": det, "birth_row": birth, "noise_row": noise}
 
 
 def _clear_map(horizon: int, gain: float = 1.0) -> np.ndarray:
@@ -265,7 +270,12 @@ def _used(mask: torch.Tensor) -> torch.Tensor:
     """n ((1,) int64): the slots the rows of ``mask`` (N, M) bool use, used slots first in every row, n = the most
     any row uses, at least 1 (a data-dependent size: ``_Head.apply(x, n, 1)`` is ``x[:, :n]``, and the stages
     after it work on the slots in use, not on all M)."""
-    return torch.clamp(mask.long().sum(1).amax(0, keepdim=True), min=1)
+    return torch.clamp(_count(mask), min=1)
+
+
+def _count(mask: torch.Tensor) -> torch.Tensor:
+    """(1,) int64: the most set entries any row of ``mask`` (N, M) bool has (0 if none)."""
+    return mask.long().sum(1).amax(0, keepdim=True)
 
 
 class _Head(torch.autograd.Function):
@@ -338,22 +348,34 @@ def _fix_walls(r: torch.Tensor, pos: torch.Tensor, origin: torch.Tensor, org: to
     order; a fix counts at once). ``tab`` (2, 4): each wall's (sign, offset), its fix = sign d + offset.
 
     Scripted: one ONNX ``If`` that skips the signature tests once every axis of the batch is fixed (on recorded
-    ``mixed`` frames, all but the first few of an episode).
+    ``mixed`` frames, all but the first few of an episode), holding a second that skips them where no wall on an
+    axis still unknown has its nearest sector reading anything (a signature needs that reading): on recorded
+    ``fast`` frames an axis is unknown in 54% of the frames, a candidate in 13%.
     """
     if bool(torch.isnan(origin.sum())):     # an axis not fixed yet (origin: finite or NaN; known is its negation)
         rk = r[:, wall_ks]                                                           # (N, 4)
-        d = rk / wall_sks
-        pred = d[:, :, None] * scale_fin                                             # (N, 4, S): each wall at once
-        seen = scale_seen & (pred < rng - 0.5)
-        r3 = r[:, None, :]
-        matches = (seen & (torch.abs(r3 - pred) < tol)).long().sum(2)
-        bad = (seen & (r3 > pred + tol)).any(2)
-        sign = (rk < rng - 1e-6) & (matches >= 2) & ~bad                             # (N, 4)
-        fixed = (d * tab[0] + tab[1]) - pos[:, wall_axis]                            # (N, 4): each wall's fix
-        # walls 0, 1 fix axes 0, 1; walls 2, 3 only what is still unknown
-        first, second = sign[:, :2], sign[:, 2:]
-        org = torch.where(known, org, torch.where(first, fixed[:, :2], torch.where(second, fixed[:, 2:], org)))
-        known = known | first | second
+        if bool(((rk < rng - 1e-6) & ~known[:, wall_axis]).any()):
+            org, known = _signatures(r, pos, org, known, rk, tab, wall_sks, scale_fin, scale_seen, wall_axis, rng,
+                                     tol)
+    return org, known
+
+
+def _signatures(r: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, known: torch.Tensor, rk: torch.Tensor,
+                tab: torch.Tensor, wall_sks: torch.Tensor, scale_fin: torch.Tensor, scale_seen: torch.Tensor,
+                wall_axis: torch.Tensor, rng: float, tol: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`_fix_walls`' signature tests, ``rk`` (N, 4) the readings of each wall's nearest sector."""
+    d = rk / wall_sks
+    pred = d[:, :, None] * scale_fin                                             # (N, 4, S): each wall at once
+    seen = scale_seen & (pred < rng - 0.5)
+    r3 = r[:, None, :]
+    matches = (seen & (torch.abs(r3 - pred) < tol)).long().sum(2)
+    bad = (seen & (r3 > pred + tol)).any(2)
+    sign = (rk < rng - 1e-6) & (matches >= 2) & ~bad                             # (N, 4)
+    fixed = (d * tab[0] + tab[1]) - pos[:, wall_axis]                            # (N, 4): each wall's fix
+    # walls 0, 1 fix axes 0, 1; walls 2, 3 only what is still unknown
+    first, second = sign[:, :2], sign[:, 2:]
+    org = torch.where(known, org, torch.where(first, fixed[:, :2], torch.where(second, fixed[:, 2:], org)))
+    known = known | first | second
     return org, known
 
 
@@ -371,19 +393,37 @@ class _Rows(torch.autograd.Function):
         return g.op("GatherND", x, g.op("Unsqueeze", index, axis), batch_dims_i=1)
 
 
-class _Reshape0(torch.autograd.Function):
-    """``x`` reshaped to ``shape``, where a 0 keeps x's size on that axis (ONNX ``Reshape``'s rule; one -1 at most,
-    and the exporter needs one beside a 0): exported as one
-    ``Reshape`` with a constant shape, where a traced ``reshape(x.shape[0], ...)`` would add the nodes that compute
-    the shape."""
+def _define_reshape0() -> None:
+    """``torch.ops.uavnav.reshape0(x, shape)``: ``x`` reshaped to ``shape``, where a 0 keeps x's size on that axis
+    (ONNX ``Reshape``'s rule; one -1 at most), exported as one ``Reshape`` with a constant shape, where a traced
+    ``reshape(x.shape[0], ...)`` would add the nodes that compute the shape. An operator, not an autograd
+    ``Function``, so that scripted code (the ``If`` branches) can call it too."""
+    try:
+        if torch.ops.uavnav.reshape0 is not None:                       # defined already (this module reloaded)
+            return
+    except (AttributeError, RuntimeError):
+        pass
+    torch.library.define("uavnav::reshape0", "(Tensor x, int[] shape) -> Tensor")
 
-    @staticmethod
-    def forward(ctx, x, shape):
-        return x.reshape([x.shape[i] if d == 0 else d for i, d in enumerate(shape)])
+    @torch.library.impl("uavnav::reshape0", "CompositeExplicitAutograd")
+    def _impl(x, shape):
+        return x.reshape([x.shape[i] if d == 0 else d for i, d in enumerate(shape)]).clone()
 
-    @staticmethod
-    def symbolic(g, x, shape):
-        return g.op("Reshape", x, g.op("Constant", value_t=torch.tensor(list(shape), dtype=torch.int64)))
+    def _symbolic(g, x, shape):
+        from torch.onnx import symbolic_helper
+
+        dims = symbolic_helper._get_const(shape, "is", "shape")
+        return g.op("Reshape", x, g.op("Constant", value_t=torch.tensor(list(dims), dtype=torch.int64)))
+
+    torch.onnx.register_custom_op_symbolic("uavnav::reshape0", _symbolic, 17)
+
+
+_define_reshape0()
+
+
+def _reshape0(x: torch.Tensor, shape: list[int]) -> torch.Tensor:
+    """``x`` reshaped to ``shape``, 0 = keep this axis (see :func:`_define_reshape0`)."""
+    return torch.ops.uavnav.reshape0(x, shape)
 
 
 def _kalman_maps() -> dict[str, np.ndarray]:
@@ -419,29 +459,64 @@ def _kalman_maps() -> dict[str, np.ndarray]:
     return {"kal_in": m_in, "kal_out": m_out, "kal_half": 0.5 * (np.eye(20) + m_sym)}
 
 
-def _kalman(zr: torch.Tensor, rows: torch.Tensor, used: torch.Tensor, m_in: torch.Tensor, m_out: torch.Tensor,
-            m_half: torch.Tensor) -> torch.Tensor:
+def _kalman(zr: torch.Tensor, rows: torch.Tensor, rows20: torch.Tensor, used: torch.Tensor, m_in: torch.Tensor,
+            m_out: torch.Tensor, m_half: torch.Tensor) -> torch.Tensor:
     """The first 20 columns (x, p) of the track rows (N, K, 21) after the Kalman update of the tracks ``used``
-    (N, K, 1), ``zr`` (N, K, 6) their detections (anything where not used); ``m_in``, ``m_out``, ``m_half``: the
-    matrices of :func:`_kalman_maps`. The planner's ``_update`` with the 2x2 inverse in closed form: x + K nu,
-    then p - K P[:2, :] and 0.5 (p + p^T), the same operations on the same values as ``_update`` but the
-    inverse (LAPACK there) and the order of the few-term sums inside the products.
+    (N, K, 1), ``zr`` (N, K, 6) their detections (anything where not used), ``rows20`` the rows' first 20 columns;
+    ``m_in``, ``m_out``, ``m_half``: the matrices of :func:`_kalman_maps`. The planner's ``_update`` with the 2x2
+    inverse in closed form: x + K nu, then p - K P[:2, :] and 0.5 (p + p^T), the same operations on the same values
+    as ``_update`` but the inverse (LAPACK there) and the order of the few-term sums inside the products.
 
-    (An ONNX ``If`` skipping it in the half of the frames where no track is associated made the front end's p50
-    ~8 us slower: the ``If`` costs more than the update it skips.)
+    (An ONNX ``If`` around the update alone, skipping it where no track is associated, made the front end's p50
+    ~8 us slower in session 10: it runs in most frames. :func:`_associate`'s ``If`` skips it together with the cost
+    and the association, and only where no pair can exist.)
     """
-    r = _Reshape0.apply
     lin = torch.matmul(torch.cat([rows, zr], 2), m_in)                           # (N, K, 26)
     a, b, c, d, adj, p_c, nu_p = torch.split(lin, [1, 1, 1, 1, 4, 8, 10], dim=2)
-    inv = r(adj / (a * d - b * c), (0, -1, 2, 2))                                 # S^-1
-    gain = torch.matmul(r(p_c, (0, -1, 4, 2)), inv)                                # K = P[:, :2] S^-1
-    step = torch.matmul(gain, r(nu_p, (0, -1, 2, 5)))                             # K [nu | P[:2, :]] (N, K, 4, 5)
-    raw = rows[..., :20] + torch.matmul(r(step, (0, -1, 20)), m_out)              # x + K nu, p - K P[:2, :]
-    return torch.where(used, torch.matmul(raw, m_half), rows[..., :20])           # x, 0.5 (p + p^T)
+    inv = _reshape0(adj / (a * d - b * c), [0, -1, 2, 2])                         # S^-1
+    gain = torch.matmul(_reshape0(p_c, [0, -1, 4, 2]), inv)                        # K = P[:, :2] S^-1
+    step = torch.matmul(gain, _reshape0(nu_p, [0, -1, 2, 5]))                     # K [nu | P[:2, :]] (N, K, 4, 5)
+    raw = rows20 + torch.matmul(_reshape0(step, [0, -1, 20]), m_out)              # x + K nu, p - K P[:2, :]
+    return torch.where(used, torch.matmul(raw, m_half), rows20)                   # x, 0.5 (p + p^T)
+
+
+def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torch.Tensor, dvalid: torch.Tensor,
+               rows: torch.Tensor, rows20: torch.Tensor, m1: torch.Tensor, index_t: torch.Tensor,
+               index_d: torch.Tensor, assoc_map: torch.Tensor,
+               kal_in: torch.Tensor, kal_out: torch.Tensor, kal_half: torch.Tensor, gate: float
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The association and the Kalman update: (x and p (N, T', 20), misses + 1 after the frame (N, T', 1), the
+    detections not associated (N, D') bool) from the (N, T', 21) track rows (``rows20``, ``m1``: their columns
+    0-19 and 20) and the (N, D', 6) detections, ``index_t`` (1, T', 1) and ``index_d`` (1, 1, D') their numbers,
+    ``n_t`` and ``n_d`` ((1,) int64) T' and D'.
+
+    Scripted: one ONNX ``If`` on ``go`` ((1,) bool: some env has a track and some env a detection), so that the
+    frames where no pair can exist (no track or no detection: 32% of the recorded frames of dqn-mixed, 57% of
+    drqn-mixed's) skip the cost, the association and the update: every track then misses, every detection is
+    born. Inside it a second ``If`` skips the rounds of :func:`_mutual_best` where there is one track slot and one
+    detection slot (another 30% of dqn-mixed's frames): the pair is taken if it is live.
+    """
+    if bool(go):
+        # the tracks' (x, y, -p00, -p01, -p10, -p11), so that one subtraction from the detections' (z, r) gives
+        # nu and S = P[:2, :2] + R (r - (-p) is r + p, bit for bit)
+        track = torch.matmul(rows, assoc_map)                                           # (N, T, 6)
+        n0, n1, a, b, c, d = torch.split(det.unsqueeze(1) - track.unsqueeze(2), 1, dim=3)   # (N, T, D, 1)
+        cost = _reshape0((n0 * (d * n0 - b * n1) + n1 * (a * n1 - c * n0)) / (a * d - b * c), [0, 0, -1])
+        live = (cost <= gate) & (m1 > 0.5) & dvalid.unsqueeze(1)      # nu^T S^-1 nu within the gate (NaN: False)
+        if bool(torch.maximum(n_t, n_d) == 1):
+            assign = live                         # one track and one detection slot (N, 1, 1): the pair if live
+        else:
+            assign = _best_rounds(cost, live, index_t, index_d)                   # (N, T', D')
+        af = assign.to(torch.float64)
+        used = af.amax(2, keepdim=True) > 0.5                                    # (N, T', 1)
+        upd = _kalman(torch.matmul(af, det), rows, rows20, used, kal_in, kal_out, kal_half)
+        return upd, torch.where(used, 1.0, m1 + 1.0), dvalid & (af.amax(1) < 0.5)
+    return rows20, m1 + 1.0, dvalid
 
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)
+    _associate = torch.jit.script(_associate)
     _nearest = torch.jit.script(_nearest)
     _mirror = torch.jit.script(_mirror)
     _spread = torch.jit.script(_spread)
@@ -490,8 +565,8 @@ class TrackFrontEnd(nn.Module):
         for name, m in {**_sector_tables(s, self.range_std ** 2), **_row_maps(self.birth_vel_std ** 2),
                         **_kalman_maps()}.items():
             buf(name, m)
-        assoc = np.zeros((ROW, 7))                                    # x, y, -p00, -p01, -p10, -p11, m1
-        for c, (col, sign) in enumerate(((0, 1.0), (1, 1.0), (4, -1.0), (5, -1.0), (8, -1.0), (9, -1.0), (20, 1.0))):
+        assoc = np.zeros((ROW, 6))                                    # x, y, -p00, -p01, -p10, -p11
+        for c, (col, sign) in enumerate(((0, 1.0), (1, 1.0), (4, -1.0), (5, -1.0), (8, -1.0), (9, -1.0))):
             assoc[col, c] = sign
         buf("assoc_map", assoc)
         buf("clear_map", _clear_map(self.horizon, self.widen))
@@ -549,7 +624,8 @@ class TrackFrontEnd(nn.Module):
 
     def observe(self, obs, pos, origin, x, p, misses):
         """(clear (N, 16), mid): ``clearances`` with the state after the frame as (pos, origin, rows (N, K, 21),
-        org, known), K <= T + S the slots in use (at least 1); org (N, 2): origin with 0 on the axes not known
+        org, known), K <= T + S the slots in use (at least 1); org (N, 2): the origin after the frame (NaN on the axes
+        not known: every use of it is masked by ``known`` or compares it, and a comparison with NaN is False)
         (known (N, 2) bool), which :meth:`predict` needs too."""
         return self.observe_rows(obs, pos, origin, self.rows(x, p, misses, x.shape[1]))
 
@@ -564,19 +640,21 @@ class TrackFrontEnd(nn.Module):
         # 1. walls; 2. detections, one per group head (a group: a run of linked circularly adjacent sectors)
         org, known, obstacle = self._walls(r, pos, origin)
         det, dvalid = self._detections(r, obstacle, pos)
-        n_d, n_t = _used(dvalid), _used(rows[..., 20] > 0.5)
+        c_d, c_t = _count(dvalid), _count(rows[..., 20] > 0.5)
+        n_d, n_t = torch.clamp(c_d, min=1), torch.clamp(c_t, min=1)                  # as _used gives them
         # 3. association, update, misses, births, on the slots in use
         head = _Head.apply
         index = (head(self.index_t, n_t, 1), head(self.index_d, n_d, 2))
-        mid = self._track_update(head(det, n_d, 1), head(dvalid, n_d, 1), head(rows.to(_F64), n_t, 1), index)
+        mid = self._track_update(head(det, n_d, 1), head(dvalid, n_d, 1), head(rows.to(_F64), n_t, 1), index,
+                                 torch.minimum(c_d, c_t) > 0, (n_t, n_d))
         # 4. clearances over every track, then the wall check
         clear = self._wall_check(self._clearance(pos, mid), pos, org, known)
-        return clear, (pos, torch.where(known, org, math.nan), mid, org, known)
+        return clear, (pos, org, mid, org, known)
 
     def _walls(self, r, pos, origin):
         """Wall fixes of the origin and the obstacle sectors: (org (N, 2), known (N, 2), obstacle (N, S))."""
         known = ~torch.isnan(origin)
-        org, known = _fix_walls(r, pos, origin, torch.where(known, origin, 0.0), known, self.wall_tab, self.wall_ks,
+        org, known = _fix_walls(r, pos, origin, origin, known, self.wall_tab, self.wall_ks,
                                 self.wall_sks, self.scale_fin, self.scale_seen, self.wall_axis, self.range,
                                 self.wall_tol)
         a = (org + pos)[:, self.wall_axis]                                           # (N, 4)
@@ -614,31 +692,36 @@ class TrackFrontEnd(nn.Module):
         keys, order = torch.topk(torch.where(head, key, key + s), s, dim=1, largest=False, sorted=True)
         return _Rows.apply(rows, order), keys < s
 
-    def _track_update(self, det, dvalid, rows, index=None):
+    def _track_update(self, det, dvalid, rows, index=None, go=None, n=None):
         """Association, Kalman update, misses and births: the track rows (N, K, 21) after the frame (K: the slots in
         use, the kept tracks in order, then the births) from the (N, T', 21) tracks and (N, D', 6) detections;
-        ``index``: their numbers (1, T', 1) and (1, 1, D'), as :func:`_mutual_best` takes them."""
-        cost, valid, m1 = self._cost(det, dvalid, rows)
-        assign = _mutual_best(cost, self.gate, valid, index)                         # (N, T', D')
-        af = assign.to(_F64)
-        used = af.amax(2, keepdim=True) > 0.5                                        # (N, T', 1)
-        upd = _kalman(torch.matmul(af, det), rows, used, self.kal_in, self.kal_out, self.kal_half)   # (N, T', 20)
-        m1n = torch.where(used, 1.0, m1 + 1.0)                                       # misses + 1 after the frame
+        ``index``: their numbers (1, T', 1) and (1, 1, D'), as :func:`_mutual_best` takes them; ``go`` (1,) bool:
+        False if no pair can exist (see :func:`_associate`; None: True); ``n``: (T', D') as (1,) int64 tensors
+        (None: from the shapes)."""
+        t, d = rows.shape[1], det.shape[1]
+        if index is None:
+            index = (torch.arange(t).view(1, t, 1), torch.arange(d).view(1, 1, d))
+        if go is None:
+            go = torch.ones(1, dtype=torch.bool)
+        if n is None:
+            n = (torch.tensor([t]), torch.tensor([d]))
+        rows20, m1 = torch.split(rows, [20, 1], dim=2)
+        upd, m1n, birth = _associate(go, n[0], n[1], det, dvalid, rows, rows20, m1, index[0], index[1],
+                                     self.assoc_map, self.kal_in, self.kal_out, self.kal_half, float(self.gate))
         keep = (m1 > 0.5) & (m1n < self.max_misses + 1.5)
-        birth = dvalid & (af.amax(1) < 0.5)                                          # not associated
         born = torch.matmul(det, self.det_row) + self.birth_row                      # (N, D', 21)
         mask = torch.cat([keep[..., 0], birth], 1)
         return self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _slots(mask, self.slots_all))
 
     def _cost(self, det, dvalid, rows):
         """(Mahalanobis cost (N, T, D) of every (track, detection) pair, where both slots are in use (N, T, D), the
-        tracks' m1 (N, T, 1): misses + 1, from the same product)."""
-        # the tracks' (x, y, -p00, -p01, -p10, -p11), so that one subtraction from the detections' (z, r) gives
-        # nu and S = P[:2, :2] + R (r - (-p) is r + p, bit for bit), then m1: one exact 0/1 product
-        track, m1 = torch.split(torch.matmul(rows, self.assoc_map), [6, 1], dim=2)   # (N, T, 6), (N, T, 1)
-        n0, n1, a, b, c, d = torch.split(det[:, None, :, :] - track[:, :, None, :], 1, dim=3)   # (N, T, D, 1)
-        cost = (n0 * (d * n0 - b * n1) + n1 * (a * n1 - c * n0)) / (a * d - b * c)  # nu^T S^-1 nu
-        return _Reshape0.apply(cost, (0, 0, -1)), (m1 > 0.5) & dvalid[:, None, :], m1
+        tracks' m1 (N, T, 1): misses + 1), as :func:`_associate` computes them (for ``scripts/bench_front_end.py``'s
+        parts)."""
+        m1 = rows[..., 20:]
+        track = torch.matmul(rows, self.assoc_map)
+        n0, n1, a, b, c, d = torch.split(det[:, None, :, :] - track[:, :, None, :], 1, dim=3)
+        cost = (n0 * (d * n0 - b * n1) + n1 * (a * n1 - c * n0)) / (a * d - b * c)
+        return _reshape0(cost, [0, 0, -1]), (m1 > 0.5) & dvalid[:, None, :], m1
 
     @staticmethod
     def _pack(mask, rows, slots):
@@ -672,10 +755,10 @@ class TrackFrontEnd(nn.Module):
         products and the norm are one reduction over it (the same two-term sums); the big tensors are
         (N, 2, H, 16, K), broadcast dims leading, so that onnxruntime's element-wise kernels run on long spans.
         """
-        h, r = self.horizon, _Reshape0.apply
-        cols = r(torch.matmul(rows, self.clear_map).transpose(1, 2), (0, 0, 1, 1, -1))  # (N, 5 + H, 1, 1, K)
+        h, r = self.horizon, _reshape0
+        cols = r(torch.matmul(rows, self.clear_map).transpose(1, 2), [0, 0, 1, 1, -1])  # (N, 5 + H, 1, 1, K)
         p, v, m1, half_var = torch.split(cols, [2, 2, 1, h], dim=1)  # (N, 2, 1, 1, K) x/y; (N, 1 | H, 1, 1, K)
-        d0 = r(pos, (0, -1, 1, 1, 1)) - p                                           # (N, 2, 1, 1, K)
+        d0 = r(pos, [0, -1, 1, 1, 1]) - p                                           # (N, 2, 1, 1, K)
         w = v - self.step_xy                                                         # -dv, (N, 2, 1, 16, K)
         dd = (w * w).sum(1, keepdim=True)                                            # (N, 1, 1, 16, K)
         # dd = 0 (dv = 0): s = 0 / 1e-300, clamped to the frame start like the planner's 0 (only relative
@@ -685,7 +768,7 @@ class TrackFrontEnd(nn.Module):
         ca = torch.linalg.vector_norm(d0 - u * w, dim=1)                             # (N, H, 16, K)
         widen = torch.clamp(torch.sqrt(torch.clamp(half_var, min=0.0)), max=self.widen_cap)    # gain^2 in the map
         reach = self.uav_radius + self.obstacle_radius + self.margin
-        bar = r(torch.where(m1 > 0.5, widen + reach, -math.inf), (0, 0, 1, -1))     # (N, H, 1, K); -inf: no track
+        bar = r(torch.where(m1 > 0.5, widen + reach, -math.inf), [0, 0, 1, -1])     # (N, H, 1, K); -inf: no track
         return torch.amin(ca - bar, dim=(1, 3))
 
     def predict(self, mid, actions, as_rows: bool = False):
@@ -695,13 +778,9 @@ class TrackFrontEnd(nn.Module):
         pos, origin, rows = mid[:3]
         t = self.max_tracks
         pos = pos + self.step[actions]
-        if len(mid) == 5:                                                            # observe's, as it has them
-            org, known = mid[3], mid[4]
-        else:
-            known = ~torch.isnan(origin)
-            org = torch.where(known, origin, 0.0)
-        org = org[:, None, :]                                                        # (N, 1, 2)
-        pred = torch.matmul(torch.matmul(rows, self.pred_left), self.pred_right)    # x: F x; p: (F p) F^T
+        # NaN on the axes not known, so that no track flips there (a comparison with NaN is False)
+        org = origin[:, None, :]                                                     # (N, 1, 2)
+        pred = torch.matmul(rows, self.pred_map)                                     # x: F x; p: F p F^T
         v = pred[..., 2:4]
         # vector_norm: one ReduceL2 node, sqrt(vx^2 + vy^2) bit for bit
         qv = torch.linalg.vector_norm(v, dim=2, keepdim=True) * self.drift_std + self.q_floor
@@ -711,7 +790,7 @@ class TrackFrontEnd(nn.Module):
         xy = pred[..., :2]
         a = xy + org
         over, under = a > hi, a < lo
-        flip = (over | under) & valid & known[:, None, :]                            # (N, K, 2)
+        flip = (over | under) & valid                                                # (N, K, 2)
         xy, v = _mirror(xy, v, a, org, over, under, flip, lo, hi)
         pred = torch.cat([xy, v, pred[..., 4:]], 2)
         dist = torch.linalg.vector_norm(xy - pos[:, None, :], dim=2)
