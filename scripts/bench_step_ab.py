@@ -5,12 +5,13 @@
 
 Records the frames ``uavnav bench act`` times (the agent flying validation episodes of its training scenario from
 seed 0, one env, each frame's observation with the agent's own state at that frame), checks that A and B give the
-same outputs on them (to 1e-9), and times the bare ``InferenceSession.run`` of each. On this 2-core box a session's
-speed depends on where its memory landed: four sessions of ONE file, created one after another, differed by up to 8%
-in p50 (session 13), more than most changes being judged. So each file gets ``--sessions`` sessions, created in
-ABBA order, and every round times every session in a shuffled order; the figure of a file is the median over its
-sessions and rounds of the per-pass p50, and ``b_over_a`` their ratio. ``a_over_a`` is the same ratio between
-the two halves of A's sessions: the noise floor of the comparison.
+same outputs on them (to 1e-9; float32 ones, the Q-values, to 1e-4), and times the bare ``InferenceSession.run`` of
+each. On this 2-core box a session's speed depends on where its memory landed: sessions of one file, created one
+after another, can differ by several percent in p50 (run it with B = A to see), more than most changes being
+judged. So each file gets
+``--sessions`` sessions, created in ABBA order, and every round times every session in a shuffled order; the figure
+of a file is the median over its sessions and rounds of the per-pass p50, and ``b_over_a`` their ratio.
+``a_over_a`` is the same ratio between the two halves of A's sessions: the noise floor of the comparison.
 Needs torch, onnx and onnxruntime (``uavnav[deploy]``).
 """
 
@@ -77,8 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     (_, sa, fa), (_, sb, fb) = fed[0], next(x for x in fed if x[0] == 1)
     for f0, f1 in zip(fa[::25], fb[::25]):
         for x, y in zip(sa.run(None, f0), sb.run(None, f1)):
+            tol = 1e-4 if np.asarray(x).dtype == np.float32 else 1e-9      # float32: the Q-values' 1e-4 (issue 11)
             if not np.allclose(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64), rtol=1e-12,
-                               atol=1e-9, equal_nan=True):
+                               atol=tol, equal_nan=True):
                 raise SystemExit(f"{a.a} and {a.b} give different outputs")
     rng = np.random.default_rng(0)
     p50 = [[] for _ in fed]

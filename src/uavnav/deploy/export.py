@@ -269,6 +269,7 @@ def _step_base(nn: Any, agent: Any, encoding: str) -> type:
         def __init__(self) -> None:
             super().__init__()
             _step_init(self, agent, names, tracker, clip)
+            self.encoding = encoding
 
         def forward(self, obs, *state):
             st = dict(zip(self.state_names, state))
@@ -323,6 +324,7 @@ def _step_init(m: Any, agent: Any, names: list[str], tracker: bool, clip: float)
     m.register_buffer("step_unit", float(spec.uav_speed) * m.unit)
     m.register_buffer("scale", torch.tensor([[float(spec.diagonal), math.pi]], dtype=torch.float64))
     m.register_buffer("phase", torch.tensor([[0.0, math.pi / 2]], dtype=torch.float64))
+    m.register_buffer("tiny_x", torch.tensor([[1e-300, 0.0]], dtype=torch.float64))
     m.register_buffer("one", torch.ones((), dtype=torch.float32))
     m.register_buffer("zero", torch.zeros((), dtype=torch.float32))
     m.diag, m.speed, m.width = float(spec.diagonal), float(spec.uav_speed), int(spec.obs_dim)
@@ -397,13 +399,40 @@ def _encode_bearing(m: Any, x_t: Any, encoding: str) -> Any:
     return torch.cat([d, torch.where(d >= 0.0, cs, m.zero)], dim=1)
 
 
+def _target_cos_sin(m: Any, obs: Any, memory: Any) -> tuple[Any, Any]:
+    """(the target columns (B, 3) float32 under ``cos_sin`` with ``target_memory``: distance, cos b, sin b; target
+    offset now (B, 2) float64): :func:`_target_columns` then :func:`_encode_bearing` in 11 nodes fewer (session 13,
+    the node count ``scripts/bench_ort_options.py`` prints: 244 -> 233 for dqn-mixed).
+
+    Seen now: the sensors' distance and the cosine and sine of their bearing (the same values as the two steps
+    give). Covered, with a remembered offset o: min(|o| / diagonal, 1) and o / |o| (the agent: the cosine and sine
+    of its float32 bearing atan2(o) / pi, within a few float32 ulps of o / |o|; (1e-300, 0) is added to o first,
+    an exact no-op but at o = 0, where it gives the agent's bearing 0). Never seen: the sensors' (negative)
+    distance and (0, 0)."""
+    torch, _ = _torch_modules()
+    t64 = obs[:, m.width - 2:].double()                        # distance / diagonal, bearing / pi
+    d, b = torch.split(t64 * m.scale, 1, dim=1)
+    cs = torch.cos(b - m.phase)                                # (cos b, sin b)
+    visible = d >= 0.0
+    offset = torch.where(visible, d * cs, memory)
+    o = offset + m.tiny_x
+    r = torch.linalg.vector_norm(o, dim=1, keepdim=True)           # one ReduceL2
+    covered = torch.cat([torch.clamp(r / m.diag, max=1.0), o / r], dim=1)
+    sensed = torch.cat([t64[:, :1], torch.where(visible, cs, 0.0)], dim=1)
+    return torch.where(visible | torch.isnan(r), sensed, covered).float(), offset
+
+
 def _baseline_input(m: Any, obs: Any, st: dict, nxt: dict) -> tuple[Any, Any, Any, Any]:
     """(one frame's input (B, d) float32, target offset now, the front end's state after the frame or None, the
     input's last 16 columns: the clearance ring with the front end): the frame (target memory, bearing encoding),
     then ``sensor_delta`` and ``tracker_input`` (agents/extras.py)."""
     torch, _ = _torch_modules()
-    x_t, offset = m.target(obs, st["memory"])
-    parts = [obs[:, :m.width - 2], m.encode(x_t)]                  # the readings, then the target columns
+    if m.encoding == "cos_sin" and m.target_memory:
+        enc, offset = _target_cos_sin(m, obs, st["memory"])
+    else:
+        x_t, offset = m.target(obs, st["memory"])
+        enc = m.encode(x_t)
+    parts = [obs[:, :m.width - 2], enc]                             # the readings, then the target columns
     if "prev_range" in st:
         parts.append(m.delta(obs[:, :m.sectors], st, nxt))
     mid = ring = None
