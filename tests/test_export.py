@@ -528,3 +528,27 @@ class _AgentAsOnnx:
 
         self.last = agent_q(self.agent, obs, state)
         return self.agent.act(obs, state)
+
+
+def test_cos_sin_target_columns_match_the_agents_features():
+    """The exported step's one-pass target columns (``_target_cos_sin``) against the agent's numpy features
+    (``network_input`` then ``encode_bearing``): seen, covered with a remembered offset (every direction, straight
+    behind, the UAV on the target, beyond the diagonal) and never seen; within a few float32 ulps."""
+    from uavnav.agents.features import encode_bearing, network_input
+    from uavnav.deploy.export import _target_cos_sin, build_step_module
+
+    agent = agents.load(str(ROOT / "models" / "dqn-mixed"))
+    module, _ = build_step_module(agent)
+    spec, rng = agent.spec, np.random.default_rng(3)
+    n = 64
+    obs = rng.uniform(0.0, 1.0, (n, spec.obs_dim)).astype(np.float32)
+    obs[:, -1] = rng.uniform(-1.0, 1.0, n).astype(np.float32)                 # bearing / pi
+    angles = np.linspace(-np.pi, np.pi, n // 2, endpoint=False)
+    memory = np.full((n, 2), np.nan)
+    memory[: n // 2] = np.stack([np.cos(angles), np.sin(angles)], 1) * rng.uniform(0.5, 300.0, (n // 2, 1))
+    memory[0], memory[1], memory[2] = (-40.0, 0.0), (0.0, 0.0), (900.0, -10.0)   # behind, on it, beyond
+    obs[: n // 2 + 8, -2] = -1.0                        # covered: remembered (first half), never seen (8 rows)
+    want = encode_bearing(network_input(obs, memory, spec, True)[0], "cos_sin")[:, -3:]
+    got, offset = _target_cos_sin(module, torch.from_numpy(obs), torch.from_numpy(memory))
+    assert np.allclose(got.numpy(), want, rtol=0.0, atol=1e-6), np.abs(got.numpy() - want).max()
+    assert (np.isnan(offset.numpy()) == np.isnan(network_input(obs, memory, spec, True)[1])).all()

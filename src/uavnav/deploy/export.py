@@ -324,7 +324,7 @@ def _step_init(m: Any, agent: Any, names: list[str], tracker: bool, clip: float)
     m.register_buffer("step_unit", float(spec.uav_speed) * m.unit)
     m.register_buffer("scale", torch.tensor([[float(spec.diagonal), math.pi]], dtype=torch.float64))
     m.register_buffer("phase", torch.tensor([[0.0, math.pi / 2]], dtype=torch.float64))
-    m.register_buffer("tiny_x", torch.tensor([[1e-300, 0.0]], dtype=torch.float64))
+    m.register_buffer("tiny_x", torch.tensor([[1e-150, 0.0]], dtype=torch.float64))
     m.register_buffer("one", torch.ones((), dtype=torch.float32))
     m.register_buffer("zero", torch.zeros((), dtype=torch.float32))
     m.diag, m.speed, m.width = float(spec.diagonal), float(spec.uav_speed), int(spec.obs_dim)
@@ -406,8 +406,9 @@ def _target_cos_sin(m: Any, obs: Any, memory: Any) -> tuple[Any, Any]:
 
     Seen now: the sensors' distance and the cosine and sine of their bearing (the same values as the two steps
     give). Covered, with a remembered offset o: min(|o| / diagonal, 1) and o / |o| (the agent: the cosine and sine
-    of its float32 bearing atan2(o) / pi, within a few float32 ulps of o / |o|; (1e-300, 0) is added to o first,
-    an exact no-op but at o = 0, where it gives the agent's bearing 0). Never seen: the sensors' (negative)
+    of its float32 bearing atan2(o) / pi, within a few float32 ulps of o / |o|; (1e-150, 0) is added to o first,
+    a no-op for any offset above 1e-134 m, and at o = 0 it gives the agent's bearing 0; its square does not
+    underflow). Never seen: the sensors' (negative)
     distance and (0, 0)."""
     torch, _ = _torch_modules()
     t64 = obs[:, m.width - 2:].double()                        # distance / diagonal, bearing / pi
