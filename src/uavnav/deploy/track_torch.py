@@ -480,6 +480,27 @@ def _kalman(zr: torch.Tensor, rows: torch.Tensor, rows20: torch.Tensor, used: to
     return torch.where(used, torch.matmul(raw, m_half), rows20)                   # x, 0.5 (p + p^T)
 
 
+def _one_pair(det: torch.Tensor, dvalid: torch.Tensor, rows: torch.Tensor, rows20: torch.Tensor, m1: torch.Tensor,
+              kal_in: torch.Tensor, kal_out: torch.Tensor, kal_half: torch.Tensor, gate: float
+              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`_associate` for one track slot and one detection slot ((N, 1, 21) rows, (N, 1, 6) detections): the
+    Kalman update's own S^-1 and nu give the pair's cost, nu^T S^-1 nu (the planner's product; the pairwise cost of
+    :func:`_associate` is nu^T adj(S) nu / det S: both within ulps of the planner's), and the pair is taken if it is
+    live, without the pairwise cost, the association or the product that picks each track's detection."""
+    lin = torch.matmul(torch.cat([rows, det], 2), kal_in)                        # (N, 1, 26)
+    a, b, c, d, adj, p_c, nu_p = torch.split(lin, [1, 1, 1, 1, 4, 8, 10], dim=2)
+    inv = _reshape0(adj / (a * d - b * c), [0, -1, 2, 2])                        # S^-1
+    nu_pm = _reshape0(nu_p, [0, -1, 2, 5])                                       # [nu | P[:2, :]]
+    nu = torch.narrow(nu_pm, 3, 0, 1)                                            # (N, 1, 2, 1)
+    cost = torch.matmul(torch.matmul(nu.transpose(2, 3), inv), nu)               # (N, 1, 1, 1)
+    live = (_reshape0(cost, [0, 0, -1]) <= gate) & (m1 > 0.5) & dvalid.unsqueeze(1)   # (N, 1, 1); NaN: False
+    gain = torch.matmul(_reshape0(p_c, [0, -1, 4, 2]), inv)                      # K = P[:, :2] S^-1
+    step = torch.matmul(gain, nu_pm)                                             # K [nu | P[:2, :]]
+    raw = rows20 + torch.matmul(_reshape0(step, [0, -1, 20]), kal_out)           # x + K nu, p - K P[:2, :]
+    upd = torch.where(live, torch.matmul(raw, kal_half), rows20)                 # x, 0.5 (p + p^T)
+    return upd, torch.where(live, 1.0, m1 + 1.0), dvalid & torch.logical_not(_reshape0(live, [0, -1]))
+
+
 def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torch.Tensor, dvalid: torch.Tensor,
                rows: torch.Tensor, rows20: torch.Tensor, m1: torch.Tensor, index_t: torch.Tensor,
                index_d: torch.Tensor, assoc_map: torch.Tensor,
@@ -493,20 +514,19 @@ def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torc
     Scripted: one ONNX ``If`` on ``go`` ((1,) bool: some env has a track and some env a detection), so that the
     frames where no pair can exist (no track or no detection: 32% of the recorded frames of dqn-mixed, 57% of
     drqn-mixed's) skip the cost, the association and the update: every track then misses, every detection is
-    born. Inside it a second ``If`` skips the rounds of :func:`_mutual_best` where there is one track slot and one
-    detection slot (another 30% of dqn-mixed's frames): the pair is taken if it is live.
+    born. Inside it a second ``If`` takes :func:`_one_pair` where there is one track slot and one detection slot
+    (another 30% of dqn-mixed's frames, 19% of dqn-fast's).
     """
     if bool(go):
+        if bool(torch.maximum(n_t, n_d) == 1):
+            return _one_pair(det, dvalid, rows, rows20, m1, kal_in, kal_out, kal_half, gate)
         # the tracks' (x, y, -p00, -p01, -p10, -p11), so that one subtraction from the detections' (z, r) gives
         # nu and S = P[:2, :2] + R (r - (-p) is r + p, bit for bit)
         track = torch.matmul(rows, assoc_map)                                           # (N, T, 6)
         n0, n1, a, b, c, d = torch.split(det.unsqueeze(1) - track.unsqueeze(2), 1, dim=3)   # (N, T, D, 1)
         cost = _reshape0((n0 * (d * n0 - b * n1) + n1 * (a * n1 - c * n0)) / (a * d - b * c), [0, 0, -1])
         live = (cost <= gate) & (m1 > 0.5) & dvalid.unsqueeze(1)      # nu^T S^-1 nu within the gate (NaN: False)
-        if bool(torch.maximum(n_t, n_d) == 1):
-            assign = live                         # one track and one detection slot (N, 1, 1): the pair if live
-        else:
-            assign = _best_rounds(cost, live, index_t, index_d)                   # (N, T', D')
+        assign = _best_rounds(cost, live, index_t, index_d)                       # (N, T', D')
         af = assign.to(torch.float64)
         used = af.amax(2, keepdim=True) > 0.5                                    # (N, T', 1)
         upd = _kalman(torch.matmul(af, det), rows, rows20, used, kal_in, kal_out, kal_half)
@@ -514,8 +534,27 @@ def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torc
     return rows20, m1 + 1.0, dvalid
 
 
+def _wall_block(clear: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, known: torch.Tensor, ahead: torch.Tensor,
+                radius: float, size: float, reach: float) -> torch.Tensor:
+    """``clear`` (N, 16) with -1e9 where the heading's steps ``ahead`` (16, 2) leave the airspace on a fixed axis
+    (``org``: NaN where not fixed, ``known``: where fixed); ``reach``: more than any step's length on an axis.
+
+    Scripted: one ONNX ``If`` that skips the check where the UAV is farther than ``reach`` from every fixed wall
+    (most frames): no heading can leave the airspace then. (NaN, an axis not fixed, compares False.)
+    """
+    ap = org + pos
+    if bool(((ap < radius + reach) | (ap > size - radius - reach)).any()):
+        a = (pos.unsqueeze(1) + ahead) + org.unsqueeze(1)                                # (N, 16, 2)
+        # > 0 exactly where a < r or a > size - r (the planner's not (a >= r and a <= size - r))
+        out = torch.maximum(radius - a, a - (size - radius))
+        blocked = torch.where(known.unsqueeze(1), out, -1.0).amax(2) > 0.0               # on a fixed axis
+        clear = torch.where(blocked, -1e9, clear)
+    return clear
+
+
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)
+    _wall_block = torch.jit.script(_wall_block)
     _associate = torch.jit.script(_associate)
     _nearest = torch.jit.script(_nearest)
     _mirror = torch.jit.script(_mirror)
@@ -735,11 +774,8 @@ class TrackFrontEnd(nn.Module):
     def _wall_check(self, clear, pos, org, known):
         """``clear`` with -1e9 where the heading's next ``wall_frames`` steps leave the airspace on a fixed axis."""
         if self.wall_frames > 0:
-            a = (pos[:, None, :] + self.ahead) + org[:, None, :]                     # (N, 16, 2)
-            # > 0 exactly where a < r or a > size - r (the planner's not (a >= r and a <= size - r))
-            out = torch.maximum(self.uav_radius - a, a - (self.size - self.uav_radius))
-            blocked = torch.where(known[:, None, :], out, -1.0).amax(2) > 0.0          # on a fixed axis
-            clear = torch.where(blocked, -1e9, clear)
+            clear = _wall_block(clear, pos, org, known, self.ahead, float(self.uav_radius), float(self.size),
+                                float(self.wall_frames * self.uav_speed + 1.0))
         return clear
 
     def _clearance(self, pos, rows):
