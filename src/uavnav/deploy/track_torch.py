@@ -326,12 +326,14 @@ def _spread(two: torch.Tensor, dist: torch.Tensor, rad: float, one: float) -> to
     return torch.full([1, 1, 1], one, dtype=dist.dtype)
 
 
-def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int) -> torch.Tensor:
-    """``pack``'s capacity rule on (N, K) kept tracks: with more than t, the t nearest (stable on equal distances).
+def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int, slots: torch.Tensor) -> torch.Tensor:
+    """``pack``'s capacity rule on (N, K) kept tracks: with more than t, the t nearest (stable on equal distances);
+    ``slots`` (1,) int64: K, the slots in use (no more can be kept).
 
-    Scripted: one ONNX ``If``, so the (N, K, K) ranking runs only in the rare frames that have more than t tracks.
+    Scripted: two ONNX ``If`` nodes, so that the count runs only where K > t and the (N, K, K) ranking only in the
+    rare frames that have more than t tracks.
     """
-    if bool(keep.long().sum(1).max() > t):
+    if bool(slots > t) and bool(keep.long().sum(1).max() > t):
         ids = torch.arange(keep.shape[1])
         before = (dist[:, None, :] < dist[:, :, None]) | ((dist[:, None, :] == dist[:, :, None])
                                                           & (ids[None, None, :] < ids[None, :, None]))
@@ -652,7 +654,7 @@ class TrackFrontEnd(nn.Module):
 
     def clearances(self, obs, pos, origin, x, p, misses):
         """(clear (N, 16), the state after taking in the frame, T + S slots): ``TrackPlanner.clearances``."""
-        clear, (pos, origin, mid, _, _) = self.observe(obs, pos, origin, x, p, misses)
+        clear, (pos, origin, mid, *_) = self.observe(obs, pos, origin, x, p, misses)
         k = self.max_tracks + self.num_sectors
         return (clear, pos, origin, *self.unrows(nn.functional.pad(mid, (0, 0, 0, k - mid.shape[1])), k))
 
@@ -663,9 +665,9 @@ class TrackFrontEnd(nn.Module):
 
     def observe(self, obs, pos, origin, x, p, misses):
         """(clear (N, 16), mid): ``clearances`` with the state after the frame as (pos, origin, rows (N, K, 21),
-        org, known), K <= T + S the slots in use (at least 1); org (N, 2): the origin after the frame (NaN on the axes
-        not known: every use of it is masked by ``known`` or compares it, and a comparison with NaN is False)
-        (known (N, 2) bool), which :meth:`predict` needs too."""
+        org, known, K as a (1,) int64 tensor), K <= T + S the slots in use (at least 1); org (N, 2): the origin
+        after the frame (NaN on the axes not known: every use of it is masked by ``known`` or compares it, and a
+        comparison with NaN is False), known (N, 2) bool; :meth:`predict` takes the tuple as it is."""
         return self.observe_rows(obs, pos, origin, self.rows(x, p, misses, x.shape[1]))
 
     def observe_rows(self, obs, pos, origin, rows):
@@ -684,15 +686,15 @@ class TrackFrontEnd(nn.Module):
         # 3. association, update, misses, births, on the slots in use
         head = _Head.apply
         index = (head(self.index_t, n_t, 1), head(self.index_d, n_d, 2))
-        mid = self._track_update(head(det, n_d, 1), head(dvalid, n_d, 1), head(rows.to(_F64), n_t, 1), index,
-                                 torch.minimum(c_d, c_t) > 0, (n_t, n_d))
+        mid, n_mid = self._track_update(head(det, n_d, 1), head(dvalid, n_d, 1), head(rows.to(_F64), n_t, 1), index,
+                                        torch.minimum(c_d, c_t) > 0, (n_t, n_d), with_n=True)
         # 4. clearances over every track, then the wall check
         clear = self._wall_check(self._clearance(pos, mid), pos, org, known)
-        return clear, (pos, org, mid, org, known)
+        return clear, (pos, org, mid, org, known, n_mid)
 
     def _walls(self, r, pos, origin):
         """Wall fixes of the origin and the obstacle sectors: (org (N, 2), known (N, 2), obstacle (N, S))."""
-        known = ~torch.isnan(origin)
+        known = origin == origin                                                     # False where NaN
         org, known = _fix_walls(r, pos, origin, origin, known, self.wall_tab, self.wall_ks,
                                 self.wall_sks, self.scale_fin, self.scale_seen, self.wall_axis, self.range,
                                 self.wall_tol)
@@ -731,12 +733,12 @@ class TrackFrontEnd(nn.Module):
         keys, order = torch.topk(torch.where(head, key, key + s), s, dim=1, largest=False, sorted=True)
         return _Rows.apply(rows, order), keys < s
 
-    def _track_update(self, det, dvalid, rows, index=None, go=None, n=None):
+    def _track_update(self, det, dvalid, rows, index=None, go=None, n=None, with_n: bool = False):
         """Association, Kalman update, misses and births: the track rows (N, K, 21) after the frame (K: the slots in
         use, the kept tracks in order, then the births) from the (N, T', 21) tracks and (N, D', 6) detections;
         ``index``: their numbers (1, T', 1) and (1, 1, D'), as :func:`_mutual_best` takes them; ``go`` (1,) bool:
         False if no pair can exist (see :func:`_associate`; None: True); ``n``: (T', D') as (1,) int64 tensors
-        (None: from the shapes)."""
+        (None: from the shapes); ``with_n``: (rows, K as a (1,) int64 tensor)."""
         t, d = rows.shape[1], det.shape[1]
         if index is None:
             index = (torch.arange(t).view(1, t, 1), torch.arange(d).view(1, 1, d))
@@ -750,7 +752,9 @@ class TrackFrontEnd(nn.Module):
         keep = (m1 > 0.5) & (m1n < self.max_misses + 1.5)
         born = torch.matmul(det, self.det_row) + self.birth_row                      # (N, D', 21)
         mask = torch.cat([keep[..., 0], birth], 1)
-        return self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _slots(mask, self.slots_all))
+        n_mid = _used(mask)
+        out = self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _Head.apply(self.slots_all, n_mid, 1))
+        return (out, n_mid) if with_n else out
 
     def _cost(self, det, dvalid, rows):
         """(Mahalanobis cost (N, T, D) of every (track, detection) pair, where both slots are in use (N, T, D), the
@@ -831,7 +835,8 @@ class TrackFrontEnd(nn.Module):
         pred = torch.cat([xy, v, pred[..., 4:]], 2)
         dist = torch.linalg.vector_norm(xy - pos[:, None, :], dim=2)
         keep = valid[..., 0] & (dist <= self.range + 2 * self.obstacle_radius + 25.0)
-        keep = _nearest(keep, dist, t)
+        slots = mid[5] if len(mid) > 5 else torch.tensor([rows.shape[1]])           # the slots in use
+        keep = _nearest(keep, dist, t, slots)
         out = self._pack(keep, pred, self.slots_t)
         return (pos, origin, out) if as_rows else (pos, origin, *self.unrows(out, t))
 
