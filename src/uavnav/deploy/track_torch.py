@@ -20,11 +20,20 @@ Written for onnxruntime at batch 1, where a node costs ~0.25-0.4 us before any w
 - the Kalman update runs in the (N, K, ...) layout with constant-shape reshapes (``_reshape0``: ONNX's 0 = keep
   this axis) and three constant maps (``_kalman_maps``); the clearance takes every column it needs, the
   widened half variances included, from one product (``_clear_map``);
-- three data-dependent parts are scripted (``torch.jit.script``) into ONNX control flow: the association's
-  later rounds (``_rounds``: an ``If`` holding the ``Loop``, the first round being plain nodes), the
-  wall-signature fix (``_fix_walls``, an ``If`` that skips it once every axis of the batch is fixed) and the
-  capacity ranking (``_nearest``, an ``If`` for the rare frames with more than T tracks). An ``If`` around the
-  Kalman update cost more than it saved (sessions 10 and 11: the update runs in most frames).
+- the parts a frame often does not need are scripted (``torch.jit.script``) into ONNX ``If`` nodes, so that
+  onnxruntime runs them only where needed: the cost, the association and the Kalman update where some pair can
+  exist (``_associate``; no track or no detection: every track misses, every detection is born), inside it one
+  track slot with one detection slot as one small update (``_one_pair``) and the association's later rounds
+  (``_rounds``: an ``If`` holding the ``Loop``, the first round being plain nodes); the wall-signature fix
+  (``_fix_walls``: once every axis is fixed, or where no wall's nearest sector reads anything), the wall check
+  (``_wall_block``: the UAV farther than its steps from every fixed wall), the two-sector asin (``_spread``), the
+  mirroring (``_mirror``) and the capacity ranking (``_nearest``: only where more than T slots are in use). An
+  ``If`` around the Kalman update alone cost more than it saved (sessions 10 and 11: the update runs in most
+  frames); the one around the cost, the association and the update together pays (session 13, below), one
+  around the detections (where no sector reads an obstacle) did not: the DQN family's p50 frames all have
+  obstacles, and paid 1-4% for it (``scripts/bench_step_ab.py``, session 13). The scripted code reshapes
+  through ``torch.ops.uavnav.reshape0`` (one ``Reshape`` with a constant shape, where a scripted
+  ``reshape(x.shape[0], ...)`` adds the nodes that compute the shape).
 
 History (``python scripts/bench_front_end.py``, batch-1 p50 on recorded ``mixed`` frames, old and new
 alternating on the 2-core dev box): session 6 859 -> 584 nodes, 720-798 -> 462-549 us; session 9 (the
@@ -36,7 +45,11 @@ in the agent (~516 us, ``scripts/bench_policy_parts.py``); session 12 (one ``Sli
 index constants sliced instead of ``Range``, cheaper ``If`` conditions, x/y as an axis of the clearance, the cost
 from one subtraction, the Kalman maps merged, one ``GatherND`` for the detection order) 304 -> 270 nodes,
 p50 8% lower (``python scripts/bench_front_end.py --against`` session 11's ``track_torch.py``: 151.5 against
-165.5 us over 6 alternating rounds).
+165.5 us over 6 alternating rounds); session 13 (the ``If`` nodes of ``_associate``, ``_one_pair``,
+``_wall_block``, the second one in ``_fix_walls`` and ``_nearest``'s, the origin carried with its NaN, the
+prediction as one product) 270 -> 200 nodes at the top level (the rest inside branches a frame takes or not); its
+effect is measured on the whole exported step (``README.md``, ``scripts/bench_step_ab.py``), as the frames that
+skip the association are what moves the p50.
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
