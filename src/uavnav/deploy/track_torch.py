@@ -364,8 +364,8 @@ def _fix_walls(r: torch.Tensor, pos: torch.Tensor, origin: torch.Tensor, org: to
 
     Scripted: one ONNX ``If`` that skips the signature tests once every axis of the batch is fixed (on recorded
     ``mixed`` frames, all but the first few of an episode), holding a second that skips them where no wall on an
-    axis still unknown has its nearest sector reading anything (a signature needs that reading): on recorded
-    ``fast`` frames an axis is unknown in 54% of the frames, a candidate in 13%.
+    axis still unknown has its nearest sector reading anything (a signature needs that reading): on ``bench act``'s
+    frames of dqn-fast an axis is unknown in 54% of the frames, a candidate in 13% (``scripts/frame_kinds.py``).
     """
     if bool(torch.isnan(origin.sum())):     # an axis not fixed yet (origin: finite or NaN; known is its negation)
         rk = r[:, wall_ks]                                                           # (N, 4)
@@ -527,10 +527,10 @@ def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torc
     ``n_t`` and ``n_d`` ((1,) int64) T' and D'.
 
     Scripted: one ONNX ``If`` on ``go`` ((1,) bool: some env has a track and some env a detection), so that the
-    frames where no pair can exist (no track or no detection: 32% of the recorded frames of dqn-mixed, 57% of
-    drqn-mixed's) skip the cost, the association and the update: every track then misses, every detection is
-    born. Inside it a second ``If`` takes :func:`_one_pair` where there is one track slot and one detection slot
-    (another 30% of dqn-mixed's frames, 19% of dqn-fast's).
+    frames where no pair can exist (no track or no detection: 32% of ``bench act``'s frames of dqn-mixed, 57% of
+    drqn-mixed's, ``scripts/frame_kinds.py``) skip the cost, the association and the update: every track then
+    misses, every detection is born. Inside it a second ``If`` takes :func:`_one_pair` where there is one track
+    slot and one detection slot (another 30% of dqn-mixed's frames, 19% of dqn-fast's).
     """
     if bool(go):
         if bool(torch.maximum(n_t, n_d) == 1):
