@@ -308,3 +308,39 @@ def test_mutual_best_association_is_greedy_on_ties_gates_and_nan():
     batch = rng.random((5, 6, 7)) * 6     # rows of a batch are independent
     got = _mutual_best(torch.from_numpy(batch), 4.0).numpy()
     assert all((got[k] == _greedy_reference(batch[k], 4.0)).all() for k in range(5))
+
+
+def test_one_pair_update_is_the_general_association_of_one_track_and_one_detection():
+    """``_associate``'s small path (one track slot, one detection slot: ``_one_pair``) against its general path on
+    the same (N, 1, .) inputs (forced by the slot counts it is handed): the same pairs taken (near detections, ones
+    beyond the gate, empty track slots, invalid detections), the same tracks after the update to 1e-9."""
+    from uavnav.deploy.track_torch import _associate
+
+    planner = TrackPlanner(diagonal=707.1, uav_speed=5.0, size=500.0, sensor_range=100.0)
+    fe = TrackFrontEnd(planner, num_sectors=16, max_tracks=T)
+    rng = np.random.default_rng(7)
+    n = 400
+    x = np.concatenate([rng.uniform(50.0, 450.0, (n, 2)), rng.normal(0.0, 8.0, (n, 2))], 1)
+    a = rng.normal(0.0, 1.0, (n, 4, 4))
+    p = a @ a.transpose(0, 2, 1) + np.eye(4) * rng.uniform(0.2, 20.0, (n, 1, 1))       # SPD covariances
+    m1 = rng.choice([0.0, 1.0, 2.0], n, p=[0.1, 0.6, 0.3])                             # 0: an empty slot
+    rows = np.concatenate([x, p.reshape(n, 16), m1[:, None]], 1) * (m1[:, None] > 0)
+    z = x[:, :2] + rng.normal(0.0, 1.0, (n, 1)) * rng.uniform(0.0, 12.0, (n, 2))       # near and far
+    r = rng.normal(0.0, 1.0, (n, 2, 2))
+    cov = r @ r.transpose(0, 2, 1) + np.eye(2) * 0.3
+    det = torch.from_numpy(np.concatenate([z, cov.reshape(n, 4)], 1)[:, None, :])
+    dvalid = torch.from_numpy(rng.uniform(size=(n, 1)) < 0.9)
+    rows_t = torch.from_numpy(rows[:, None, :])
+    rows20, m1_t = torch.split(rows_t, [20, 1], dim=2)
+    index = (fe.index_t[:, :1], fe.index_d[:, :, :1])
+
+    def run(slots: int):
+        return _associate(torch.ones(1, dtype=torch.bool), torch.tensor([slots]), torch.tensor([1]), det, dvalid,
+                          rows_t, rows20, m1_t, *index, fe.assoc_map, fe.kal_in, fe.kal_out, fe.kal_half,
+                          float(fe.gate))
+
+    small, general = run(1), run(2)                          # max(n_t, n_d) == 1 takes _one_pair
+    assert (small[1] == general[1]).all() and (small[2] == general[2]).all()            # misses, births
+    taken = (general[1][:, 0, 0].numpy() == 1.0) & (m1 > 0)
+    assert 50 < int(taken.sum()) < n - 50, "the cases should mix taken and refused pairs"
+    assert np.allclose(small[0].numpy(), general[0].numpy(), rtol=1e-9, atol=1e-9)
