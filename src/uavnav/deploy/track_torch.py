@@ -495,6 +495,16 @@ def _kalman(zr: torch.Tensor, rows: torch.Tensor, rows20: torch.Tensor, used: to
     return torch.where(used, torch.matmul(raw, m_half), rows20)                   # x, 0.5 (p + p^T)
 
 
+def _pair_cost(det: torch.Tensor, rows: torch.Tensor, assoc_map: torch.Tensor) -> torch.Tensor:
+    """The Mahalanobis cost nu^T S^-1 nu (N, T, D) of every (track, detection) pair, from the (N, T, 21) track rows
+    and the (N, D, 6) detections (``assoc_map``: the front end's)."""
+    # the tracks' (x, y, -p00, -p01, -p10, -p11), so that one subtraction from the detections' (z, r) gives
+    # nu and S = P[:2, :2] + R (r - (-p) is r + p, bit for bit)
+    track = torch.matmul(rows, assoc_map)                                               # (N, T, 6)
+    n0, n1, a, b, c, d = torch.split(det.unsqueeze(1) - track.unsqueeze(2), 1, dim=3)   # (N, T, D, 1)
+    return _reshape0((n0 * (d * n0 - b * n1) + n1 * (a * n1 - c * n0)) / (a * d - b * c), [0, 0, -1])
+
+
 def _one_pair(det: torch.Tensor, dvalid: torch.Tensor, rows: torch.Tensor, rows20: torch.Tensor, m1: torch.Tensor,
               kal_in: torch.Tensor, kal_out: torch.Tensor, kal_half: torch.Tensor, gate: float
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -535,11 +545,7 @@ def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torc
     if bool(go):
         if bool(torch.maximum(n_t, n_d) == 1):
             return _one_pair(det, dvalid, rows, rows20, m1, kal_in, kal_out, kal_half, gate)
-        # the tracks' (x, y, -p00, -p01, -p10, -p11), so that one subtraction from the detections' (z, r) gives
-        # nu and S = P[:2, :2] + R (r - (-p) is r + p, bit for bit)
-        track = torch.matmul(rows, assoc_map)                                           # (N, T, 6)
-        n0, n1, a, b, c, d = torch.split(det.unsqueeze(1) - track.unsqueeze(2), 1, dim=3)   # (N, T, D, 1)
-        cost = _reshape0((n0 * (d * n0 - b * n1) + n1 * (a * n1 - c * n0)) / (a * d - b * c), [0, 0, -1])
+        cost = _pair_cost(det, rows, assoc_map)
         live = (cost <= gate) & (m1 > 0.5) & dvalid.unsqueeze(1)      # nu^T S^-1 nu within the gate (NaN: False)
         assign = _best_rounds(cost, live, index_t, index_d)                       # (N, T', D')
         af = assign.to(torch.float64)
@@ -774,10 +780,7 @@ class TrackFrontEnd(nn.Module):
         tracks' m1 (N, T, 1): misses + 1), as :func:`_associate` computes them (for ``scripts/bench_front_end.py``'s
         parts)."""
         m1 = rows[..., 20:]
-        track = torch.matmul(rows, self.assoc_map)
-        n0, n1, a, b, c, d = torch.split(det[:, None, :, :] - track[:, :, None, :], 1, dim=3)
-        cost = (n0 * (d * n0 - b * n1) + n1 * (a * n1 - c * n0)) / (a * d - b * c)
-        return _reshape0(cost, [0, 0, -1]), (m1 > 0.5) & dvalid[:, None, :], m1
+        return _pair_cost(det, rows, self.assoc_map), (m1 > 0.5) & dvalid[:, None, :], m1
 
     @staticmethod
     def _pack(mask, rows, slots):
