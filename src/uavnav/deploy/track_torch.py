@@ -410,7 +410,8 @@ class _Rows(torch.autograd.Function):
 
 def _define_reshape0() -> None:
     """``torch.ops.uavnav.reshape0(x, shape)``: ``x`` reshaped to ``shape``, where a 0 keeps x's size on that axis
-    (ONNX ``Reshape``'s rule; one -1 at most), exported as one ``Reshape`` with a constant shape, where a traced
+    (ONNX ``Reshape``'s rule; one -1 at most, and the exporter's shape inference needs one beside a 0), exported as
+    one ``Reshape`` with a constant shape, where a traced
     ``reshape(x.shape[0], ...)`` would add the nodes that compute the shape. An operator, not an autograd
     ``Function``, so that scripted code (the ``If`` branches) can call it too."""
     try:
