@@ -361,6 +361,18 @@ def _greedy_heading(q: Any, ring: Any, veto: bool) -> Any:
     return torch.where(ring.amax(dim=1) > 0.0, by_q, torch.argmax(ring, dim=1))         # any clear
 
 
+def _sighting(m: Any, tgt: Any, memory: Any) -> tuple[Any, Any, Any, Any]:
+    """(the target columns ``tgt`` (B, 2: distance / diagonal, bearing / pi) as float64, (cos b, sin b) (B, 2)
+    float64, visible (B, 1), the target offset now (B, 2) float64: seen, or the dead-reckoned ``memory``), as
+    ``features.seen_offset`` gives them; sin b as cos(b - pi/2), so that one ``Cos`` gives both."""
+    torch, _ = _torch_modules()
+    t64 = tgt.double()
+    d, b = torch.split(t64 * m.scale, 1, dim=1)
+    cs = torch.cos(b - m.phase)
+    visible = d >= 0.0
+    return t64, cs, visible, torch.where(visible, d * cs, memory)
+
+
 def _target_columns(m: Any, obs: Any, memory: Any, width: int) -> tuple[Any, Any]:
     """(the network input's target columns (B, 2) float32: distance, bearing; target offset now (B, 2) float64):
     ``features.network_input``, whose other columns are the observation's (the step module's ``preprocess``).
@@ -371,11 +383,7 @@ def _target_columns(m: Any, obs: Any, memory: Any, width: int) -> tuple[Any, Any
     """
     torch, _ = _torch_modules()
     tgt = obs[:, width - 2:]                                   # distance / diagonal, bearing / pi
-    db = tgt.double() * m.scale
-    d, b = db[:, :1], db[:, 1:]
-    visible = d >= 0.0
-    seen = d * torch.cos(b - m.phase)                          # (d cos b, d sin b)
-    offset = torch.where(visible, seen, memory)
+    _, _, visible, offset = _sighting(m, tgt, memory)
     if not m.target_memory:
         return tgt, offset
     r = torch.linalg.vector_norm(offset, dim=1, keepdim=True)       # one ReduceL2: sqrt(x^2 + y^2) bit for bit
@@ -408,14 +416,9 @@ def _target_cos_sin(m: Any, obs: Any, memory: Any) -> tuple[Any, Any]:
     give). Covered, with a remembered offset o: min(|o| / diagonal, 1) and o / |o| (the agent: the cosine and sine
     of its float32 bearing atan2(o) / pi, within a few float32 ulps of o / |o|; (1e-150, 0) is added to o first,
     a no-op for any offset above 1e-134 m, and at o = 0 it gives the agent's bearing 0; its square does not
-    underflow). Never seen: the sensors' (negative)
-    distance and (0, 0)."""
+    underflow). Never seen: the sensors' (negative) distance and (0, 0)."""
     torch, _ = _torch_modules()
-    t64 = obs[:, m.width - 2:].double()                        # distance / diagonal, bearing / pi
-    d, b = torch.split(t64 * m.scale, 1, dim=1)
-    cs = torch.cos(b - m.phase)                                # (cos b, sin b)
-    visible = d >= 0.0
-    offset = torch.where(visible, d * cs, memory)
+    t64, cs, visible, offset = _sighting(m, obs[:, m.width - 2:], memory)
     o = offset + m.tiny_x
     r = torch.linalg.vector_norm(o, dim=1, keepdim=True)           # one ReduceL2
     covered = torch.cat([torch.clamp(r / m.diag, max=1.0), o / r], dim=1)
