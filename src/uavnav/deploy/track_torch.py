@@ -487,11 +487,25 @@ def _kalman(zr: torch.Tensor, rows: torch.Tensor, rows20: torch.Tensor, used: to
     ~8 us slower in session 10: it runs in most frames. :func:`_associate`'s ``If`` skips it together with the cost
     and the association, and only where no pair can exist.)
     """
+    inv, p_c, nu_pm = _kalman_terms(zr, rows, m_in)
+    return _kalman_apply(inv, p_c, nu_pm, rows20, used, m_out, m_half)
+
+
+def _kalman_terms(zr: torch.Tensor, rows: torch.Tensor, m_in: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The Kalman update's S^-1 (N, K, 2, 2), P[:, :2] (N, K, 8) and [nu | P[:2, :]] (N, K, 2, 5) of the track rows
+    and their detections ``zr`` (see :func:`_kalman`)."""
     lin = torch.matmul(torch.cat([rows, zr], 2), m_in)                           # (N, K, 26)
     a, b, c, d, adj, p_c, nu_p = torch.split(lin, [1, 1, 1, 1, 4, 8, 10], dim=2)
     inv = _reshape0(adj / (a * d - b * c), [0, -1, 2, 2])                         # S^-1
+    return inv, p_c, _reshape0(nu_p, [0, -1, 2, 5])
+
+
+def _kalman_apply(inv: torch.Tensor, p_c: torch.Tensor, nu_pm: torch.Tensor, rows20: torch.Tensor,
+                  used: torch.Tensor, m_out: torch.Tensor, m_half: torch.Tensor) -> torch.Tensor:
+    """x and p (N, K, 20) after the update from :func:`_kalman_terms`' terms, where ``used`` (the rest as they were)."""
     gain = torch.matmul(_reshape0(p_c, [0, -1, 4, 2]), inv)                        # K = P[:, :2] S^-1
-    step = torch.matmul(gain, _reshape0(nu_p, [0, -1, 2, 5]))                     # K [nu | P[:2, :]] (N, K, 4, 5)
+    step = torch.matmul(gain, nu_pm)                                              # K [nu | P[:2, :]] (N, K, 4, 5)
     raw = rows20 + torch.matmul(_reshape0(step, [0, -1, 20]), m_out)              # x + K nu, p - K P[:2, :]
     return torch.where(used, torch.matmul(raw, m_half), rows20)                   # x, 0.5 (p + p^T)
 
@@ -513,17 +527,11 @@ def _one_pair(det: torch.Tensor, dvalid: torch.Tensor, rows: torch.Tensor, rows2
     Kalman update's own S^-1 and nu give the pair's cost, nu^T S^-1 nu (the planner's product; the pairwise cost of
     :func:`_associate` is nu^T adj(S) nu / det S: both within ulps of the planner's), and the pair is taken if it is
     live, without the pairwise cost, the association or the product that picks each track's detection."""
-    lin = torch.matmul(torch.cat([rows, det], 2), kal_in)                        # (N, 1, 26)
-    a, b, c, d, adj, p_c, nu_p = torch.split(lin, [1, 1, 1, 1, 4, 8, 10], dim=2)
-    inv = _reshape0(adj / (a * d - b * c), [0, -1, 2, 2])                        # S^-1
-    nu_pm = _reshape0(nu_p, [0, -1, 2, 5])                                       # [nu | P[:2, :]]
+    inv, p_c, nu_pm = _kalman_terms(det, rows, kal_in)
     nu = torch.narrow(nu_pm, 3, 0, 1)                                            # (N, 1, 2, 1)
     cost = torch.matmul(torch.matmul(nu.transpose(2, 3), inv), nu)               # (N, 1, 1, 1)
     live = (_reshape0(cost, [0, 0, -1]) <= gate) & (m1 > 0.5) & dvalid.unsqueeze(1)   # (N, 1, 1); NaN: False
-    gain = torch.matmul(_reshape0(p_c, [0, -1, 4, 2]), inv)                      # K = P[:, :2] S^-1
-    step = torch.matmul(gain, nu_pm)                                             # K [nu | P[:2, :]]
-    raw = rows20 + torch.matmul(_reshape0(step, [0, -1, 20]), kal_out)           # x + K nu, p - K P[:2, :]
-    upd = torch.where(live, torch.matmul(raw, kal_half), rows20)                 # x, 0.5 (p + p^T)
+    upd = _kalman_apply(inv, p_c, nu_pm, rows20, live, kal_out, kal_half)
     return upd, torch.where(live, 1.0, m1 + 1.0), dvalid & torch.logical_not(_reshape0(live, [0, -1]))
 
 
