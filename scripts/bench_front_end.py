@@ -77,7 +77,7 @@ class _Part:
 def _parts(fe, obs, state, folder: Path) -> dict:
     import torch
 
-    from uavnav.deploy.track_torch import _kalman, _mutual_best, _slots
+    from uavnav.deploy.track_torch import _kalman_apply, _kalman_terms, _mutual_best, _slots
 
     pos, origin, x, p, mis = state
     t, s = fe.max_tracks, fe.num_sectors
@@ -99,8 +99,8 @@ def _parts(fe, obs, state, folder: Path) -> dict:
         "detections": (lambda r, ob, pos: fe._detections(r, ob, pos), (r, obstacle, pos)),
         "cost": (lambda d, v, rows: fe._cost(d, v, rows), (det, dv, rows)),
         "association": (lambda c, v: (_mutual_best(c, fe.gate, v),), (cost, valid)),
-        "kalman": (lambda zr, rows, used: (_kalman(zr, rows, rows[..., :20], used, fe.kal_in, fe.kal_out,
-                                                   fe.kal_half),),
+        "kalman": (lambda zr, rows, used: (_kalman_apply(*_kalman_terms(zr, rows, fe.kal_in), rows[..., :20], used,
+                                                         fe.kal_out, fe.kal_half),),
                    (zr, rows, used)),
         "pack": (lambda k, b: (fe._pack(k, b, _slots(k, fe.slots_all)),), (keep, both)),
         "clearance": (lambda pos, mid: (fe._clearance(pos, mid),), (pos, mid)),

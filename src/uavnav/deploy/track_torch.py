@@ -368,8 +368,9 @@ def _fix_walls(r: torch.Tensor, pos: torch.Tensor, origin: torch.Tensor, org: to
     frames of dqn-fast an axis is unknown in 54% of the frames, a candidate in 13% (``scripts/frame_kinds.py``).
     """
     if bool(torch.isnan(origin.sum())):     # an axis not fixed yet (origin: finite or NaN; known is its negation)
-        rk = r[:, wall_ks]                                                           # (N, 4)
-        if bool(((rk < rng - 1e-6) & ~known[:, wall_axis]).any()):
+        # index_select: one Gather each (a scripted r[:, wall_ks] adds a Slice of the whole of r)
+        rk = torch.index_select(r, 1, wall_ks)                                       # (N, 4)
+        if bool(((rk < rng - 1e-6) & torch.isnan(torch.index_select(origin, 1, wall_axis))).any()):
             org, known = _signatures(r, pos, org, known, rk, tab, wall_sks, scale_fin, scale_seen, wall_axis, rng,
                                      tol)
     return org, known
@@ -382,11 +383,11 @@ def _signatures(r: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, known: to
     d = rk / wall_sks
     pred = d[:, :, None] * scale_fin                                             # (N, 4, S): each wall at once
     seen = scale_seen & (pred < rng - 0.5)
-    r3 = r[:, None, :]
+    r3 = r.unsqueeze(1)
     matches = (seen & (torch.abs(r3 - pred) < tol)).long().sum(2)
     bad = (seen & (r3 > pred + tol)).any(2)
     sign = (rk < rng - 1e-6) & (matches >= 2) & ~bad                             # (N, 4)
-    fixed = (d * tab[0] + tab[1]) - pos[:, wall_axis]                            # (N, 4): each wall's fix
+    fixed = (d * tab[0] + tab[1]) - torch.index_select(pos, 1, wall_axis)        # (N, 4): each wall's fix
     # walls 0, 1 fix axes 0, 1; walls 2, 3 only what is still unknown
     first, second = sign[:, :2], sign[:, 2:]
     org = torch.where(known, org, torch.where(first, fixed[:, :2], torch.where(second, fixed[:, 2:], org)))
@@ -434,7 +435,33 @@ def _define_reshape0() -> None:
     torch.onnx.register_custom_op_symbolic("uavnav::reshape0", _symbolic, 17)
 
 
+def _define_head() -> None:
+    """``torch.ops.uavnav.head(x, n, axis)``: :class:`_Head` as an operator, so that scripted code (the ``If``
+    branches) can slice to the slots in use itself: one ``Slice`` that only the branch that needs it runs. Like ONNX
+    ``Slice``, an ``n`` beyond the axis takes it whole."""
+    try:
+        if torch.ops.uavnav.head is not None:                           # defined already (this module reloaded)
+            return
+    except (AttributeError, RuntimeError):
+        pass
+    torch.library.define("uavnav::head", "(Tensor x, Tensor n, int axis) -> Tensor")
+
+    @torch.library.impl("uavnav::head", "CompositeExplicitAutograd")
+    def _impl(x, n, axis):
+        return x.narrow(axis, 0, min(int(n.reshape(-1)[0]), x.shape[axis])).clone()
+
+    def _symbolic(g, x, n, axis):
+        from torch.onnx import symbolic_helper
+
+        dim = symbolic_helper._get_const(axis, "i", "axis")
+        return g.op("Slice", x, g.op("Constant", value_t=torch.tensor([0], dtype=torch.int64)), n,
+                    g.op("Constant", value_t=torch.tensor([int(dim)], dtype=torch.int64)))
+
+    torch.onnx.register_custom_op_symbolic("uavnav::head", _symbolic, 17)
+
+
 _define_reshape0()
+_define_head()
 
 
 def _reshape0(x: torch.Tensor, shape: list[int]) -> torch.Tensor:
@@ -475,26 +502,10 @@ def _kalman_maps() -> dict[str, np.ndarray]:
     return {"kal_in": m_in, "kal_out": m_out, "kal_half": 0.5 * (np.eye(20) + m_sym)}
 
 
-def _kalman(zr: torch.Tensor, rows: torch.Tensor, rows20: torch.Tensor, used: torch.Tensor, m_in: torch.Tensor,
-            m_out: torch.Tensor, m_half: torch.Tensor) -> torch.Tensor:
-    """The first 20 columns (x, p) of the track rows (N, K, 21) after the Kalman update of the tracks ``used``
-    (N, K, 1), ``zr`` (N, K, 6) their detections (anything where not used), ``rows20`` the rows' first 20 columns;
-    ``m_in``, ``m_out``, ``m_half``: the matrices of :func:`_kalman_maps`. The planner's ``_update`` with the 2x2
-    inverse in closed form: x + K nu, then p - K P[:2, :] and 0.5 (p + p^T), the same operations on the same values
-    as ``_update`` but the inverse (LAPACK there) and the order of the few-term sums inside the products.
-
-    (An ONNX ``If`` around the update alone, skipping it where no track is associated, made the front end's p50
-    ~8 us slower in session 10: it runs in most frames. :func:`_associate`'s ``If`` skips it together with the cost
-    and the association, and only where no pair can exist.)
-    """
-    inv, p_c, nu_pm = _kalman_terms(zr, rows, m_in)
-    return _kalman_apply(inv, p_c, nu_pm, rows20, used, m_out, m_half)
-
-
 def _kalman_terms(zr: torch.Tensor, rows: torch.Tensor, m_in: torch.Tensor
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The Kalman update's S^-1 (N, K, 2, 2), P[:, :2] (N, K, 8) and [nu | P[:2, :]] (N, K, 2, 5) of the track rows
-    and their detections ``zr`` (see :func:`_kalman`)."""
+    and their detections ``zr`` (see :func:`_kalman_maps`)."""
     lin = torch.matmul(torch.cat([rows, zr], 2), m_in)                           # (N, K, 26)
     a, b, c, d, adj, p_c, nu_p = torch.split(lin, [1, 1, 1, 1, 4, 8, 10], dim=2)
     inv = _reshape0(adj / (a * d - b * c), [0, -1, 2, 2])                         # S^-1
@@ -510,75 +521,99 @@ def _kalman_apply(inv: torch.Tensor, p_c: torch.Tensor, nu_pm: torch.Tensor, row
     return torch.where(used, torch.matmul(raw, m_half), rows20)                   # x, 0.5 (p + p^T)
 
 
-def _pair_cost(det: torch.Tensor, rows: torch.Tensor, assoc_map: torch.Tensor) -> torch.Tensor:
-    """The Mahalanobis cost nu^T S^-1 nu (N, T, D) of every (track, detection) pair, from the (N, T, 21) track rows
-    and the (N, D, 6) detections (``assoc_map``: the front end's)."""
-    # the tracks' (x, y, -p00, -p01, -p10, -p11), so that one subtraction from the detections' (z, r) gives
-    # nu and S = P[:2, :2] + R (r - (-p) is r + p, bit for bit)
-    track = torch.matmul(rows, assoc_map)                                               # (N, T, 6)
-    n0, n1, a, b, c, d = torch.split(det.unsqueeze(1) - track.unsqueeze(2), 1, dim=3)   # (N, T, D, 1)
-    return _reshape0((n0 * (d * n0 - b * n1) + n1 * (a * n1 - c * n0)) / (a * d - b * c), [0, 0, -1])
+def _pair_terms(det: torch.Tensor, rows: torch.Tensor, m_row: torch.Tensor, m_det: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The Kalman update's terms for every (track, detection) pair of the (N, T, 21) track rows and the (N, D, 6)
+    detections: S^-1 (N, T, D, 2, 2), P[:, :2] (N, T, D, 8), [nu | P[:2, :]] (N, T, D, 2, 5), and the cost
+    nu^T S^-1 nu (N, T, D) they give (the planner's product, as :func:`_one_pair` takes it). ``m_row``, ``m_det``:
+    ``kal_in``'s rows of the track row and of the detection; each column of ``kal_in`` holds at most one entry of
+    each, so the track part plus the detection part is the one-rounding sum ``[row, det] @ kal_in`` gives."""
+    lin = torch.matmul(rows, m_row).unsqueeze(2) + torch.matmul(det, m_det).unsqueeze(1)     # (N, T, D, 26)
+    a, b, c, d, adj, p_c, nu_p = torch.split(lin, [1, 1, 1, 1, 4, 8, 10], dim=3)
+    inv = _reshape0(adj / (a * d - b * c), [0, 0, -1, 2, 2])                                  # S^-1
+    nu_pm = _reshape0(nu_p, [0, 0, -1, 2, 5])
+    nu = torch.narrow(nu_pm, 4, 0, 1)                                                         # (N, T, D, 2, 1)
+    cost = _reshape0(torch.matmul(torch.matmul(nu.transpose(3, 4), inv), nu), [0, 0, -1])
+    return inv, p_c, nu_pm, cost
+
+
+def _pair_update(af: torch.Tensor, inv: torch.Tensor, p_c: torch.Tensor, nu_pm: torch.Tensor,
+                 rows20: torch.Tensor, used: torch.Tensor, m_out: torch.Tensor, m_half: torch.Tensor) -> torch.Tensor:
+    """x and p (N, T, 20) after the update of each track ``used`` (N, T, 1) with the detection ``af`` (N, T, D) 0/1
+    assigns it (the rest as they were): every pair's update from :func:`_pair_terms`' terms, as
+    :func:`_kalman_apply` computes one, then the assigned pair's picked by a product (one 1 among exact zeros:
+    every pair's values are finite, S being positive definite)."""
+    gain = torch.matmul(_reshape0(p_c, [0, 0, -1, 4, 2]), inv)                               # K = P[:, :2] S^-1
+    step = torch.matmul(gain, nu_pm)                                                          # (N, T, D, 4, 5)
+    raw = rows20.unsqueeze(2) + torch.matmul(_reshape0(step, [0, 0, -1, 20]), m_out)         # (N, T, D, 20)
+    pick = _reshape0(torch.matmul(af.unsqueeze(2), torch.matmul(raw, m_half)), [0, 0, -1])   # (N, T, 20)
+    return torch.where(used, pick, rows20)
 
 
 def _one_pair(det: torch.Tensor, dvalid: torch.Tensor, rows: torch.Tensor, rows20: torch.Tensor, m1: torch.Tensor,
-              kal_in: torch.Tensor, kal_out: torch.Tensor, kal_half: torch.Tensor, gate: float
+              valid_t: torch.Tensor, kal_in: torch.Tensor, kal_out: torch.Tensor, kal_half: torch.Tensor, gate: float
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`_associate` for one track slot and one detection slot ((N, 1, 21) rows, (N, 1, 6) detections): the
-    Kalman update's own S^-1 and nu give the pair's cost, nu^T S^-1 nu (the planner's product; the pairwise cost of
-    :func:`_associate` is nu^T adj(S) nu / det S: both within ulps of the planner's), and the pair is taken if it is
-    live, without the pairwise cost, the association or the product that picks each track's detection."""
+    Kalman update's own S^-1 and nu give the pair's cost, nu^T S^-1 nu (the planner's product, as the general path's
+    :func:`_pair_terms` gives it), and the pair is taken if it is live, without the association or the product that
+    picks each track's detection."""
     inv, p_c, nu_pm = _kalman_terms(det, rows, kal_in)
     nu = torch.narrow(nu_pm, 3, 0, 1)                                            # (N, 1, 2, 1)
     cost = torch.matmul(torch.matmul(nu.transpose(2, 3), inv), nu)               # (N, 1, 1, 1)
-    live = (_reshape0(cost, [0, 0, -1]) <= gate) & (m1 > 0.5) & dvalid.unsqueeze(1)   # (N, 1, 1); NaN: False
+    live = (_reshape0(cost, [0, 0, -1]) <= gate) & valid_t & dvalid.unsqueeze(1)   # (N, 1, 1); NaN: False
     upd = _kalman_apply(inv, p_c, nu_pm, rows20, live, kal_out, kal_half)
     return upd, torch.where(live, 1.0, m1 + 1.0), dvalid & torch.logical_not(_reshape0(live, [0, -1]))
 
 
 def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torch.Tensor, dvalid: torch.Tensor,
-               rows: torch.Tensor, rows20: torch.Tensor, m1: torch.Tensor, index_t: torch.Tensor,
-               index_d: torch.Tensor, assoc_map: torch.Tensor,
-               kal_in: torch.Tensor, kal_out: torch.Tensor, kal_half: torch.Tensor, gate: float
+               rows: torch.Tensor, rows20: torch.Tensor, m1: torch.Tensor, valid_t: torch.Tensor,
+               index_t: torch.Tensor, index_d: torch.Tensor, kal_in: torch.Tensor, kal_row: torch.Tensor,
+               kal_det: torch.Tensor, kal_out: torch.Tensor, kal_half: torch.Tensor, gate: float
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The association and the Kalman update: (x and p (N, T', 20), misses + 1 after the frame (N, T', 1), the
     detections not associated (N, D') bool) from the (N, T', 21) track rows (``rows20``, ``m1``: their columns
-    0-19 and 20) and the (N, D', 6) detections, ``index_t`` (1, T', 1) and ``index_d`` (1, 1, D') their numbers,
-    ``n_t`` and ``n_d`` ((1,) int64) T' and D'.
+    0-19 and 20, ``valid_t``: m1 > 0.5, the slots holding a track) and the (N, D', 6) detections, ``n_t`` and
+    ``n_d`` ((1,) int64) T' and D', ``index_t`` (1, T, 1) and ``index_d`` (1, 1, D) the track and detection numbers
+    (T >= T', D >= D': the general path slices them to T' and D', so that the other frames do not).
 
     Scripted: one ONNX ``If`` on ``go`` ((1,) bool: some env has a track and some env a detection), so that the
     frames where no pair can exist (no track or no detection: 32% of ``bench act``'s frames of dqn-mixed, 57% of
     drqn-mixed's, ``scripts/frame_kinds.py``) skip the cost, the association and the update: every track then
     misses, every detection is born. Inside it a second ``If`` takes :func:`_one_pair` where there is one track
-    slot and one detection slot (another 30% of dqn-mixed's frames, 19% of dqn-fast's).
+    slot and one detection slot (another 30% of dqn-mixed's frames, 19% of dqn-fast's). The general path
+    computes every pair's update terms once (:func:`_pair_terms`): their S^-1 and nu give the costs, and the
+    assigned pairs' updates are picked from them (:func:`_pair_update`), 9 nodes fewer than a pairwise cost of
+    its own and an update of each track's picked detection (session 14).
     """
     if bool(go):
         if bool(torch.maximum(n_t, n_d) == 1):
-            return _one_pair(det, dvalid, rows, rows20, m1, kal_in, kal_out, kal_half, gate)
-        cost = _pair_cost(det, rows, assoc_map)
-        live = (cost <= gate) & (m1 > 0.5) & dvalid.unsqueeze(1)      # nu^T S^-1 nu within the gate (NaN: False)
-        assign = _best_rounds(cost, live, index_t, index_d)                       # (N, T', D')
+            return _one_pair(det, dvalid, rows, rows20, m1, valid_t, kal_in, kal_out, kal_half, gate)
+        inv, p_c, nu_pm, cost = _pair_terms(det, rows, kal_row, kal_det)
+        live = (cost <= gate) & valid_t & dvalid.unsqueeze(1)         # nu^T S^-1 nu within the gate (NaN: False)
+        tracks, dets = torch.ops.uavnav.head(index_t, n_t, 1), torch.ops.uavnav.head(index_d, n_d, 2)
+        assign = _best_rounds(cost, live, tracks, dets)                           # (N, T', D')
         af = assign.to(torch.float64)
         used = af.amax(2, keepdim=True) > 0.5                                    # (N, T', 1)
-        upd = _kalman(torch.matmul(af, det), rows, rows20, used, kal_in, kal_out, kal_half)
+        upd = _pair_update(af, inv, p_c, nu_pm, rows20, used, kal_out, kal_half)
         return upd, torch.where(used, 1.0, m1 + 1.0), dvalid & (af.amax(1) < 0.5)
     return rows20, m1 + 1.0, dvalid
 
 
-def _wall_block(clear: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, known: torch.Tensor, ahead: torch.Tensor,
-                radius: float, size: float, reach: float) -> torch.Tensor:
+def _wall_block(clear: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, pos3: torch.Tensor, org3: torch.Tensor,
+                ahead: torch.Tensor, radius: float, size: float, reach: float) -> torch.Tensor:
     """``clear`` (N, 16) with -1e9 where the heading's steps ``ahead`` (16, 2) leave the airspace on a fixed axis
-    (``org``: NaN where not fixed, ``known``: where fixed); ``reach``: more than any step's length on an axis.
+    (``org``: NaN where not fixed; ``pos3``, ``org3``: ``pos`` and ``org`` as (N, 1, 2)); ``reach``: more than any
+    step's length on an axis.
 
     Scripted: one ONNX ``If`` that skips the check where the UAV is farther than ``reach`` from every fixed wall
-    (most frames): no heading can leave the airspace then. (NaN, an axis not fixed, compares False.)
+    (most frames): no heading can leave the airspace then. A comparison with NaN (an axis not fixed) is False, so
+    the unknown axes need no mask, in the condition or in the check.
     """
     ap = org + pos
     if bool(((ap < radius + reach) | (ap > size - radius - reach)).any()):
-        a = (pos.unsqueeze(1) + ahead) + org.unsqueeze(1)                                # (N, 16, 2)
-        # > 0 exactly where a < r or a > size - r (the planner's not (a >= r and a <= size - r))
-        out = torch.maximum(radius - a, a - (size - radius))
-        blocked = torch.where(known.unsqueeze(1), out, -1.0).amax(2) > 0.0               # on a fixed axis
-        clear = torch.where(blocked, -1e9, clear)
+        a = (pos3 + ahead) + org3                                   # (N, 16, 2), the planner's sum in its order
+        out = (a < radius) | (a > size - radius)                    # the planner's not (a >= r and a <= size - r)
+        clear = torch.where(out.any(2), -1e9, clear)
     return clear
 
 
@@ -634,10 +669,8 @@ class TrackFrontEnd(nn.Module):
         for name, m in {**_sector_tables(s, self.range_std ** 2), **_row_maps(self.birth_vel_std ** 2),
                         **_kalman_maps()}.items():
             buf(name, m)
-        assoc = np.zeros((ROW, 6))                                    # x, y, -p00, -p01, -p10, -p11
-        for c, (col, sign) in enumerate(((0, 1.0), (1, 1.0), (4, -1.0), (5, -1.0), (8, -1.0), (9, -1.0))):
-            assoc[col, c] = sign
-        buf("assoc_map", assoc)
+        buf("kal_row", _kalman_maps()["kal_in"][:ROW])                # kal_in's track-row part and detection part
+        buf("kal_det", _kalman_maps()["kal_in"][ROW:])
         buf("clear_map", _clear_map(self.horizon, self.widen))
         buf("slots_t", np.arange(1, t + 1).reshape(1, t, 1), torch.int64)
         buf("slots_all", np.arange(1, t + s + 1).reshape(1, t + s, 1), torch.int64)   # the mid state's slots
@@ -713,7 +746,7 @@ class TrackFrontEnd(nn.Module):
         n_d, n_t = torch.clamp(c_d, min=1), torch.clamp(c_t, min=1)                  # as _used gives them
         # 3. association, update, misses, births, on the slots in use
         head = _Head.apply
-        index = (head(self.index_t, n_t, 1), head(self.index_d, n_d, 2))
+        index = (self.index_t, self.index_d)                                         # sliced where needed
         mid, n_mid = self._track_update(head(det, n_d, 1), head(dvalid, n_d, 1), head(rows.to(_F64), n_t, 1), index,
                                         torch.minimum(c_d, c_t) > 0, (n_t, n_d), with_n=True)
         # 4. clearances over every track, then the wall check
@@ -775,9 +808,11 @@ class TrackFrontEnd(nn.Module):
         if n is None:
             n = (torch.tensor([t]), torch.tensor([d]))
         rows20, m1 = torch.split(rows, [20, 1], dim=2)
-        upd, m1n, birth = _associate(go, n[0], n[1], det, dvalid, rows, rows20, m1, index[0], index[1],
-                                     self.assoc_map, self.kal_in, self.kal_out, self.kal_half, float(self.gate))
-        keep = (m1 > 0.5) & (m1n < self.max_misses + 1.5)
+        valid_t = m1 > 0.5
+        upd, m1n, birth = _associate(go, n[0], n[1], det, dvalid, rows, rows20, m1, valid_t, index[0], index[1],
+                                     self.kal_in, self.kal_row, self.kal_det, self.kal_out, self.kal_half,
+                                     float(self.gate))
+        keep = valid_t & (m1n < self.max_misses + 1.5)
         born = torch.matmul(det, self.det_row) + self.birth_row                      # (N, D', 21)
         mask = torch.cat([keep[..., 0], birth], 1)
         n_mid = _used(mask)
@@ -789,7 +824,7 @@ class TrackFrontEnd(nn.Module):
         tracks' m1 (N, T, 1): misses + 1), as :func:`_associate` computes them (for ``scripts/bench_front_end.py``'s
         parts)."""
         m1 = rows[..., 20:]
-        return _pair_cost(det, rows, self.assoc_map), (m1 > 0.5) & dvalid[:, None, :], m1
+        return _pair_terms(det, rows, self.kal_row, self.kal_det)[3], (m1 > 0.5) & dvalid[:, None, :], m1
 
     @staticmethod
     def _pack(mask, rows, slots):
@@ -801,10 +836,11 @@ class TrackFrontEnd(nn.Module):
         return torch.matmul((dest[:, None, :] == slots).to(_F64), rows)
 
     def _wall_check(self, clear, pos, org, known):
-        """``clear`` with -1e9 where the heading's next ``wall_frames`` steps leave the airspace on a fixed axis."""
+        """``clear`` with -1e9 where the heading's next ``wall_frames`` steps leave the airspace on a fixed axis
+        (``known``: where ``org`` is fixed; ``org`` is NaN elsewhere, which is all the check needs)."""
         if self.wall_frames > 0:
-            clear = _wall_block(clear, pos, org, known, self.ahead, float(self.uav_radius), float(self.size),
-                                float(self.wall_frames * self.uav_speed + 1.0))
+            clear = _wall_block(clear, pos, org, pos[:, None, :], org[:, None, :], self.ahead,
+                                float(self.uav_radius), float(self.size), float(self.wall_frames * self.uav_speed + 1.0))
         return clear
 
     def _clearance(self, pos, rows):
