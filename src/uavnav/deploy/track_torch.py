@@ -797,7 +797,8 @@ class TrackFrontEnd(nn.Module):
     def _track_update(self, det, dvalid, rows, index=None, go=None, n=None, with_n: bool = False):
         """Association, Kalman update, misses and births: the track rows (N, K, 21) after the frame (K: the slots in
         use, the kept tracks in order, then the births) from the (N, T', 21) tracks and (N, D', 6) detections;
-        ``index``: their numbers (1, T', 1) and (1, 1, D'), as :func:`_mutual_best` takes them; ``go`` (1,) bool:
+        ``index``: their numbers (1, >= T', 1) and (1, 1, >= D') (sliced to T', D' where the general association needs
+        them); ``go`` (1,) bool:
         False if no pair can exist (see :func:`_associate`; None: True); ``n``: (T', D') as (1,) int64 tensors
         (None: from the shapes); ``with_n``: (rows, K as a (1,) int64 tensor)."""
         t, d = rows.shape[1], det.shape[1]
@@ -839,8 +840,9 @@ class TrackFrontEnd(nn.Module):
         """``clear`` with -1e9 where the heading's next ``wall_frames`` steps leave the airspace on a fixed axis
         (``known``: where ``org`` is fixed; ``org`` is NaN elsewhere, which is all the check needs)."""
         if self.wall_frames > 0:
+            reach = float(self.wall_frames * self.uav_speed + 1.0)
             clear = _wall_block(clear, pos, org, pos[:, None, :], org[:, None, :], self.ahead,
-                                float(self.uav_radius), float(self.size), float(self.wall_frames * self.uav_speed + 1.0))
+                                float(self.uav_radius), float(self.size), reach)
         return clear
 
     def _clearance(self, pos, rows):
