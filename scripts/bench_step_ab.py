@@ -12,6 +12,11 @@ judged. So each file gets
 ``--sessions`` sessions, created in ABBA order, and every round times every session in a shuffled order; the figure
 of a file is the median over its sessions and rounds of the per-pass p50, and ``b_over_a`` their ratio.
 ``a_over_a`` is the same ratio between the two halves of A's sessions: the noise floor of the comparison.
+``--paired`` (for a box whose speed changes during the run: in session 14 this one's halved for minutes at a time,
+and the per-session figures then differ by 20%): each A session is paired with a B session and the two are timed
+call by call, alternating on every frame, so that both see the same speed; ``b_over_a`` is the median over pairs
+of p50(B) / p50(A), ``a_over_a`` the same between pairs of A sessions. Each call then follows the other file's, so
+both run with their caches disturbed: the figure compares the two, it is not either's steady-state latency.
 Needs torch, onnx and onnxruntime (``uavnav[deploy]``).
 """
 
@@ -48,6 +53,26 @@ def _pass(sess, feeds: list[dict]) -> float:
     return float(np.median(ns)) / 1e3
 
 
+def _paired(x, y, rounds: int) -> float:
+    """p50(y) / p50(x) of two (session, feeds) alternating call by call (x y y x ... on each frame in turn), so
+    that the machine's speed changes (on this box its speed can halve for minutes at a time) hit both alike."""
+    (sx, fx), (sy, fy) = x, y
+    runs = [(sx._sess.run, [o.name for o in sx.get_outputs()], fx), (sy._sess.run, [o.name for o in sy.get_outputs()],
+                                                                     fy)]
+    ns = np.empty((2, rounds * len(fx)))
+    k = 0
+    for _ in range(rounds):
+        for t in range(len(fx)):
+            order = (0, 1) if t % 2 == 0 else (1, 0)
+            for i in order:
+                run, outs, f = runs[i]
+                t0 = time.perf_counter_ns()
+                run(outs, f[t], None)
+                ns[i, k] = time.perf_counter_ns() - t0
+            k += 1
+    return float(np.median(ns[1]) / np.median(ns[0]))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("model", help="the model directory both files were exported from")
@@ -56,6 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=1500, help="frames timed per pass (default 1500)")
     ap.add_argument("--sessions", type=int, default=4, help="sessions per file, created in ABBA order (default 4)")
     ap.add_argument("--rounds", type=int, default=6, help="passes over every session (default 6)")
+    ap.add_argument("--paired", action="store_true", help="time A and B call by call, alternating, in session pairs "
+                    "(A/A: two A sessions the same way); for a box whose speed changes during the run")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     a = ap.parse_args(argv)
     for name in ("a", "b"):
@@ -82,6 +109,17 @@ def main(argv: list[str] | None = None) -> int:
             if not np.allclose(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64), rtol=1e-12,
                                atol=tol, equal_nan=True):
                 raise SystemExit(f"{a.a} and {a.b} give different outputs")
+    if a.paired:
+        sa_all = [(x[1], x[2]) for x in fed if x[0] == 0]
+        sb_all = [(x[1], x[2]) for x in fed if x[0] == 1]
+        ba = [_paired(x, y, a.rounds) for x, y in zip(sa_all, sb_all)]
+        aa = [_paired(sa_all[j], sa_all[j + 1], a.rounds) for j in range(0, len(sa_all) - 1, 2)]
+        out = {"model": a.model, "a": a.a, "b": a.b, "frames": a.frames, "sessions": a.sessions, "rounds": a.rounds,
+               "paired": True, "b_over_a": round(float(np.median(ba)), 3), "a_over_a": round(float(np.median(aa)), 3),
+               "b_over_a_per_pair": [round(v, 3) for v in ba], "a_over_a_per_pair": [round(v, 3) for v in aa]}
+        print(json.dumps(out) if a.json else f"paired: B / A {out['b_over_a']} (per pair {out['b_over_a_per_pair']}); "
+              f"A / A {out['a_over_a']} (per pair {out['a_over_a_per_pair']})")
+        return 0
     rng = np.random.default_rng(0)
     p50 = [[] for _ in fed]
     for _ in range(a.rounds):

@@ -66,8 +66,10 @@ import numpy as np
 
 from uavnav.agents import registry
 from uavnav.deploy import FORMAT
+from uavnav.deploy.graph_pass import ANY_OPSET, fold_any
 
-OPSET = 17
+OPSET = 20
+"""The ONNX opset of the exported step: 20 for the bool ``ReduceMax`` that ``graph_pass.fold_any`` writes."""
 SUPPORTED = registry.EXPORTABLE
 """The algorithms this module exports (from ``uavnav.agents.registry``)."""
 
@@ -800,6 +802,8 @@ def export_onnx(model_dir: Any, out: Any, opset: int = OPSET, check: bool = True
             torch.onnx.export(module, args, str(raw), input_names=input_names, output_names=output_names,
                               dynamic_axes=dynamic, opset_version=opset, dynamo=False, do_constant_folding=True)
         model = onnx.load(str(raw))
+    if opset >= ANY_OPSET:
+        fold_any(model)                                       # each any() in one node (see graph_pass)
     model.doc_string = (f"uavnav {agent.algo} policy step (greedy): obs + state -> action, q, next state. "
                         "See metadata_props.")
     model.producer_name = "uavnav"
