@@ -152,8 +152,8 @@ def _rounds(cost: torch.Tensor, assign: torch.Tensor) -> torch.Tensor:
         dets = torch.arange(d).view(1, 1, d)
         tracks = torch.arange(t).view(1, t, 1)
         while bool(cost.min() < math.inf):
-            row_first = torch.argmin(cost, dim=2).unsqueeze(2)  # (N, T, 1): first on ties
-            col_first = torch.argmin(cost, dim=1).unsqueeze(1)  # (N, 1, D): first on ties
+            row_first = torch.argmin(cost, dim=2, keepdim=True)  # (N, T, 1): first on ties
+            col_first = torch.argmin(cost, dim=1, keepdim=True)  # (N, 1, D): first on ties
             take = (dets == row_first) & (tracks == col_first) & (cost < math.inf)
             assign = assign | take
             tf = take.to(torch.float64)
@@ -188,8 +188,8 @@ def _best_rounds(cost: torch.Tensor, live: torch.Tensor, tracks: torch.Tensor, d
     """:func:`_mutual_best` on the pairs ``live`` (N, T, D) bool, ``tracks`` (1, T, 1) and ``dets`` (1, 1, D) the
     track and detection numbers."""
     cost = torch.where(live, cost, math.inf)
-    row_first = torch.argmin(cost, dim=2).unsqueeze(2)
-    col_first = torch.argmin(cost, dim=1).unsqueeze(1)
+    row_first = torch.argmin(cost, dim=2, keepdim=True)          # (N, T, 1): first on ties; one ArgMin node
+    col_first = torch.argmin(cost, dim=1, keepdim=True)          # (N, 1, D)
     take = (dets == row_first) & (tracks == col_first) & live
     tf = take.to(torch.float64)
     cost = torch.where((tf.amax(2, keepdim=True) + tf.amax(1, keepdim=True)) > 0.5, math.inf, cost)
@@ -343,15 +343,17 @@ def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int, slots: torch.Tensor
     """``pack``'s capacity rule on (N, K) kept tracks: with more than t, the t nearest (stable on equal distances);
     ``slots`` (1,) int64: K, the slots in use (no more can be kept).
 
-    Scripted: two ONNX ``If`` nodes, so that the count runs only where K > t and the (N, K, K) ranking only in the
-    rare frames that have more than t tracks.
+    Scripted: an ONNX ``If`` on K > t holding a second on the count, so that most frames run one ``If`` (no
+    count: K <= t), the count runs only where K > t and the (N, K, K) ranking only in the rare frames that have
+    more than t tracks (session 14: one ``If`` in most frames, where an ``and`` of the two tests made two).
     """
-    if bool(slots > t) and bool(keep.long().sum(1).max() > t):
-        ids = torch.arange(keep.shape[1])
-        before = (dist[:, None, :] < dist[:, :, None]) | ((dist[:, None, :] == dist[:, :, None])
-                                                          & (ids[None, None, :] < ids[None, :, None]))
-        rank = (keep[:, None, :] & before).long().sum(2)                             # among the kept, stable
-        keep = keep & (rank < t)
+    if bool(slots > t):
+        if bool(keep.long().sum(1).max() > t):
+            ids = torch.arange(keep.shape[1])
+            before = (dist[:, None, :] < dist[:, :, None]) | ((dist[:, None, :] == dist[:, :, None])
+                                                              & (ids[None, None, :] < ids[None, :, None]))
+            rank = (keep[:, None, :] & before).long().sum(2)                         # among the kept, stable
+            keep = keep & (rank < t)
     return keep
 
 
