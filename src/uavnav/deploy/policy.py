@@ -206,6 +206,8 @@ class OnnxPolicy:
         inner = getattr(sess, "_sess", None)
         self._run = inner.run if inner is not None and hasattr(inner, "run") else sess.run
         self._run_bound = getattr(inner, "run_with_iobinding", None)
+        # one RunOptions for every call: onnxruntime builds a default one per call given None (~0.6 us on this box)
+        self._run_options = _ort().RunOptions()
         out_meta = {o.name: o for o in sess.get_outputs()}
         self._out_types = {k: _ORT_TYPES.get(o.type) for k, o in out_meta.items()}
         self._out_shapes = {k: list(o.shape) for k, o in out_meta.items()}
@@ -273,7 +275,7 @@ class OnnxPolicy:
                 j = pool.free(i) if i >= 0 else -1
                 if j >= 0:
                     np.copyto(pool.obs, x)
-                    self._run_bound(pool.binding(i, j), None)
+                    self._run_bound(pool.binding(i, j), self._run_options)
                     out = self._last = pool.sets[j]
                     a = out["action"]
                     return (int(a[0]) if single else a.copy()), {k: out[o] for k, o in pool.pairs}
@@ -282,7 +284,7 @@ class OnnxPolicy:
         if feed is None:
             feed = self._checked_state(state, n)
         feed["obs"] = x
-        res = self._run(self.output_names, feed, None)
+        res = self._run(self.output_names, feed, self._run_options)
         self._last = dict(zip(self.output_names, res))
         a = res[self._action_index]
         return (int(a[0]) if single else a), {k: res[i] for i, k in self._next_index}
