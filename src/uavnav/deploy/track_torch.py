@@ -143,11 +143,14 @@ def _asin(x: torch.Tensor) -> torch.Tensor:
     return torch.where(high, math.pi / 2 - 2.0 * y, y)
 
 
-def _rounds(cost: torch.Tensor, assign: torch.Tensor) -> torch.Tensor:
-    """The association's later rounds (see :func:`_mutual_best`), scripted: an ONNX ``If`` that skips them when the
-    first round left no live pair (most frames), holding the ``Loop`` of the rounds for the frames that need more.
-    A pair is live while its cost is finite, so "any live pair" is ``cost.min() < inf``: one ``ReduceMin``."""
-    if bool(cost.min() < math.inf):
+def _rounds(cost: torch.Tensor, assign: torch.Tensor, blocked: torch.Tensor, live: torch.Tensor) -> torch.Tensor:
+    """The association's later rounds (see :func:`_mutual_best`) after the first round's pairs ``assign``, the pairs
+    ``blocked`` (N, T, D) by them (their rows and columns) and the ``live`` pairs, scripted: an ONNX ``If`` that
+    skips them when the first round left no live pair unblocked (most frames; a bool test, the costs with the
+    blocked pairs dropped being made only inside), holding the ``Loop`` of the rounds for the frames that need more.
+    A pair is live while its cost is finite, so inside "any live pair" is ``cost.min() < inf``: one ``ReduceMin``."""
+    if bool((live & ~blocked).any()):
+        cost = torch.where(blocked, math.inf, cost)
         t, d = cost.shape[1], cost.shape[2]
         dets = torch.arange(d).view(1, 1, d)
         tracks = torch.arange(t).view(1, t, 1)
@@ -156,8 +159,7 @@ def _rounds(cost: torch.Tensor, assign: torch.Tensor) -> torch.Tensor:
             col_first = torch.argmin(cost, dim=1, keepdim=True)  # (N, 1, D): first on ties
             take = (dets == row_first) & (tracks == col_first) & (cost < math.inf)
             assign = assign | take
-            tf = take.to(torch.float64)
-            cost = torch.where((tf.amax(2, keepdim=True) + tf.amax(1, keepdim=True)) > 0.5, math.inf, cost)
+            cost = torch.where(take.any(2, keepdim=True) | take.any(1, keepdim=True), math.inf, cost)
     return assign
 
 
@@ -191,9 +193,7 @@ def _best_rounds(cost: torch.Tensor, live: torch.Tensor, tracks: torch.Tensor, d
     row_first = torch.argmin(cost, dim=2, keepdim=True)          # (N, T, 1): first on ties; one ArgMin node
     col_first = torch.argmin(cost, dim=1, keepdim=True)          # (N, 1, D)
     take = (dets == row_first) & (tracks == col_first) & live
-    tf = take.to(torch.float64)
-    cost = torch.where((tf.amax(2, keepdim=True) + tf.amax(1, keepdim=True)) > 0.5, math.inf, cost)
-    return _rounds(cost, take)
+    return _rounds(cost, take, take.any(2, keepdim=True) | take.any(1, keepdim=True), live)
 
 
 with warnings.catch_warnings():     # scripted, not traced: a traced loop would keep the probe's round count
