@@ -308,19 +308,22 @@ class _Head(torch.autograd.Function):
         return g.op("Slice", x, start, n, g.op("Constant", value_t=torch.tensor([int(axis)], dtype=torch.int64)))
 
 
-def _mirror(xy: torch.Tensor, v: torch.Tensor, a: torch.Tensor, org: torch.Tensor, over: torch.Tensor,
-            under: torch.Tensor, flip: torch.Tensor, lo: float, hi: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """The planner's mirroring at the known walls, (xy, v) (N, K, 2) after it: on an axis where any track ``flip``s,
-    every track's coordinate becomes its absolute one ``a`` (mirrored if outside) minus ``org``, as the planner
-    computes it; flipped velocities change sign.
+def _mirror(pred: torch.Tensor, xy: torch.Tensor, v: torch.Tensor, a: torch.Tensor, org: torch.Tensor,
+            over: torch.Tensor, under: torch.Tensor, flip: torch.Tensor, lo: float, hi: float
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The planner's mirroring at the known walls: (the predicted rows ``pred`` (N, K, 21), their xy (N, K, 2))
+    after it: on an axis where any track ``flip``s, every track's coordinate becomes its absolute one ``a``
+    (mirrored if outside) minus ``org``, as the planner computes it; flipped velocities change sign.
 
-    Scripted: one ONNX ``If``, so that the frames where no track crosses a known wall (nearly all) skip it.
+    Scripted: one ONNX ``If``, so that the frames where no track crosses a known wall (nearly all) skip it, rows and
+    all (the rows are put together again only inside).
     """
     if bool(flip.any()):
         a2 = torch.where(over | under, torch.where(over, 2 * hi, 2 * lo) - a, a)  # mirrored where outside
         xy = torch.where(flip.any(1, keepdim=True), a2 - org, xy)                 # the whole row, per axis
         v = torch.where(flip, -v, v)
-    return xy, v
+        pred = torch.cat([xy, v, pred[:, :, 4:]], 2)
+    return pred, xy
 
 
 def _spread(two: torch.Tensor, dist: torch.Tensor, rad: float, one: float) -> torch.Tensor:
@@ -340,8 +343,8 @@ def _spread(two: torch.Tensor, dist: torch.Tensor, rad: float, one: float) -> to
 
 
 def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int, slots: torch.Tensor) -> torch.Tensor:
-    """``pack``'s capacity rule on (N, K) kept tracks: with more than t, the t nearest (stable on equal distances);
-    ``slots`` (1,) int64: K, the slots in use (no more can be kept).
+    """``pack``'s capacity rule on (N, K, 1) kept tracks at ``dist`` (N, K, 1): with more than t, the t nearest
+    (stable on equal distances); ``slots`` (1,) int64: K, the slots in use (no more can be kept).
 
     Scripted: an ONNX ``If`` on K > t holding a second on the count, so that most frames run one ``If`` (no
     count: K <= t), the count runs only where K > t and the (N, K, K) ranking only in the rare frames that have
@@ -349,11 +352,12 @@ def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int, slots: torch.Tensor
     """
     if bool(slots > t):
         if bool(keep.long().sum(1).max() > t):
-            ids = torch.arange(keep.shape[1])
-            before = (dist[:, None, :] < dist[:, :, None]) | ((dist[:, None, :] == dist[:, :, None])
-                                                              & (ids[None, None, :] < ids[None, :, None]))
-            rank = (keep[:, None, :] & before).long().sum(2)                         # among the kept, stable
-            keep = keep & (rank < t)
+            k2, d2 = keep[:, :, 0], dist[:, :, 0]
+            ids = torch.arange(k2.shape[1])
+            before = (d2[:, None, :] < d2[:, :, None]) | ((d2[:, None, :] == d2[:, :, None])
+                                                          & (ids[None, None, :] < ids[None, :, None]))
+            rank = (k2[:, None, :] & before).long().sum(2)                           # among the kept, stable
+            keep = (k2 & (rank < t)).unsqueeze(2)
     return keep
 
 
@@ -682,6 +686,7 @@ class TrackFrontEnd(nn.Module):
         buf("ahead", self.wall_frames * self.uav_speed * UNIT_HEADINGS)
         buf("step_xy", (self.uav_speed * UNIT_HEADINGS).T.reshape(2, 1, NUM_HEADINGS, 1))   # (x/y, 1, 16, 1)
         buf("inf", math.inf)
+        buf("nan", math.nan)
         h = self.horizon                                              # the horizon frames as one axis
         buf("hk_lo", np.array([float(k) for k in range(h)]).reshape(h, 1, 1))
         buf("hk_hi", np.array([float(k + 1) for k in range(h)]).reshape(h, 1, 1))
@@ -777,9 +782,12 @@ class TrackFrontEnd(nn.Module):
         s, rad = self.num_sectors, self.obstacle_radius
         start = torch.where(obstacle, s, self.ks).amin(1, keepdim=True)            # first free sector (s: none)
         key = torch.remainder(self.ks - start, s)                                    # walk position
-        # with no free sector, every obstacle sector is a group of its own
-        link = obstacle & obstacle[:, self.nxt] & (torch.abs(r[:, self.nxt] - r) < self.group_tol) & (start < s)
-        head = obstacle & ~link[:, self.prv]
+        # with no free sector, every obstacle sector is a group of its own. The readings of the obstacle sectors
+        # only (NaN elsewhere): a difference with a NaN compares False, so "both sectors are obstacles" needs no
+        # nodes of its own; a link implies its next sector is an obstacle, so a head is obstacle xor linked-into
+        r_ob = torch.where(obstacle, r, self.nan)
+        link = (torch.abs(r_ob[:, self.nxt] - r_ob) < self.group_tol) & (start < s)
+        head = torch.logical_xor(obstacle, link[:, self.prv])
         # the group walked from k: sectors k .. k + first, first = the first j whose link breaks (every row
         # has one: a free sector's link never holds, and with none free no link does)
         first = torch.argmin(link[:, self.roll_t].to(_F64), dim=2, keepdim=True)     # (N, S, 1): first 0
@@ -831,12 +839,13 @@ class TrackFrontEnd(nn.Module):
 
     @staticmethod
     def _pack(mask, rows, slots):
-        """The rows where ``mask`` (N, M) is set, in order, in the slots ``slots`` (1, K, 1) numbers 1 .. K (the
-        rest zeros): a product with a 0/1 selection matrix, each output one source row plus exact zeros (finite
-        rows only)."""
+        """The rows where ``mask`` (N, M) or (N, M, 1) is set, in order, in the slots ``slots`` (1, K, 1) numbers
+        1 .. K (the rest zeros): a product with a 0/1 selection matrix, each output one source row plus exact zeros
+        (finite rows only)."""
         ml = mask.long()
         dest = torch.cumsum(ml, 1) * ml                                              # 1-based slot, 0: none
-        return torch.matmul((dest[:, None, :] == slots).to(_F64), rows)
+        across = dest.transpose(1, 2) if dest.dim() == 3 else dest[:, None, :]      # (N, 1, M)
+        return torch.matmul((across == slots).to(_F64), rows)
 
     def _wall_check(self, clear, pos, org, known):
         """``clear`` with -1e9 where the heading's next ``wall_frames`` steps leave the airspace on a fixed axis
@@ -896,10 +905,9 @@ class TrackFrontEnd(nn.Module):
         a = xy + org
         over, under = a > hi, a < lo
         flip = (over | under) & valid                                                # (N, K, 2)
-        xy, v = _mirror(xy, v, a, org, over, under, flip, lo, hi)
-        pred = torch.cat([xy, v, pred[..., 4:]], 2)
-        dist = torch.linalg.vector_norm(xy - pos[:, None, :], dim=2)
-        keep = valid[..., 0] & (dist <= self.range + 2 * self.obstacle_radius + 25.0)
+        pred, xy = _mirror(pred, xy, v, a, org, over, under, flip, lo, hi)     # (v: noise_row leaves it as it is)
+        dist = torch.linalg.vector_norm(xy - pos[:, None, :], dim=2, keepdim=True)  # (N, K, 1), as valid
+        keep = valid & (dist <= self.range + 2 * self.obstacle_radius + 25.0)
         slots = mid[5] if len(mid) > 5 else torch.tensor([rows.shape[1]])           # the slots in use
         keep = _nearest(keep, dist, t, slots)
         out = self._pack(keep, pred, self.slots_t)
