@@ -478,16 +478,18 @@ def _reshape0(x: torch.Tensor, shape: list[int]) -> torch.Tensor:
 def _kalman_maps() -> dict[str, np.ndarray]:
     """The Kalman update's constant 0/1 (and -1) matrices, exact products (one term, or a sum of two):
 
-    ``kal_in`` (27, 26) on [track row (21), detection (6)]: S = P[:2, :2] + R (a, b, c, d), its adjugate
-    (d, -b, -c, a), P[:, :2] (row-major, 8), then [nu | P[:2, :]] (2 x 5, row-major: nu = z - x[:2]);
+    ``kal_in`` (27, 26) on [track row (21), detection (6)]: S = P[:2, :2] + R as (a, b) and (d, -c), so that
+    det S = a d + b (-c) is one product and one sum (a d - b c to the bit), its adjugate (d, -b, -c, a),
+    P[:, :2] (row-major, 8), then [nu | P[:2, :]] (2 x 5, row-major: nu = z - x[:2]);
     ``kal_out`` (20, 20) from the step K [nu | P[:2, :]] (4 x 5, row-major) to the row's x (+ K nu) and
     p (- K P[:2, :]); ``kal_half`` (20, 20): 0.5 (I + the transpose of p), so that the row times it is x and
     0.5 (p + p^T) (0.5 p_ij + 0.5 p_ji rounds once, like 0.5 (p_ij + p_ji); the diagonal's entry is 1)."""
     f = _pcol
     z0 = ROW                                # the detection's columns: z0, z1, r00, r01, r10, r11
     m_in = np.zeros((ROW + 6, 26))
-    for c, (i, j) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
-        m_in[f(i, j), c] = m_in[z0 + 2 + c, c] = 1.0                              # a, b, c, d
+    for c, (src, sign) in enumerate(((0, 1.0), (1, 1.0), (3, 1.0), (2, -1.0))):    # a, b, d, -c
+        i, j = divmod(src, 2)
+        m_in[f(i, j), c] = m_in[z0 + 2 + src, c] = sign
     for c, (src, sign) in enumerate(((3, 1.0), (1, -1.0), (2, -1.0), (0, 1.0))):   # d, -b, -c, a
         i, j = divmod(src, 2)
         m_in[f(i, j), 4 + c] = m_in[z0 + 2 + src, 4 + c] = sign
@@ -513,8 +515,8 @@ def _kalman_terms(zr: torch.Tensor, rows: torch.Tensor, m_in: torch.Tensor
     """The Kalman update's S^-1 (N, K, 2, 2), P[:, :2] (N, K, 8) and [nu | P[:2, :]] (N, K, 2, 5) of the track rows
     and their detections ``zr`` (see :func:`_kalman_maps`)."""
     lin = torch.matmul(torch.cat([rows, zr], 2), m_in)                           # (N, K, 26)
-    a, b, c, d, adj, p_c, nu_p = torch.split(lin, [1, 1, 1, 1, 4, 8, 10], dim=2)
-    inv = _reshape0(adj / (a * d - b * c), [0, -1, 2, 2])                         # S^-1
+    ab, dc, adj, p_c, nu_p = torch.split(lin, [2, 2, 4, 8, 10], dim=2)
+    inv = _reshape0(adj / (ab * dc).sum(2, keepdim=True), [0, -1, 2, 2])          # S^-1 = adj S / det S
     return inv, p_c, _reshape0(nu_p, [0, -1, 2, 5])
 
 
@@ -535,8 +537,8 @@ def _pair_terms(det: torch.Tensor, rows: torch.Tensor, m_row: torch.Tensor, m_de
     ``kal_in``'s rows of the track row and of the detection; each column of ``kal_in`` holds at most one entry of
     each, so the track part plus the detection part is the one-rounding sum ``[row, det] @ kal_in`` gives."""
     lin = torch.matmul(rows, m_row).unsqueeze(2) + torch.matmul(det, m_det).unsqueeze(1)     # (N, T, D, 26)
-    a, b, c, d, adj, p_c, nu_p = torch.split(lin, [1, 1, 1, 1, 4, 8, 10], dim=3)
-    inv = _reshape0(adj / (a * d - b * c), [0, 0, -1, 2, 2])                                  # S^-1
+    ab, dc, adj, p_c, nu_p = torch.split(lin, [2, 2, 4, 8, 10], dim=3)
+    inv = _reshape0(adj / (ab * dc).sum(3, keepdim=True), [0, 0, -1, 2, 2])                   # S^-1
     nu_pm = _reshape0(nu_p, [0, 0, -1, 2, 5])
     nu = torch.narrow(nu_pm, 4, 0, 1)                                                         # (N, T, D, 2, 1)
     cost = _reshape0(torch.matmul(torch.matmul(nu.transpose(3, 4), inv), nu), [0, 0, -1])
