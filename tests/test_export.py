@@ -412,6 +412,9 @@ def test_export_and_bench_cli(tmp_path, capsys):
               "torch_batch8_steps_per_s", "onnx_batch8_steps_per_s", "torch_threads"):
         assert k in b, k
     assert b["batch"] == 1 and b["ratio"] == pytest.approx(b["onnx_us_p50"] / b["torch_us_p50"], rel=1e-2)
+    assert len(b["round_ratios"]) == 2 and all(
+        r == pytest.approx(o / t, rel=1e-2) for r, o, t in zip(b["round_ratios"], b["round_onnx_us_p50"],
+                                                               b["round_torch_us_p50"]))
     with pytest.raises(ValueError, match="holds a drqn policy"):
         bench_act(ROOT / "models" / "dqn-fast", onnx=out, steps=5)
     parser_help = subprocess.run([sys.executable, "-m", "uavnav.cli", "bench", "act", "--help"], capture_output=True,

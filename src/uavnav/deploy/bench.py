@@ -21,7 +21,9 @@ allocated by onnxruntime each call) on the same frames, its state reset at the s
 (``policy._Pool``), as a flight stack's loop would run it. ``loadavg_1min_at_start``: the machine's load when
 the run started (on a shared 2-core box other jobs' preemptions show in the p99s); ``realtime=True``
 (``--realtime``) times both under SCHED_FIFO, as a flight stack runs its control loop, so that they do not
-(``scheduler`` says which ran).
+(``scheduler`` says which ran). ``round_torch_us_p50``, ``round_onnx_us_p50``, ``round_ratios``: the same per round
+(the frames of each round, torch's then onnxruntime's, back to back): on a shared box whose speed changes from
+minute to minute they show how far one run's ratio can move.
 """
 
 from __future__ import annotations
@@ -140,6 +142,10 @@ def bench_act(model: str | Path, onnx: str | Path | None = None, steps: int = 20
     out = _figures(agent, model, onnx, steps, rounds, batch, us, bt)
     out.update({"loadavg_1min_at_start": load0, "scheduler": sched})
     out["ratio"] = round(out["onnx_us_p50"] / out["torch_us_p50"], 3)
+    # per round (each round's chunk of frames, torch then onnx back to back): how the machine's state moved them
+    out["round_torch_us_p50"] = [_pct(v / 1000.0, 50) for v in lat["torch"]]
+    out["round_onnx_us_p50"] = [_pct(v / 1000.0, 50) for v in lat["onnx"]]
+    out["round_ratios"] = [round(o / t, 3) for o, t in zip(out["round_onnx_us_p50"], out["round_torch_us_p50"])]
     out[f"batch{batch}_ratio"] = round(out[f"onnx_batch{batch}_steps_per_s"]
                                        / out[f"torch_batch{batch}_steps_per_s"], 3)
     return out
