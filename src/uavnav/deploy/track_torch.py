@@ -287,8 +287,8 @@ def _used(mask: torch.Tensor) -> torch.Tensor:
 
 
 def _count(mask: torch.Tensor) -> torch.Tensor:
-    """(1,) int64: the most set entries any row of ``mask`` (N, M) bool has (0 if none)."""
-    return mask.long().sum(1).amax(0, keepdim=True)
+    """(1,) int64: the most set entries any row of ``mask`` (N, M) or (N, M, 1) bool has (0 if none)."""
+    return mask.long().sum(list(range(1, mask.dim()))).amax(0, keepdim=True)
 
 
 class _Head(torch.autograd.Function):
@@ -570,7 +570,8 @@ def _one_pair(det: torch.Tensor, dvalid: torch.Tensor, rows: torch.Tensor, rows2
     cost = torch.matmul(torch.matmul(nu.transpose(2, 3), inv), nu)               # (N, 1, 1, 1)
     live = (_reshape0(cost, [0, 0, -1]) <= gate) & valid_t & dvalid.unsqueeze(1)   # (N, 1, 1); NaN: False
     upd = _kalman_apply(inv, p_c, nu_pm, rows20, live, kal_out, kal_half)
-    return upd, torch.where(live, 1.0, m1 + 1.0), dvalid & torch.logical_not(_reshape0(live, [0, -1]))
+    # the births (N, D', 1) as live's (N, 1, 1): D' = 1
+    return upd, torch.where(live, 1.0, m1 + 1.0), dvalid.unsqueeze(1) & torch.logical_not(live)
 
 
 def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torch.Tensor, dvalid: torch.Tensor,
@@ -603,8 +604,8 @@ def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torc
         af = assign.to(torch.float64)
         used = af.amax(2, keepdim=True) > 0.5                                    # (N, T', 1)
         upd = _pair_update(af, inv, p_c, nu_pm, rows20, used, kal_out, kal_half)
-        return upd, torch.where(used, 1.0, m1 + 1.0), dvalid & (af.amax(1) < 0.5)
-    return rows20, m1 + 1.0, dvalid
+        return upd, torch.where(used, 1.0, m1 + 1.0), (dvalid & (af.amax(1) < 0.5)).unsqueeze(2)
+    return rows20, m1 + 1.0, dvalid.unsqueeze(2)
 
 
 def _wall_block(clear: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, pos3: torch.Tensor, org3: torch.Tensor,
@@ -827,7 +828,7 @@ class TrackFrontEnd(nn.Module):
                                      float(self.gate))
         keep = valid_t & (m1n < self.max_misses + 1.5)
         born = torch.matmul(det, self.det_row) + self.birth_row                      # (N, D', 21)
-        mask = torch.cat([keep[..., 0], birth], 1)
+        mask = torch.cat([keep, birth], 1)                                           # (N, T' + D', 1)
         n_mid = _used(mask)
         out = self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _Head.apply(self.slots_all, n_mid, 1))
         return (out, n_mid) if with_n else out
