@@ -48,18 +48,21 @@ class _Pool:
         self.sess, self.outputs, self.pairs = sess, outputs, pairs        # pairs: (state input, its output)
         self.obs = np.zeros((n, width), dtype=np.float32)
         self.sets: list[dict[str, np.ndarray]] = []
+        self.arrays: list[tuple[np.ndarray, ...]] = []       # each set's arrays (the refcount test's)
         self.binds: dict[tuple[int, int], Any] = {}
         self.first = pairs[0][1] if pairs else None
         self._base = None
 
-    def _refs(self, arrays: dict[str, np.ndarray]) -> int:
-        return max(sys.getrefcount(a) for a in arrays.values())
+    def _refs(self, i: int) -> int:
+        return max(map(sys.getrefcount, self.arrays[i]))
 
     def new(self) -> int:
         """A new set of outputs (uninitialised); its index."""
-        self.sets.append({name: np.empty(shape, dtype=dt) for name, shape, dt in self.outputs})
+        out = {name: np.empty(shape, dtype=dt) for name, shape, dt in self.outputs}
+        self.sets.append(out)
+        self.arrays.append(tuple(out.values()))
         if self._base is None:
-            self._base = self._refs(self.sets[-1])               # the pool's own references
+            self._base = self._refs(len(self.sets) - 1)          # the pool's own references
         return len(self.sets) - 1
 
     def index_of(self, state: dict) -> int:
@@ -75,8 +78,8 @@ class _Pool:
     def free(self, exclude: int) -> int:
         """A set nothing outside the pool refers to (a new one while fewer than ``SETS``), other than ``exclude``;
         -1 if none."""
-        for i, out in enumerate(self.sets):
-            if i != exclude and self._refs(out) <= self._base:
+        for i in range(len(self.sets)):
+            if i != exclude and self._refs(i) <= self._base:
                 return i
         return self.new() if len(self.sets) < self.SETS else -1
 
