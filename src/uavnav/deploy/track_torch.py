@@ -3,7 +3,7 @@
 :class:`TrackFrontEnd` computes what the Layered-RQN agent's front end computes each frame
 (``clearances`` then ``advance``, with the acting state packed to ``max_tracks`` tracks between frames),
 on a batch of N envs, with tensor ops only (no ``.item()``), so that ``torch.onnx.export(...,
-opset_version=17, dynamo=False)`` (the exporter ``deploy/export.py`` uses) turns it into one graph with a
+opset_version=20, dynamo=False)`` (the exporter ``deploy/export.py`` uses) turns it into one graph with a
 dynamic batch axis that onnxruntime runs on CPU. Everything is float64.
 
 Written for onnxruntime at batch 1, where a node costs ~0.25-0.4 us before any work and a broadcast or a
@@ -49,7 +49,12 @@ p50 8% lower (``python scripts/bench_front_end.py --against`` session 11's ``tra
 ``_wall_block``, the second one in ``_fix_walls`` and ``_nearest``'s, the origin carried with its NaN, the
 prediction as one product) 270 -> 200 nodes at the top level (the rest inside branches a frame takes or not); its
 effect is measured on the whole exported step (``README.md``, ``scripts/bench_step_ab.py``), as the frames that
-skip the association are what moves the p50.
+skip the association are what moves the p50; session 14 (the general association from every pair's update terms,
+the wall check and the links without masks of their own, NaN comparing False; the track and detection numbers
+sliced only in the general path, ``uavnav::head``; det S as one product and one sum; the mirroring returning whole
+rows; ``_nearest``'s tests nested; the kept tracks, the births and the mid mask as (N, M, 1); and, in
+``uavnav.deploy.graph_pass``, each ``any`` as one bool ``ReduceMax``) 227 -> 211 top-level nodes for dqn-mixed's
+step, 486 -> 447 with the branches, the step 4-5% faster (``scripts/bench_step_ab.py --paired``, README.md).
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
