@@ -5,7 +5,8 @@
 For each op below, a graph of ``--nodes`` copies of the node, all reading the same inputs, their outputs joined by one
 ``Concat``, is timed (bare ``InferenceSession.run``, ``uavnav.deploy.policy.session_options``, graph optimisations
 off so that nothing is merged or folded) against the same graph made of ``Identity`` nodes; the figure is the
-difference per node, in microseconds: what a node of that kind costs beyond the cheapest node there is. Rounds
+difference per node, in microseconds: what a node of that kind costs beyond the cheapest node there is; the line
+"Identity itself" is what an ``Identity`` node costs (2n of them against n). Rounds
 alternate the graphs, and each figure is the median over rounds of the per-round p50. The shapes are the front
 end's at batch 1 (16 sectors, a few tracks, float64). Needs onnx and onnxruntime.
 """
@@ -108,7 +109,20 @@ def measure(n: int, rounds: int, calls: int = 2000) -> dict:
             pair.append(s)
         built.append((name, inputs, pair))
     res: dict[str, list[float]] = {name: [] for name, _, _ in built}
+    v = np.random.default_rng(0).random((1, 16))               # the Identity node itself: 2n of them against n
+    ident = [ort.InferenceSession(_model({"a": v}, None, {}, k, True), so, providers=["CPUExecutionProvider"])
+             for k in (n, 2 * n)]
+    res["Identity itself (2n against n)"] = []
     for _ in range(rounds):
+        t = []
+        for s in ident:
+            run, ns = s._sess.run, np.empty(calls)
+            for i in range(calls):
+                t0 = time.perf_counter_ns()
+                run(["out"], {"a": v}, None)
+                ns[i] = time.perf_counter_ns() - t0
+            t.append(float(np.median(ns)))
+        res["Identity itself (2n against n)"].append((t[1] - t[0]) / n / 1e3)
         for name, feed, (base, op) in built:
             t = []
             for s in (base, op):
