@@ -25,9 +25,10 @@ Written for onnxruntime at batch 1, where a node costs ~0.25-0.4 us before any w
   exist (``_associate``; no track or no detection: every track misses, every detection is born), inside it one
   track slot with one detection slot as one small update (``_one_pair``) and the association's later rounds
   (``_rounds``: an ``If`` holding the ``Loop``, the first round being plain nodes); the wall-signature fix
-  (``_fix_walls``: once every axis is fixed, or where no wall's nearest sector reads anything), the wall check
-  (``_wall_block``: the UAV farther than its steps from every fixed wall), the two-sector asin (``_spread``), the
-  mirroring (``_mirror``) and the capacity ranking (``_nearest``: only where more than T slots are in use). An
+  (``_fix_walls``: once every axis is fixed, or where no wall's nearest sector reads anything), the two-sector asin
+  (``_spread``), the mirroring (``_mirror``) and the capacity ranking (``_nearest``: only where more than T slots
+  are in use). The wall check (``_wall_block``) had an ``If`` of its own in session 13; without it (session 14: the
+  check runs in 60-67% of the frames, and its test cost 4 nodes) the step is 0-1.5% faster. An
   ``If`` around the Kalman update alone cost more than it saved (sessions 10 and 11: the update runs in most
   frames); the one around the cost, the association and the update together pays (session 13, below), one
   around the detections (where no sector reads an obstacle) did not: the DQN family's p50 frames all have
@@ -613,27 +614,20 @@ def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torc
     return rows20, m1 + 1.0, dvalid.unsqueeze(2)
 
 
-def _wall_block(clear: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, pos3: torch.Tensor, org3: torch.Tensor,
-                ahead: torch.Tensor, radius: float, size: float, reach: float) -> torch.Tensor:
+def _wall_block(clear: torch.Tensor, pos3: torch.Tensor, org3: torch.Tensor, ahead: torch.Tensor, radius: float,
+                size: float) -> torch.Tensor:
     """``clear`` (N, 16) with -1e9 where the heading's steps ``ahead`` (16, 2) leave the airspace on a fixed axis
-    (``org``: NaN where not fixed; ``pos3``, ``org3``: ``pos`` and ``org`` as (N, 1, 2)); ``reach``: more than any
-    step's length on an axis.
-
-    Scripted: one ONNX ``If`` that skips the check where the UAV is farther than ``reach`` from every fixed wall
-    (most frames): no heading can leave the airspace then. A comparison with NaN (an axis not fixed) is False, so
-    the unknown axes need no mask, in the condition or in the check.
-    """
-    ap = org + pos
-    if bool(((ap < radius + reach) | (ap > size - radius - reach)).any()):
-        a = (pos3 + ahead) + org3                                   # (N, 16, 2), the planner's sum in its order
-        out = (a < radius) | (a > size - radius)                    # the planner's not (a >= r and a <= size - r)
-        clear = torch.where(out.any(2), -1e9, clear)
-    return clear
+    (``pos3``: the UAV's position, ``org3``: the origin, NaN where not fixed, both (N, 1, 2)). A comparison with NaN
+    (an axis not fixed) is False, so the unknown axes need no mask. Plain nodes: an ``If`` that skipped the check
+    where the UAV was far from every fixed wall cost more than it saved (session 14: the check runs in 60-67% of
+    ``bench act``'s frames, ``scripts/bench_step_ab.py --paired`` 0.985-0.999 without it)."""
+    a = (pos3 + ahead) + org3                                       # (N, 16, 2), the planner's sum in its order
+    out = (a < radius) | (a > size - radius)                        # the planner's not (a >= r and a <= size - r)
+    return torch.where(out.any(2), -1e9, clear)
 
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)
-    _wall_block = torch.jit.script(_wall_block)
     _associate = torch.jit.script(_associate)
     _nearest = torch.jit.script(_nearest)
     _mirror = torch.jit.script(_mirror)
@@ -859,9 +853,8 @@ class TrackFrontEnd(nn.Module):
         """``clear`` with -1e9 where the heading's next ``wall_frames`` steps leave the airspace on a fixed axis
         (``known``: where ``org`` is fixed; ``org`` is NaN elsewhere, which is all the check needs)."""
         if self.wall_frames > 0:
-            reach = float(self.wall_frames * self.uav_speed + 1.0)
-            clear = _wall_block(clear, pos, org, pos[:, None, :], org[:, None, :], self.ahead,
-                                float(self.uav_radius), float(self.size), reach)
+            clear = _wall_block(clear, pos[:, None, :], org[:, None, :], self.ahead, float(self.uav_radius),
+                                float(self.size))
         return clear
 
     def _clearance(self, pos, rows):
