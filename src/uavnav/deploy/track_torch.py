@@ -54,8 +54,9 @@ skip the association are what moves the p50; session 14 (the general association
 the wall check and the links without masks of their own, NaN comparing False; the track and detection numbers
 sliced only in the general path, ``uavnav::head``; det S as one product and one sum; the mirroring returning whole
 rows; ``_nearest``'s tests nested; the kept tracks, the births and the mid mask as (N, M, 1); and, in
-``uavnav.deploy.graph_pass``, each ``any`` as one bool ``ReduceMax``) 227 -> 211 top-level nodes for dqn-mixed's
-step, 486 -> 447 with the branches, the step 4-5% faster (``scripts/bench_step_ab.py --paired``, README.md).
+``uavnav.deploy.graph_pass``, each ``any`` as one bool ``ReduceMax``; the wall check as plain nodes) 227 -> 213
+top-level nodes for dqn-mixed's step, 486 -> 441 with the branches, the step about 5% faster
+(``scripts/bench_step_ab.py --paired``, README.md).
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
