@@ -84,7 +84,7 @@ def _parts(fe, obs, state, folder: Path) -> dict:
     r = obs[:, :s].double() * fe.range
     with torch.no_grad():
         rows = fe.rows(x, p, mis, t)
-        org, known, obstacle = fe._walls(r, pos, origin)
+        org, _, obstacle = fe._walls(r, pos, origin)
         det, dv = fe._detections(r, obstacle, pos)
         cost, valid, _ = fe._cost(det, dv, rows)
         af = _mutual_best(cost, fe.gate, valid).double()
@@ -104,7 +104,7 @@ def _parts(fe, obs, state, folder: Path) -> dict:
                    (zr, rows, used)),
         "pack": (lambda k, b: (fe._pack(k, b, _slots(k, fe.slots_all)),), (keep, both)),
         "clearance": (lambda pos, mid: (fe._clearance(pos, mid),), (pos, mid)),
-        "wall_check": (lambda c, pos, o, k: (fe._wall_check(c, pos, o, k),), (cl, pos, org, known)),
+        "wall_check": (lambda c, pos, o: (fe._wall_check(c, pos, o),), (cl, pos, org)),
         "predict": (lambda pos, o, mid, a: fe.predict((pos, o, mid), a),
                     (pos, origin, mid, torch.zeros(len(pos), dtype=torch.int64))),
     }

@@ -283,12 +283,12 @@ def _clear_map(horizon: int, gain: float = 1.0) -> np.ndarray:
 def _slots(mask: torch.Tensor, numbers: torch.Tensor) -> torch.Tensor:
     """(1, n, 1) int64 slot numbers 1 .. n for :meth:`TrackFrontEnd._pack`, n as in :func:`_used`, taken from
     ``numbers``, a constant (1, M, 1) of 1 .. M (one ``Slice``, no ``Range``)."""
-    return _Head.apply(numbers, _used(mask), 1)
+    return _head(numbers, _used(mask), 1)
 
 
 def _used(mask: torch.Tensor) -> torch.Tensor:
     """n ((1,) int64): the slots the rows of ``mask`` (N, M) bool use, used slots first in every row, n = the most
-    any row uses, at least 1 (a data-dependent size: ``_Head.apply(x, n, 1)`` is ``x[:, :n]``, and the stages
+    any row uses, at least 1 (a data-dependent size: ``_head(x, n, 1)`` is ``x[:, :n]``, and the stages
     after it work on the slots in use, not on all M)."""
     return torch.clamp(_count(mask), min=1)
 
@@ -296,23 +296,6 @@ def _used(mask: torch.Tensor) -> torch.Tensor:
 def _count(mask: torch.Tensor) -> torch.Tensor:
     """(1,) int64: the most set entries any row of ``mask`` (N, M) or (N, M, 1) bool has (0 if none)."""
     return mask.long().sum(list(range(1, mask.dim()))).amax(0, keepdim=True)
-
-
-class _Head(torch.autograd.Function):
-    """The first ``n`` ((1,) int64, as :func:`_used` gives it) entries of ``x`` along ``axis``: one ONNX ``Slice``
-    with ``n`` as its end (a traced ``x[:, :n]`` adds an ``Unsqueeze`` of n, and a slice to a traced size the
-    ``Shape`` nodes that compute it)."""
-
-    @staticmethod
-    def forward(ctx, x, n, axis):
-        with warnings.catch_warnings():          # traced, the Slice below is what the graph holds, not this int
-            warnings.simplefilter("ignore", torch.jit.TracerWarning)
-            return x.narrow(axis, 0, int(n.reshape(-1)[0]))
-
-    @staticmethod
-    def symbolic(g, x, n, axis):
-        start = g.op("Constant", value_t=torch.tensor([0], dtype=torch.int64))
-        return g.op("Slice", x, start, n, g.op("Constant", value_t=torch.tensor([int(axis)], dtype=torch.int64)))
 
 
 def _mirror(pred: torch.Tensor, xy: torch.Tensor, v: torch.Tensor, a: torch.Tensor, org: torch.Tensor,
@@ -422,63 +405,61 @@ class _Rows(torch.autograd.Function):
         return g.op("GatherND", x, g.op("Unsqueeze", index, axis), batch_dims_i=1)
 
 
-def _define_reshape0() -> None:
-    """``torch.ops.uavnav.reshape0(x, shape)``: ``x`` reshaped to ``shape``, where a 0 keeps x's size on that axis
-    (ONNX ``Reshape``'s rule; one -1 at most, and the exporter's shape inference needs one beside a 0), exported as
-    one ``Reshape`` with a constant shape, where a traced
-    ``reshape(x.shape[0], ...)`` would add the nodes that compute the shape. An operator, not an autograd
-    ``Function``, so that scripted code (the ``If`` branches) can call it too."""
+def _define_op(name: str, schema: str, impl, symbolic) -> None:
+    """``torch.ops.uavnav.<name>``: an operator with the eager ``impl`` and the ONNX ``symbolic``. An operator, not
+    an autograd ``Function``, so that scripted code (the ``If`` branches) can call it too; defined once (a reloaded
+    module finds it there)."""
     try:
-        if torch.ops.uavnav.reshape0 is not None:                       # defined already (this module reloaded)
+        if getattr(torch.ops.uavnav, name) is not None:
             return
     except (AttributeError, RuntimeError):
         pass
-    torch.library.define("uavnav::reshape0", "(Tensor x, int[] shape) -> Tensor")
-
-    @torch.library.impl("uavnav::reshape0", "CompositeExplicitAutograd")
-    def _impl(x, shape):
-        return x.reshape([x.shape[i] if d == 0 else d for i, d in enumerate(shape)]).clone()
-
-    def _symbolic(g, x, shape):
-        from torch.onnx import symbolic_helper
-
-        dims = symbolic_helper._get_const(shape, "is", "shape")
-        return g.op("Reshape", x, g.op("Constant", value_t=torch.tensor(list(dims), dtype=torch.int64)))
-
-    torch.onnx.register_custom_op_symbolic("uavnav::reshape0", _symbolic, 17)
+    torch.library.define(f"uavnav::{name}", schema)
+    torch.library.impl(f"uavnav::{name}", "CompositeExplicitAutograd")(impl)
+    torch.onnx.register_custom_op_symbolic(f"uavnav::{name}", symbolic, 17)
 
 
-def _define_head() -> None:
-    """``torch.ops.uavnav.head(x, n, axis)``: :class:`_Head` as an operator, so that scripted code (the ``If``
-    branches) can slice to the slots in use itself: one ``Slice`` that only the branch that needs it runs. Like ONNX
-    ``Slice``, an ``n`` beyond the axis takes it whole."""
-    try:
-        if torch.ops.uavnav.head is not None:                           # defined already (this module reloaded)
-            return
-    except (AttributeError, RuntimeError):
-        pass
-    torch.library.define("uavnav::head", "(Tensor x, Tensor n, int axis) -> Tensor")
-
-    @torch.library.impl("uavnav::head", "CompositeExplicitAutograd")
-    def _impl(x, n, axis):
-        return x.narrow(axis, 0, min(int(n.reshape(-1)[0]), x.shape[axis])).clone()
-
-    def _symbolic(g, x, n, axis):
-        from torch.onnx import symbolic_helper
-
-        dim = symbolic_helper._get_const(axis, "i", "axis")
-        return g.op("Slice", x, g.op("Constant", value_t=torch.tensor([0], dtype=torch.int64)), n,
-                    g.op("Constant", value_t=torch.tensor([int(dim)], dtype=torch.int64)))
-
-    torch.onnx.register_custom_op_symbolic("uavnav::head", _symbolic, 17)
+def _reshape0_impl(x, shape):
+    return x.reshape([x.shape[i] if d == 0 else d for i, d in enumerate(shape)]).clone()
 
 
-_define_reshape0()
-_define_head()
+def _reshape0_symbolic(g, x, shape):
+    from torch.onnx import symbolic_helper
+
+    dims = symbolic_helper._get_const(shape, "is", "shape")
+    return g.op("Reshape", x, g.op("Constant", value_t=torch.tensor(list(dims), dtype=torch.int64)))
+
+
+def _head_impl(x, n, axis):
+    return x.narrow(axis, 0, min(int(n.reshape(-1)[0]), x.shape[axis])).clone()
+
+
+def _head_symbolic(g, x, n, axis):
+    from torch.onnx import symbolic_helper
+
+    dim = symbolic_helper._get_const(axis, "i", "axis")
+    return g.op("Slice", x, g.op("Constant", value_t=torch.tensor([0], dtype=torch.int64)), n,
+                g.op("Constant", value_t=torch.tensor([int(dim)], dtype=torch.int64)))
+
+
+# reshape0(x, shape): x reshaped to shape, where a 0 keeps x's size on that axis (ONNX Reshape's rule; one -1 at
+# most, and the exporter's shape inference needs one beside a 0), exported as one Reshape with a constant shape,
+# where a reshape(x.shape[0], ...) would add the nodes that compute the shape.
+_define_op("reshape0", "(Tensor x, int[] shape) -> Tensor", _reshape0_impl, _reshape0_symbolic)
+# head(x, n, axis): the first n ((1,) int64, as _used gives it) entries of x along axis, one Slice with n as its
+# end (a traced x[:, :n] adds an Unsqueeze of n, a slice to a traced size the Shape nodes that compute it); like
+# ONNX Slice, an n beyond the axis takes it whole. Scripted branches call it too, so that only the branch that
+# needs a slice runs it.
+_define_op("head", "(Tensor x, Tensor n, int axis) -> Tensor", _head_impl, _head_symbolic)
+
+
+def _head(x: torch.Tensor, n: torch.Tensor, axis: int) -> torch.Tensor:
+    """``x[:, :n]`` along ``axis`` as one ``Slice`` (see ``head`` above)."""
+    return torch.ops.uavnav.head(x, n, axis)
 
 
 def _reshape0(x: torch.Tensor, shape: list[int]) -> torch.Tensor:
-    """``x`` reshaped to ``shape``, 0 = keep this axis (see :func:`_define_reshape0`)."""
+    """``x`` reshaped to ``shape``, 0 = keep this axis (see ``reshape0`` above)."""
     return torch.ops.uavnav.reshape0(x, shape)
 
 
@@ -598,7 +579,7 @@ def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torc
     misses, every detection is born. Inside it a second ``If`` takes :func:`_one_pair` where there is one track
     slot and one detection slot (another 30% of dqn-mixed's frames, 19% of dqn-fast's). The general path
     computes every pair's update terms once (:func:`_pair_terms`): their S^-1 and nu give the costs, and the
-    assigned pairs' updates are picked from them (:func:`_pair_update`), 9 nodes fewer than a pairwise cost of
+    assigned pairs' updates are picked from them (:func:`_pair_update`), 10 nodes fewer than a pairwise cost of
     its own and an update of each track's picked detection (session 14).
     """
     if bool(go):
@@ -755,12 +736,12 @@ class TrackFrontEnd(nn.Module):
         c_d, c_t = _count(dvalid), _count(rows[..., 20] > 0.5)
         n_d, n_t = torch.clamp(c_d, min=1), torch.clamp(c_t, min=1)                  # as _used gives them
         # 3. association, update, misses, births, on the slots in use
-        head = _Head.apply
+        head = _head
         index = (self.index_t, self.index_d)                                         # sliced where needed
         mid, n_mid = self._track_update(head(det, n_d, 1), head(dvalid, n_d, 1), head(rows.to(_F64), n_t, 1), index,
                                         torch.minimum(c_d, c_t) > 0, (n_t, n_d), with_n=True)
         # 4. clearances over every track, then the wall check
-        clear = self._wall_check(self._clearance(pos, mid), pos, org, known)
+        clear = self._wall_check(self._clearance(pos, mid), pos, org)
         return clear, (pos, org, mid, org, known, n_mid)
 
     def _walls(self, r, pos, origin):
@@ -830,7 +811,7 @@ class TrackFrontEnd(nn.Module):
         born = torch.matmul(det, self.det_row) + self.birth_row                      # (N, D', 21)
         mask = torch.cat([keep, birth], 1)                                           # (N, T' + D', 1)
         n_mid = _used(mask)
-        out = self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _Head.apply(self.slots_all, n_mid, 1))
+        out = self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _head(self.slots_all, n_mid, 1))
         return (out, n_mid) if with_n else out
 
     def _cost(self, det, dvalid, rows):
@@ -850,9 +831,9 @@ class TrackFrontEnd(nn.Module):
         across = dest.transpose(1, 2) if dest.dim() == 3 else dest[:, None, :]      # (N, 1, M)
         return torch.matmul((across == slots).to(_F64), rows)
 
-    def _wall_check(self, clear, pos, org, known):
+    def _wall_check(self, clear, pos, org):
         """``clear`` with -1e9 where the heading's next ``wall_frames`` steps leave the airspace on a fixed axis
-        (``known``: where ``org`` is fixed; ``org`` is NaN elsewhere, which is all the check needs)."""
+        (``org``: NaN where not fixed, which is all the check needs to know)."""
         if self.wall_frames > 0:
             clear = _wall_block(clear, pos[:, None, :], org[:, None, :], self.ahead, float(self.uav_radius),
                                 float(self.size))
