@@ -7,8 +7,10 @@ seed 0, one env, after 100 warm-up frames) and, from the agent's own state at ea
 frames by what the track front end's ``If`` nodes (``uavnav.deploy.track_torch``) see: ``no_pair`` (no track or no
 detection: the association and the Kalman update are skipped), ``one_pair`` (one track and one detection: the small
 update), ``more`` (the rest); ``no_obstacle`` (no sector reads an obstacle); ``axis_unknown`` (an axis of the origin
-not fixed yet: the wall signatures are looked at) and ``wall_candidate`` (and a wall on such an axis has its nearest
-sector reading something: they are tested). The p50 of the step lies in the kind that holds the 50th percentile.
+not fixed yet: the wall signatures are looked at), ``wall_candidate`` (and a wall on such an axis has its nearest
+sector reading something: they are tested) and ``near_wall`` (the UAV within its ``wall_frames`` steps, plus one
+metre and its radius, of a fixed wall: where a heading's wall check can block it). The p50 of the step lies in
+the kind that holds the 50th percentile.
 Needs torch (the front end's stages run eagerly).
 """
 
@@ -33,12 +35,16 @@ def kinds(model: str, frames: int) -> dict:
     agent = agents.load(model)
     feeds, _, _ = _frames(agent, frames)
     fe = build_step_module(agent)[0].front
-    tally = {k: 0 for k in ("no_pair", "one_pair", "more", "no_obstacle", "axis_unknown", "wall_candidate")}
+    tally = {k: 0 for k in ("no_pair", "one_pair", "more", "no_obstacle", "axis_unknown", "wall_candidate",
+                            "near_wall")}
+    reach = fe.wall_frames * fe.uav_speed + 1.0 + fe.uav_radius
     with torch.no_grad():
         for f in feeds:
             r = torch.from_numpy(f["obs"][:, :fe.num_sectors]).double() * fe.range
             origin, pos = torch.from_numpy(f["trk_origin"]), torch.from_numpy(f["trk_pos"])
-            _, _, obstacle = fe._walls(r, pos, origin)
+            org, _, obstacle = fe._walls(r, pos, origin)
+            ap = org + pos                                                 # NaN on an axis not fixed: False below
+            tally["near_wall"] += int(bool(((ap < reach) | (ap > fe.size - reach)).any()))
             _, dvalid = fe._detections(r, obstacle, pos)
             nd, nt = int(dvalid.sum()), int((f["trk_rows"][0, :, 20] > 0.5).sum())
             tally["no_pair" if nt == 0 or nd == 0 else "one_pair" if nt == nd == 1 else "more"] += 1

@@ -5,7 +5,8 @@
 Runs the bare ``InferenceSession.run`` (the options ``uavnav.deploy.policy.session_options`` gives, plus
 onnxruntime's profiler) on the frames ``uavnav bench act`` times (the agent flying validation episodes of its
 training scenario from seed 0, one env, each frame fed the agent's own state) and sums the profiler's per-node
-kernel times over them. Prints, per frame on average: the whole ``run`` as the profiler saw it (``run_us``), the
+kernel times over them, and counts the nodes of the optimised graph (at the top level, and with its ``If``/``Loop``
+bodies). Prints, per frame on average: the whole ``run`` as the profiler saw it (``run_us``), the
 time inside node kernels (``kernel_us``, top-level and subgraph nodes alike) and the rest (``between_us``: the
 executor's own work between kernels, which grows with the node count), then the op types and the nodes that cost
 most. The profiler adds its own cost to every node, so the figures are larger than ``bench act``'s; what they
@@ -25,6 +26,7 @@ from pathlib import Path
 
 def profile(model: str, onnx: str | None, frames: int) -> dict:
     """The summed profile (see the module doc): totals per frame and per-op / per-node microseconds per frame."""
+    import onnx as onnx_lib
     import onnxruntime as ort
 
     sys.path.insert(0, str(Path(__file__).parent))
@@ -32,6 +34,7 @@ def profile(model: str, onnx: str | None, frames: int) -> dict:
 
     from uavnav import agents
     from uavnav.deploy.export import export_onnx
+    from uavnav.deploy.graph_pass import count_nodes
     from uavnav.deploy.policy import session_options
 
     agent = agents.load(model)
@@ -43,14 +46,16 @@ def profile(model: str, onnx: str | None, frames: int) -> dict:
         so = session_options()
         so.enable_profiling = True
         so.profile_file_prefix = str(Path(tmp) / "prof")
+        so.optimized_model_filepath = str(Path(tmp) / "optimised.onnx")
         sess = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
+        graph = onnx_lib.load(str(Path(tmp) / "optimised.onnx")).graph
         present = {i.name for i in sess.get_inputs()}
         fs = [{k: v for k, v in f.items() if k in present} for f in feeds]
         outs = [o.name for o in sess.get_outputs()]
         for f in fs:
             sess.run(outs, f)
         events = json.loads(Path(sess.end_profiling()).read_text())
-    return _summary(events, len(fs))
+    return {**_summary(events, len(fs)), "top_level_nodes": len(graph.node), "nodes_with_branches": count_nodes(graph)}
 
 
 def _summary(events: list[dict], n: int) -> dict:
@@ -93,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(s))
         return 0
     print(f"{a.model}: {s['frames']} frames; per frame run {s['run_us']} us = kernels {s['kernel_us']} + between "
-          f"{s['between_us']}; {s['nodes_run_per_frame']} nodes run")
+          f"{s['between_us']}; {s['nodes_run_per_frame']} nodes run; the optimised graph has {s['top_level_nodes']} "
+          f"nodes at the top level, {s['nodes_with_branches']} with its If/Loop bodies")
     print("op types (us per frame):")
     for k, v in list(s["per_op_us"].items())[: a.top]:
         print(f"  {v:8.2f}  {k}")

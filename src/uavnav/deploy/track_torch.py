@@ -28,11 +28,11 @@ Written for onnxruntime at batch 1, where a node costs ~0.25-0.4 us before any w
   (``_fix_walls``: once every axis is fixed, or where no wall's nearest sector reads anything), the two-sector asin
   (``_spread``), the mirroring (``_mirror``) and the capacity ranking (``_nearest``: only where more than T slots
   are in use). The wall check (``_wall_block``) had an ``If`` of its own in session 13; without it (session 14: the
-  check runs in 60-67% of the frames, and its test cost 4 nodes) the step is 0-1.5% faster. An
-  ``If`` around the Kalman update alone cost more than it saved (sessions 10 and 11: the update runs in most
-  frames); the one around the cost, the association and the update together pays (session 13, below), one
-  around the detections (where no sector reads an obstacle) did not: the DQN family's p50 frames all have
-  obstacles, and paid 1-4% for it (``scripts/bench_step_ab.py``, session 13). The scripted code reshapes
+  check runs in 45-71% of the frames, ``scripts/frame_kinds.py``'s ``near_wall``, and its test cost 4 nodes) the step
+  is 0-1.5% faster. An ``If`` around the Kalman update alone cost more than it saved (sessions 10 and 11: the
+  update runs in most frames); the one around the cost, the association and the update together pays (session
+  13, below), one around the detections (where no sector reads an obstacle) did not: the DQN family's p50 frames
+  all have obstacles, and paid 1-4% for it (``scripts/bench_step_ab.py``, session 13). The scripted code reshapes
   through ``torch.ops.uavnav.reshape0`` (one ``Reshape`` with a constant shape, where a scripted
   ``reshape(x.shape[0], ...)`` adds the nodes that compute the shape).
 
@@ -55,8 +55,8 @@ the wall check and the links without masks of their own, NaN comparing False; th
 sliced only in the general path, ``uavnav::head``; det S as one product and one sum; the mirroring returning whole
 rows; ``_nearest``'s tests nested; the kept tracks, the births and the mid mask as (N, M, 1); and, in
 ``uavnav.deploy.graph_pass``, each ``any`` as one bool ``ReduceMax``; the wall check as plain nodes) 227 -> 213
-top-level nodes for dqn-mixed's step, 486 -> 441 with the branches, the step about 5% faster
-(``scripts/bench_step_ab.py --paired``, README.md).
+top-level nodes for dqn-mixed's step, 486 -> 440 with the branches (``scripts/profile_step.py``), the step about 5%
+faster (``scripts/bench_step_ab.py --paired``, README.md).
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
@@ -601,8 +601,9 @@ def _wall_block(clear: torch.Tensor, pos3: torch.Tensor, org3: torch.Tensor, ahe
     """``clear`` (N, 16) with -1e9 where the heading's steps ``ahead`` (16, 2) leave the airspace on a fixed axis
     (``pos3``: the UAV's position, ``org3``: the origin, NaN where not fixed, both (N, 1, 2)). A comparison with NaN
     (an axis not fixed) is False, so the unknown axes need no mask. Plain nodes: an ``If`` that skipped the check
-    where the UAV was far from every fixed wall cost more than it saved (session 14: the check runs in 60-67% of
-    ``bench act``'s frames, ``scripts/bench_step_ab.py --paired`` 0.985-0.999 without it)."""
+    where the UAV was far from every fixed wall cost more than it saved (session 14: the check runs in 45-71% of
+    ``bench act``'s frames, ``scripts/frame_kinds.py``'s ``near_wall``; ``scripts/bench_step_ab.py --paired``
+    0.985-0.999 without it)."""
     a = (pos3 + ahead) + org3                                       # (N, 16, 2), the planner's sum in its order
     out = (a < radius) | (a > size - radius)                        # the planner's not (a >= r and a <= size - r)
     return torch.where(out.any(2), -1e9, clear)
