@@ -427,7 +427,7 @@ def _target_cos_sin(m: Any, obs: Any, memory: Any) -> tuple[Any, Any]:
     o = offset + m.tiny_x
     r = torch.linalg.vector_norm(o, dim=1, keepdim=True)           # one ReduceL2
     covered = torch.cat([torch.clamp(r / m.diag, max=1.0), o / r], dim=1)
-    sensed = torch.cat([t64[:, :1], torch.where(visible, cs, 0.0)], dim=1)
+    sensed = torch.cat([t64[:, :1], cs * visible.double()], dim=1)          # 0 (or -0) where not visible
     return torch.where(visible | torch.isnan(r), sensed, covered).float(), offset
 
 

@@ -671,7 +671,6 @@ class TrackFrontEnd(nn.Module):
         buf("ahead", self.wall_frames * self.uav_speed * UNIT_HEADINGS)
         buf("step_xy", (self.uav_speed * UNIT_HEADINGS).T.reshape(2, 1, NUM_HEADINGS, 1))   # (x/y, 1, 16, 1)
         buf("inf", math.inf)
-        buf("nan", math.nan)
         h = self.horizon                                              # the horizon frames as one axis
         buf("hk_lo", np.array([float(k) for k in range(h)]).reshape(h, 1, 1))
         buf("hk_hi", np.array([float(k + 1) for k in range(h)]).reshape(h, 1, 1))
@@ -765,13 +764,16 @@ class TrackFrontEnd(nn.Module):
         """(det (N, S, 6): world-fixed centre and covariance row by row, valid (N, S)) in detection order (the
         planner's walk from its first free sector), valid slots first; the other slots hold finite values."""
         s, rad = self.num_sectors, self.obstacle_radius
-        start = torch.where(obstacle, s, self.ks).amin(1, keepdim=True)            # first free sector (s: none)
+        ob = obstacle.to(_F64)
+        # the first free sector (0 with none: the walk positions are then 0 .. s - 1 all the same)
+        start = torch.argmin(ob, dim=1, keepdim=True)
         key = torch.remainder(self.ks - start, s)                                    # walk position
         # with no free sector, every obstacle sector is a group of its own. The readings of the obstacle sectors
-        # only (NaN elsewhere): a difference with a NaN compares False, so "both sectors are obstacles" needs no
-        # nodes of its own; a link implies its next sector is an obstacle, so a head is obstacle xor linked-into
-        r_ob = torch.where(obstacle, r, self.nan)
-        link = (torch.abs(r_ob[:, self.nxt] - r_ob) < self.group_tol) & (start < s)
+        # only (inf or NaN elsewhere: r / 0): a difference with either is not below the tolerance, so "both
+        # sectors are obstacles" needs no nodes of its own (a Div costs less than a Where); a link implies its
+        # next sector is an obstacle, so a head is obstacle xor linked-into
+        r_ob = r / ob
+        link = (torch.abs(r_ob[:, self.nxt] - r_ob) < self.group_tol) & (ob.amin(1, keepdim=True) < 0.5)
         head = torch.logical_xor(obstacle, link[:, self.prv])
         # the group walked from k: sectors k .. k + first, first = the first j whose link breaks (every row
         # has one: a free sector's link never holds, and with none free no link does)
