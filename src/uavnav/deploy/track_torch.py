@@ -56,7 +56,10 @@ sliced only in the general path, ``uavnav::head``; det S as one product and one 
 rows; ``_nearest``'s tests nested; the kept tracks, the births and the mid mask as (N, M, 1); and, in
 ``uavnav.deploy.graph_pass``, each ``any`` as one bool ``ReduceMax``; the wall check as plain nodes) 227 -> 213
 top-level nodes for dqn-mixed's step, 486 -> 440 with the branches (``scripts/profile_step.py``), the step about 5%
-faster (``scripts/bench_step_ab.py --paired``, README.md).
+faster (``scripts/bench_step_ab.py --paired``, README.md); session 15 (the first free sector by one ``ArgMin``, the
+obstacle sectors' readings as r / obstacle instead of a ``Where``) about 1% (README.md); handing the update's rows
+to the clearance and the prediction unpacked, with a mask, so that one pack remains (12 nodes fewer), was slower
+(``bench_step_ab.py --paired`` 1.009 on dqn-mixed) and was dropped.
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
