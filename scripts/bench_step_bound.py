@@ -131,9 +131,10 @@ def _sessions(agent, folder: Path) -> dict:
     return out
 
 
-def _frames(agent, frames: int) -> tuple[list, np.ndarray, np.ndarray]:
+def _frames(agent, frames: int, states_out: list | None = None) -> tuple[list, np.ndarray, np.ndarray]:
     """(feeds, obs (frames, 1, W), episode starts (frames, 1)): the frames ``uavnav bench act`` times (seed 0, its
-    100 warm-up frames dropped), each feed the frame's observation and the agent's own state at that frame."""
+    100 warm-up frames dropped), each feed the frame's observation and the agent's own state at that frame;
+    ``states_out`` (a list): those agent states appended to it."""
     from uavnav.deploy.bench import _record
     from uavnav.deploy.export import graph_state
 
@@ -141,6 +142,8 @@ def _frames(agent, frames: int) -> tuple[list, np.ndarray, np.ndarray]:
     xs, starts = _record(agent, agent.spec.scenario or "mixed", 1, 100 + frames, 0, states_out=seen)
     feeds = [{"obs": x.astype(np.float32), **{k: np.ascontiguousarray(v) for k, v in graph_state(agent, st).items()}}
              for x, st in zip(xs, seen)]
+    if states_out is not None:
+        states_out.extend(seen[100:])
     return feeds[100:], xs[100:], starts[100:]
 
 

@@ -79,19 +79,18 @@ def timed(model: str, frames: int, rounds: int) -> dict:
     import numpy as np
     import onnxruntime as ort
 
+    sys.path.insert(0, str(Path(__file__).parent))
+    from bench_step_bound import _frames
+
     from uavnav import agents
     from uavnav.agents.base import torch_threads
-    from uavnav.deploy.bench import _record
-    from uavnav.deploy.export import export_onnx, graph_state
+    from uavnav.deploy.export import export_onnx
     from uavnav.deploy.policy import session_options
 
     agent = agents.load(model)
     torch_threads(int(getattr(agent.config, "torch_threads", 1)))                # as bench act runs it
     seen: list = []
-    xs, _ = _record(agent, agent.spec.scenario or "mixed", 1, 100 + frames, 0, states_out=seen)
-    xs, seen = xs[100:], seen[100:]
-    feeds = [{"obs": x.astype(np.float32), **{k: np.ascontiguousarray(v) for k, v in graph_state(agent, st).items()}}
-             for x, st in zip(xs, seen)]
+    feeds, xs, _ = _frames(agent, frames, states_out=seen)
     labels: list = []
     out = {"model": model, "frames": len(feeds), **_tally(agent, feeds, labels)}
     with tempfile.TemporaryDirectory() as tmp:
