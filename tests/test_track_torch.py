@@ -336,7 +336,7 @@ def test_one_pair_update_is_the_general_association_of_one_track_and_one_detecti
 
     def run(slots: int):
         return _associate(torch.ones(1, dtype=torch.bool), torch.tensor([slots]), torch.tensor([1]), det, dvalid,
-                          rows_t, rows20, m1_t, m1_t > 0.5, *index, fe.kal_in, fe.kal_row, fe.kal_det, fe.kal_out,
+                          rows_t, rows20, m1_t, m1_t > 0.5, *index, fe.kal_in, fe.cost_row, fe.cost_det, fe.kal_out,
                           fe.kal_half, float(fe.gate))
 
     small, general = run(1), run(2)                          # max(n_t, n_d) == 1 takes _one_pair

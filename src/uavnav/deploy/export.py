@@ -361,9 +361,9 @@ def _greedy_heading(q: Any, ring: Any, veto: bool) -> Any:
     a = torch.argmax(q, dim=1)
     if not veto:
         return a
-    ok = ring > 0.0
-    by_q = torch.argmax(torch.where(ok, q, -math.inf), dim=1)
-    return torch.where(ring.amax(dim=1) > 0.0, by_q, torch.argmax(ring, dim=1))         # any clear
+    # one ArgMax: over q where some heading is clear (the others at -inf), over the ring where none is
+    by_q = torch.where(ring > 0.0, q, -math.inf)
+    return torch.argmax(torch.where(ring.amax(dim=1, keepdim=True) > 0.0, by_q, ring), dim=1)
 
 
 def _sighting(m: Any, tgt: Any, memory: Any) -> tuple[Any, Any, Any, Any]:

@@ -59,7 +59,10 @@ top-level nodes for dqn-mixed's step, 486 -> 440 with the branches (``scripts/pr
 faster (``scripts/bench_step_ab.py --paired``, README.md); session 15 (the first free sector by one ``ArgMin``, the
 obstacle sectors' readings as r / obstacle instead of a ``Where``) about 1% (README.md); handing the update's rows
 to the clearance and the prediction unpacked, with a mask, so that one pack remains (12 nodes fewer), was slower
-(``bench_step_ab.py --paired`` 1.009 on dqn-mixed) and was dropped.
+(``bench_step_ab.py --paired`` 1.009 on dqn-mixed) and was dropped; session 16 (one product of the mid rows for the
+clearance and the prediction, ``mid_map``; no link where no sector is free by r / (ob - min ob); the empty slots'
+clearance bar by a division, not a ``Where``; the wall fix's ``If`` with one output; the general association
+updating the tracks, not every pair) 215 -> 211 top-level nodes for dqn-mixed, about 3% (README.md).
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
@@ -354,25 +357,26 @@ def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int, slots: torch.Tensor
     return keep
 
 
-def _fix_walls(r: torch.Tensor, pos: torch.Tensor, origin: torch.Tensor, org: torch.Tensor, known: torch.Tensor,
-               tab: torch.Tensor, wall_ks: torch.Tensor, wall_sks: torch.Tensor, scale_fin: torch.Tensor,
-               scale_seen: torch.Tensor, wall_axis: torch.Tensor, rng: float, tol: float
-               ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The planner's ``_fix_walls`` on (N, 2) origins: an unknown axis fixed from a wall's signature (in wall
-    order; a fix counts at once). ``tab`` (2, 4): each wall's (sign, offset), its fix = sign d + offset.
+def _fix_walls(r: torch.Tensor, pos: torch.Tensor, origin: torch.Tensor, tab: torch.Tensor, wall_ks: torch.Tensor,
+               wall_sks: torch.Tensor, scale_fin: torch.Tensor, scale_seen: torch.Tensor, wall_axis: torch.Tensor,
+               rng: float, tol: float) -> torch.Tensor:
+    """The planner's ``_fix_walls`` on (N, 2) origins: the origin with an unknown axis (NaN) fixed from a wall's
+    signature (in wall order; a fix counts at once). ``tab`` (2, 4): each wall's (sign, offset), its fix = sign d +
+    offset. An axis is known where the origin returned is finite (a fix is), so that the ``If`` has one output.
 
     Scripted: one ONNX ``If`` that skips the signature tests once every axis of the batch is fixed (on recorded
     ``mixed`` frames, all but the first few of an episode), holding a second that skips them where no wall on an
     axis still unknown has its nearest sector reading anything (a signature needs that reading): on ``bench act``'s
     frames of dqn-fast an axis is unknown in 54% of the frames, a candidate in 13% (``scripts/frame_kinds.py``).
     """
-    if bool(torch.isnan(origin.sum())):     # an axis not fixed yet (origin: finite or NaN; known is its negation)
+    org = origin
+    if bool(torch.isnan(origin.sum())):     # an axis not fixed yet (origin: finite or NaN)
         # index_select: one Gather each (a scripted r[:, wall_ks] adds a Slice of the whole of r)
         rk = torch.index_select(r, 1, wall_ks)                                       # (N, 4)
         if bool(((rk < rng - 1e-6) & torch.isnan(torch.index_select(origin, 1, wall_axis))).any()):
-            org, known = _signatures(r, pos, org, known, rk, tab, wall_sks, scale_fin, scale_seen, wall_axis, rng,
-                                     tol)
-    return org, known
+            org = _signatures(r, pos, origin, origin == origin, rk, tab, wall_sks, scale_fin, scale_seen,
+                              wall_axis, rng, tol)[0]
+    return org
 
 
 def _signatures(r: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, known: torch.Tensor, rk: torch.Tensor,
@@ -536,17 +540,14 @@ def _pair_terms(det: torch.Tensor, rows: torch.Tensor, m_row: torch.Tensor, m_de
     return inv, p_c, nu_pm, cost
 
 
-def _pair_update(af: torch.Tensor, inv: torch.Tensor, p_c: torch.Tensor, nu_pm: torch.Tensor,
-                 rows20: torch.Tensor, used: torch.Tensor, m_out: torch.Tensor, m_half: torch.Tensor) -> torch.Tensor:
-    """x and p (N, T, 20) after the update of each track ``used`` (N, T, 1) with the detection ``af`` (N, T, D) 0/1
-    assigns it (the rest as they were): every pair's update from :func:`_pair_terms`' terms, as
-    :func:`_kalman_apply` computes one, then the assigned pair's picked by a product (one 1 among exact zeros:
-    every pair's values are finite, S being positive definite)."""
-    gain = torch.matmul(_reshape0(p_c, [0, 0, -1, 4, 2]), inv)                               # K = P[:, :2] S^-1
-    step = torch.matmul(gain, nu_pm)                                                          # (N, T, D, 4, 5)
-    raw = rows20.unsqueeze(2) + torch.matmul(_reshape0(step, [0, 0, -1, 20]), m_out)         # (N, T, D, 20)
-    pick = _reshape0(torch.matmul(af.unsqueeze(2), torch.matmul(raw, m_half)), [0, 0, -1])   # (N, T, 20)
-    return torch.where(used, pick, rows20)
+def _pair_cost(det: torch.Tensor, rows: torch.Tensor, m_row: torch.Tensor, m_det: torch.Tensor) -> torch.Tensor:
+    """The Mahalanobis cost nu^T S^-1 nu (N, T, D) of every (track, detection) pair, as :func:`_pair_terms` gives
+    it, from ``kal_in``'s columns of S, its adjugate and nu only (``cost_row``, ``cost_det``: 10 of its 26)."""
+    lin = torch.matmul(rows, m_row).unsqueeze(2) + torch.matmul(det, m_det).unsqueeze(1)     # (N, T, D, 10)
+    ab, dc, adj, nu = torch.split(lin, [2, 2, 4, 2], dim=3)
+    inv = _reshape0(adj / (ab * dc).sum(3, keepdim=True), [0, 0, -1, 2, 2])                   # S^-1
+    nu = _reshape0(nu, [0, 0, -1, 2, 1])
+    return _reshape0(torch.matmul(torch.matmul(nu.transpose(3, 4), inv), nu), [0, 0, -1])
 
 
 def _one_pair(det: torch.Tensor, dvalid: torch.Tensor, rows: torch.Tensor, rows20: torch.Tensor, m1: torch.Tensor,
@@ -567,8 +568,8 @@ def _one_pair(det: torch.Tensor, dvalid: torch.Tensor, rows: torch.Tensor, rows2
 
 def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torch.Tensor, dvalid: torch.Tensor,
                rows: torch.Tensor, rows20: torch.Tensor, m1: torch.Tensor, valid_t: torch.Tensor,
-               index_t: torch.Tensor, index_d: torch.Tensor, kal_in: torch.Tensor, kal_row: torch.Tensor,
-               kal_det: torch.Tensor, kal_out: torch.Tensor, kal_half: torch.Tensor, gate: float
+               index_t: torch.Tensor, index_d: torch.Tensor, kal_in: torch.Tensor, cost_row: torch.Tensor,
+               cost_det: torch.Tensor, kal_out: torch.Tensor, kal_half: torch.Tensor, gate: float
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The association and the Kalman update: (x and p (N, T', 20), misses + 1 after the frame (N, T', 1), the
     detections not associated (N, D') bool) from the (N, T', 21) track rows (``rows20``, ``m1``: their columns
@@ -581,20 +582,25 @@ def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torc
     drqn-mixed's, ``scripts/frame_kinds.py``) skip the cost, the association and the update: every track then
     misses, every detection is born. Inside it a second ``If`` takes :func:`_one_pair` where there is one track
     slot and one detection slot (another 30% of dqn-mixed's frames, 19% of dqn-fast's). The general path
-    computes every pair's update terms once (:func:`_pair_terms`): their S^-1 and nu give the costs, and the
-    assigned pairs' updates are picked from them (:func:`_pair_update`), 10 nodes fewer than a pairwise cost of
-    its own and an update of each track's picked detection (session 14).
+    computes every pair's cost (:func:`_pair_cost`), associates, then picks each track's detection by a product
+    and updates the T' tracks as :func:`_one_pair` updates one. Session 14 had computed every pair's update terms
+    and picked the assigned pairs' updates (5 nodes fewer); session 16 went back to updating the tracks only,
+    as the pairs' 2 x 2 products, batched over T' D' pairs, cost more than the nodes (``bench_step_ab.py
+    --paired`` 0.987-0.992, README.md).
     """
     if bool(go):
         if bool(torch.maximum(n_t, n_d) == 1):
             return _one_pair(det, dvalid, rows, rows20, m1, valid_t, kal_in, kal_out, kal_half, gate)
-        inv, p_c, nu_pm, cost = _pair_terms(det, rows, kal_row, kal_det)
+        cost = _pair_cost(det, rows, cost_row, cost_det)
         live = (cost <= gate) & valid_t & dvalid.unsqueeze(1)         # nu^T S^-1 nu within the gate (NaN: False)
         tracks, dets = torch.ops.uavnav.head(index_t, n_t, 1), torch.ops.uavnav.head(index_d, n_d, 2)
         assign = _best_rounds(cost, live, tracks, dets)                           # (N, T', D')
         af = assign.to(torch.float64)
         used = af.amax(2, keepdim=True) > 0.5                                    # (N, T', 1)
-        upd = _pair_update(af, inv, p_c, nu_pm, rows20, used, kal_out, kal_half)
+        # each track's detection (zeros where it has none: its update is computed, finite, and not used), then
+        # the update of T' tracks as _one_pair's, not of every pair (its 2 x 2 products batched over T' D')
+        inv, p_c, nu_pm = _kalman_terms(torch.matmul(af, det), rows, kal_in)
+        upd = _kalman_apply(inv, p_c, nu_pm, rows20, used, kal_out, kal_half)
         return upd, torch.where(used, 1.0, m1 + 1.0), (dvalid & (af.amax(1) < 0.5)).unsqueeze(2)
     return rows20, m1 + 1.0, dvalid.unsqueeze(2)
 
@@ -619,6 +625,20 @@ with warnings.catch_warnings():
     _mirror = torch.jit.script(_mirror)
     _spread = torch.jit.script(_spread)
     _fix_walls = torch.jit.script(_fix_walls)
+
+
+def _maps(s: int, va: float, birth_var: float, horizon: int, widen: float) -> dict[str, np.ndarray]:
+    """The front end's constant tables and maps (:func:`_sector_tables`, :func:`_row_maps`, :func:`_kalman_maps`),
+    ``kal_in``'s track-row and detection parts (``kal_row``, ``kal_det``) and their cost columns (S, its adjugate,
+    nu: ``cost_row``, ``cost_det``), ``clear_map``, and ``mid_map``: the mid rows' product for the clearance and the
+    prediction at once (the clear_map columns, F x and F p F^T, F x's xy and v again, m1), so that one Split hands
+    each stage its columns."""
+    out = {**_sector_tables(s, va), **_row_maps(birth_var), **_kalman_maps()}
+    kal_in, cost_cols, pm = out["kal_in"], [*range(8), 16, 21], out["pred_map"]
+    out.update(kal_row=kal_in[:ROW], kal_det=kal_in[ROW:], cost_row=kal_in[:ROW, cost_cols],
+               cost_det=kal_in[ROW:, cost_cols], clear_map=_clear_map(horizon, widen),
+               mid_map=np.concatenate([_clear_map(horizon, widen), pm, pm[:, :4], np.eye(ROW)[:, 20:]], 1))
+    return out
 
 
 class TrackFrontEnd(nn.Module):
@@ -660,12 +680,9 @@ class TrackFrontEnd(nn.Module):
         buf("roll_t", [[(k + j) % s for j in range(s)] for k in range(s)], torch.int64)     # [k, j] = (k + j) % s
         buf("walk_j", np.arange(s).reshape(1, 1, s), torch.int64)
         buf("ks_s", np.arange(s) * s, torch.int64)
-        for name, m in {**_sector_tables(s, self.range_std ** 2), **_row_maps(self.birth_vel_std ** 2),
-                        **_kalman_maps()}.items():
+        for name, m in _maps(s, self.range_std ** 2, self.birth_vel_std ** 2, self.horizon, self.widen).items():
             buf(name, m)
-        buf("kal_row", _kalman_maps()["kal_in"][:ROW])                # kal_in's track-row part and detection part
-        buf("kal_det", _kalman_maps()["kal_in"][ROW:])
-        buf("clear_map", _clear_map(self.horizon, self.widen))
+        self.mid_split = [5 + self.horizon, ROW, 2, 2, 1]
         buf("slots_t", np.arange(1, t + 1).reshape(1, t, 1), torch.int64)
         buf("slots_all", np.arange(1, t + s + 1).reshape(1, t + s, 1), torch.int64)   # the mid state's slots
         buf("index_t", np.arange(t).reshape(1, t, 1), torch.int64)                   # track and detection numbers
@@ -744,15 +761,16 @@ class TrackFrontEnd(nn.Module):
         mid, n_mid = self._track_update(head(det, n_d, 1), head(dvalid, n_d, 1), head(rows.to(_F64), n_t, 1), index,
                                         torch.minimum(c_d, c_t) > 0, (n_t, n_d), with_n=True)
         # 4. clearances over every track, then the wall check
-        clear = self._wall_check(self._clearance(pos, mid), pos, org)
-        return clear, (pos, org, mid, org, known, n_mid)
+        # one product for the clearance's columns and the prediction's (see mid_map)
+        cols, pred, xy, v, m1 = torch.split(torch.matmul(mid, self.mid_map), self.mid_split, dim=2)
+        clear = self._wall_check(self._clearance_cols(pos, cols), pos, org)
+        return clear, (pos, org, mid, org, known, n_mid, (pred, xy, v, m1))
 
     def _walls(self, r, pos, origin):
         """Wall fixes of the origin and the obstacle sectors: (org (N, 2), known (N, 2), obstacle (N, S))."""
-        known = origin == origin                                                     # False where NaN
-        org, known = _fix_walls(r, pos, origin, origin, known, self.wall_tab, self.wall_ks,
-                                self.wall_sks, self.scale_fin, self.scale_seen, self.wall_axis, self.range,
-                                self.wall_tol)
+        org = _fix_walls(r, pos, origin, self.wall_tab, self.wall_ks, self.wall_sks, self.scale_fin,
+                         self.scale_seen, self.wall_axis, self.range, self.wall_tol)
+        known = org == org                                                           # False where NaN
         a = (org + pos)[:, self.wall_axis]                                           # (N, 4)
         # perp >= 1e-300, not 0, so that an unseen sector's inf scale gives inf (0 * inf would be NaN); the wall
         # is only compared with r + tol, where 1e-300 and 0 give the same answer
@@ -775,8 +793,10 @@ class TrackFrontEnd(nn.Module):
         # only (inf or NaN elsewhere: r / 0): a difference with either is not below the tolerance, so "both
         # sectors are obstacles" needs no nodes of its own (a Div costs less than a Where); a link implies its
         # next sector is an obstacle, so a head is obstacle xor linked-into
-        r_ob = r / ob
-        link = (torch.abs(r_ob[:, self.nxt] - r_ob) < self.group_tol) & (ob.amin(1, keepdim=True) < 0.5)
+        # with none free, ob - 1 = 0 everywhere: r / 0 is inf or NaN in every sector, so no link holds (a Sub
+        # instead of a test and an And)
+        r_ob = r / (ob - ob.amin(1, keepdim=True))
+        link = torch.abs(r_ob[:, self.nxt] - r_ob) < self.group_tol
         head = torch.logical_xor(obstacle, link[:, self.prv])
         # the group walked from k: sectors k .. k + first, first = the first j whose link breaks (every row
         # has one: a free sector's link never holds, and with none free no link does)
@@ -811,7 +831,7 @@ class TrackFrontEnd(nn.Module):
         rows20, m1 = torch.split(rows, [20, 1], dim=2)
         valid_t = m1 > 0.5
         upd, m1n, birth = _associate(go, n[0], n[1], det, dvalid, rows, rows20, m1, valid_t, index[0], index[1],
-                                     self.kal_in, self.kal_row, self.kal_det, self.kal_out, self.kal_half,
+                                     self.kal_in, self.cost_row, self.cost_det, self.kal_out, self.kal_half,
                                      float(self.gate))
         keep = valid_t & (m1n < self.max_misses + 1.5)
         born = torch.matmul(det, self.det_row) + self.birth_row                      # (N, D', 21)
@@ -858,8 +878,12 @@ class TrackFrontEnd(nn.Module):
         products and the norm are one reduction over it (the same two-term sums); the big tensors are
         (N, 2, H, 16, K), broadcast dims leading, so that onnxruntime's element-wise kernels run on long spans.
         """
+        return self._clearance_cols(pos, torch.matmul(rows, self.clear_map))
+
+    def _clearance_cols(self, pos, cols):
+        """:meth:`_clearance` from the rows' ``clear_map`` columns ``cols`` (N, K, 5 + H)."""
         h, r = self.horizon, _reshape0
-        cols = r(torch.matmul(rows, self.clear_map).transpose(1, 2), [0, 0, 1, 1, -1])  # (N, 5 + H, 1, 1, K)
+        cols = r(cols.transpose(1, 2), [0, 0, 1, 1, -1])                             # (N, 5 + H, 1, 1, K)
         p, v, m1, half_var = torch.split(cols, [2, 2, 1, h], dim=1)  # (N, 2, 1, 1, K) x/y; (N, 1 | H, 1, 1, K)
         d0 = r(pos, [0, -1, 1, 1, 1]) - p                                           # (N, 2, 1, 1, K)
         w = v - self.step_xy                                                         # -dv, (N, 2, 1, 16, K)
@@ -871,7 +895,9 @@ class TrackFrontEnd(nn.Module):
         ca = torch.linalg.vector_norm(d0 - u * w, dim=1)                             # (N, H, 16, K)
         widen = torch.clamp(torch.sqrt(torch.clamp(half_var, min=0.0)), max=self.widen_cap)    # gain^2 in the map
         reach = self.uav_radius + self.obstacle_radius + self.margin
-        bar = r(torch.where(m1 > 0.5, widen + reach, -math.inf), [0, 0, 1, -1])     # (N, H, 1, K); -inf: no track
+        # widen + reach where the slot holds a track (m1 >= 1), -inf where it is empty (m1 = 0): -(widen + reach)
+        # over -1 or +0 (a negative over +0 is -inf), so that no Where is needed
+        bar = r(((-reach) - widen) / (0.0 - torch.clamp(m1, max=1.0)), [0, 0, 1, -1])  # (N, H, 1, K)
         return torch.amin(ca - bar, dim=(1, 3))
 
     def predict(self, mid, actions, as_rows: bool = False):
@@ -883,14 +909,16 @@ class TrackFrontEnd(nn.Module):
         pos = pos + self.step[actions]
         # NaN on the axes not known, so that no track flips there (a comparison with NaN is False)
         org = origin[:, None, :]                                                     # (N, 1, 2)
-        pred = torch.matmul(rows, self.pred_map)                                     # x: F x; p: F p F^T
-        v = pred[..., 2:4]
+        if len(mid) > 6:                                          # observe's product: F x, F p F^T, xy, v, m1
+            pred, xy, v, m1 = mid[6]
+        else:
+            pred = torch.matmul(rows, self.pred_map)                                 # x: F x; p: F p F^T
+            xy, v, m1 = pred[..., :2], pred[..., 2:4], rows[..., 20:]
         # vector_norm: one ReduceL2 node, sqrt(vx^2 + vy^2) bit for bit
         qv = torch.linalg.vector_norm(v, dim=2, keepdim=True) * self.drift_std + self.q_floor
-        pred = pred + (qv * qv) * self.noise_row                                     # p22, p33 += qv
-        valid = rows[..., 20:] > 0.5                                                 # (N, K, 1)
+        pred = pred + (qv * qv) * self.noise_row                       # p22, p33 += qv (xy and v as they were)
+        valid = m1 > 0.5                                                             # (N, K, 1)
         lo, hi = self.obstacle_radius, self.size - self.obstacle_radius
-        xy = pred[..., :2]
         a = xy + org
         over, under = a > hi, a < lo
         flip = (over | under) & valid                                                # (N, K, 2)
