@@ -62,7 +62,7 @@ to the clearance and the prediction unpacked, with a mask, so that one pack rema
 (``bench_step_ab.py --paired`` 1.009 on dqn-mixed) and was dropped; session 16 (one product of the mid rows for the
 clearance and the prediction, ``mid_map``; no link where no sector is free by r / (ob - min ob); the empty slots'
 clearance bar by a division, not a ``Where``; the wall fix's ``If`` with one output; the general association
-updating the tracks, not every pair) 215 -> 211 top-level nodes for dqn-mixed, about 3% (README.md).
+updating the tracks, not every pair) 215 -> 211 top-level nodes for dqn-mixed, about 2% (README.md).
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
