@@ -374,15 +374,15 @@ def _fix_walls(r: torch.Tensor, pos: torch.Tensor, origin: torch.Tensor, tab: to
         # index_select: one Gather each (a scripted r[:, wall_ks] adds a Slice of the whole of r)
         rk = torch.index_select(r, 1, wall_ks)                                       # (N, 4)
         if bool(((rk < rng - 1e-6) & torch.isnan(torch.index_select(origin, 1, wall_axis))).any()):
-            org = _signatures(r, pos, origin, origin == origin, rk, tab, wall_sks, scale_fin, scale_seen,
-                              wall_axis, rng, tol)[0]
+            org = _signatures(r, pos, origin, rk, tab, wall_sks, scale_fin, scale_seen, wall_axis, rng, tol)
     return org
 
 
-def _signatures(r: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, known: torch.Tensor, rk: torch.Tensor,
-                tab: torch.Tensor, wall_sks: torch.Tensor, scale_fin: torch.Tensor, scale_seen: torch.Tensor,
-                wall_axis: torch.Tensor, rng: float, tol: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`_fix_walls`' signature tests, ``rk`` (N, 4) the readings of each wall's nearest sector."""
+def _signatures(r: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, rk: torch.Tensor, tab: torch.Tensor,
+                wall_sks: torch.Tensor, scale_fin: torch.Tensor, scale_seen: torch.Tensor, wall_axis: torch.Tensor,
+                rng: float, tol: float) -> torch.Tensor:
+    """:func:`_fix_walls`' signature tests on the origin ``org`` (NaN: an axis not known), ``rk`` (N, 4) the readings
+    of each wall's nearest sector: the origin with the axes they fix."""
     d = rk / wall_sks
     pred = d[:, :, None] * scale_fin                                             # (N, 4, S): each wall at once
     seen = scale_seen & (pred < rng - 0.5)
@@ -393,9 +393,7 @@ def _signatures(r: torch.Tensor, pos: torch.Tensor, org: torch.Tensor, known: to
     fixed = (d * tab[0] + tab[1]) - torch.index_select(pos, 1, wall_axis)        # (N, 4): each wall's fix
     # walls 0, 1 fix axes 0, 1; walls 2, 3 only what is still unknown
     first, second = sign[:, :2], sign[:, 2:]
-    org = torch.where(known, org, torch.where(first, fixed[:, :2], torch.where(second, fixed[:, 2:], org)))
-    known = known | first | second
-    return org, known
+    return torch.where(org == org, org, torch.where(first, fixed[:, :2], torch.where(second, fixed[:, 2:], org)))
 
 
 class _Rows(torch.autograd.Function):
@@ -524,25 +522,12 @@ def _kalman_apply(inv: torch.Tensor, p_c: torch.Tensor, nu_pm: torch.Tensor, row
     return torch.where(used, torch.matmul(raw, m_half), rows20)                   # x, 0.5 (p + p^T)
 
 
-def _pair_terms(det: torch.Tensor, rows: torch.Tensor, m_row: torch.Tensor, m_det: torch.Tensor
-                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The Kalman update's terms for every (track, detection) pair of the (N, T, 21) track rows and the (N, D, 6)
-    detections: S^-1 (N, T, D, 2, 2), P[:, :2] (N, T, D, 8), [nu | P[:2, :]] (N, T, D, 2, 5), and the cost
-    nu^T S^-1 nu (N, T, D) they give (the planner's product, as :func:`_one_pair` takes it). ``m_row``, ``m_det``:
-    ``kal_in``'s rows of the track row and of the detection; each column of ``kal_in`` holds at most one entry of
-    each, so the track part plus the detection part is the one-rounding sum ``[row, det] @ kal_in`` gives."""
-    lin = torch.matmul(rows, m_row).unsqueeze(2) + torch.matmul(det, m_det).unsqueeze(1)     # (N, T, D, 26)
-    ab, dc, adj, p_c, nu_p = torch.split(lin, [2, 2, 4, 8, 10], dim=3)
-    inv = _reshape0(adj / (ab * dc).sum(3, keepdim=True), [0, 0, -1, 2, 2])                   # S^-1
-    nu_pm = _reshape0(nu_p, [0, 0, -1, 2, 5])
-    nu = torch.narrow(nu_pm, 4, 0, 1)                                                         # (N, T, D, 2, 1)
-    cost = _reshape0(torch.matmul(torch.matmul(nu.transpose(3, 4), inv), nu), [0, 0, -1])
-    return inv, p_c, nu_pm, cost
-
-
 def _pair_cost(det: torch.Tensor, rows: torch.Tensor, m_row: torch.Tensor, m_det: torch.Tensor) -> torch.Tensor:
-    """The Mahalanobis cost nu^T S^-1 nu (N, T, D) of every (track, detection) pair, as :func:`_pair_terms` gives
-    it, from ``kal_in``'s columns of S, its adjugate and nu only (``cost_row``, ``cost_det``: 10 of its 26)."""
+    """The Mahalanobis cost nu^T S^-1 nu (N, T, D) of every (track, detection) pair of the (N, T, 21) track rows
+    and the (N, D, 6) detections (the planner's product, as :func:`_one_pair` takes it), from ``kal_in``'s columns of
+    S, its adjugate and nu only (``cost_row``, ``cost_det``: 10 of its 26, the track row's and the detection's parts;
+    each column holds at most one entry of each, so their sum is the one-rounding sum ``[row, det] @ kal_in``
+    gives)."""
     lin = torch.matmul(rows, m_row).unsqueeze(2) + torch.matmul(det, m_det).unsqueeze(1)     # (N, T, D, 10)
     ab, dc, adj, nu = torch.split(lin, [2, 2, 4, 2], dim=3)
     inv = _reshape0(adj / (ab * dc).sum(3, keepdim=True), [0, 0, -1, 2, 2])                   # S^-1
@@ -555,7 +540,7 @@ def _one_pair(det: torch.Tensor, dvalid: torch.Tensor, rows: torch.Tensor, rows2
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`_associate` for one track slot and one detection slot ((N, 1, 21) rows, (N, 1, 6) detections): the
     Kalman update's own S^-1 and nu give the pair's cost, nu^T S^-1 nu (the planner's product, as the general path's
-    :func:`_pair_terms` gives it), and the pair is taken if it is live, without the association or the product that
+    :func:`_pair_cost` gives it), and the pair is taken if it is live, without the association or the product that
     picks each track's detection."""
     inv, p_c, nu_pm = _kalman_terms(det, rows, kal_in)
     nu = torch.narrow(nu_pm, 3, 0, 1)                                            # (N, 1, 2, 1)
@@ -629,15 +614,14 @@ with warnings.catch_warnings():
 
 def _maps(s: int, va: float, birth_var: float, horizon: int, widen: float) -> dict[str, np.ndarray]:
     """The front end's constant tables and maps (:func:`_sector_tables`, :func:`_row_maps`, :func:`_kalman_maps`),
-    ``kal_in``'s track-row and detection parts (``kal_row``, ``kal_det``) and their cost columns (S, its adjugate,
-    nu: ``cost_row``, ``cost_det``), ``clear_map``, and ``mid_map``: the mid rows' product for the clearance and the
+    the track-row and detection parts of ``kal_in``'s cost columns (S, its adjugate, nu: ``cost_row``,
+    ``cost_det``), ``clear_map``, and ``mid_map``: the mid rows' product for the clearance and the
     prediction at once (the clear_map columns, F x and F p F^T, F x's xy and v again, m1), so that one Split hands
     each stage its columns."""
     out = {**_sector_tables(s, va), **_row_maps(birth_var), **_kalman_maps()}
-    kal_in, cost_cols, pm = out["kal_in"], [*range(8), 16, 21], out["pred_map"]
-    out.update(kal_row=kal_in[:ROW], kal_det=kal_in[ROW:], cost_row=kal_in[:ROW, cost_cols],
-               cost_det=kal_in[ROW:, cost_cols], clear_map=_clear_map(horizon, widen),
-               mid_map=np.concatenate([_clear_map(horizon, widen), pm, pm[:, :4], np.eye(ROW)[:, 20:]], 1))
+    kal_in, cost_cols, pm, cm = out["kal_in"], [*range(8), 16, 21], out["pred_map"], _clear_map(horizon, widen)
+    out.update(cost_row=kal_in[:ROW, cost_cols], cost_det=kal_in[ROW:, cost_cols], clear_map=cm,
+               mid_map=np.concatenate([cm, pm, pm[:, :4], np.eye(ROW)[:, 20:]], 1))
     return out
 
 
@@ -737,9 +721,10 @@ class TrackFrontEnd(nn.Module):
 
     def observe(self, obs, pos, origin, x, p, misses):
         """(clear (N, 16), mid): ``clearances`` with the state after the frame as (pos, origin, rows (N, K, 21),
-        org, known, K as a (1,) int64 tensor), K <= T + S the slots in use (at least 1); org (N, 2): the origin
-        after the frame (NaN on the axes not known: every use of it is masked by ``known`` or compares it, and a
-        comparison with NaN is False), known (N, 2) bool; :meth:`predict` takes the tuple as it is."""
+        org, known, K as a (1,) int64 tensor, the rows' prediction columns (F x and F p F^T (N, K, 21), their xy,
+        v (N, K, 2) and m1 (N, K, 1): ``mid_map``'s product)), K <= T + S the slots in use (at least 1); org (N, 2):
+        the origin after the frame (NaN on the axes not known: every use of it is masked by ``known`` or compares it,
+        and a comparison with NaN is False), known (N, 2) bool; :meth:`predict` takes the tuple as it is."""
         return self.observe_rows(obs, pos, origin, self.rows(x, p, misses, x.shape[1]))
 
     def observe_rows(self, obs, pos, origin, rows):
@@ -845,7 +830,7 @@ class TrackFrontEnd(nn.Module):
         tracks' m1 (N, T, 1): misses + 1), as :func:`_associate` computes them (for ``scripts/bench_front_end.py``'s
         parts)."""
         m1 = rows[..., 20:]
-        return _pair_terms(det, rows, self.kal_row, self.kal_det)[3], (m1 > 0.5) & dvalid[:, None, :], m1
+        return _pair_cost(det, rows, self.cost_row, self.cost_det), (m1 > 0.5) & dvalid[:, None, :], m1
 
     @staticmethod
     def _pack(mask, rows, slots):
