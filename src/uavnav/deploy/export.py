@@ -362,8 +362,9 @@ def _greedy_heading(q: Any, ring: Any, veto: bool) -> Any:
     if not veto:
         return a
     # one ArgMax: over q where some heading is clear (the others at -inf), over the ring where none is
-    by_q = torch.where(ring > 0.0, q, -math.inf)
-    return torch.argmax(torch.where(ring.amax(dim=1, keepdim=True) > 0.0, by_q, ring), dim=1)
+    clear = ring > 0.0
+    by_q = torch.where(clear, q, -math.inf)
+    return torch.argmax(torch.where(clear.any(dim=1, keepdim=True), by_q, ring), dim=1)   # any: one ReduceMax
 
 
 def _sighting(m: Any, tgt: Any, memory: Any) -> tuple[Any, Any, Any, Any]:

@@ -458,6 +458,24 @@ _define_op("reshape0", "(Tensor x, int[] shape) -> Tensor", _reshape0_impl, _res
 _define_op("head", "(Tensor x, Tensor n, int axis) -> Tensor", _head_impl, _head_symbolic)
 
 
+def _sumsq_impl(x, axis):
+    return (x * x).sum(axis, keepdim=True)
+
+
+def _sumsq_symbolic(g, x, axis):
+    from torch.onnx import symbolic_helper
+
+    dim = int(symbolic_helper._get_const(axis, "i", "axis"))
+    if g.opset < 18:                                                            # axes: an attribute until opset 18
+        return g.op("ReduceSumSquare", x, axes_i=[dim], keepdims_i=1)
+    return g.op("ReduceSumSquare", x, g.op("Constant", value_t=torch.tensor([dim], dtype=torch.int64)), keepdims_i=1)
+
+
+# sumsq(x, axis): the sum of squares along axis (kept), one ReduceSumSquare where the exporter writes a Mul and a
+# ReduceSum (onnxruntime gives the same float64 sums, bit for bit)
+_define_op("sumsq", "(Tensor x, int axis) -> Tensor", _sumsq_impl, _sumsq_symbolic)
+
+
 def _head(x: torch.Tensor, n: torch.Tensor, axis: int) -> torch.Tensor:
     """``x[:, :n]`` along ``axis`` as one ``Slice`` (see ``head`` above)."""
     return torch.ops.uavnav.head(x, n, axis)
@@ -473,7 +491,8 @@ def _kalman_maps() -> dict[str, np.ndarray]:
 
     ``kal_in`` (27, 26) on [track row (21), detection (6)]: S = P[:2, :2] + R as (a, b) and (d, -c), so that
     det S = a d + b (-c) is one product and one sum (a d - b c to the bit), its adjugate (d, -b, -c, a),
-    P[:, :2] (row-major, 8), then [nu | P[:2, :]] (2 x 5, row-major: nu = z - x[:2]);
+    P[:, :2] (row-major, 8), then [nu | P[:2, :]]^T (5 x 2, row-major: nu = z - x[:2]), so that the 26 columns
+    are 13 rows of 2 (:func:`_kalman_terms` takes every term from one reshape and one split);
     ``kal_out`` (20, 20) from the step K [nu | P[:2, :]] (4 x 5, row-major) to the row's x (+ K nu) and
     p (- K P[:2, :]); ``kal_half`` (20, 20): 0.5 (I + the transpose of p), so that the row times it is x and
     0.5 (p + p^T) (0.5 p_ij + 0.5 p_ji rounds once, like 0.5 (p_ij + p_ji); the diagonal's entry is 1)."""
@@ -490,9 +509,9 @@ def _kalman_maps() -> dict[str, np.ndarray]:
         for j in range(2):
             m_in[f(i, j), 8 + 2 * i + j] = 1.0                                      # P[:, :2]
     for a in range(2):
-        m_in[z0 + a, 16 + 5 * a], m_in[a, 16 + 5 * a] = 1.0, -1.0                  # nu_a
+        m_in[z0 + a, 16 + a], m_in[a, 16 + a] = 1.0, -1.0                          # nu_a
         for j in range(4):
-            m_in[f(a, j), 17 + 5 * a + j] = 1.0                                     # P[a, :]
+            m_in[f(a, j), 18 + 2 * j + a] = 1.0                                     # P[a, j]
     m_out, m_sym = np.zeros((20, 20)), np.zeros((20, 20))
     for i in range(4):
         m_out[5 * i, i] = 1.0                                                       # x_i += (K nu)_i
@@ -505,20 +524,20 @@ def _kalman_maps() -> dict[str, np.ndarray]:
 
 def _kalman_terms(zr: torch.Tensor, rows: torch.Tensor, m_in: torch.Tensor
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The Kalman update's S^-1 (N, K, 2, 2), P[:, :2] (N, K, 8) and [nu | P[:2, :]] (N, K, 2, 5) of the track rows
-    and their detections ``zr`` (see :func:`_kalman_maps`)."""
-    lin = torch.matmul(torch.cat([rows, zr], 2), m_in)                           # (N, K, 26)
-    ab, dc, adj, p_c, nu_p = torch.split(lin, [2, 2, 4, 8, 10], dim=2)
-    inv = _reshape0(adj / (ab * dc).sum(2, keepdim=True), [0, -1, 2, 2])          # S^-1 = adj S / det S
-    return inv, p_c, _reshape0(nu_p, [0, -1, 2, 5])
+    """The Kalman update's S^-1 (N, K, 2, 2), P[:, :2] (N, K, 4, 2) and [nu | P[:2, :]]^T (N, K, 5, 2) of the track
+    rows and their detections ``zr`` (see :func:`_kalman_maps`): every term a block of rows of the product's
+    (N, K, 13, 2) view, so that no term needs a reshape of its own."""
+    lin = _reshape0(torch.matmul(torch.cat([rows, zr], 2), m_in), [0, -1, 13, 2])     # (N, K, 13, 2)
+    ab, dc, adj, p_c, nu_t = torch.split(lin, [1, 1, 2, 4, 5], dim=2)
+    return adj / (ab * dc).sum(3, keepdim=True), p_c, nu_t                         # S^-1 = adj S / det S
 
 
-def _kalman_apply(inv: torch.Tensor, p_c: torch.Tensor, nu_pm: torch.Tensor, rows20: torch.Tensor,
+def _kalman_apply(inv: torch.Tensor, p_c: torch.Tensor, nu_t: torch.Tensor, rows20: torch.Tensor,
                   used: torch.Tensor, m_out: torch.Tensor, m_half: torch.Tensor) -> torch.Tensor:
     """x and p (N, K, 20) after the update from :func:`_kalman_terms`' terms, where ``used`` (the rest as they were)."""
-    gain = torch.matmul(_reshape0(p_c, [0, -1, 4, 2]), inv)                        # K = P[:, :2] S^-1
-    step = torch.matmul(gain, nu_pm)                                              # K [nu | P[:2, :]] (N, K, 4, 5)
-    raw = rows20 + torch.matmul(_reshape0(step, [0, -1, 20]), m_out)              # x + K nu, p - K P[:2, :]
+    gain = torch.matmul(p_c, inv)                                                  # K = P[:, :2] S^-1 (N, K, 4, 2)
+    step = torch.matmul(gain, nu_t.transpose(2, 3))                                # K [nu | P[:2, :]] (N, K, 4, 5)
+    raw = rows20 + torch.matmul(_reshape0(step, [0, -1, 20]), m_out)               # x + K nu, p - K P[:2, :]
     return torch.where(used, torch.matmul(raw, m_half), rows20)                   # x, 0.5 (p + p^T)
 
 
@@ -529,10 +548,9 @@ def _pair_cost(det: torch.Tensor, rows: torch.Tensor, m_row: torch.Tensor, m_det
     each column holds at most one entry of each, so their sum is the one-rounding sum ``[row, det] @ kal_in``
     gives)."""
     lin = torch.matmul(rows, m_row).unsqueeze(2) + torch.matmul(det, m_det).unsqueeze(1)     # (N, T, D, 10)
-    ab, dc, adj, nu = torch.split(lin, [2, 2, 4, 2], dim=3)
-    inv = _reshape0(adj / (ab * dc).sum(3, keepdim=True), [0, 0, -1, 2, 2])                   # S^-1
-    nu = _reshape0(nu, [0, 0, -1, 2, 1])
-    return _reshape0(torch.matmul(torch.matmul(nu.transpose(3, 4), inv), nu), [0, 0, -1])
+    ab, dc, adj, nu_t = torch.split(_reshape0(lin, [0, 0, -1, 5, 2]), [1, 1, 2, 1], dim=3)  # rows of 2
+    inv = adj / (ab * dc).sum(4, keepdim=True)                                                 # S^-1 (., 2, 2)
+    return _reshape0(torch.matmul(torch.matmul(nu_t, inv), nu_t.transpose(3, 4)), [0, 0, -1])
 
 
 def _one_pair(det: torch.Tensor, dvalid: torch.Tensor, rows: torch.Tensor, rows20: torch.Tensor, m1: torch.Tensor,
@@ -542,13 +560,13 @@ def _one_pair(det: torch.Tensor, dvalid: torch.Tensor, rows: torch.Tensor, rows2
     Kalman update's own S^-1 and nu give the pair's cost, nu^T S^-1 nu (the planner's product, as the general path's
     :func:`_pair_cost` gives it), and the pair is taken if it is live, without the association or the product that
     picks each track's detection."""
-    inv, p_c, nu_pm = _kalman_terms(det, rows, kal_in)
-    nu = torch.narrow(nu_pm, 3, 0, 1)                                            # (N, 1, 2, 1)
-    cost = torch.matmul(torch.matmul(nu.transpose(2, 3), inv), nu)               # (N, 1, 1, 1)
+    inv, p_c, nu_t = _kalman_terms(det, rows, kal_in)
+    nu = torch.narrow(nu_t, 2, 0, 1)                                             # nu^T (N, 1, 1, 2)
+    cost = torch.matmul(torch.matmul(nu, inv), nu.transpose(2, 3))               # (N, 1, 1, 1)
     live = (_reshape0(cost, [0, 0, -1]) <= gate) & valid_t & dvalid.unsqueeze(1)   # (N, 1, 1); NaN: False
-    upd = _kalman_apply(inv, p_c, nu_pm, rows20, live, kal_out, kal_half)
-    # the births (N, D', 1) as live's (N, 1, 1): D' = 1
-    return upd, torch.where(live, 1.0, m1 + 1.0), dvalid.unsqueeze(1) & torch.logical_not(live)
+    upd = _kalman_apply(inv, p_c, nu_t, rows20, live, kal_out, kal_half)
+    # the births (N, D', 1) as live's (N, 1, 1): D' = 1; live implies dvalid, so dvalid and not live is one Xor
+    return upd, torch.where(live, 1.0, m1 + 1.0), torch.logical_xor(dvalid.unsqueeze(1), live)
 
 
 def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torch.Tensor, dvalid: torch.Tensor,
@@ -584,9 +602,10 @@ def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torc
         used = af.amax(2, keepdim=True) > 0.5                                    # (N, T', 1)
         # each track's detection (zeros where it has none: its update is computed, finite, and not used), then
         # the update of T' tracks as _one_pair's, not of every pair (its 2 x 2 products batched over T' D')
-        inv, p_c, nu_pm = _kalman_terms(torch.matmul(af, det), rows, kal_in)
-        upd = _kalman_apply(inv, p_c, nu_pm, rows20, used, kal_out, kal_half)
-        return upd, torch.where(used, 1.0, m1 + 1.0), (dvalid & (af.amax(1) < 0.5)).unsqueeze(2)
+        inv, p_c, nu_t = _kalman_terms(torch.matmul(af, det), rows, kal_in)
+        upd = _kalman_apply(inv, p_c, nu_t, rows20, used, kal_out, kal_half)
+        # a detection taken is valid: valid and not taken is one Xor
+        return upd, torch.where(used, 1.0, m1 + 1.0), torch.logical_xor(dvalid, assign.any(1)).unsqueeze(2)
     return rows20, m1 + 1.0, dvalid.unsqueeze(2)
 
 
@@ -612,6 +631,18 @@ with warnings.catch_warnings():
     _fix_walls = torch.jit.script(_fix_walls)
 
 
+def _range_wall(lim: float, tol: float) -> float:
+    """A distance w with w - tol == lim in float64 (near lim + tol), so that min(wall, w) - tol is
+    min(wall - tol, lim) to the bit (rounding is monotone); ValueError if no float within 8 ulps has it."""
+    up = down = lim + tol
+    for _ in range(9):
+        for c in (up, down):
+            if c - tol == lim:
+                return c
+        up, down = math.nextafter(up, math.inf), math.nextafter(down, -math.inf)
+    raise ValueError(f"track front end: no float64 w with w - {tol!r} == {lim!r}")
+
+
 def _maps(s: int, va: float, birth_var: float, horizon: int, widen: float) -> dict[str, np.ndarray]:
     """The front end's constant tables and maps (:func:`_sector_tables`, :func:`_row_maps`, :func:`_kalman_maps`),
     the track-row and detection parts of ``kal_in``'s cost columns (S, its adjugate, nu: ``cost_row``,
@@ -619,7 +650,7 @@ def _maps(s: int, va: float, birth_var: float, horizon: int, widen: float) -> di
     prediction at once (the clear_map columns, F x and F p F^T, F x's xy and v again, m1), so that one Split hands
     each stage its columns."""
     out = {**_sector_tables(s, va), **_row_maps(birth_var), **_kalman_maps()}
-    kal_in, cost_cols, pm, cm = out["kal_in"], [*range(8), 16, 21], out["pred_map"], _clear_map(horizon, widen)
+    kal_in, cost_cols, pm, cm = out["kal_in"], [*range(8), 16, 17], out["pred_map"], _clear_map(horizon, widen)
     out.update(cost_row=kal_in[:ROW, cost_cols], cost_det=kal_in[ROW:, cost_cols], clear_map=cm,
                mid_map=np.concatenate([cm, pm, pm[:, :4], np.eye(ROW)[:, 20:]], 1))
     return out
@@ -638,6 +669,8 @@ class TrackFrontEnd(nn.Module):
         self.uav_speed, self.uav_radius, self.obstacle_radius = pl.uav_speed, pl.uav_radius, pl.obstacle_radius
         self.size, self.range, self.drift_std = pl.size, pl.range, pl.drift_std
         self.horizon, self.margin, self.widen, self.widen_cap = pl.horizon, pl.margin, pl.widen, pl.widen_cap
+        cap2 = float(self.widen_cap) * float(self.widen_cap)
+        self.widen_cap2 = cap2 if math.sqrt(cap2) == float(self.widen_cap) else None
         self.gate, self.birth_vel_std, self.q_floor, self.range_std = pl.gate, pl.birth_vel_std, pl.q_floor, \
             pl.range_std
         self.group_tol, self.wall_tol, self.max_misses, self.wall_frames = pl.group_tol, pl.wall_tol, \
@@ -652,10 +685,15 @@ class TrackFrontEnd(nn.Module):
         self.wall_sk = [float(scale[w, self.wall_k[w]]) for w in range(4)]
         buf("scale_fin", np.where(finite, scale, 0.0))
         buf("scale_seen", finite, torch.bool)
-        buf("scale_inf", np.where(finite, scale, np.inf))              # inf: the sector never sees the wall
         buf("wall_ks", self.wall_k, torch.int64)
         buf("wall_sks", self.wall_sk)
         buf("wall_axis", [w % 2 for w in range(4)], torch.int64)
+        range_wall = _range_wall(self.range - 1e-6, self.wall_tol)
+        buf("perp_axis", [0, 1, 0, 1, 0], torch.int64)                            # the walls', then range_wall's
+        buf("perp_tab", [[-1.0, -1.0, 1.0, 1.0, 0.0], [self.size, self.size, 0.0, 0.0, range_wall]])
+        buf("perp_inf", [math.inf] * 4 + [range_wall])
+        # inf: the sector never sees the wall; range_wall's row: 1
+        buf("scale_inf5", np.concatenate([np.where(finite, scale, np.inf), np.ones((1, s))]))
         buf("wall_tab", [[-1.0, -1.0, 1.0, 1.0], [self.size, self.size, 0.0, 0.0]])   # walls 0, 1 lie at size:
         # a wall's distance from the low side is sign d + offset (size - d = -d + size exactly)
         buf("ks", np.arange(s), torch.int64)
@@ -756,14 +794,16 @@ class TrackFrontEnd(nn.Module):
         org = _fix_walls(r, pos, origin, self.wall_tab, self.wall_ks, self.wall_sks, self.scale_fin,
                          self.scale_seen, self.wall_axis, self.range, self.wall_tol)
         known = org == org                                                           # False where NaN
-        a = (org + pos)[:, self.wall_axis]                                           # (N, 4)
+        # each wall's distance along its axis, and a fifth "wall" at the sensor's range: perp (N, 5)
+        a = (org + pos)[:, self.perp_axis]                                           # NaN on an axis not fixed
         # perp >= 1e-300, not 0, so that an unseen sector's inf scale gives inf (0 * inf would be NaN); the wall
         # is only compared with r + tol, where 1e-300 and 0 give the same answer
-        perp = torch.clamp(a * self.wall_tab[0] + self.wall_tab[1], min=1e-300)
-        perp = torch.where(known[:, self.wall_axis], perp, self.inf)               # an unknown axis: no wall
-        wall = (perp[..., None] * self.scale_inf).min(1).values                      # (N, S)
-        # (r < range - 1e-6) & (r < wall - tol), as one comparison
-        obstacle = r < torch.clamp(wall - self.wall_tol, max=self.range - 1e-6)
+        perp = torch.clamp(a * self.perp_tab[0] + self.perp_tab[1], min=1e-300)
+        perp = torch.where(a == a, perp, self.perp_inf)                              # an unknown axis: no wall
+        # min(walls, range_wall) - tol = min(walls - tol, range - 1e-6) to the bit (range_wall: see __init__), so
+        # that (r < range - 1e-6) & (r < wall - tol) is one comparison and no Clip
+        wall = (perp[..., None] * self.scale_inf5).min(1).values                     # (N, S)
+        obstacle = r < wall - self.wall_tol
         return org, known, obstacle
 
     def _detections(self, r, obstacle, pos):
@@ -821,8 +861,10 @@ class TrackFrontEnd(nn.Module):
         keep = valid_t & (m1n < self.max_misses + 1.5)
         born = torch.matmul(det, self.det_row) + self.birth_row                      # (N, D', 21)
         mask = torch.cat([keep, birth], 1)                                           # (N, T' + D', 1)
-        n_mid = _used(mask)
-        out = self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _head(self.slots_all, n_mid, 1))
+        csum = torch.cumsum(mask.long(), 1)                   # its last entry: the row's count (_used, one node)
+        n_mid = torch.clamp(csum.amax((0, 1)), min=1)                                # (1,)
+        out = self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _head(self.slots_all, n_mid, 1),
+                         csum)
         return (out, n_mid) if with_n else out
 
     def _cost(self, det, dvalid, rows):
@@ -833,12 +875,12 @@ class TrackFrontEnd(nn.Module):
         return _pair_cost(det, rows, self.cost_row, self.cost_det), (m1 > 0.5) & dvalid[:, None, :], m1
 
     @staticmethod
-    def _pack(mask, rows, slots):
+    def _pack(mask, rows, slots, csum=None):
         """The rows where ``mask`` (N, M) or (N, M, 1) is set, in order, in the slots ``slots`` (1, K, 1) numbers
         1 .. K (the rest zeros): a product with a 0/1 selection matrix, each output one source row plus exact zeros
-        (finite rows only)."""
+        (finite rows only); ``csum``: the mask's cumulative sum along axis 1, if the caller has it."""
         ml = mask.long()
-        dest = torch.cumsum(ml, 1) * ml                                              # 1-based slot, 0: none
+        dest = (torch.cumsum(ml, 1) if csum is None else csum) * ml                 # 1-based slot, 0: none
         across = dest.transpose(1, 2) if dest.dim() == 3 else dest[:, None, :]      # (N, 1, M)
         return torch.matmul((across == slots).to(_F64), rows)
 
@@ -872,13 +914,18 @@ class TrackFrontEnd(nn.Module):
         p, v, m1, half_var = torch.split(cols, [2, 2, 1, h], dim=1)  # (N, 2, 1, 1, K) x/y; (N, 1 | H, 1, 1, K)
         d0 = r(pos, [0, -1, 1, 1, 1]) - p                                           # (N, 2, 1, 1, K)
         w = v - self.step_xy                                                         # -dv, (N, 2, 1, 16, K)
-        dd = (w * w).sum(1, keepdim=True)                                            # (N, 1, 1, 16, K)
+        dd = torch.ops.uavnav.sumsq(w, 1)                                            # (N, 1, 1, 16, K)
         # dd = 0 (dv = 0): s = 0 / 1e-300, clamped to the frame start like the planner's 0 (only relative
         # speeds below 1e-150 m/s could differ)
         s_min = (d0 * w).sum(1, keepdim=True) / torch.clamp(dd, min=1e-300)         # -(d0 . dv) / |dv|^2
         u = torch.maximum(torch.minimum(s_min, self.hk_hi), self.hk_lo)              # (N, 1, H, 16, K)
         ca = torch.linalg.vector_norm(d0 - u * w, dim=1)                             # (N, H, 16, K)
-        widen = torch.clamp(torch.sqrt(torch.clamp(half_var, min=0.0)), max=self.widen_cap)    # gain^2 in the map
+        # min(sqrt(max(v, 0)), cap) as sqrt(clamp(v, 0, cap^2)) where sqrt(cap^2) is cap (sqrt is monotone and
+        # correctly rounded: the same value, bit for bit); gain^2 is in the map
+        if self.widen_cap2 is not None:
+            widen = torch.sqrt(torch.clamp(half_var, min=0.0, max=self.widen_cap2))
+        else:
+            widen = torch.clamp(torch.sqrt(torch.clamp(half_var, min=0.0)), max=self.widen_cap)
         reach = self.uav_radius + self.obstacle_radius + self.margin
         # widen + reach where the slot holds a track (m1 >= 1), -inf where it is empty (m1 = 0): -(widen + reach)
         # over -1 or +0 (a negative over +0 is -inf), so that no Where is needed
