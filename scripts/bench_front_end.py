@@ -93,13 +93,13 @@ def _parts(fe, obs, state, folder: Path) -> dict:
         mid = fe._track_update(det, dv, rows)
         cl = fe._clearance(pos, mid)
         keep = torch.cat([rows[..., 20] > 0.5, dv], 1)
-        both = torch.cat([rows, torch.matmul(det, fe.det_row) + fe.birth_row], 1)
+        both = torch.cat([rows, torch.matmul(det, fe.det_row)], 1)
     stages = {
         "walls": (lambda r, pos, origin: fe._walls(r, pos, origin), (r, pos, origin)),
         "detections": (lambda r, ob, pos: fe._detections(r, ob, pos), (r, obstacle, pos)),
         "cost": (lambda d, v, rows: fe._cost(d, v, rows), (det, dv, rows)),
         "association": (lambda c, v: (_mutual_best(c, fe.gate, v),), (cost, valid)),
-        "kalman": (lambda zr, rows, used: (_kalman_apply(*_kalman_terms(zr, rows, fe.kal_in), rows[..., :20], used,
+        "kalman": (lambda zr, rows, used: (_kalman_apply(*_kalman_terms(zr, rows, fe.kal_in, [0, -1, 13, 2]), rows[..., :20], used,
                                                          fe.kal_out, fe.kal_half),),
                    (zr, rows, used)),
         "pack": (lambda k, b: (fe._pack(k, b, _slots(k, fe.slots_all)),), (keep, both)),

@@ -328,7 +328,7 @@ def test_one_pair_update_is_the_general_association_of_one_track_and_one_detecti
     z = x[:, :2] + rng.normal(0.0, 1.0, (n, 1)) * rng.uniform(0.0, 12.0, (n, 2))       # near and far
     r = rng.normal(0.0, 1.0, (n, 2, 2))
     cov = r @ r.transpose(0, 2, 1) + np.eye(2) * 0.3
-    det = torch.from_numpy(np.concatenate([z, cov.reshape(n, 4)], 1)[:, None, :])
+    det = torch.from_numpy(np.concatenate([z, cov.reshape(n, 4), np.ones((n, 1))], 1)[:, None, :])  # z, R, 1
     dvalid = torch.from_numpy(rng.uniform(size=(n, 1)) < 0.9)
     rows_t = torch.from_numpy(rows[:, None, :])
     rows20, m1_t = torch.split(rows_t, [20, 1], dim=2)

@@ -327,7 +327,11 @@ def _step_init(m: Any, agent: Any, names: list[str], tracker: bool, clip: float)
     sectors = int(spec.num_sectors)
     m.register_buffer("unit", torch.from_numpy(np.ascontiguousarray(UNIT_HEADINGS, dtype=np.float64)))
     m.register_buffer("step_unit", float(spec.uav_speed) * m.unit)
-    m.register_buffer("scale", torch.tensor([[float(spec.diagonal), math.pi]], dtype=torch.float64))
+    # the target columns (distance / diagonal, bearing / pi) -> d, b, b - pi/2, distance / diagonal: one product
+    # (each column one exact-zero-padded term) and one bias (see _sighting)
+    m.register_buffer("sight_map", torch.tensor([[float(spec.diagonal), 0.0, 0.0, 1.0], [0.0, math.pi, math.pi, 0.0]],
+                                                dtype=torch.float64))
+    m.register_buffer("sight_bias", torch.tensor([0.0, 0.0, -math.pi / 2, 0.0], dtype=torch.float64))
     m.register_buffer("phase", torch.tensor([[0.0, math.pi / 2]], dtype=torch.float64))
     m.register_buffer("tiny_x", torch.tensor([[1e-150, 0.0]], dtype=torch.float64))
     m.register_buffer("one", torch.ones((), dtype=torch.float32))
@@ -368,15 +372,17 @@ def _greedy_heading(q: Any, ring: Any, veto: bool) -> Any:
 
 
 def _sighting(m: Any, tgt: Any, memory: Any) -> tuple[Any, Any, Any, Any]:
-    """(the target columns ``tgt`` (B, 2: distance / diagonal, bearing / pi) as float64, (cos b, sin b) (B, 2)
-    float64, visible (B, 1), the target offset now (B, 2) float64: seen, or the dead-reckoned ``memory``), as
-    ``features.seen_offset`` gives them; sin b as cos(b - pi/2), so that one ``Cos`` gives both."""
+    """(the distance column of ``tgt`` (B, 2: distance / diagonal, bearing / pi) as float64 (B, 1), (cos b, sin b)
+    (B, 2) float64, visible (B, 1), the target offset now (B, 2) float64: seen, or the dead-reckoned ``memory``), as
+    ``features.seen_offset`` gives them; sin b as cos(b - pi/2), so that one ``Cos`` gives both. d, b, b - pi/2 and
+    the distance column come from one product and one bias (a ``Gemm``): each product column is one term (the
+    others exact zeros), so d = distance * diagonal and b = bearing * pi round once, and b - pi/2 a second time,
+    as a product then a subtraction do."""
     torch, _ = _torch_modules()
-    t64 = tgt.double()
-    d, b = torch.split(t64 * m.scale, 1, dim=1)
-    cs = torch.cos(b - m.phase)
+    d, bb, dist = torch.split(torch.addmm(m.sight_bias, tgt.double(), m.sight_map), [1, 2, 1], dim=1)   # Gemm
+    cs = torch.cos(bb)
     visible = d >= 0.0
-    return t64, cs, visible, torch.where(visible, d * cs, memory)
+    return dist, cs, visible, torch.where(visible, d * cs, memory)
 
 
 def _target_columns(m: Any, obs: Any, memory: Any, width: int) -> tuple[Any, Any]:
@@ -424,11 +430,11 @@ def _target_cos_sin(m: Any, obs: Any, memory: Any) -> tuple[Any, Any]:
     a no-op for any offset above 1e-134 m, and at o = 0 it gives the agent's bearing 0; its square does not
     underflow). Never seen: the sensors' (negative) distance and (0, 0)."""
     torch, _ = _torch_modules()
-    t64, cs, visible, offset = _sighting(m, obs[:, m.width - 2:], memory)
+    dist, cs, visible, offset = _sighting(m, obs[:, m.width - 2:], memory)
     o = offset + m.tiny_x
     r = torch.linalg.vector_norm(o, dim=1, keepdim=True)           # one ReduceL2
     covered = torch.cat([torch.clamp(r / m.diag, max=1.0), o / r], dim=1)
-    sensed = torch.cat([t64[:, :1], cs * visible.double()], dim=1)          # 0 (or -0) where not visible
+    sensed = torch.cat([dist, cs * visible.double()], dim=1)                # 0 (or -0) where not visible
     return torch.where(visible | torch.isnan(r), sensed, covered).float(), offset
 
 
@@ -925,6 +931,6 @@ def check_against_agent(agent: Any, path: Any, frames: int = 6, n: int = 8, atol
         if real.any() or worst > atol:
             raise RuntimeError(f"exported graph differs from the agent at probe frame {t}: actions "
                                f"{a_ref.tolist()} vs {a_onnx.tolist()}, max |dQ| {worst:.3g}")
-        if (a_ref != a_onnx).any():       # follow the agent past a tie
-            st_o = {k: np.array(st_a[k]) for k in st_o}
+        if (a_ref != a_onnx).any():       # follow the agent past a tie (its state in the file's keys)
+            st_o = {k: np.array(v) for k, v in graph_state(agent, st_a).items()}
     return {"frames": frames, "envs": n, "max_abs_q_diff": worst}

@@ -214,6 +214,9 @@ with warnings.catch_warnings():     # scripted, not traced: a traced loop would 
     _rounds = torch.jit.script(_rounds)
 
 
+DET = 7
+"""Width of a detection row: the centre z (2), its covariance R row by row (4), a 1."""
+
 ROW = 21
 """Width of a track row, the layout every stage works on: x (columns 0-3: x, y, vx, vy), p (4-19: the 4 x 4
 covariance row by row), m1 (20: misses + 1, so 0 = an empty slot; a float, like the rest)."""
@@ -225,8 +228,9 @@ def _pcol(i: int, j: int) -> int:
 
 
 def _sector_tables(s: int, va: float) -> dict[str, list]:
-    """Per sector (S, 14): the bearing's (c, sn) and the parts of the detection covariance rot diag(va, vb)
-    rot^T row by row, so that cov = pvaq + (rr * vb) * ts: ``tab_roll`` (S * S, 14) at a group's nearest sector's
+    """Per sector (S, 15): the bearing's (c, sn), the parts of the detection covariance rot diag(va, vb)
+    rot^T row by row, so that cov = pvaq + (rr * vb) * ts, and a 1 (the detection row's last column, so that a
+    newborn track's row is one product, ``det_row``): ``tab_roll`` (S * S, 15) at a group's nearest sector's
     centre (row k S + j: sector (k + j) % s, j steps on from the group's head k), ``tab_e`` at a two-sector group's
     shared edge (head k). The planner's own ``math.cos``/``math.sin``."""
     width = 2.0 * np.pi / s
@@ -236,7 +240,7 @@ def _sector_tables(s: int, va: float) -> dict[str, list]:
         for b in bearings:
             c, sn = math.cos(b), math.sin(b)
             ca, sa = c * va, sn * va
-            rows.append([c, sn, ca * c, ca * sn, sa * c, sa * sn, sn, sn, c, c, sn, -c, -sn, c])
+            rows.append([c, sn, ca * c, ca * sn, sa * c, sa * sn, sn, sn, c, c, sn, -c, -sn, c, 1.0])
         return rows
     centre = table([k * width for k in range(s)])
     return {"tab_roll": [centre[(k + j) % s] for k in range(s) for j in range(s)],
@@ -246,8 +250,8 @@ def _sector_tables(s: int, va: float) -> dict[str, list]:
 def _row_maps(birth_var: float) -> dict[str, np.ndarray]:
     """Constant matrices on track rows (row vectors: ``rows @ m``): ``pred_map`` the prediction F x, F p F^T (0/1
     entries; each output a sum of at most four inputs plus exact zeros, so within an ulp or two of the planner's
-    pairwise sums), ``det_row`` a detection as a newborn track's row (one input each: exact), the birth and the
-    drift noise rows."""
+    pairwise sums), ``det_row`` a detection as a newborn track's row (one input each, the birth row's constants
+    from the detection's 1: exact) and the drift noise row."""
     f = _pcol
     left, right = np.zeros((ROW, ROW)), np.zeros((ROW, ROW))
     for a, b in ((0, 0), (2, 0), (1, 1), (3, 1), (2, 2), (3, 3)):      # F = I + (0 <- 2) + (1 <- 3)
@@ -258,15 +262,16 @@ def _row_maps(birth_var: float) -> dict[str, np.ndarray]:
     for c in range(4):
         right[c, c] = 1.0
     left[20, 20] = right[20, 20] = 1.0
-    det = np.zeros((6, ROW))                # a detection (z0, z1, r00, r01, r10, r11) as a newborn track's row
+    det = np.zeros((DET, ROW))              # a detection (z0, z1, r00, r01, r10, r11, 1) as a newborn track's row
     for a, b in ((0, 0), (1, 1), (2, f(0, 0)), (3, f(0, 1)), (4, f(1, 0)), (5, f(1, 1))):
         det[a, b] = 1.0
     birth = np.zeros(ROW)
     birth[f(2, 2)] = birth[f(3, 3)] = birth_var
     birth[20] = 1.0                         # misses 0
+    det[DET - 1] = birth                    # the 1's row: no column holds both a detection's entry and birth's
     noise = np.zeros(ROW)
     noise[f(2, 2)] = noise[f(3, 3)] = 1.0
-    return {"pred_map": left @ right, "det_row": det, "birth_row": birth, "noise_row": noise}
+    return {"pred_map": left @ right, "det_row": det, "noise_row": noise}
 
 
 def _clear_map(horizon: int, gain: float = 1.0) -> np.ndarray:
@@ -489,7 +494,7 @@ def _reshape0(x: torch.Tensor, shape: list[int]) -> torch.Tensor:
 def _kalman_maps() -> dict[str, np.ndarray]:
     """The Kalman update's constant 0/1 (and -1) matrices, exact products (one term, or a sum of two):
 
-    ``kal_in`` (27, 26) on [track row (21), detection (6)]: S = P[:2, :2] + R as (a, b) and (d, -c), so that
+    ``kal_in`` (28, 26) on [track row (21), detection (7)]: S = P[:2, :2] + R as (a, b) and (d, -c), so that
     det S = a d + b (-c) is one product and one sum (a d - b c to the bit), its adjugate (d, -b, -c, a),
     P[:, :2] (row-major, 8), then [nu | P[:2, :]]^T (5 x 2, row-major: nu = z - x[:2]), so that the 26 columns
     are 13 rows of 2 (:func:`_kalman_terms` takes every term from one reshape and one split);
@@ -497,8 +502,8 @@ def _kalman_maps() -> dict[str, np.ndarray]:
     p (- K P[:2, :]); ``kal_half`` (20, 20): 0.5 (I + the transpose of p), so that the row times it is x and
     0.5 (p + p^T) (0.5 p_ij + 0.5 p_ji rounds once, like 0.5 (p_ij + p_ji); the diagonal's entry is 1)."""
     f = _pcol
-    z0 = ROW                                # the detection's columns: z0, z1, r00, r01, r10, r11
-    m_in = np.zeros((ROW + 6, 26))
+    z0 = ROW                                # the detection's columns: z0, z1, r00, r01, r10, r11, 1
+    m_in = np.zeros((ROW + DET, 26))
     for c, (src, sign) in enumerate(((0, 1.0), (1, 1.0), (3, 1.0), (2, -1.0))):    # a, b, d, -c
         i, j = divmod(src, 2)
         m_in[f(i, j), c] = m_in[z0 + 2 + src, c] = sign
@@ -522,28 +527,29 @@ def _kalman_maps() -> dict[str, np.ndarray]:
     return {"kal_in": m_in, "kal_out": m_out, "kal_half": 0.5 * (np.eye(20) + m_sym)}
 
 
-def _kalman_terms(zr: torch.Tensor, rows: torch.Tensor, m_in: torch.Tensor
+def _kalman_terms(zr: torch.Tensor, rows: torch.Tensor, m_in: torch.Tensor, view: list[int]
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The Kalman update's S^-1 (N, K, 2, 2), P[:, :2] (N, K, 4, 2) and [nu | P[:2, :]]^T (N, K, 5, 2) of the track
-    rows and their detections ``zr`` (see :func:`_kalman_maps`): every term a block of rows of the product's
-    (N, K, 13, 2) view, so that no term needs a reshape of its own."""
-    lin = _reshape0(torch.matmul(torch.cat([rows, zr], 2), m_in), [0, -1, 13, 2])     # (N, K, 13, 2)
-    ab, dc, adj, p_c, nu_t = torch.split(lin, [1, 1, 2, 4, 5], dim=2)
-    return adj / (ab * dc).sum(3, keepdim=True), p_c, nu_t                         # S^-1 = adj S / det S
+    """The Kalman update's S^-1 (..., 2, 2), P[:, :2] (..., 4, 2) and [nu | P[:2, :]]^T (..., 5, 2) of the (N, K, 21)
+    track rows and their detections ``zr`` (see :func:`_kalman_maps`): every term a block of rows of the product's
+    ``view``, (N, K, 13, 2) ([0, -1, 13, 2]) or, for K = 1, (N, 13, 2) ([-1, 13, 2]), so that no term needs a
+    reshape of its own."""
+    lin = _reshape0(torch.matmul(torch.cat([rows, zr], 2), m_in), view)
+    ab, dc, adj, p_c, nu_t = torch.split(lin, [1, 1, 2, 4, 5], dim=-2)
+    return adj / (ab * dc).sum(-1, keepdim=True), p_c, nu_t                        # S^-1 = adj S / det S
 
 
 def _kalman_apply(inv: torch.Tensor, p_c: torch.Tensor, nu_t: torch.Tensor, rows20: torch.Tensor,
                   used: torch.Tensor, m_out: torch.Tensor, m_half: torch.Tensor) -> torch.Tensor:
     """x and p (N, K, 20) after the update from :func:`_kalman_terms`' terms, where ``used`` (the rest as they were)."""
     gain = torch.matmul(p_c, inv)                                                  # K = P[:, :2] S^-1 (N, K, 4, 2)
-    step = torch.matmul(gain, nu_t.transpose(2, 3))                                # K [nu | P[:2, :]] (N, K, 4, 5)
+    step = torch.matmul(gain, nu_t.transpose(-2, -1))                              # K [nu | P[:2, :]] (..., 4, 5)
     raw = rows20 + torch.matmul(_reshape0(step, [0, -1, 20]), m_out)               # x + K nu, p - K P[:2, :]
     return torch.where(used, torch.matmul(raw, m_half), rows20)                   # x, 0.5 (p + p^T)
 
 
 def _pair_cost(det: torch.Tensor, rows: torch.Tensor, m_row: torch.Tensor, m_det: torch.Tensor) -> torch.Tensor:
     """The Mahalanobis cost nu^T S^-1 nu (N, T, D) of every (track, detection) pair of the (N, T, 21) track rows
-    and the (N, D, 6) detections (the planner's product, as :func:`_one_pair` takes it), from ``kal_in``'s columns of
+    and the (N, D, 7) detections (the planner's product, as :func:`_one_pair` takes it), from ``kal_in``'s columns of
     S, its adjugate and nu only (``cost_row``, ``cost_det``: 10 of its 26, the track row's and the detection's parts;
     each column holds at most one entry of each, so their sum is the one-rounding sum ``[row, det] @ kal_in``
     gives)."""
@@ -556,14 +562,14 @@ def _pair_cost(det: torch.Tensor, rows: torch.Tensor, m_row: torch.Tensor, m_det
 def _one_pair(det: torch.Tensor, dvalid: torch.Tensor, rows: torch.Tensor, rows20: torch.Tensor, m1: torch.Tensor,
               valid_t: torch.Tensor, kal_in: torch.Tensor, kal_out: torch.Tensor, kal_half: torch.Tensor, gate: float
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """:func:`_associate` for one track slot and one detection slot ((N, 1, 21) rows, (N, 1, 6) detections): the
+    """:func:`_associate` for one track slot and one detection slot ((N, 1, 21) rows, (N, 1, 7) detections): the
     Kalman update's own S^-1 and nu give the pair's cost, nu^T S^-1 nu (the planner's product, as the general path's
     :func:`_pair_cost` gives it), and the pair is taken if it is live, without the association or the product that
     picks each track's detection."""
-    inv, p_c, nu_t = _kalman_terms(det, rows, kal_in)
-    nu = torch.narrow(nu_t, 2, 0, 1)                                             # nu^T (N, 1, 1, 2)
-    cost = torch.matmul(torch.matmul(nu, inv), nu.transpose(2, 3))               # (N, 1, 1, 1)
-    live = (_reshape0(cost, [0, 0, -1]) <= gate) & valid_t & dvalid.unsqueeze(1)   # (N, 1, 1); NaN: False
+    inv, p_c, nu_t = _kalman_terms(det, rows, kal_in, [-1, 13, 2])               # K = 1: (N, ., 2) terms
+    nu = torch.narrow(nu_t, 1, 0, 1)                                             # nu^T (N, 1, 2)
+    cost = torch.matmul(torch.matmul(nu, inv), nu.transpose(1, 2))               # (N, 1, 1), as live's
+    live = (cost <= gate) & valid_t & dvalid.unsqueeze(1)                        # (N, 1, 1); NaN: False
     upd = _kalman_apply(inv, p_c, nu_t, rows20, live, kal_out, kal_half)
     # the births (N, D', 1) as live's (N, 1, 1): D' = 1; live implies dvalid, so dvalid and not live is one Xor
     return upd, torch.where(live, 1.0, m1 + 1.0), torch.logical_xor(dvalid.unsqueeze(1), live)
@@ -576,7 +582,7 @@ def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torc
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The association and the Kalman update: (x and p (N, T', 20), misses + 1 after the frame (N, T', 1), the
     detections not associated (N, D') bool) from the (N, T', 21) track rows (``rows20``, ``m1``: their columns
-    0-19 and 20, ``valid_t``: m1 > 0.5, the slots holding a track) and the (N, D', 6) detections, ``n_t`` and
+    0-19 and 20, ``valid_t``: m1 > 0.5, the slots holding a track) and the (N, D', 7) detections, ``n_t`` and
     ``n_d`` ((1,) int64) T' and D', ``index_t`` (1, T, 1) and ``index_d`` (1, 1, D) the track and detection numbers
     (T >= T', D >= D': the general path slices them to T' and D', so that the other frames do not).
 
@@ -602,7 +608,7 @@ def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torc
         used = af.amax(2, keepdim=True) > 0.5                                    # (N, T', 1)
         # each track's detection (zeros where it has none: its update is computed, finite, and not used), then
         # the update of T' tracks as _one_pair's, not of every pair (its 2 x 2 products batched over T' D')
-        inv, p_c, nu_t = _kalman_terms(torch.matmul(af, det), rows, kal_in)
+        inv, p_c, nu_t = _kalman_terms(torch.matmul(af, det), rows, kal_in, [0, -1, 13, 2])
         upd = _kalman_apply(inv, p_c, nu_t, rows20, used, kal_out, kal_half)
         # a detection taken is valid: valid and not taken is one Xor
         return upd, torch.where(used, 1.0, m1 + 1.0), torch.logical_xor(dvalid, assign.any(1)).unsqueeze(2)
@@ -807,7 +813,7 @@ class TrackFrontEnd(nn.Module):
         return org, known, obstacle
 
     def _detections(self, r, obstacle, pos):
-        """(det (N, S, 6): world-fixed centre and covariance row by row, valid (N, S)) in detection order (the
+        """(det (N, S, 7): world-fixed centre, covariance row by row and a 1, valid (N, S)) in detection order (the
         planner's walk from its first free sector), valid slots first; the other slots hold finite values."""
         s, rad = self.num_sectors, self.obstacle_radius
         ob = obstacle.to(_F64)
@@ -833,15 +839,15 @@ class TrackFrontEnd(nn.Module):
         sb = _spread(two, dist, float(rad), self.width / math.sqrt(12.0))
         ds = dist * sb
         vb = ds * ds + self.range_std ** 2
-        cs, pvaq, rr, ts = torch.split(torch.where(two, self.tab_e, self.tab_roll[near]), [2, 4, 4, 4], dim=2)
-        rows = torch.cat([dist * cs + pos[:, None, :], pvaq + (rr * vb) * ts], 2)   # (N, S, 6)
+        cs, pvaq, rr, ts, one = torch.split(torch.where(two, self.tab_e, self.tab_roll[near]), [2, 4, 4, 4, 1], 2)
+        rows = torch.cat([dist * cs + pos[:, None, :], pvaq + (rr * vb) * ts, one], 2)   # (N, S, 7)
         # detection order: heads by walk position, then the rest (distinct keys: no ties)
         keys, order = torch.topk(torch.where(head, key, key + s), s, dim=1, largest=False, sorted=True)
         return _Rows.apply(rows, order), keys < s
 
     def _track_update(self, det, dvalid, rows, index=None, go=None, n=None, with_n: bool = False):
         """Association, Kalman update, misses and births: the track rows (N, K, 21) after the frame (K: the slots in
-        use, the kept tracks in order, then the births) from the (N, T', 21) tracks and (N, D', 6) detections;
+        use, the kept tracks in order, then the births) from the (N, T', 21) tracks and (N, D', 7) detections;
         ``index``: their numbers (1, >= T', 1) and (1, 1, >= D') (sliced to T', D' where the general association needs
         them); ``go`` (1,) bool:
         False if no pair can exist (see :func:`_associate`; None: True); ``n``: (T', D') as (1,) int64 tensors
@@ -859,7 +865,7 @@ class TrackFrontEnd(nn.Module):
                                      self.kal_in, self.cost_row, self.cost_det, self.kal_out, self.kal_half,
                                      float(self.gate))
         keep = valid_t & (m1n < self.max_misses + 1.5)
-        born = torch.matmul(det, self.det_row) + self.birth_row                      # (N, D', 21)
+        born = torch.matmul(det, self.det_row)                 # (N, D', 21): the 1 column adds the birth row
         mask = torch.cat([keep, birth], 1)                                           # (N, T' + D', 1)
         csum = torch.cumsum(mask.long(), 1)                   # its last entry: the row's count (_used, one node)
         n_mid = torch.clamp(csum.amax((0, 1)), min=1)                                # (1,)
