@@ -8,7 +8,8 @@ off so that nothing is merged or folded) against the same graph made of ``Identi
 difference per node, in microseconds: what a node of that kind costs beyond the cheapest node there is; the line
 "Identity itself" is what an ``Identity`` node costs (2n of them against n). Rounds
 alternate the graphs, and each figure is the median over rounds of the per-round p50. The shapes are the front
-end's at batch 1 (16 sectors, a few tracks, float64). Needs onnx and onnxruntime.
+end's at batch 1 (16 sectors, a few tracks, float64); the ``If`` line is an ``If`` whose branch runs one
+``Identity`` against that ``Identity`` alone (session 17). Needs onnx and onnxruntime.
 """
 
 from __future__ import annotations
@@ -70,8 +71,22 @@ def _cases() -> dict:
                                 {"ax1": np.array(1, dtype=np.int64)}),
         "ReduceL2 (1,3,2) axis 2": ({"p": rows[..., :2].copy()}, lambda o: h.make_node("ReduceL2", ["p"], [o], axes=[2],
                                                                                    keepdims=0), {}),
+        "If, each branch one Identity of (1,16)": ({"a": v16, "c": np.array(True)}, _if_node, {}),
     }
     return c
+
+
+def _if_node(o: str):
+    """An ``If`` on the input c whose branches each hold one ``Identity`` of the outer input a (the node beside
+    it: what the ``If`` itself costs, with the one node it runs)."""
+    import onnx
+    from onnx import helper as h
+
+    def branch(tag: str):
+        return h.make_graph([h.make_node("Identity", ["a"], [f"{o}_{tag}"])], f"{o}_{tag}", [],
+                            [onnx.ValueInfoProto(name=f"{o}_{tag}")])
+
+    return h.make_node("If", ["c"], [o], then_branch=branch("t"), else_branch=branch("e"))
 
 
 def _model(inputs: dict, make, consts: dict, n: int, identity: bool):

@@ -62,7 +62,17 @@ to the clearance and the prediction unpacked, with a mask, so that one pack rema
 (``bench_step_ab.py --paired`` 1.009 on dqn-mixed) and was dropped; session 16 (one product of the mid rows for the
 clearance and the prediction, ``mid_map``; no link where no sector is free by r / (ob - min ob); the empty slots'
 clearance bar by a division, not a ``Where``; the wall fix's ``If`` with one output; the general association
-updating the tracks, not every pair) 215 -> 211 top-level nodes for dqn-mixed, about 2% (README.md).
+updating the tracks, not every pair) 215 -> 211 top-level nodes for dqn-mixed, about 2% (README.md); session 17
+(the Kalman terms and the pair cost as (..., r, 2) views of one product, no reshape per term; births by ``Xor``; the
+walls' NaN test on the gathered values and a fifth "wall" at the sensor's range, no ``Clip``; the mid count from the
+pack's cumsum; ``ReduceSumSquare``; one clamp for the widening; a detection row's 1, so that a birth is one product;
+the one-pair update in an (N, 13, 2) view; the mirroring's ``If`` on any track outside, the valid test inside)
+211 -> 201 top-level nodes, the one-pair branch 28 -> 24, the general one 59 -> 55 (README.md). Tried and dropped in
+session 17: one ``If`` level for the association (the one-pair path as the small side, the general path for every
+other frame, those without a pair included): ``bench_step_ab.py --paired`` 1.029 ddqn-fast, 1.046 dqn-mixed, as the
+frames without a pair then ran the one-pair update; the track count carried as a state tensor (3 nodes fewer, one
+more input and output): 0.995 and 1.007; one ``If`` for the mirroring, the keep test and the capacity rule (197
+top-level nodes, one ``If`` a frame fewer, the keep test's nodes inside it): 1.002 and 0.997.
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
@@ -310,17 +320,20 @@ def _count(mask: torch.Tensor) -> torch.Tensor:
 
 
 def _mirror(pred: torch.Tensor, xy: torch.Tensor, v: torch.Tensor, a: torch.Tensor, org: torch.Tensor,
-            over: torch.Tensor, under: torch.Tensor, flip: torch.Tensor, lo: float, hi: float
+            over: torch.Tensor, under: torch.Tensor, out: torch.Tensor, valid: torch.Tensor, lo: float, hi: float
             ) -> tuple[torch.Tensor, torch.Tensor]:
     """The planner's mirroring at the known walls: (the predicted rows ``pred`` (N, K, 21), their xy (N, K, 2))
-    after it: on an axis where any track ``flip``s, every track's coordinate becomes its absolute one ``a``
-    (mirrored if outside) minus ``org``, as the planner computes it; flipped velocities change sign.
+    after it: on an axis where any track flips (is ``out``, ``over`` | ``under``, and ``valid``), every track's
+    coordinate becomes its absolute one ``a`` (mirrored if outside) minus ``org``, as the planner computes it;
+    flipped velocities change sign.
 
-    Scripted: one ONNX ``If``, so that the frames where no track crosses a known wall (nearly all) skip it, rows and
-    all (the rows are put together again only inside).
+    Scripted: one ONNX ``If`` on any ``out`` (an empty slot's too: it is rare, and the branch leaves the rows as they
+    are where no valid track flips; one ``And`` fewer for every frame), so that the frames where no track crosses
+    a known wall (nearly all) skip it, rows and all (the rows are put together again only inside).
     """
-    if bool(flip.any()):
-        a2 = torch.where(over | under, torch.where(over, 2 * hi, 2 * lo) - a, a)  # mirrored where outside
+    if bool(out.any()):
+        flip = out & valid
+        a2 = torch.where(out, torch.where(over, 2 * hi, 2 * lo) - a, a)           # mirrored where outside
         xy = torch.where(flip.any(1, keepdim=True), a2 - org, xy)                 # the whole row, per axis
         v = torch.where(flip, -v, v)
         pred = torch.cat([xy, v, pred[:, :, 4:]], 2)
@@ -959,8 +972,8 @@ class TrackFrontEnd(nn.Module):
         lo, hi = self.obstacle_radius, self.size - self.obstacle_radius
         a = xy + org
         over, under = a > hi, a < lo
-        flip = (over | under) & valid                                                # (N, K, 2)
-        pred, xy = _mirror(pred, xy, v, a, org, over, under, flip, lo, hi)     # (v: noise_row leaves it as it is)
+        pred, xy = _mirror(pred, xy, v, a, org, over, under, over | under, valid, lo, hi)   # (N, K, 2) masks
+        # (v: noise_row leaves it as it is)
         dist = torch.linalg.vector_norm(xy - pos[:, None, :], dim=2, keepdim=True)  # (N, K, 1), as valid
         keep = valid & (dist <= self.range + 2 * self.obstacle_radius + 25.0)
         slots = mid[5] if len(mid) > 5 else torch.tensor([rows.shape[1]])           # the slots in use
