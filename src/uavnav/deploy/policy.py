@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 import sys
 import threading
 from pathlib import Path
@@ -49,6 +50,8 @@ class _Pool:
         self.obs = np.zeros((n, width), dtype=np.float32)
         self.sets: list[dict[str, np.ndarray]] = []
         self.arrays: list[tuple[np.ndarray, ...]] = []       # each set's arrays (the refcount test's)
+        self.keys = tuple(k for k, _ in pairs)               # the state inputs, in pair order
+        self.states: list[tuple[np.ndarray, ...]] = []       # each set's state arrays, in the order of keys
         self.binds: dict[tuple[int, int], Any] = {}
         self.first = pairs[0][1] if pairs else None
         self._base = None
@@ -61,6 +64,7 @@ class _Pool:
         out = {name: np.empty(shape, dtype=dt) for name, shape, dt in self.outputs}
         self.sets.append(out)
         self.arrays.append(tuple(out.values()))
+        self.states.append(tuple(out[o] for _, o in self.pairs))
         if self._base is None:
             self._base = self._refs(len(self.sets) - 1)          # the pool's own references
         return len(self.sets) - 1
@@ -69,10 +73,10 @@ class _Pool:
         """The set whose arrays ``state`` holds (every one of them), or -1."""
         if self.first is None:
             return -1
-        v = state.get(self.pairs[0][0]) if type(state) is dict else None
-        for i, out in enumerate(self.sets):
-            if v is out[self.first]:
-                return i if all(state.get(k) is out[o] for k, o in self.pairs) else -1
+        v = state.get(self.keys[0]) if type(state) is dict else None
+        for i, arrays in enumerate(self.states):
+            if v is arrays[0]:          # then every other one (map: no Python frame per array)
+                return i if all(map(operator.is_, map(state.get, self.keys), arrays)) else -1
         return -1
 
     def free(self, exclude: int) -> int:
@@ -277,11 +281,11 @@ class OnnxPolicy:
                     i = pool.adopt(feed)
                 j = pool.free(i) if i >= 0 else -1
                 if j >= 0:
-                    np.copyto(pool.obs, x)
+                    pool.obs[...] = x
                     self._run_bound(pool.binding(i, j), self._run_options)
                     out = self._last = pool.sets[j]
                     a = out["action"]
-                    return (int(a[0]) if single else a.copy()), {k: out[o] for k, o in pool.pairs}
+                    return (a.item() if single else a.copy()), dict(zip(pool.keys, pool.states[j]))
             finally:
                 self._pool_lock.release()
         if feed is None:
