@@ -708,9 +708,10 @@ class TrackFrontEnd(nn.Module):
         buf("wall_sks", self.wall_sk)
         buf("wall_axis", [w % 2 for w in range(4)], torch.int64)
         range_wall = _range_wall(self.range - 1e-6, self.wall_tol)
-        buf("perp_axis", [0, 1, 0, 1, 0], torch.int64)                            # the walls', then range_wall's
-        buf("perp_tab", [[-1.0, -1.0, 1.0, 1.0, 0.0], [self.size, self.size, 0.0, 0.0, range_wall]])
-        buf("perp_inf", [math.inf] * 4 + [range_wall])
+        # (5, 1): the gathered axis values come as (N, 5, 1), the product's shape (no Unsqueeze)
+        buf("perp_axis", [[0], [1], [0], [1], [0]], torch.int64)                  # the walls', then range_wall's
+        buf("perp_tab", [[[-1.0], [-1.0], [1.0], [1.0], [0.0]], [[self.size], [self.size], [0.0], [0.0], [range_wall]]])
+        buf("perp_inf", [[math.inf]] * 4 + [[range_wall]])
         # inf: the sector never sees the wall; range_wall's row: 1
         buf("scale_inf5", np.concatenate([np.where(finite, scale, np.inf), np.ones((1, s))]))
         buf("wall_tab", [[-1.0, -1.0, 1.0, 1.0], [self.size, self.size, 0.0, 0.0]])   # walls 0, 1 lie at size:
@@ -814,14 +815,14 @@ class TrackFrontEnd(nn.Module):
                          self.scale_seen, self.wall_axis, self.range, self.wall_tol)
         known = org == org                                                           # False where NaN
         # each wall's distance along its axis, and a fifth "wall" at the sensor's range: perp (N, 5)
-        a = (org + pos)[:, self.perp_axis]                                           # NaN on an axis not fixed
+        a = (org + pos)[:, self.perp_axis]                           # (N, 5, 1); NaN on an axis not fixed
         # perp >= 1e-300, not 0, so that an unseen sector's inf scale gives inf (0 * inf would be NaN); the wall
         # is only compared with r + tol, where 1e-300 and 0 give the same answer
         perp = torch.clamp(a * self.perp_tab[0] + self.perp_tab[1], min=1e-300)
         perp = torch.where(a == a, perp, self.perp_inf)                              # an unknown axis: no wall
         # min(walls, range_wall) - tol = min(walls - tol, range - 1e-6) to the bit (range_wall: see __init__), so
         # that (r < range - 1e-6) & (r < wall - tol) is one comparison and no Clip
-        wall = (perp[..., None] * self.scale_inf5).min(1).values                     # (N, S)
+        wall = (perp * self.scale_inf5).min(1).values                                # (N, S)
         obstacle = r < wall - self.wall_tol
         return org, known, obstacle
 
