@@ -67,12 +67,14 @@ updating the tracks, not every pair) 215 -> 211 top-level nodes for dqn-mixed, a
 walls' NaN test on the gathered values and a fifth "wall" at the sensor's range, no ``Clip``; the mid count from the
 pack's cumsum; ``ReduceSumSquare``; one clamp for the widening; a detection row's 1, so that a birth is one product;
 the one-pair update in an (N, 13, 2) view; the mirroring's ``If`` on any track outside, the valid test inside)
-211 -> 201 top-level nodes, the one-pair branch 28 -> 24, the general one 59 -> 55 (README.md). Tried and dropped in
+211 -> 200 top-level nodes (the last, the walls' (N, 5, 1) gather, below the noise), the one-pair branch 28 -> 24,
+the general one 59 -> 55 (README.md). Tried and dropped in
 session 17: one ``If`` level for the association (the one-pair path as the small side, the general path for every
 other frame, those without a pair included): ``bench_step_ab.py --paired`` 1.029 ddqn-fast, 1.046 dqn-mixed, as the
 frames without a pair then ran the one-pair update; the track count carried as a state tensor (3 nodes fewer, one
 more input and output): 0.995 and 1.007; one ``If`` for the mirroring, the keep test and the capacity rule (197
-top-level nodes, one ``If`` a frame fewer, the keep test's nodes inside it): 1.002 and 0.997.
+top-level nodes, one ``If`` a frame fewer, the keep test's nodes inside it): 1.002 and 0.997; the walk's minimum and
+its first index as one ``TopK`` (k = 1) and the table rows by one ``GatherND``: 1.004 and 0.993.
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
