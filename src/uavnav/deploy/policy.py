@@ -53,7 +53,6 @@ class _Pool:
         self.keys = tuple(k for k, _ in pairs)               # the state inputs, in pair order
         self.states: list[tuple[np.ndarray, ...]] = []       # each set's state arrays, in the order of keys
         self.binds: dict[tuple[int, int], Any] = {}
-        self.first = pairs[0][1] if pairs else None
         self._base = None
 
     def _refs(self, i: int) -> int:
@@ -71,7 +70,7 @@ class _Pool:
 
     def index_of(self, state: dict) -> int:
         """The set whose arrays ``state`` holds (every one of them), or -1."""
-        if self.first is None:
+        if not self.keys:
             return -1
         v = state.get(self.keys[0]) if type(state) is dict else None
         for i, arrays in enumerate(self.states):

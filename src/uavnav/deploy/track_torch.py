@@ -556,7 +556,7 @@ def _kalman_terms(zr: torch.Tensor, rows: torch.Tensor, m_in: torch.Tensor, view
 def _kalman_apply(inv: torch.Tensor, p_c: torch.Tensor, nu_t: torch.Tensor, rows20: torch.Tensor,
                   used: torch.Tensor, m_out: torch.Tensor, m_half: torch.Tensor) -> torch.Tensor:
     """x and p (N, K, 20) after the update from :func:`_kalman_terms`' terms, where ``used`` (the rest as they were)."""
-    gain = torch.matmul(p_c, inv)                                                  # K = P[:, :2] S^-1 (N, K, 4, 2)
+    gain = torch.matmul(p_c, inv)                                                  # K = P[:, :2] S^-1 (..., 4, 2)
     step = torch.matmul(gain, nu_t.transpose(-2, -1))                              # K [nu | P[:2, :]] (..., 4, 5)
     raw = rows20 + torch.matmul(_reshape0(step, [0, -1, 20]), m_out)               # x + K nu, p - K P[:2, :]
     return torch.where(used, torch.matmul(raw, m_half), rows20)                   # x, 0.5 (p + p^T)
@@ -708,16 +708,18 @@ class TrackFrontEnd(nn.Module):
         buf("scale_seen", finite, torch.bool)
         buf("wall_ks", self.wall_k, torch.int64)
         buf("wall_sks", self.wall_sk)
-        buf("wall_axis", [w % 2 for w in range(4)], torch.int64)
+        wall_axis = [w % 2 for w in range(4)]
+        buf("wall_axis", wall_axis, torch.int64)
+        wall_tab = np.array([[-1.0, -1.0, 1.0, 1.0], [self.size, self.size, 0.0, 0.0]])   # walls 0, 1 lie at size:
+        buf("wall_tab", wall_tab)     # a wall's distance from the low side is sign d + offset (size - d = -d + size)
+        # the four walls and range_wall (an axis value times 0 plus it), shaped (5, 1) so that the gathered axis
+        # values come as (N, 5, 1), the product's shape (no Unsqueeze)
         range_wall = _range_wall(self.range - 1e-6, self.wall_tol)
-        # (5, 1): the gathered axis values come as (N, 5, 1), the product's shape (no Unsqueeze)
-        buf("perp_axis", [[0], [1], [0], [1], [0]], torch.int64)                  # the walls', then range_wall's
-        buf("perp_tab", [[[-1.0], [-1.0], [1.0], [1.0], [0.0]], [[self.size], [self.size], [0.0], [0.0], [range_wall]]])
+        buf("perp_axis", np.array(wall_axis + [0]).reshape(5, 1), torch.int64)
+        buf("perp_tab", np.concatenate([wall_tab, [[0.0], [range_wall]]], 1)[:, :, None])
         buf("perp_inf", [[math.inf]] * 4 + [[range_wall]])
         # inf: the sector never sees the wall; range_wall's row: 1
         buf("scale_inf5", np.concatenate([np.where(finite, scale, np.inf), np.ones((1, s))]))
-        buf("wall_tab", [[-1.0, -1.0, 1.0, 1.0], [self.size, self.size, 0.0, 0.0]])   # walls 0, 1 lie at size:
-        # a wall's distance from the low side is sign d + offset (size - d = -d + size exactly)
         buf("ks", np.arange(s), torch.int64)
         buf("nxt", [(k + 1) % s for k in range(s)], torch.int64)
         buf("prv", [(k - 1) % s for k in range(s)], torch.int64)
@@ -816,7 +818,7 @@ class TrackFrontEnd(nn.Module):
         org = _fix_walls(r, pos, origin, self.wall_tab, self.wall_ks, self.wall_sks, self.scale_fin,
                          self.scale_seen, self.wall_axis, self.range, self.wall_tol)
         known = org == org                                                           # False where NaN
-        # each wall's distance along its axis, and a fifth "wall" at the sensor's range: perp (N, 5)
+        # each wall's distance along its axis, and a fifth "wall" at the sensor's range: perp (N, 5, 1)
         a = (org + pos)[:, self.perp_axis]                           # (N, 5, 1); NaN on an axis not fixed
         # perp >= 1e-300, not 0, so that an unseen sector's inf scale gives inf (0 * inf would be NaN); the wall
         # is only compared with r + tol, where 1e-300 and 0 give the same answer
