@@ -698,28 +698,8 @@ class TrackFrontEnd(nn.Module):
             pl.max_misses, pl.wall_frames
         buf = lambda name, a, dtype=_F64: self.register_buffer(name, torch.tensor(np.asarray(a), dtype=dtype))  # noqa: E731
 
-        width = 2.0 * np.pi / s                                       # the planner's _table, to the bit
-        scale = wall_scale(s)
-        finite = np.isfinite(scale)
-        self.width = width
-        self.wall_k = [int(np.argmin(scale[w])) for w in range(4)]
-        self.wall_sk = [float(scale[w, self.wall_k[w]]) for w in range(4)]
-        buf("scale_fin", np.where(finite, scale, 0.0))
-        buf("scale_seen", finite, torch.bool)
-        buf("wall_ks", self.wall_k, torch.int64)
-        buf("wall_sks", self.wall_sk)
-        wall_axis = [w % 2 for w in range(4)]
-        buf("wall_axis", wall_axis, torch.int64)
-        wall_tab = np.array([[-1.0, -1.0, 1.0, 1.0], [self.size, self.size, 0.0, 0.0]])   # walls 0, 1 lie at size:
-        buf("wall_tab", wall_tab)     # a wall's distance from the low side is sign d + offset (size - d = -d + size)
-        # the four walls and range_wall (an axis value times 0 plus it), shaped (5, 1) so that the gathered axis
-        # values come as (N, 5, 1), the product's shape (no Unsqueeze)
-        range_wall = _range_wall(self.range - 1e-6, self.wall_tol)
-        buf("perp_axis", np.array(wall_axis + [0]).reshape(5, 1), torch.int64)
-        buf("perp_tab", np.concatenate([wall_tab, [[0.0], [range_wall]]], 1)[:, :, None])
-        buf("perp_inf", [[math.inf]] * 4 + [[range_wall]])
-        # inf: the sector never sees the wall; range_wall's row: 1
-        buf("scale_inf5", np.concatenate([np.where(finite, scale, np.inf), np.ones((1, s))]))
+        self.width = 2.0 * np.pi / s                                  # the planner's _table, to the bit
+        self._wall_buffers(buf, s)
         buf("ks", np.arange(s), torch.int64)
         buf("nxt", [(k + 1) % s for k in range(s)], torch.int64)
         buf("prv", [(k - 1) % s for k in range(s)], torch.int64)
@@ -740,6 +720,30 @@ class TrackFrontEnd(nn.Module):
         h = self.horizon                                              # the horizon frames as one axis
         buf("hk_lo", np.array([float(k) for k in range(h)]).reshape(h, 1, 1))
         buf("hk_hi", np.array([float(k + 1) for k in range(h)]).reshape(h, 1, 1))
+
+    def _wall_buffers(self, buf, s: int) -> None:
+        """The walls' constants: each wall's nearest sector and scale (the signatures'), its axis and (sign, offset),
+        and the walls with range_wall for the obstacle test (``_walls``)."""
+        scale = wall_scale(s)
+        finite = np.isfinite(scale)
+        self.wall_k = [int(np.argmin(scale[w])) for w in range(4)]
+        self.wall_sk = [float(scale[w, self.wall_k[w]]) for w in range(4)]
+        buf("scale_fin", np.where(finite, scale, 0.0))
+        buf("scale_seen", finite, torch.bool)
+        buf("wall_ks", self.wall_k, torch.int64)
+        buf("wall_sks", self.wall_sk)
+        wall_axis = [w % 2 for w in range(4)]
+        buf("wall_axis", wall_axis, torch.int64)
+        wall_tab = np.array([[-1.0, -1.0, 1.0, 1.0], [self.size, self.size, 0.0, 0.0]])   # walls 0, 1 lie at size:
+        buf("wall_tab", wall_tab)     # a wall's distance from the low side is sign d + offset (size - d = -d + size)
+        # the four walls and range_wall (an axis value times 0 plus it), shaped (5, 1) so that the gathered axis
+        # values come as (N, 5, 1), the product's shape (no Unsqueeze)
+        range_wall = _range_wall(self.range - 1e-6, self.wall_tol)
+        buf("perp_axis", np.array(wall_axis + [0]).reshape(5, 1), torch.int64)
+        buf("perp_tab", np.concatenate([wall_tab, [[0.0], [range_wall]]], 1)[:, :, None])
+        buf("perp_inf", [[math.inf]] * 4 + [[range_wall]])
+        # inf: the sector never sees the wall; range_wall's row: 1
+        buf("scale_inf5", np.concatenate([np.where(finite, scale, np.inf), np.ones((1, s))]))
 
     # ------------------------------------------------------------------ state helpers
     def initial_state(self, n: int, slots: int | None = None) -> tuple[torch.Tensor, ...]:
