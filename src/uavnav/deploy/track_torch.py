@@ -715,11 +715,11 @@ class TrackFrontEnd(nn.Module):
         buf("index_d", np.arange(s).reshape(1, 1, s), torch.int64)
         buf("step", self.uav_speed * UNIT_HEADINGS)
         buf("ahead", self.wall_frames * self.uav_speed * UNIT_HEADINGS)
-        buf("step_xy", (self.uav_speed * UNIT_HEADINGS).T.reshape(2, 1, NUM_HEADINGS, 1))   # (x/y, 1, 16, 1)
+        buf("step_xy", (self.uav_speed * UNIT_HEADINGS).T.reshape(2, 1, NUM_HEADINGS))      # (x/y, 1, 16)
         buf("inf", math.inf)
         h = self.horizon                                              # the horizon frames as one axis
-        buf("hk_lo", np.array([float(k) for k in range(h)]).reshape(h, 1, 1))
-        buf("hk_hi", np.array([float(k + 1) for k in range(h)]).reshape(h, 1, 1))
+        buf("hk_lo", np.array([float(k) for k in range(h)]).reshape(h, 1))
+        buf("hk_hi", np.array([float(k + 1) for k in range(h)]).reshape(h, 1))
 
     def _wall_buffers(self, buf, s: int) -> None:
         """The walls' constants: each wall's nearest sector and scale (the signatures'), its axis and (sign, offset),
@@ -929,25 +929,27 @@ class TrackFrontEnd(nn.Module):
         clearances agree to ~1e-13 m); w = -dv, so that no negation is needed (the same values, bit for bit). One
         product with the constant ``clear_map`` takes each track's x, y, vx, vy, m1 and its half position
         variance 0.5 var_k of every horizon frame (a sum of the covariance's six entries, in another order than
-        the planner's). x and y are an axis (1) of their own, so that each step is one node for both and the dot
-        products and the norm are one reduction over it (the same two-term sums); the big tensors are
-        (N, 2, H, 16, K), broadcast dims leading, so that onnxruntime's element-wise kernels run on long spans.
+        the planner's). x and y are an axis (2) of their own, so that each step is one node for both and the dot
+        products and the norm are one reduction over it (the same two-term sums). The big tensors are
+        (N, K, 2, H, 16): the tracks lead and the headings are the innermost axis, so that every broadcast in
+        onnxruntime's element-wise kernels repeats a value or a span of 16 or more (with the tracks innermost, a
+        span was K values, 1 to 5 in most frames: session 18's ``scripts/node_cost.py`` timed the d0 - u w of a
+        two-track frame at 3.5 us more than an ``Identity``).
         """
         return self._clearance_cols(pos, torch.matmul(rows, self.clear_map))
 
     def _clearance_cols(self, pos, cols):
         """:meth:`_clearance` from the rows' ``clear_map`` columns ``cols`` (N, K, 5 + H)."""
         h, r = self.horizon, _reshape0
-        cols = r(cols.transpose(1, 2), [0, 0, 1, 1, -1])                             # (N, 5 + H, 1, 1, K)
-        p, v, m1, half_var = torch.split(cols, [2, 2, 1, h], dim=1)  # (N, 2, 1, 1, K) x/y; (N, 1 | H, 1, 1, K)
-        d0 = r(pos, [0, -1, 1, 1, 1]) - p                                           # (N, 2, 1, 1, K)
-        w = v - self.step_xy                                                         # -dv, (N, 2, 1, 16, K)
-        dd = torch.ops.uavnav.sumsq(w, 1)                                            # (N, 1, 1, 16, K)
+        p, v, m1, half_var = torch.split(r(cols, [0, 0, -1, 1, 1]), [2, 2, 1, h], dim=2)  # (N, K, 2 | 1 | H, 1, 1)
+        d0 = r(pos, [0, 1, -1, 1, 1]) - p                                           # (N, K, 2, 1, 1)
+        w = v - self.step_xy                                                         # -dv, (N, K, 2, 1, 16)
+        dd = torch.ops.uavnav.sumsq(w, 2)                                            # (N, K, 1, 1, 16)
         # dd = 0 (dv = 0): s = 0 / 1e-300, clamped to the frame start like the planner's 0 (only relative
         # speeds below 1e-150 m/s could differ)
-        s_min = (d0 * w).sum(1, keepdim=True) / torch.clamp(dd, min=1e-300)         # -(d0 . dv) / |dv|^2
-        u = torch.maximum(torch.minimum(s_min, self.hk_hi), self.hk_lo)              # (N, 1, H, 16, K)
-        ca = torch.linalg.vector_norm(d0 - u * w, dim=1)                             # (N, H, 16, K)
+        s_min = (d0 * w).sum(2, keepdim=True) / torch.clamp(dd, min=1e-300)         # -(d0 . dv) / |dv|^2
+        u = torch.maximum(torch.minimum(s_min, self.hk_hi), self.hk_lo)              # (N, K, 1, H, 16)
+        ca = torch.linalg.vector_norm(d0 - u * w, dim=2)                             # (N, K, H, 16)
         # min(sqrt(max(v, 0)), cap) as sqrt(clamp(v, 0, cap^2)) where sqrt(cap^2) is cap (sqrt is monotone and
         # correctly rounded: the same value, bit for bit); gain^2 is in the map
         if self.widen_cap2 is not None:
@@ -957,8 +959,8 @@ class TrackFrontEnd(nn.Module):
         reach = self.uav_radius + self.obstacle_radius + self.margin
         # widen + reach where the slot holds a track (m1 >= 1), -inf where it is empty (m1 = 0): -(widen + reach)
         # over -1 or +0 (a negative over +0 is -inf), so that no Where is needed
-        bar = r(((-reach) - widen) / (0.0 - torch.clamp(m1, max=1.0)), [0, 0, 1, -1])  # (N, H, 1, K)
-        return torch.amin(ca - bar, dim=(1, 3))
+        bar = r(((-reach) - widen) / (0.0 - torch.clamp(m1, max=1.0)), [0, 0, -1, 1])  # (N, K, H, 1)
+        return torch.amin(ca - bar, dim=(1, 2))
 
     def predict(self, mid, actions, as_rows: bool = False):
         """The next carried state (pos, origin, x, p, misses), T slots, from ``observe``'s mid state after
