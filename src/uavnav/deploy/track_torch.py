@@ -933,8 +933,8 @@ class TrackFrontEnd(nn.Module):
         products and the norm are one reduction over it (the same two-term sums). The big tensors are
         (N, K, 2, H, 16): the tracks lead and the headings are the innermost axis, so that every broadcast in
         onnxruntime's element-wise kernels repeats a value or a span of 16 or more (with the tracks innermost, a
-        span was K values, 1 to 5 in most frames: session 18's ``scripts/node_cost.py`` timed the d0 - u w of a
-        two-track frame at 3.5 us more than an ``Identity``).
+        span was K values, 1 to 5 in most frames: ``scripts/step_costs.py`` timed the d0 - u w of a two-track frame
+        at 1.46 us more than an ``Identity`` then, 0.28 now).
         """
         return self._clearance_cols(pos, torch.matmul(rows, self.clear_map))
 
