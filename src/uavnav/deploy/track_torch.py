@@ -590,7 +590,8 @@ def _one_pair(det: torch.Tensor, dvalid: torch.Tensor, rows: torch.Tensor, rows2
     return upd, torch.where(live, 1.0, m1 + 1.0), torch.logical_xor(dvalid.unsqueeze(1), live)
 
 
-def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torch.Tensor, dvalid: torch.Tensor,
+def _associate(go: torch.Tensor, one: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torch.Tensor,
+               dvalid: torch.Tensor,
                rows: torch.Tensor, rows20: torch.Tensor, m1: torch.Tensor, valid_t: torch.Tensor,
                index_t: torch.Tensor, index_d: torch.Tensor, kal_in: torch.Tensor, cost_row: torch.Tensor,
                cost_det: torch.Tensor, kal_out: torch.Tensor, kal_half: torch.Tensor, gate: float
@@ -599,22 +600,27 @@ def _associate(go: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torc
     detections not associated (N, D') bool) from the (N, T', 21) track rows (``rows20``, ``m1``: their columns
     0-19 and 20, ``valid_t``: m1 > 0.5, the slots holding a track) and the (N, D', 7) detections, ``n_t`` and
     ``n_d`` ((1,) int64) T' and D', ``index_t`` (1, T, 1) and ``index_d`` (1, 1, D) the track and detection numbers
-    (T >= T', D >= D': the general path slices them to T' and D', so that the other frames do not).
+    (T >= T', D >= D': the general path slices them to T' and D', so that the other frames do not); ``go`` and
+    ``one`` ((1,) bool): some env has a track and some env a detection; one track slot and one detection slot (which
+    implies ``go``).
 
-    Scripted: one ONNX ``If`` on ``go`` ((1,) bool: some env has a track and some env a detection), so that the
-    frames where no pair can exist (no track or no detection: 32% of ``bench act``'s frames of dqn-mixed, 57% of
-    drqn-mixed's, ``scripts/frame_kinds.py``) skip the cost, the association and the update: every track then
-    misses, every detection is born. Inside it a second ``If`` takes :func:`_one_pair` where there is one track
-    slot and one detection slot (another 30% of dqn-mixed's frames, 19% of dqn-fast's). The general path
+    Scripted: an ONNX ``If`` on ``one`` takes :func:`_one_pair` (30% of ``bench act``'s frames of dqn-mixed, 19% of
+    dqn-fast's, ``scripts/frame_kinds.py``), in one ``If`` level; its other side holds a second ``If`` on ``go``, so
+    that the frames where no pair can exist (no track or no detection: 32% of dqn-mixed's frames) skip the cost, the
+    association and the update: every track then misses, every detection is born. (Until session 18 the ``If`` on
+    ``go`` held the one on one pair: the frames with one pair ran two ``If`` levels, those with none one. An ``If``
+    costs 1-2 us in the step, ``scripts/step_costs.py``, and the frames with one pair lie nearer the p50:
+    ``bench_step_ab.py --paired`` 0.991 dqn-mixed, 0.993 drqn-mixed, 1.004 ddqn-mixed, A / A 0.995-1.008.) The
+    general path
     computes every pair's cost (:func:`_pair_cost`), associates, then picks each track's detection by a product
     and updates the T' tracks as :func:`_one_pair` updates one. Session 14 had computed every pair's update terms
     and picked the assigned pairs' updates (5 nodes fewer); session 16 went back to updating the tracks only,
     as the pairs' 2 x 2 products, batched over T' D' pairs, cost more than the nodes (``bench_step_ab.py
     --paired`` 0.987-0.992, README.md).
     """
+    if bool(one):
+        return _one_pair(det, dvalid, rows, rows20, m1, valid_t, kal_in, kal_out, kal_half, gate)
     if bool(go):
-        if bool(torch.maximum(n_t, n_d) == 1):
-            return _one_pair(det, dvalid, rows, rows20, m1, valid_t, kal_in, kal_out, kal_half, gate)
         cost = _pair_cost(det, rows, cost_row, cost_det)
         live = (cost <= gate) & valid_t & dvalid.unsqueeze(1)         # nu^T S^-1 nu within the gate (NaN: False)
         tracks, dets = torch.ops.uavnav.head(index_t, n_t, 1), torch.ops.uavnav.head(index_d, n_d, 2)
@@ -806,11 +812,12 @@ class TrackFrontEnd(nn.Module):
         det, dvalid = self._detections(r, obstacle, pos)
         c_d, c_t = _count(dvalid), _count(rows[..., 20] > 0.5)
         n_d, n_t = torch.clamp(c_d, min=1), torch.clamp(c_t, min=1)                  # as _used gives them
+        pairs = c_t * c_d                  # > 0: some env has a track and some a detection; 1: one slot of each
         # 3. association, update, misses, births, on the slots in use
         head = _head
         index = (self.index_t, self.index_d)                                         # sliced where needed
         mid, n_mid = self._track_update(head(det, n_d, 1), head(dvalid, n_d, 1), head(rows.to(_F64), n_t, 1), index,
-                                        torch.minimum(c_d, c_t) > 0, (n_t, n_d), with_n=True)
+                                        pairs > 0, (n_t, n_d), with_n=True, one=pairs == 1)
         # 4. clearances over every track, then the wall check
         # one product for the clearance's columns and the prediction's (see mid_map)
         cols, pred, xy, v, m1 = torch.split(torch.matmul(mid, self.mid_map), self.mid_split, dim=2)
@@ -867,13 +874,14 @@ class TrackFrontEnd(nn.Module):
         keys, order = torch.topk(torch.where(head, key, key + s), s, dim=1, largest=False, sorted=True)
         return _Rows.apply(rows, order), keys < s
 
-    def _track_update(self, det, dvalid, rows, index=None, go=None, n=None, with_n: bool = False):
+    def _track_update(self, det, dvalid, rows, index=None, go=None, n=None, with_n: bool = False, one=None):
         """Association, Kalman update, misses and births: the track rows (N, K, 21) after the frame (K: the slots in
         use, the kept tracks in order, then the births) from the (N, T', 21) tracks and (N, D', 7) detections;
         ``index``: their numbers (1, >= T', 1) and (1, 1, >= D') (sliced to T', D' where the general association needs
         them); ``go`` (1,) bool:
         False if no pair can exist (see :func:`_associate`; None: True); ``n``: (T', D') as (1,) int64 tensors
-        (None: from the shapes); ``with_n``: (rows, K as a (1,) int64 tensor)."""
+        (None: from the shapes); ``with_n``: (rows, K as a (1,) int64 tensor); ``one`` (1,) bool: one track slot and
+        one detection slot (None: from ``go`` and ``n``)."""
         t, d = rows.shape[1], det.shape[1]
         if index is None:
             index = (torch.arange(t).view(1, t, 1), torch.arange(d).view(1, 1, d))
@@ -883,7 +891,9 @@ class TrackFrontEnd(nn.Module):
             n = (torch.tensor([t]), torch.tensor([d]))
         rows20, m1 = torch.split(rows, [20, 1], dim=2)
         valid_t = m1 > 0.5
-        upd, m1n, birth = _associate(go, n[0], n[1], det, dvalid, rows, rows20, m1, valid_t, index[0], index[1],
+        if one is None:
+            one = go & (torch.maximum(n[0], n[1]) == 1)
+        upd, m1n, birth = _associate(go, one, n[0], n[1], det, dvalid, rows, rows20, m1, valid_t, index[0], index[1],
                                      self.kal_in, self.cost_row, self.cost_det, self.kal_out, self.kal_half,
                                      float(self.gate))
         keep = valid_t & (m1n < self.max_misses + 1.5)
