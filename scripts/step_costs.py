@@ -20,6 +20,9 @@ episodes of its training scenario from seed 0, one env, each frame fed the agent
   saving of the whole median. Where the ``then`` branch is rarely needed the saving is what the ``If`` itself
   costs with its condition; where it often is, what the branch costs the frames that take it.
 
+- ``wrapped`` (``--wrapped``): the whole step as both branches of one ``If`` against the step itself, timed the same
+  way: what nodes cost inside a branch rather than at the top level, beyond the one ``If``.
+
 Needs torch, onnx and onnxruntime (``uavnav[deploy]``).
 """
 
@@ -206,11 +209,61 @@ def if_costs(model, feeds: list, kinds: list, rounds: int) -> dict:
     return out
 
 
-def _alternate(sa, sb, feeds: list, rounds: int) -> tuple[np.ndarray, np.ndarray]:
+def _wrapped(model):
+    """``model`` (an optimised graph) as both branches of one ``If`` on a new bool input ``wrap_cond``."""
+    import onnx
+    from onnx import helper
+
+    g = model.graph
+    suffix = {o.name: f"{o.name}__branch" for o in g.output}
+
+    def rename(sub) -> None:
+        for n in sub.node:
+            n.input[:] = [suffix.get(i, i) for i in n.input]
+            n.output[:] = [suffix.get(o, o) for o in n.output]
+            for a in n.attribute:
+                if a.type == onnx.AttributeProto.GRAPH:
+                    rename(a.g)
+
+    def branch(name: str):
+        b = onnx.GraphProto()
+        b.CopyFrom(g)
+        b.name = name
+        del b.input[:]
+        rename(b)
+        for o in b.output:
+            o.name = suffix[o.name]
+        return b
+
+    node = helper.make_node("If", ["wrap_cond"], [o.name for o in g.output], then_branch=branch("then"),
+                            else_branch=branch("else"))
+    cond = helper.make_tensor_value_info("wrap_cond", onnx.TensorProto.BOOL, [1])
+    m = helper.make_model(helper.make_graph([node], "wrapped", [*g.input, cond], list(g.output)),
+                          opset_imports=list(model.opset_import))
+    m.ir_version = model.ir_version
+    return m
+
+
+def wrapped_cost(model, feeds: list, rounds: int) -> dict:
+    """``wrapped`` (see the module doc): the step's median and the wrapped step's, in us."""
+    import onnxruntime as ort
+
+    from uavnav.deploy.policy import session_options
+
+    base = ort.InferenceSession(model.SerializeToString(), session_options(), providers=["CPUExecutionProvider"])
+    alt = ort.InferenceSession(_wrapped(model).SerializeToString(), session_options(),
+                               providers=["CPUExecutionProvider"])
+    a, b = _alternate(base, alt, feeds, rounds, [{**f, "wrap_cond": np.array([True])} for f in feeds])
+    return {"median_us": round(float(np.median(a)), 1), "wrapped_median_us": round(float(np.median(b)), 1),
+            "ratio": round(float(np.median(b) / np.median(a)), 3)}
+
+
+def _alternate(sa, sb, feeds: list, rounds: int, feeds_b: list | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per-frame microseconds of two sessions, alternating frame by frame, each at its fastest of ``rounds``."""
     na, nb = [o.name for o in sa.get_outputs()], [o.name for o in sb.get_outputs()]
     ra, rb, clock = sa._sess.run, sb._sess.run, time.perf_counter_ns
     ta, tb = np.zeros((rounds, len(feeds))), np.zeros((rounds, len(feeds)))
+    fb = feeds if feeds_b is None else feeds_b
     gc.disable()
     try:
         for r in range(rounds):
@@ -218,7 +271,7 @@ def _alternate(sa, sb, feeds: list, rounds: int) -> tuple[np.ndarray, np.ndarray
                 first_a = (t + r) % 2 == 0
                 for which in ((0, 1) if first_a else (1, 0)):
                     t0 = clock()
-                    (ra if which == 0 else rb)(na if which == 0 else nb, f, None)
+                    (ra if which == 0 else rb)(na if which == 0 else nb, f if which == 0 else fb[t], None)
                     (ta if which == 0 else tb)[r, t] = clock() - t0
     finally:
         gc.enable()
@@ -254,6 +307,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--top", type=int, default=30, help="nodes listed (default 30)")
     ap.add_argument("--skip-nodes", action="store_true", help="no node costs")
     ap.add_argument("--skip-ifs", action="store_true", help="no If costs")
+    ap.add_argument("--wrapped", action="store_true", help="also the whole step inside one If (see the module doc)")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     a = ap.parse_args(argv)
     if a.frames < 10 or a.rounds < 1 or a.top < 1:
@@ -281,6 +335,8 @@ def main(argv: list[str] | None = None) -> int:
         result["nodes"] = node_costs(model, pick, a.top)
     if not a.skip_ifs:
         result["ifs"] = if_costs(model, feeds, _kinds(model, feeds), a.rounds)
+    if a.wrapped:
+        result["wrapped"] = wrapped_cost(model, feeds, a.rounds)
     if a.json:
         print(json.dumps(result))
         return 0
@@ -294,6 +350,10 @@ def main(argv: list[str] | None = None) -> int:
         kinds = ", ".join(f"({k}) {v['share']:.0%} {v['saving_us']:+.1f}" for k, v in r["by_kind"].items())
         print(f"{name}: as its else branch, the median {r['median_us']} us saves {r['median_saving_us']} us; "
               f"per (tracks, detections): {kinds}")
+    if "wrapped" in result:
+        w = result["wrapped"]
+        print(f"the whole step inside one If: median {w['wrapped_median_us']} us against {w['median_us']} "
+              f"({w['ratio']})")
     return 0
 
 
