@@ -415,6 +415,7 @@ def test_export_and_bench_cli(tmp_path, capsys):
     assert len(b["round_ratios"]) == 2 and all(
         r == pytest.approx(o / t, rel=1e-2) for r, o, t in zip(b["round_ratios"], b["round_onnx_us_p50"],
                                                                b["round_torch_us_p50"]))
+    assert b["round_ratio_median"] == pytest.approx(float(np.median(b["round_ratios"])), abs=1e-3)
     with pytest.raises(ValueError, match="holds a drqn policy"):
         bench_act(ROOT / "models" / "dqn-fast", onnx=out, steps=5)
     parser_help = subprocess.run([sys.executable, "-m", "uavnav.cli", "bench", "act", "--help"], capture_output=True,

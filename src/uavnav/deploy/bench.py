@@ -23,7 +23,10 @@ the run started (on a shared 2-core box other jobs' preemptions show in the p99s
 (``--realtime``) times both under SCHED_FIFO, as a flight stack runs its control loop, so that they do not
 (``scheduler`` says which ran). ``round_torch_us_p50``, ``round_onnx_us_p50``, ``round_ratios``: the same per round
 (the frames of each round, torch's then onnxruntime's, back to back): on a shared box whose speed changes from
-minute to minute they show how far one run's ratio can move.
+minute to minute they show how far one run's ratio can move. ``round_ratio_median``: their median, a figure that a
+change of the box's speed between rounds moves less than ``ratio`` (the pooled p50s: with some rounds slow, both
+land in the upper part of the fast rounds' samples, where the two latency distributions' shapes differ; session 18,
+pass 15: dqn-mixed's rounds 0.253-0.329, ``ratio`` 0.403). ``ratio`` stays the figure of record.
 """
 
 from __future__ import annotations
@@ -146,6 +149,7 @@ def bench_act(model: str | Path, onnx: str | Path | None = None, steps: int = 20
     out["round_torch_us_p50"] = [_pct(v / 1000.0, 50) for v in lat["torch"]]
     out["round_onnx_us_p50"] = [_pct(v / 1000.0, 50) for v in lat["onnx"]]
     out["round_ratios"] = [round(o / t, 3) for o, t in zip(out["round_onnx_us_p50"], out["round_torch_us_p50"])]
+    out["round_ratio_median"] = round(float(np.median(out["round_ratios"])), 3)
     out[f"batch{batch}_ratio"] = round(out[f"onnx_batch{batch}_steps_per_s"]
                                        / out[f"torch_batch{batch}_steps_per_s"], 3)
     return out
