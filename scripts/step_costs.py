@@ -259,20 +259,21 @@ def wrapped_cost(model, feeds: list, rounds: int) -> dict:
 
 
 def _alternate(sa, sb, feeds: list, rounds: int, feeds_b: list | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame microseconds of two sessions, alternating frame by frame, each at its fastest of ``rounds``."""
-    na, nb = [o.name for o in sa.get_outputs()], [o.name for o in sb.get_outputs()]
-    ra, rb, clock = sa._sess.run, sb._sess.run, time.perf_counter_ns
+    """Per-frame microseconds of two sessions (``feeds_b``: B's feeds, if not ``feeds``), alternating frame by
+    frame and which one goes first, each frame at its fastest of ``rounds``."""
     ta, tb = np.zeros((rounds, len(feeds))), np.zeros((rounds, len(feeds)))
-    fb = feeds if feeds_b is None else feeds_b
+    a = (sa._sess.run, [o.name for o in sa.get_outputs()], feeds, ta)
+    b = (sb._sess.run, [o.name for o in sb.get_outputs()], feeds if feeds_b is None else feeds_b, tb)
+    clock = time.perf_counter_ns
     gc.disable()
     try:
         for r in range(rounds):
-            for t, f in enumerate(feeds):
-                first_a = (t + r) % 2 == 0
-                for which in ((0, 1) if first_a else (1, 0)):
+            for t in range(len(feeds)):
+                for run, names, fed, out in ((a, b) if (t + r) % 2 == 0 else (b, a)):
+                    f = fed[t]
                     t0 = clock()
-                    (ra if which == 0 else rb)(na if which == 0 else nb, f if which == 0 else fb[t], None)
-                    (ta if which == 0 else tb)[r, t] = clock() - t0
+                    run(names, f, None)
+                    out[r, t] = clock() - t0
     finally:
         gc.enable()
     return ta.min(0) / 1e3, tb.min(0) / 1e3

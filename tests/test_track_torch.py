@@ -336,9 +336,8 @@ def test_one_pair_update_is_the_general_association_of_one_track_and_one_detecti
 
     def run(slots: int):
         return _associate(torch.ones(1, dtype=torch.bool), torch.tensor([slots == 1]), torch.tensor([slots]),
-                          torch.tensor([1]), det, dvalid,
-                          rows_t, rows20, m1_t, m1_t > 0.5, *index, fe.kal_in, fe.cost_row, fe.cost_det, fe.kal_out,
-                          fe.kal_half, float(fe.gate))
+                          torch.tensor([1]), det, dvalid, rows_t, rows20, m1_t, m1_t > 0.5, *index, fe.kal_in,
+                          fe.cost_row, fe.cost_det, fe.kal_out, fe.kal_half, float(fe.gate))
 
     small, general = run(1), run(2)                          # one (one slot of each) takes _one_pair
     assert (small[1] == general[1]).all() and (small[2] == general[2]).all()            # misses, births

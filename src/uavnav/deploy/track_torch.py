@@ -591,8 +591,7 @@ def _one_pair(det: torch.Tensor, dvalid: torch.Tensor, rows: torch.Tensor, rows2
 
 
 def _associate(go: torch.Tensor, one: torch.Tensor, n_t: torch.Tensor, n_d: torch.Tensor, det: torch.Tensor,
-               dvalid: torch.Tensor,
-               rows: torch.Tensor, rows20: torch.Tensor, m1: torch.Tensor, valid_t: torch.Tensor,
+               dvalid: torch.Tensor, rows: torch.Tensor, rows20: torch.Tensor, m1: torch.Tensor, valid_t: torch.Tensor,
                index_t: torch.Tensor, index_d: torch.Tensor, kal_in: torch.Tensor, cost_row: torch.Tensor,
                cost_det: torch.Tensor, kal_out: torch.Tensor, kal_half: torch.Tensor, gate: float
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -610,9 +609,9 @@ def _associate(go: torch.Tensor, one: torch.Tensor, n_t: torch.Tensor, n_d: torc
     association and the update: every track then misses, every detection is born. (Until session 18 the ``If`` on
     ``go`` held the one on one pair: the frames with one pair ran two ``If`` levels, those with none one. An ``If``
     costs 1-2 us in the step, ``scripts/step_costs.py``, and the frames with one pair lie nearer the p50:
-    ``bench_step_ab.py --paired`` 0.991 dqn-mixed, 0.993 drqn-mixed, 1.004 ddqn-mixed, A / A 0.995-1.008.) The
-    general path
-    computes every pair's cost (:func:`_pair_cost`), associates, then picks each track's detection by a product
+    ``bench_step_ab.py --paired`` 0.991 dqn-mixed, 0.993 drqn-mixed, 1.004 ddqn-mixed, A / A 0.995-1.008.)
+    The general path computes every pair's cost (:func:`_pair_cost`), associates, then picks each track's detection
+    by a product
     and updates the T' tracks as :func:`_one_pair` updates one. Session 14 had computed every pair's update terms
     and picked the assigned pairs' updates (5 nodes fewer); session 16 went back to updating the tracks only,
     as the pairs' 2 x 2 products, batched over T' D' pairs, cost more than the nodes (``bench_step_ab.py
