@@ -36,45 +36,45 @@ Written for onnxruntime at batch 1, where a node costs ~0.25-0.4 us before any w
   through ``torch.ops.uavnav.reshape0`` (one ``Reshape`` with a constant shape, where a scripted
   ``reshape(x.shape[0], ...)`` adds the nodes that compute the shape).
 
-History (``python scripts/bench_front_end.py``, batch-1 p50 on recorded ``mixed`` frames, old and new
-alternating on the 2-core dev box): session 6 859 -> 584 nodes, 720-798 -> 462-549 us; session 9 (the
-association as mutual-best rounds in a ``Loop``) 584 -> 555 nodes, 410 -> 382-395 us; session 10 (the rows,
-the tables, ``TopK``, two ``If`` nodes, then the slots in use) 555 -> 366 nodes, 380 -> 197-200 us; session 11
-(the association's later rounds behind an ``If``, the clearance and Kalman maps, slices for the slots in use,
-fewer comparisons) 366 -> 325 nodes, 198-205 -> 179-181 us, about 2.9x faster than the numpy planner's front end
-in the agent (~516 us, ``scripts/bench_policy_parts.py``); session 12 (one ``Slice`` per cut to the slots in use,
-index constants sliced instead of ``Range``, cheaper ``If`` conditions, x/y as an axis of the clearance, the cost
-from one subtraction, the Kalman maps merged, one ``GatherND`` for the detection order) 304 -> 270 nodes,
-p50 8% lower (``python scripts/bench_front_end.py --against`` session 11's ``track_torch.py``: 151.5 against
-165.5 us over 6 alternating rounds); session 13 (the ``If`` nodes of ``_associate``, ``_one_pair``,
-``_wall_block``, the second one in ``_fix_walls`` and ``_nearest``'s, the origin carried with its NaN, the
-prediction as one product) 270 -> 200 nodes at the top level (the rest inside branches a frame takes or not); its
-effect is measured on the whole exported step (``README.md``, ``scripts/bench_step_ab.py``), as the frames that
-skip the association are what moves the p50; session 14 (the general association from every pair's update terms,
-the wall check and the links without masks of their own, NaN comparing False; the track and detection numbers
-sliced only in the general path, ``uavnav::head``; det S as one product and one sum; the mirroring returning whole
-rows; ``_nearest``'s tests nested; the kept tracks, the births and the mid mask as (N, M, 1); and, in
-``uavnav.deploy.graph_pass``, each ``any`` as one bool ``ReduceMax``; the wall check as plain nodes) 227 -> 213
-top-level nodes for dqn-mixed's step, 486 -> 440 with the branches (``scripts/profile_step.py``), the step about 5%
-faster (``scripts/bench_step_ab.py --paired``, README.md); session 15 (the first free sector by one ``ArgMin``, the
-obstacle sectors' readings as r / obstacle instead of a ``Where``) about 1% (README.md); handing the update's rows
-to the clearance and the prediction unpacked, with a mask, so that one pack remains (12 nodes fewer), was slower
-(``bench_step_ab.py --paired`` 1.009 on dqn-mixed) and was dropped; session 16 (one product of the mid rows for the
-clearance and the prediction, ``mid_map``; no link where no sector is free by r / (ob - min ob); the empty slots'
-clearance bar by a division, not a ``Where``; the wall fix's ``If`` with one output; the general association
-updating the tracks, not every pair) 215 -> 211 top-level nodes for dqn-mixed, about 2% (README.md); session 17
-(the Kalman terms and the pair cost as (..., r, 2) views of one product, no reshape per term; births by ``Xor``; the
-walls' NaN test on the gathered values and a fifth "wall" at the sensor's range, no ``Clip``; the mid count from the
-pack's cumsum; ``ReduceSumSquare``; one clamp for the widening; a detection row's 1, so that a birth is one product;
-the one-pair update in an (N, 13, 2) view; the mirroring's ``If`` on any track outside, the valid test inside)
-211 -> 200 top-level nodes (the last, the walls' (N, 5, 1) gather, below the noise), the one-pair branch 28 -> 24,
-the general one 59 -> 55 (README.md). Tried and dropped in
-session 17: one ``If`` level for the association (the one-pair path as the small side, the general path for every
-other frame, those without a pair included): ``bench_step_ab.py --paired`` 1.029 ddqn-fast, 1.046 dqn-mixed, as the
-frames without a pair then ran the one-pair update; the track count carried as a state tensor (3 nodes fewer, one
-more input and output): 0.995 and 1.007; one ``If`` for the mirroring, the keep test and the capacity rule (197
-top-level nodes, one ``If`` a frame fewer, the keep test's nodes inside it): 1.002 and 0.997; the walk's minimum and
-its first index as one ``TopK`` (k = 1) and the table rows by one ``GatherND``: 1.004 and 0.993.
+History (``python scripts/bench_front_end.py``, batch-1 p50 on recorded ``mixed`` frames, old and new alternating on
+the 2-core dev box): session 6 859 -> 584 nodes, 720-798 -> 462-549 us; session 9 (the association as mutual-best
+rounds in a ``Loop``) 584 -> 555 nodes, 410 -> 382-395 us; session 10 (the rows, the tables, ``TopK``, two ``If``
+nodes, then the slots in use) 555 -> 366 nodes, 380 -> 197-200 us; session 11 (the association's later rounds behind
+an ``If``, the clearance and Kalman maps, slices for the slots in use, fewer comparisons) 366 -> 325 nodes, 198-205
+-> 179-181 us, about 2.9x faster than the numpy planner's front end in the agent (~516 us,
+``scripts/bench_policy_parts.py``); session 12 (one ``Slice`` per cut to the slots in use, index constants sliced
+instead of ``Range``, cheaper ``If`` conditions, x/y as an axis of the clearance, the cost from one subtraction, the
+Kalman maps merged, one ``GatherND`` for the detection order) 304 -> 270 nodes, p50 8% lower (``python
+scripts/bench_front_end.py --against`` session 11's ``track_torch.py``: 151.5 against 165.5 us over 6 alternating
+rounds); session 13 (the ``If`` nodes of ``_associate``, ``_one_pair``, ``_wall_block``, the second one in
+``_fix_walls`` and ``_nearest``'s, the origin carried with its NaN, the prediction as one product) 270 -> 200 nodes
+at the top level (the rest inside branches a frame takes or not); its effect is measured on the whole exported step
+(``docs/deploy-latency.md``, ``scripts/bench_step_ab.py``), as the frames that skip the association are what moves
+the p50; session 14 (the general association from every pair's update terms, the wall check and the links without
+masks of their own, NaN comparing False; the track and detection numbers sliced only in the general path,
+``uavnav::head``; det S as one product and one sum; the mirroring returning whole rows; ``_nearest``'s tests nested;
+the kept tracks, the births and the mid mask as (N, M, 1); and, in ``uavnav.deploy.graph_pass``, each ``any`` as one
+bool ``ReduceMax``; the wall check as plain nodes) 227 -> 213 top-level nodes for dqn-mixed's step, 486 -> 440 with
+the branches (``scripts/profile_step.py``), the step about 5% faster (``scripts/bench_step_ab.py --paired``,
+docs/deploy-latency.md); session 15 (the first free sector by one ``ArgMin``, the obstacle sectors' readings as r /
+obstacle instead of a ``Where``) about 1% (docs/deploy-latency.md); handing the update's rows to the clearance and
+the prediction unpacked, with a mask, so that one pack remains (12 nodes fewer), was slower (``bench_step_ab.py
+--paired`` 1.009 on dqn-mixed) and was dropped; session 16 (one product of the mid rows for the clearance and the
+prediction, ``mid_map``; no link where no sector is free by r / (ob - min ob); the empty slots' clearance bar by a
+division, not a ``Where``; the wall fix's ``If`` with one output; the general association updating the tracks, not
+every pair) 215 -> 211 top-level nodes for dqn-mixed, about 2% (docs/deploy-latency.md); session 17 (the Kalman terms
+and the pair cost as (..., r, 2) views of one product, no reshape per term; births by ``Xor``; the walls' NaN test on
+the gathered values and a fifth "wall" at the sensor's range, no ``Clip``; the mid count from the pack's cumsum;
+``ReduceSumSquare``; one clamp for the widening; a detection row's 1, so that a birth is one product; the one-pair
+update in an (N, 13, 2) view; the mirroring's ``If`` on any track outside, the valid test inside) 211 -> 200
+top-level nodes (the last, the walls' (N, 5, 1) gather, below the noise), the one-pair branch 28 -> 24, the general
+one 59 -> 55 (docs/deploy-latency.md). Tried and dropped in session 17: one ``If`` level for the association (the
+one-pair path as the small side, the general path for every other frame, those without a pair included):
+``bench_step_ab.py --paired`` 1.029 ddqn-fast, 1.046 dqn-mixed, as the frames without a pair then ran the one-pair
+update; the track count carried as a state tensor (3 nodes fewer, one more input and output): 0.995 and 1.007; one
+``If`` for the mirroring, the keep test and the capacity rule (197 top-level nodes, one ``If`` a frame fewer, the
+keep test's nodes inside it): 1.002 and 0.997; the walk's minimum and its first index as one ``TopK`` (k = 1) and the
+table rows by one ``GatherND``: 1.004 and 0.993.
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
@@ -615,7 +615,7 @@ def _associate(go: torch.Tensor, one: torch.Tensor, n_t: torch.Tensor, n_d: torc
     and updates the T' tracks as :func:`_one_pair` updates one. Session 14 had computed every pair's update terms
     and picked the assigned pairs' updates (5 nodes fewer); session 16 went back to updating the tracks only,
     as the pairs' 2 x 2 products, batched over T' D' pairs, cost more than the nodes (``bench_step_ab.py
-    --paired`` 0.987-0.992, README.md).
+    --paired`` 0.987-0.992, docs/deploy-latency.md).
     """
     if bool(one):
         return _one_pair(det, dvalid, rows, rows20, m1, valid_t, kal_in, kal_out, kal_half, gate)
