@@ -9,7 +9,8 @@ difference per node, in microseconds: what a node of that kind costs beyond the 
 "Identity itself" is what an ``Identity`` node costs (2n of them against n). Rounds
 alternate the graphs, and each figure is the median over rounds of the per-round p50. The shapes are the front
 end's at batch 1 (16 sectors, a few tracks, float64); the ``If`` line is an ``If`` whose branch runs one
-``Identity`` against that ``Identity`` alone (session 17). Needs onnx and onnxruntime.
+``Identity`` against that ``Identity`` alone (session 17); the last four lines, a broadcast's layout (session 19).
+Needs onnx and onnxruntime.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ def _cases() -> dict:
     rows = rng.random((1, 3, 21))
     b16 = v16 > 0.5
     idx = np.arange(16).reshape(1, 16) % 16
+    xy = rng.random((1, 16, 2))
     roll = (np.arange(16)[:, None] + np.arange(16)[None, :]) % 16
     c = {
         "Add (1,16) f64": ({"a": v16}, lambda o: h.make_node("Add", ["a", "a"], [o]), {}),
@@ -72,6 +74,17 @@ def _cases() -> dict:
         "ReduceL2 (1,3,2) axis 2": ({"p": rows[..., :2].copy()}, lambda o: h.make_node("ReduceL2", ["p"], [o], axes=[2],
                                                                                    keepdims=0), {}),
         "If, each branch one Identity of (1,16)": ({"a": v16, "c": np.array(True)}, _if_node, {}),
+        # broadcasting: onnxruntime loops over the spans one input repeats, so the layout sets the cost (session 19)
+        "Add (1,16,2) + (1,16,2), the same shape": ({"x": xy}, lambda o: h.make_node("Add", ["x", "c_same"], [o]),
+                                                    {"c_same": rng.random((1, 16, 2))}),
+        "Add (1,16,2) + (1,1,2): 16 spans of 2": ({"x": xy}, lambda o: h.make_node("Add", ["x", "c_row"], [o]),
+                                                  {"c_row": rng.random((1, 1, 2))}),
+        "Add (1,2,16) + (1,2,1): 2 spans of 16": ({"x": xy.transpose(0, 2, 1).copy()},
+                                                  lambda o: h.make_node("Add", ["x", "c_col"], [o]),
+                                                  {"c_col": rng.random((1, 2, 1))}),
+        "Mul (1,4,1,5,16) x (1,4,2,1,16), both broadcast": (
+            {"u": rng.random((1, 4, 1, 5, 16)), "w": rng.random((1, 4, 2, 1, 16))},
+            lambda o: h.make_node("Mul", ["u", "w"], [o]), {}),
     }
     return c
 
