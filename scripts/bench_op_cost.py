@@ -9,7 +9,8 @@ difference per node, in microseconds: what a node of that kind costs beyond the 
 "Identity itself" is what an ``Identity`` node costs (2n of them against n). Rounds
 alternate the graphs, and each figure is the median over rounds of the per-round p50. The shapes are the front
 end's at batch 1 (16 sectors, a few tracks, float64); the ``If`` line is an ``If`` whose branch runs one
-``Identity`` against that ``Identity`` alone (session 17); the last four lines, a broadcast's layout (session 19).
+``Identity`` against that ``Identity`` alone (session 17); the last five lines, a broadcast's layout and the roll
+as a product (session 19).
 Needs onnx and onnxruntime.
 """
 
@@ -82,6 +83,10 @@ def _cases() -> dict:
         "Add (1,2,16) + (1,2,1): 2 spans of 16": ({"x": xy.transpose(0, 2, 1).copy()},
                                                   lambda o: h.make_node("Add", ["x", "c_col"], [o]),
                                                   {"c_col": rng.random((1, 2, 1))}),
+        "Gather's (16,16) roll as MatMul (1,16)x(16,256) + Reshape": (
+            {"a": v16}, lambda o: [h.make_node("MatMul", ["a", "roll_p"], [o + "_m"]),
+                                   h.make_node("Reshape", [o + "_m", "sh16"], [o])],
+            {"roll_p": np.eye(16)[roll.ravel()].T.copy(), "sh16": np.array([0, 16, 16], dtype=np.int64)}),
         "Mul (1,4,1,5,16) x (1,4,2,1,16), both broadcast": (
             {"u": rng.random((1, 4, 1, 5, 16)), "w": rng.random((1, 4, 2, 1, 16))},
             lambda o: h.make_node("Mul", ["u", "w"], [o]), {}),
@@ -111,7 +116,8 @@ def _model(inputs: dict, make, consts: dict, n: int, identity: bool):
     nodes, outs = [], []
     for i in range(n):
         o = f"o{i}"
-        nodes.append(h.make_node("Identity", [first], [o]) if identity else make(o))
+        made = h.make_node("Identity", [first], [o]) if identity else make(o)
+        nodes.extend(made if isinstance(made, list) else [made])             # a case may be a chain of nodes
         outs.append(o)
     nodes.append(h.make_node("Concat", outs, ["out"], axis=0))
     ins = [h.make_tensor_value_info(k, onnx.helper.np_dtype_to_tensor_dtype(v.dtype), list(v.shape))
