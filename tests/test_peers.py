@@ -210,3 +210,81 @@ def test_missing_extra_and_corrupted_zip(trained, monkeypatch):
     pol = peers.load(out)
     with pytest.raises(ValueError, match="18 numbers"):
         pol.act(np.zeros((2, 10), dtype=np.float32), pol.initial_state(2))
+
+
+def _fly(pol, onnx_pol, scenario_file, envs: int = 3, frames: int = 60):
+    """The peer flying ``envs`` validation envs for ``frames`` frames and the ONNX policy fed the same
+    observations, each with its own state: (frames compared, the largest head difference, actions that differ
+    where the peer's two most probable actions are more than 1e-6 apart)."""
+    import gymnasium as gym
+
+    from uavnav.deploy.peer_export import heads, peer_head
+    from uavnav.envs import ENV_ID
+
+    key = heads(pol)[1]
+    env = gym.make_vec(ENV_ID, num_envs=envs, vectorization_mode="vector_entry_point", scenario=scenario_file,
+                       mode="validation")
+    obs, _ = env.reset(seed=[7, 8, 9][:envs])
+    st_p, st_o = pol.initial_state(envs), onnx_pol.initial_state(envs)
+    worst, differ = 0.0, 0
+    for _ in range(frames):
+        ref = peer_head(pol, obs, st_p)
+        a_p, st_p = pol.act(obs, st_p)
+        a_o, st_o = onnx_pol.act(obs, st_o)
+        worst = max(worst, float(np.abs(ref["head"] - onnx_pol.last[key]).max()))
+        differ += int(((a_p != a_o) & (ref["margin"] > 1e-6)).sum())
+        obs, _, term, trunc, _ = env.step(a_p)
+        done = np.asarray(term) | np.asarray(trunc)
+        st_p, st_o = pol.reset_state(st_p, done), onnx_pol.reset_state(st_o, done)
+    env.close()
+    return frames * envs, worst, differ
+
+
+@pytest.mark.parametrize("algo", peers.PEER_ALGOS)
+def test_export_flies_like_the_peer(algo, trained, scenario_file, tmp_path, capsys):
+    pytest.importorskip("onnxruntime")
+    from uavnav.deploy import FORMAT
+    from uavnav.deploy.policy import OnnxPolicy
+
+    out = trained[algo][0]
+    f = tmp_path / "peer.onnx"
+    assert main(["export", "--model", str(out), "--out", str(f), "--json"]) == 0
+    summary = _last_json(capsys)
+    head = "q" if algo == "sb3-qrdqn" else "logits"
+    assert summary["algorithm"] == algo and summary["outputs"][:2] == ["action", head]
+    assert summary["check"][f"max_abs_{head}_diff"] <= 1e-4
+    onnx_pol = OnnxPolicy(f)
+    assert onnx_pol.algo == algo and onnx_pol.metadata["format"] == FORMAT and onnx_pol.width == 18
+    want = ["frames", "fresh"] + (["lstm_h", "lstm_c"] if algo == "sb3-recurrent-ppo" else [])
+    assert onnx_pol.state_names == want
+    pol = agents.load(out)
+    n, worst, differ = _fly(pol, onnx_pol, scenario_file)
+    assert n == 180 and worst <= 1e-4 and differ == 0, (worst, differ)
+    # the runner flies the file as it flies the peer: the same episodes, frame for frame
+    eps = run_episodes(pol, scenario_file, mode="validation", episodes=3, seed=0, num_envs=2)
+    assert run_episodes(OnnxPolicy(f), scenario_file, mode="validation", episodes=3, seed=0, num_envs=2) == eps
+    # fresh = True alone starts an episode (a caller need not zero the state): stale frames and LSTM state are
+    # dropped in the graph, as the peer drops them, so both act as from the initial state
+    from uavnav.deploy.peer_export import graph_state, peer_head
+
+    rng = np.random.default_rng(3)
+    stale = {k: (v if k == "fresh" else rng.random(v.shape, dtype=np.float32)) for k, v in pol.initial_state(4).items()}
+    obs = rng.random((4, 18), dtype=np.float32)
+    ref = peer_head(pol, obs, pol.initial_state(4))["head"]
+    np.testing.assert_array_equal(peer_head(pol, obs, stale)["head"], ref)
+    a_o, nxt = onnx_pol.act(obs, {k: np.array(v) for k, v in graph_state(pol, stale).items()})
+    assert np.abs(onnx_pol.last[head] - ref).max() <= 1e-4 and a_o.tolist() == pol.act(obs, stale)[0].tolist()
+    assert not nxt["fresh"].any() and not nxt["frames"][:, :-1].any()
+    # a single observation, as a flight stack passes it: an int, the same as the batch's first
+    a1, _ = pol.act(np.full(18, 0.5, dtype=np.float32), pol.initial_state(1))
+    ab, _ = pol.act(np.full((2, 18), 0.5, dtype=np.float32), pol.initial_state(2))
+    assert isinstance(a1, int) and a1 == int(ab[0])
+
+
+def test_bench_act_times_a_peer_beside_its_export(trained):
+    pytest.importorskip("onnxruntime")
+    from uavnav.deploy.bench import bench_act
+
+    res = bench_act(trained["sb3-recurrent-ppo"][0], steps=40, batch=4, batch_steps=2, rounds=2, warmup=5)
+    assert res["algo"] == "sb3-recurrent-ppo" and res["torch_us_p50"] > 0 and res["onnx_us_p50"] > 0
+    assert res["ratio"] == round(res["onnx_us_p50"] / res["torch_us_p50"], 3) and len(res["round_ratios"]) == 2

@@ -26,7 +26,7 @@ def test_every_entry_resolves_to_its_classes():
         if entry.family == "uavnav":
             assert issubclass(registry.agent_class(name), Agent), name
         else:
-            assert entry.policy and not entry.exportable, name
+            assert entry.policy and entry.exportable, name          # uavnav.deploy.peer_export
             assert peers.sb3_class(name).__name__ == entry.agent.split(":")[1], name
         assert (CONFIGS / f"{name}.toml").is_file(), f"{name} has no default config file"
 

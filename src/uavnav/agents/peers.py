@@ -703,12 +703,30 @@ class PeerPolicy:
             out["lstm_c"][:, mask] = 0.0
         return out
 
+    @property
+    def spec(self) -> Any:
+        """The ``EnvSpec`` of the training scenario, as our agents' ``spec`` (where the scenario is gone, e.g. a
+        temporary TOML file, one with meta.json's observation width)."""
+        from uavnav.agents.features import EnvSpec
+
+        scen = str(self.metadata.get("scenario", ""))
+        try:
+            spec = EnvSpec.from_scenario(scen)
+        except (ValueError, OSError, KeyError, TypeError):
+            spec = None
+        return spec if spec is not None and spec.obs_dim == self.obs_dim else EnvSpec(obs_dim=self.obs_dim,
+                                                                                      scenario=scen)
+
     def act(self, obs_n18: np.ndarray, state: dict[str, np.ndarray], explore: bool = False,
-            world: Any = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+            world: Any = None) -> tuple[Any, dict[str, np.ndarray]]:
+        """Batched (N, W) -> (int64 actions (N,), state); single (W,) -> (int, state), as our agents' ``act``."""
         obs = np.asarray(obs_n18, dtype=np.float32)
+        single = obs.ndim == 1
+        if single:
+            obs = obs[None]
         if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
-            raise ValueError(f"{self.algo} model takes observations of {self.obs_dim} numbers (N, {self.obs_dim}), "
-                             f"got shape {obs.shape}")
+            raise ValueError(f"{self.algo} model takes observations of {self.obs_dim} numbers (N, {self.obs_dim}) "
+                             f"or ({self.obs_dim},), got shape {np.shape(obs_n18)}")
         frames = push_frames(state["frames"], obs, state["fresh"])
         x = frames.reshape(obs.shape[0], -1)
         new = {"frames": frames, "fresh": np.zeros(obs.shape[0], dtype=bool)}
@@ -718,7 +736,8 @@ class PeerPolicy:
             new["lstm_h"], new["lstm_c"] = np.asarray(h, dtype=np.float32), np.asarray(c, dtype=np.float32)
         else:
             actions, _ = self.model.predict(x, deterministic=not explore)
-        return np.asarray(actions, dtype=np.int64).reshape(obs.shape[0]), new
+        a = np.asarray(actions, dtype=np.int64).reshape(obs.shape[0])
+        return (int(a[0]) if single else a), new
 
 
 __all__ = ["PEER_ALGOS", "PEER_FORMAT", "CONFIG_CLASSES", "SB3PPOConfig", "SB3RecurrentPPOConfig", "SB3QRDQNConfig",

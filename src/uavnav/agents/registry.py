@@ -31,7 +31,7 @@ class AlgoInfo:
     network: str
     """What it learns with: ``"stack"`` (MLP on a frame stack), ``"lstm"``, ``"layered"`` or ``"sb3"`` (a peer)."""
     exportable: bool
-    """Whether ``uavnav export`` writes it as one ONNX step."""
+    """Whether ``uavnav export`` writes it as one ONNX step (the peers through ``uavnav.deploy.peer_export``)."""
     summary: str
     """One line for help texts."""
     policy: str = ""
@@ -50,11 +50,11 @@ REGISTRY: dict[str, AlgoInfo] = {a.name: a for a in (
              "LSTM Q-network trained on sequences"),
     AlgoInfo("layered-rqn", "uavnav", f"{_C}:LayeredRQNConfig", "uavnav.agents.layered_rqn:LayeredRQNAgent",
              "layered", True, "the paper's Avoid, Acquire and Packed networks"),
-    AlgoInfo("sb3-ppo", "peer", f"{_P}:SB3PPOConfig", "stable_baselines3:PPO", "sb3", False,
+    AlgoInfo("sb3-ppo", "peer", f"{_P}:SB3PPOConfig", "stable_baselines3:PPO", "sb3", True,
              "Stable-Baselines3 PPO, MLP on stacked frames (uavnav[peers])", "MlpPolicy"),
-    AlgoInfo("sb3-recurrent-ppo", "peer", f"{_P}:SB3RecurrentPPOConfig", "sb3_contrib:RecurrentPPO", "sb3", False,
+    AlgoInfo("sb3-recurrent-ppo", "peer", f"{_P}:SB3RecurrentPPOConfig", "sb3_contrib:RecurrentPPO", "sb3", True,
              "sb3-contrib RecurrentPPO, LSTM (uavnav[peers])", "MlpLstmPolicy"),
-    AlgoInfo("sb3-qrdqn", "peer", f"{_P}:SB3QRDQNConfig", "sb3_contrib:QRDQN", "sb3", False,
+    AlgoInfo("sb3-qrdqn", "peer", f"{_P}:SB3QRDQNConfig", "sb3_contrib:QRDQN", "sb3", True,
              "sb3-contrib QR-DQN on stacked frames (uavnav[peers])", "MlpPolicy"),
 )}
 """Algorithm name -> its entry."""

@@ -6,20 +6,22 @@ import argparse
 from typing import Any
 
 from uavnav.cli.common import nonneg_int, positive_int, print_json
+from uavnav.deploy import OPSET
 
 
 def register(sub: Any, bench_sub: Any) -> None:
     """Add ``export`` to the top-level subcommands and ``act`` to ``bench``."""
     p = sub.add_parser("export", help="export a trained model's whole policy step as one ONNX file",
-                       description="Export a model directory (uavnav train --out DIR, or models/NAME) as one ONNX "
-                                   "graph: inputs obs (batch, W) and the acting state, outputs action, q "
-                                   "(Layered-RQN: choice too) and the next state; metadata_props describe the "
-                                   "layout and the initial state. The file is checked in onnxruntime against "
-                                   "the agent before the command returns. Run it with `uavnav evaluate --onnx "
-                                   "FILE` or examples/fly_onnx.py.")
+                       description="Export a model directory (uavnav train --out DIR, or models/NAME; an SB3 "
+                                   "peer's too) as one ONNX graph: inputs obs (batch, W) and the acting state, "
+                                   "outputs action, q (Layered-RQN: choice too; a PPO peer: logits instead of q) "
+                                   "and the next state; metadata_props describe the layout and the initial state. "
+                                   "The file is checked in onnxruntime against the agent before the command "
+                                   "returns. Run it with `uavnav evaluate --onnx FILE` or examples/fly_onnx.py.")
     p.add_argument("--model", required=True, metavar="DIR", help="a trained model directory")
     p.add_argument("--out", required=True, metavar="FILE", help="the .onnx file to write")
-    p.add_argument("--opset", type=positive_int, default=17, help="ONNX opset (>= 17; default 17)")
+    p.add_argument("--opset", type=positive_int, default=OPSET,
+                   help=f"ONNX opset (>= 17; default {OPSET}: below 20 each any() is three nodes, not one)")
     p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     p.set_defaults(func=cmd_export)
 
@@ -49,9 +51,11 @@ def cmd_export(args: argparse.Namespace) -> int:
     if args.json:
         print_json(res)
     else:
+        key, diff = next((k, v) for k, v in res["check"].items() if k.startswith("max_abs_"))
+        head = "Q" if key == "max_abs_q_diff" else key[len("max_abs_"):-len("_diff")]      # a peer's "logits"
         print(f"{res['algorithm']} -> {res['out']} ({res['bytes']} bytes, opset {res['opset']}); inputs "
-              f"{', '.join(res['inputs'])}; outputs {', '.join(res['outputs'])}; max |dQ| vs the agent "
-              f"{res['check']['max_abs_q_diff']:.2g}")
+              f"{', '.join(res['inputs'])}; outputs {', '.join(res['outputs'])}; max |d{head}| vs the agent "
+              f"{diff:.2g}")
     return 0
 
 

@@ -9,7 +9,9 @@
 The graph (format ``uavnav-policy-step/1``, see :mod:`uavnav.deploy.export`) takes the raw sensor
 numbers ``obs`` (batch, W) and the agent's acting state as explicit tensors, and returns the heading
 index ``action``, the Q-values ``q`` (batch, 16) (Layered-RQN: also ``choice``, 0 avoid / 1 acquire)
-and the next state. Everything the agent does between the sensors and the action is inside it.
+and the next state. Everything the agent does between the sensors and the action is inside it. A
+Stable-Baselines3 peer's model directory exports the same way (:mod:`uavnav.deploy.peer_export`: its frame stack
+and LSTM state as tensors, ``logits`` or ``q`` as its head).
 Nothing here imports torch at import time.
 """
 
@@ -19,6 +21,8 @@ from typing import Any
 
 FORMAT = "uavnav-policy-step/1"
 """The ``format`` metadata value of an exported policy."""
+OPSET = 20
+"""The ONNX opset ``uavnav export`` writes by default: 20 for the bool ``ReduceMax`` of ``graph_pass.fold_any``."""
 
 
 def export_onnx(model_dir: Any, out: Any, **kwargs: Any) -> dict[str, Any]:
@@ -36,4 +40,4 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module 'uavnav.deploy' has no attribute {name!r}")
 
 
-__all__ = ["FORMAT", "export_onnx", "OnnxPolicy"]
+__all__ = ["FORMAT", "OPSET", "export_onnx", "OnnxPolicy"]

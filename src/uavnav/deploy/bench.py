@@ -130,7 +130,8 @@ def bench_act(model: str | Path, onnx: str | Path | None = None, steps: int = 20
 
     load0 = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
     agent = agents.load(str(model))
-    set_threads(int(torch_threads) if torch_threads else int(getattr(agent.config, "torch_threads", 1)))
+    set_threads(int(torch_threads) if torch_threads else int(getattr(getattr(agent, "config", None),
+                                                                     "torch_threads", 1)))
     with tempfile.TemporaryDirectory() as tmp:
         pol = _onnx_policy(model, onnx, agent, Path(tmp))
         pols = (pol, OnnxPolicy(pol.path))                     # batch 1, batch 256: a session each

@@ -68,11 +68,9 @@ from typing import Any
 import numpy as np
 
 from uavnav.agents import registry
-from uavnav.deploy import FORMAT
+from uavnav.deploy import FORMAT, OPSET
 from uavnav.deploy.graph_pass import ANY_OPSET, fold_any
 
-OPSET = 20
-"""The ONNX opset of the exported step: 20 for the bool ``ReduceMax`` that ``graph_pass.fold_any`` writes."""
 SUPPORTED = registry.EXPORTABLE
 """The algorithms this module exports (from ``uavnav.agents.registry``)."""
 
@@ -173,6 +171,8 @@ def unsupported(agent: Any) -> str | None:
     algo = getattr(agent, "algo", None)
     if algo not in SUPPORTED:
         return f"cannot export algorithm {algo!r}; exportable: {', '.join(SUPPORTED)}"
+    if registry.info(algo).family == "peer":
+        return None                                 # every peer: uavnav.deploy.peer_export
     if algo != "layered-rqn":
         for key, plain in BASELINE_PLAIN:
             if getattr(agent.config, key, plain) != plain:
@@ -235,6 +235,10 @@ def build_step_module(agent: Any):
     algo = getattr(agent, "algo", None)
     if algo not in SUPPORTED:
         raise ValueError(f"cannot export algorithm {algo!r}; exportable: {', '.join(SUPPORTED)}")
+    if registry.info(algo).family == "peer":
+        from uavnav.deploy.peer_export import build_peer_module
+
+        return build_peer_module(agent)
     encoding = str(getattr(agent.config, "bearing_encoding", "angle"))
     if encoding not in ("angle", "cos_sin"):
         raise ValueError(f"cannot export bearing_encoding={encoding!r}; exportable: angle, cos_sin")
@@ -777,57 +781,85 @@ def probe_batch(agent: Any, n: int = 8, seed: int = 0) -> np.ndarray:
     return obs
 
 
+def trace_step(module: Any, probe: np.ndarray, state: dict, states: list[dict], heads: list[str], opset: int,
+               quiet: type[Warning] = DeprecationWarning) -> tuple[Any, list[str], list[str]]:
+    """(the ONNX model of ``module``'s forward(obs, *state) traced by the TorchScript exporter on the ``probe``
+    observations and the graph ``state`` (keyed by ``states``' names), its input names, its output names), the
+    batch axis dynamic; warnings of the kind ``quiet`` (the exporter's deprecation notice) are not shown."""
+    import onnx
+
+    torch, _ = _torch_modules()
+    args = (torch.from_numpy(probe),) + tuple(torch.from_numpy(np.ascontiguousarray(state[s["name"]]))
+                                              for s in states)
+    input_names = ["obs"] + [s["name"] for s in states]
+    output_names = heads + [s["next"] for s in states]
+    dynamic = {name: {0: "batch"} for name in input_names + output_names}
+    with tempfile.TemporaryDirectory() as tmp:
+        raw = Path(tmp) / "step.onnx"
+        with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", quiet)
+            torch.onnx.export(module, args, str(raw), input_names=input_names, output_names=output_names,
+                              dynamic_axes=dynamic, opset_version=opset, dynamo=False, do_constant_folding=True)
+        model = onnx.load(str(raw))
+    return model, input_names, output_names
+
+
+def write_step(model: Any, out: Path, doc: str, meta: dict[str, str]) -> None:
+    """``model`` with its doc string and ``metadata_props`` ``meta``, checked by onnx and written to ``out``
+    atomically (a temporary file beside it, then renamed)."""
+    import onnx
+
+    model.doc_string = doc
+    model.producer_name = "uavnav"
+    del model.metadata_props[:]
+    for k, v in meta.items():
+        p = model.metadata_props.add()
+        p.key, p.value = k, v
+    onnx.checker.check_model(model)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_out = out.with_name(out.name + ".tmp")
+    onnx.save(model, str(tmp_out))
+    tmp_out.replace(out)
+
+
+def step_summary(out: Path, algo: str, model_dir: Any, opset: int, inputs: list[str], outputs: list[str],
+                 states: list[dict]) -> dict[str, Any]:
+    """The summary ``export_onnx`` returns (``uavnav export --json``), before its ``check``."""
+    return {"out": str(out), "algorithm": algo, "model": str(model_dir), "opset": opset,
+            "bytes": out.stat().st_size, "inputs": inputs, "outputs": outputs, "state": states}
+
+
 def export_onnx(model_dir: Any, out: Any, opset: int = OPSET, check: bool = True) -> dict[str, Any]:
-    """Export the model in ``model_dir`` (a model or run directory) to ``out`` (.onnx); returns a summary.
+    """Export the model in ``model_dir`` (a model or run directory; a Stable-Baselines3 peer's too, see
+    :mod:`uavnav.deploy.peer_export`) to ``out`` (.onnx); returns a summary.
 
     ``check``: run the file in onnxruntime beside the agent on a few frames (covered and visible
     target, episode start and later) and raise RuntimeError if a Q-value differs by more than 1e-4 or
     a heading differs where the agent's own two best Q-values are further apart than that.
     """
     try:
-        import onnx
+        import onnx  # noqa: F401  (the deploy extra: a clear error before anything is loaded)
     except ImportError as e:
         raise ValueError(f"export needs the onnx package (pip install 'uavnav[deploy]'): {e}") from None
-    torch, _ = _torch_modules()
     from uavnav import agents
 
     agent = agents.load(str(model_dir))
+    if registry.info(agent.algo).family == "peer":                # SB3's networks: uavnav.deploy.peer_export
+        from uavnav.deploy.peer_export import export_peer
+
+        return export_peer(agent, out, opset, check=check, model_dir=model_dir)
     module, head_outputs = build_step_module(agent)
     module.eval()
     states = state_spec(agent)
-    n = 2
-    st = graph_state(agent, agent.initial_state(n))
-    args = (torch.from_numpy(probe_batch(agent, n)),) + tuple(torch.from_numpy(np.ascontiguousarray(st[s["name"]]))
-                                                             for s in states)
-    input_names = ["obs"] + [s["name"] for s in states]
-    output_names = head_outputs + [s["next"] for s in states]
-    dynamic = {name: {0: "batch"} for name in input_names + output_names}
-    out = Path(out)
-    if out.parent and not out.parent.exists():
-        out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        raw = Path(tmp) / "step.onnx"
-        with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)      # the TorchScript exporter's deprecation notice
-            torch.onnx.export(module, args, str(raw), input_names=input_names, output_names=output_names,
-                              dynamic_axes=dynamic, opset_version=opset, dynamo=False, do_constant_folding=True)
-        model = onnx.load(str(raw))
+    model, input_names, output_names = trace_step(module, probe_batch(agent, 2),
+                                                  graph_state(agent, agent.initial_state(2)), states,
+                                                  head_outputs, opset)
     if opset >= ANY_OPSET:
         fold_any(model)                                       # each any() in one node (see graph_pass)
-    model.doc_string = (f"uavnav {agent.algo} policy step (greedy): obs + state -> action, q, next state. "
-                        "See metadata_props.")
-    model.producer_name = "uavnav"
-    del model.metadata_props[:]
-    for k, v in _metadata(agent, states, head_outputs).items():
-        p = model.metadata_props.add()
-        p.key, p.value = k, v
-    onnx.checker.check_model(model)
-    tmp_out = out.with_name(out.name + ".tmp")
-    onnx.save(model, str(tmp_out))
-    tmp_out.replace(out)
-    summary: dict[str, Any] = {"out": str(out), "algorithm": agent.algo, "model": str(model_dir),
-                               "opset": opset, "bytes": out.stat().st_size, "inputs": input_names,
-                               "outputs": output_names, "state": states}
+    out = Path(out)
+    write_step(model, out, f"uavnav {agent.algo} policy step (greedy): obs + state -> action, q, next state. "
+                           "See metadata_props.", _metadata(agent, states, head_outputs))
+    summary = step_summary(out, agent.algo, model_dir, opset, input_names, output_names, states)
     if check:
         summary["check"] = check_against_agent(agent, out)
     return summary

@@ -140,7 +140,8 @@ class OnnxPolicy:
     ValueError (naming the file or the input) for: a missing file, a file that is not ONNX, an ONNX
     model of another layout (no uavnav metadata, missing inputs or outputs), an observation of the
     wrong width, an observation with NaN or infinity, a state for another number of envs.
-    After each ``act``, ``last`` holds the graph's head outputs (``q``, and ``choice`` ... for Layered-RQN).
+    After each ``act``, ``last`` holds the graph's head outputs (``q``, and ``choice`` ... for Layered-RQN; an SB3
+    PPO or RecurrentPPO peer's ``logits`` instead of ``q``).
     ``act`` writes the graph's outputs into arrays it allocated once per batch size (:class:`_Pool`, onnxruntime's
     IOBinding); the state it returns lives there, and stays as returned for as long as anyone holds it (editing it
     in place before passing it back is fine: the next call reads what it holds).
@@ -195,7 +196,9 @@ class OnnxPolicy:
         shape = inputs["obs"].shape
         if len(shape) != 2 or (isinstance(shape[1], int) and shape[1] != self.width):
             raise ValueError(f"{self.path!r}: input obs has shape {shape}, metadata says (batch, {self.width})")
-        lack = [k for k in ("action", "q", *self.next_names) if k not in outputs]
+        lack = [k for k in ("action", *self.next_names) if k not in outputs]
+        if "q" not in outputs and "logits" not in outputs:       # Q-values, or a policy-gradient peer's logits
+            lack.insert(1, "q")
         if lack:
             raise ValueError(f"{self.path!r} lacks output(s) {', '.join(lack)} (has {', '.join(outputs)})")
         self.output_names = outputs
