@@ -81,7 +81,7 @@ def _features(policy: Any, x: Any) -> Any:
     return BaseModel.extract_features(policy, x, policy.pi_features_extractor)
 
 
-def build_peer_module(pol: Any):
+def build_peer_module(pol: Any) -> tuple[Any, list[str]]:
     """(``nn.Module`` whose forward(obs, *state) is the peer's deterministic step, its head output names)."""
     import torch
     from torch import nn
