@@ -31,6 +31,7 @@ Hyper-parameters: SB3's defaults except what issue 9 names (PPO: an MLP of 256x2
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import sys
 import time
@@ -703,7 +704,7 @@ class PeerPolicy:
             out["lstm_c"][:, mask] = 0.0
         return out
 
-    @property
+    @functools.cached_property
     def spec(self) -> Any:
         """The ``EnvSpec`` of the training scenario, as our agents' ``spec`` (where the scenario is gone, e.g. a
         temporary TOML file, one with meta.json's observation width)."""

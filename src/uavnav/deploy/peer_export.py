@@ -27,7 +27,6 @@ the ONNX file it writes holds no code.
 
 from __future__ import annotations
 
-import types
 from pathlib import Path
 from typing import Any
 
@@ -120,15 +119,14 @@ def export_peer(pol: Any, out: Any, opset: int, check: bool = True, model_dir: A
 
     module, head_outputs = build_peer_module(pol)
     states = state_spec(pol)
-    like = types.SimpleNamespace(algo=pol.algo, spec=pol.spec, metadata=pol.metadata)
     # quiet: the exporter's deprecation notice and its warning that an LSTM's batch size is traced
-    model, input_names, output_names = ex.trace_step(module, ex.probe_batch(like, 2),
+    model, input_names, output_names = ex.trace_step(module, ex.probe_batch(pol, 2),
                                                      graph_state(pol, pol.initial_state(2)), states, head_outputs,
                                                      opset, quiet=Warning)
     out = Path(out)
     ex.write_step(model, out, f"uavnav {pol.algo} policy step (Stable-Baselines3 peer, deterministic): obs + state "
                               "-> action, head, next state. See metadata_props.",
-                  ex._metadata(like, states, head_outputs))
+                  ex._metadata(pol, states, head_outputs))
     summary = ex.step_summary(out, pol.algo, model_dir, opset, input_names, output_names, states)
     if check:
         summary["check"] = check_against_peer(pol, out)
@@ -169,12 +167,11 @@ def check_against_peer(pol: Any, path: Any, frames: int = 6, n: int = 8, atol: f
     from uavnav.deploy.policy import OnnxPolicy
 
     onnx_pol = OnnxPolicy(path)
-    like = types.SimpleNamespace(spec=pol.spec)
     key = heads(pol)[1]
     st_p, st_o = pol.initial_state(n), onnx_pol.initial_state(n)
     worst = 0.0
     for t in range(frames):
-        obs = probe_batch(like, n, seed=t)
+        obs = probe_batch(pol, n, seed=t)
         ref = peer_head(pol, obs, st_p)
         a_ref, st_p = pol.act(obs, st_p)
         a_onnx, st_o = onnx_pol.act(obs, st_o)

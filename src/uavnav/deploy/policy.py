@@ -198,7 +198,7 @@ class OnnxPolicy:
             raise ValueError(f"{self.path!r}: input obs has shape {shape}, metadata says (batch, {self.width})")
         lack = [k for k in ("action", *self.next_names) if k not in outputs]
         if "q" not in outputs and "logits" not in outputs:       # Q-values, or a policy-gradient peer's logits
-            lack.insert(1, "q")
+            lack.append("q (or logits)")
         if lack:
             raise ValueError(f"{self.path!r} lacks output(s) {', '.join(lack)} (has {', '.join(outputs)})")
         self.output_names = outputs
