@@ -44,17 +44,18 @@ def main(argv: list[str] | None = None) -> int:
         pooled, plain, bare = OnnxPolicy(path), OnnxPolicy(path), OnnxPolicy(path)
         plain._poolable = False
         xs, st = _record(agent, agent.spec.scenario or "mixed", 1, 100 + a.steps, 0)
-        runs = {"pooled": lambda i: _time_calls(pooled, xs[i], st[i]),
-                "plain": lambda i: _time_calls(plain, xs[i], st[i]),
-                "session": lambda i: _time_session(bare, xs[i, 0], st[i])}
-        for run in runs.values():
-            run(np.arange(100))
+        # each variant flies the frames as one flight: a round goes on from the state the last one left
+        runs = {"pooled": lambda i, s: _time_calls(pooled, xs[i], st[i], s),
+                "plain": lambda i, s: _time_calls(plain, xs[i], st[i], s),
+                "session": lambda i, s: _time_session(bare, xs[i, 0], st[i], s)}
+        state = {k: run(np.arange(100), None)[1] for k, run in runs.items()}
         times: dict = {k: [] for k in runs}
         gc.disable()
         try:
             for idx in np.array_split(np.arange(100, 100 + a.steps), a.rounds):
                 for k, run in runs.items():
-                    times[k].append(run(idx))
+                    ns, state[k] = run(idx, state[k])
+                    times[k].append(ns)
         finally:
             gc.enable()
     out = {"model": a.model, "steps": a.steps, "rounds": a.rounds}

@@ -75,10 +75,11 @@ def _nodes(ort, path: str, optimised: Path) -> int:
     return len(onnx.load(str(optimised)).graph.node)
 
 
-def _run(sess, pol, xs: np.ndarray, starts: np.ndarray) -> np.ndarray:
+def _run(sess, pol, xs: np.ndarray, starts: np.ndarray, state: dict | None = None) -> tuple[np.ndarray, dict]:
+    """(nanoseconds of each run, the state after the last): from ``state`` (None: the episode-start state)."""
     names = [o.name for o in sess.get_outputs()]
     nxt = [(names.index(s["next"]), s["name"]) for s in pol.states]
-    state = pol.initial_state(1)
+    state = pol.initial_state(1) if state is None else state
     out = np.empty(len(xs), dtype=np.int64)
     for t in range(len(xs)):
         if starts[t].any():
@@ -88,7 +89,7 @@ def _run(sess, pol, xs: np.ndarray, starts: np.ndarray) -> np.ndarray:
         res = sess.run(names, feed)
         out[t] = time.perf_counter_ns() - t0
         state = {k: res[i] for i, k in nxt}
-    return out
+    return out, state
 
 
 def main() -> None:
@@ -116,14 +117,14 @@ def main() -> None:
         pol = OnnxPolicy(path)
         nodes = _nodes(ort, path, Path(tmp) / "optimised.onnx")
         sessions = _variants(ort, path)
-        for s in sessions.values():
-            _run(s, pol, xs[:warm], st[:warm])
+        # every round flies on from the state the warm-up frames leave (not an episode start: session 20)
+        at = {k: _run(s, pol, xs[:warm], st[:warm])[1] for k, s in sessions.items()}
         times: dict[str, list] = {k: [] for k in sessions}
         gc.disable()
         try:
             for _ in range(a.rounds):
                 for k, s in sessions.items():
-                    times[k].append(_run(s, pol, xs[warm:], st[warm:]))
+                    times[k].append(_run(s, pol, xs[warm:], st[warm:], at[k])[0])
         finally:
             gc.enable()
     out = {"model": a.model, "frames": a.frames, "rounds": a.rounds, "onnxruntime": ort.__version__,

@@ -159,11 +159,12 @@ def _time(sess, feeds: list) -> np.ndarray:
     return np.asarray(ns) / 1e3
 
 
-def _time_act(agent, xs, starts) -> np.ndarray:
-    """Microseconds of each ``agent.act`` on the recorded frames, timed as ``uavnav bench act`` times it."""
+def _time_act(agent, xs, starts, state: dict) -> np.ndarray:
+    """Microseconds of each ``agent.act`` on the recorded frames, timed as ``uavnav bench act`` times it, from
+    ``state`` (the agent's own at the first frame: the frames begin mid-episode)."""
     from uavnav.deploy.bench import _time_calls
 
-    return _time_calls(agent, xs, starts) / 1e3
+    return _time_calls(agent, xs, starts, state)[0] / 1e3
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -183,7 +184,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--model {a.model!r}: needs a DQN-family or DRQN model with tracker_input = true "
                  "(Layered-RQN: scripts/bench_policy_parts.py)")
     torch_threads(int(agent.config.torch_threads))
-    feeds, xs, starts = _frames(agent, a.frames)
+    seen: list = []
+    feeds, xs, starts = _frames(agent, a.frames, seen)
     with tempfile.TemporaryDirectory() as tmp:
         built = _sessions(agent, Path(tmp))
         net_feeds = built["networks_alone"][2]
@@ -191,14 +193,14 @@ def main(argv: list[str] | None = None) -> int:
                                                                              range(len(feeds))]}
         for k, (sess, *_) in built.items():
             _time(sess, plan[k][:50])
-        _time_act(agent, xs[:50], starts[:50])
+        _time_act(agent, xs[:50], starts[:50], seen[0])
         times: dict = {k: [] for k in (*built, "torch_act")}
         gc.disable()                                            # as bench act times them
         try:
             for _ in range(a.rounds):
                 for k, (sess, *_) in built.items():
                     times[k].append(_time(sess, plan[k]))
-                times["torch_act"].append(_time_act(agent, xs, starts))
+                times["torch_act"].append(_time_act(agent, xs, starts, seen[0]))
         finally:
             gc.enable()
     p50 = {k: round(float(np.median(np.concatenate(v))), 1) for k, v in times.items()}

@@ -423,6 +423,39 @@ def test_export_and_bench_cli(tmp_path, capsys):
     assert parser_help.returncode == 0 and "--onnx" in parser_help.stdout
 
 
+def test_bench_act_rounds_fly_on_from_the_state_the_last_round_left(tmp_path, monkeypatch):
+    """Batch 1 is one flight cut into rounds: a round that starts mid-episode must start from the state the
+    previous round (the warm-up first) left, never from initial_state (the front end would have lost its tracks)."""
+    import uavnav.deploy.bench as bench
+    from uavnav.deploy.export import export_onnx
+
+    out = tmp_path / "dqn.onnx"
+    export_onnx(ROOT / "models" / "dqn-fast", out, check=False)
+    calls: list = []
+    real_calls, real_session = bench._time_calls, bench._time_session
+
+    def spy(real, kind):
+        def run(policy, xs, starts, state=None):
+            ns, after = real(policy, xs, starts, state)
+            calls.append((kind, id(policy), xs.shape[1] if xs.ndim == 3 else 1, state, after, bool(starts[0].any())))
+            return ns, after
+        return run
+
+    monkeypatch.setattr(bench, "_time_calls", spy(real_calls, "act"))
+    monkeypatch.setattr(bench, "_time_session", spy(real_session, "session"))
+    bench.bench_act(ROOT / "models" / "dqn-fast", onnx=out, steps=30, batch=3, batch_steps=2, rounds=3, warmup=5)
+    single = {}
+    for kind, who, n, state, after, _ in calls:
+        if n == 1:
+            single.setdefault((kind, who), []).append((state, after))
+    assert len(single) == 3                                   # torch's act, the ONNX act, the bare session
+    for runs in single.values():
+        assert len(runs) == 4 and runs[0][0] is None          # the warm-up starts the episode, then 3 rounds
+        assert all(state is prev_after for (_, prev_after), (state, _) in zip(runs, runs[1:]))
+    batched = [c for c in calls if c[2] == 3]
+    assert batched and all(state is None and starts for _, _, _, state, _, starts in batched)
+
+
 PLAIN = {"tracker_input": False, "tracker_veto": False}   # the baselines without the front end (-plain configs)
 SHORT = 250
 """Frame limit of the fresh agents with the front end (numpy in the agent: slow to fly beside; the target

@@ -2,7 +2,11 @@
 
 Both are timed through the Policy protocol, ``act(obs, state)`` -> (actions, next state), on the same
 recorded observations (the agent flying validation episodes of its training scenario), in the same
-process, interleaved in rounds so that machine load hits both alike:
+process, interleaved in rounds so that machine load hits both alike. At batch 1 the rounds are one flight cut in
+pieces: each side's state is carried from the warm-up into the first round and from each round into the next, and
+reset only where an episode starts (until session 20 each round began from ``initial_state``, mid-episode: the
+front end had lost its tracks and its wall fixes, which made both sides' frames after a round boundary unlike any a
+flight has):
 
 - batch 1: one env, every call timed alone (``perf_counter_ns``), p50 and p99 in microseconds;
 - batch 256: 256 envs, throughput in env-steps/s (and the per-call p50): keys ``torch_batch256_steps_per_s``,
@@ -72,10 +76,13 @@ def _record(agent: Any, scenario: str, n: int, frames: int, seed: int,
     return np.stack(xs), np.stack(ss)
 
 
-def _time_calls(policy: Any, xs: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """Nanoseconds of each ``policy.act`` over the recorded frames (state carried, reset at episode starts)."""
+def _time_calls(policy: Any, xs: np.ndarray, starts: np.ndarray, state: dict | None = None
+                ) -> tuple[np.ndarray, dict]:
+    """(nanoseconds of each ``policy.act`` over the recorded frames, the state after the last): the state carried
+    from ``state`` (None: ``initial_state``, for frames that begin an episode), reset at episode starts only."""
     n = xs.shape[1]
-    state = policy.initial_state(n)
+    if state is None:
+        state = policy.initial_state(n)
     out = np.empty(len(xs), dtype=np.int64)
     clock = time.perf_counter_ns
     for t in range(len(xs)):
@@ -85,13 +92,15 @@ def _time_calls(policy: Any, xs: np.ndarray, starts: np.ndarray) -> np.ndarray:
         t0 = clock()
         _, state = policy.act(x, state)
         out[t] = clock() - t0
-    return out
+    return out, state
 
 
-def _time_session(policy: Any, xs: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """Nanoseconds of the bare ``session.run`` at batch 1 (state carried, reset at episode starts as
-    ``_time_calls`` resets it, so that both run the same frames; no checks)."""
-    state = policy.initial_state(1)
+def _time_session(policy: Any, xs: np.ndarray, starts: np.ndarray, state: dict | None = None
+                  ) -> tuple[np.ndarray, dict]:
+    """(nanoseconds of the bare ``session.run`` at batch 1, the state after the last frame): the state carried and
+    reset as ``_time_calls`` carries and resets it, so that both run the same frames; no checks."""
+    if state is None:
+        state = policy.initial_state(1)
     names = policy.output_names
     nxt_idx = [(names.index(s["next"]), s["name"]) for s in policy.states]
     run = policy.session.run
@@ -105,7 +114,7 @@ def _time_session(policy: Any, xs: np.ndarray, starts: np.ndarray) -> np.ndarray
         res = run(names, feed)
         out[t] = clock() - t0
         state = {k: res[i] for i, k in nxt_idx}
-    return out
+    return out, state
 
 
 def _realtime_on() -> str:
@@ -185,10 +194,13 @@ def _measure(ags: tuple[Any, Any], pols: tuple[Any, Any], single: tuple[np.ndarr
     xsb, stb = batched
     lat: dict[str, list[np.ndarray]] = {"torch": [], "onnx": [], "session": []}
     thr: dict[str, list[np.ndarray]] = {"torch": [], "onnx": []}
+    # batch 1 is one continuous flight: each round goes on from the state the previous one (the warm-up first)
+    # left, as the agent's own was when the frames were recorded; a round that began from initial_state in the
+    # middle of an episode would time a front end that has lost its tracks and its wall fixes (session 20)
     with torch.inference_mode():
-        _time_calls(agent, xs1[:warmup], st1[:warmup])
-        _time_calls(pol, xs1[:warmup], st1[:warmup])
-        _time_session(pol, xs1[:warmup, 0], st1[:warmup])
+        state = {"torch": _time_calls(agent, xs1[:warmup], st1[:warmup])[1],
+                 "onnx": _time_calls(pol, xs1[:warmup], st1[:warmup])[1],
+                 "session": _time_session(pol, xs1[:warmup, 0], st1[:warmup])[1]}
         _time_calls(agent_b, xsb[:2], stb[:2])
         _time_calls(pol_b, xsb[:2], stb[:2])
     enabled = gc.isenabled()
@@ -196,11 +208,14 @@ def _measure(ags: tuple[Any, Any], pols: tuple[Any, Any], single: tuple[np.ndarr
     sched = _realtime_on() if realtime else "SCHED_OTHER"
     try:
         for idx in chunks:
-            lat["torch"].append(_time_calls(agent, xs1[idx], st1[idx]))
-            lat["onnx"].append(_time_calls(pol, xs1[idx], st1[idx]))
-            lat["session"].append(_time_session(pol, xs1[idx, 0], st1[idx]))
-            thr["torch"].append(_time_calls(agent_b, xsb, stb))
-            thr["onnx"].append(_time_calls(pol_b, xsb, stb))
+            ns, state["torch"] = _time_calls(agent, xs1[idx], st1[idx], state["torch"])
+            lat["torch"].append(ns)
+            ns, state["onnx"] = _time_calls(pol, xs1[idx], st1[idx], state["onnx"])
+            lat["onnx"].append(ns)
+            ns, state["session"] = _time_session(pol, xs1[idx, 0], st1[idx], state["session"])
+            lat["session"].append(ns)
+            thr["torch"].append(_time_calls(agent_b, xsb, stb)[0])       # each from the recording's first frame
+            thr["onnx"].append(_time_calls(pol_b, xsb, stb)[0])
     finally:
         if sched == "SCHED_FIFO":
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
