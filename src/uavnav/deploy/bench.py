@@ -194,9 +194,7 @@ def _measure(ags: tuple[Any, Any], pols: tuple[Any, Any], single: tuple[np.ndarr
     xsb, stb = batched
     lat: dict[str, list[np.ndarray]] = {"torch": [], "onnx": [], "session": []}
     thr: dict[str, list[np.ndarray]] = {"torch": [], "onnx": []}
-    # batch 1 is one continuous flight: each round goes on from the state the previous one (the warm-up first)
-    # left, as the agent's own was when the frames were recorded; a round that began from initial_state in the
-    # middle of an episode would time a front end that has lost its tracks and its wall fixes (session 20)
+    # batch 1 is one flight: each round goes on from the state the last one left (see the module docstring)
     with torch.inference_mode():
         state = {"torch": _time_calls(agent, xs1[:warmup], st1[:warmup])[1],
                  "onnx": _time_calls(pol, xs1[:warmup], st1[:warmup])[1],
