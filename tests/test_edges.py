@@ -1,4 +1,4 @@
-"""The edges a new user hits (issue 10): each is one clear line and an exit code, and no earlier result is lost."""
+"""The edges a new user hits: each is one clear line and an exit code, and no earlier result is lost."""
 
 from __future__ import annotations
 

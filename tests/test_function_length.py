@@ -1,4 +1,4 @@
-"""Issue 10's size rule: no function or method of the package is 60 lines or longer (docstring included)."""
+"""The package's size rule: no function or method is 60 lines or longer (docstring included)."""
 
 import ast
 from pathlib import Path

@@ -179,7 +179,7 @@ def test_obstacle_clearance_is_the_nearest_obstacle_surface_the_rangefinder_sees
     np.testing.assert_allclose(sensors.obstacle_clearance(w)[0], min(hit.min(), 100.0), atol=0.01)   # 0.1 deg rays
 
 
-# ------------------------------------------------------------------------- num_sectors (issue 8)
+# ------------------------------------------------------------------------- num_sectors (beyond the paper)
 def ray_cast_reference(uav, obs_pos, obs_r, num_sectors, size=500.0, sensor_range=100.0, rays=2049):
     """Per sector, the min first-hit distance over ``rays`` rays spread evenly across it, edges included.
 
