@@ -44,8 +44,8 @@ def main() -> None:
             raise SystemExit(f"select_shipped: {model} is missing; run `uavnav reproduce {a.experiment}` first")
         per = {}
         for s in a.seeds:
-            out = evaluate(model=str(model), scenario=exp.evaluate.scenario, mode="validation", speed=a.speed,
-                           episodes=a.episodes, seed=s)
+            out = evaluate(model=str(model), scenario=exp.evaluate.scenario, mode="validation",
+                           obstacle_speed=a.speed, episodes=a.episodes, seed=s)
             per[str(s)] = {"success_rate": out["success_rate"], "successes": out["successes"],
                            "collisions_mean": out["collisions_mean"]}
         pooled = sum(v["successes"] for v in per.values()) / (a.episodes * len(a.seeds))

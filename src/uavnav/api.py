@@ -1,12 +1,24 @@
 """The library face of uavnav: what each ``uavnav`` command does, as functions that return dicts.
 
     from uavnav import api
-    summary = api.train("layered-rqn", "convergence", episodes=200, out="runs/x")      # uavnav train
-    summary = api.evaluate(model="runs/x/model", scenario="mixed", episodes=150)      # uavnav evaluate --json
-    episode = api.fly_episode("greedy", "mixed", seed=1_000_000)                        # one episode's indicators
-    m = api.render_episode("run.gif", policy="vo", scenario="mixed")                    # uavnav render
-    summary, body = api.reproduce("smoke", quick=True)                                   # uavnav reproduce
-    policy, name, meta = api.load_policy(None, "greedy", make_scenario("mixed"))
+    summary = api.train("layered-rqn", "convergence", episodes=200, out="runs/x")    # uavnav train --json
+    summary = api.evaluate(model="runs/x/model", scenario="mixed", episodes=150)    # uavnav evaluate --json
+    episode = api.fly_episode("greedy", "mixed", seed=1_000_000)                      # one episode's indicators
+    m = api.render_episode("run.gif", policy="vo", scenario="mixed")                  # uavnav render --json
+    summary = api.export("runs/x/model", "policy.onnx")                               # uavnav export --json
+    summary = api.reproduce("smoke", quick=True)                                       # uavnav reproduce --json
+
+Every function returns one JSON-able dict: what the command's ``--json`` prints. The names are the same
+everywhere: ``algo`` (a name of :mod:`uavnav.agents.registry`), ``scenario`` (a name, a TOML file or a
+Scenario), ``model`` (a model directory, or a run directory holding ``model/``), ``policy`` (a planner name),
+``onnx`` (an exported file), ``out`` (what is written), ``seed``, ``episodes``, and the scenario overrides by
+their scenario field names: ``num_obstacles``, ``obstacle_speed`` (the command line's ``--obstacles`` and
+``--speed``) and any other field as a keyword argument (an unknown one is a ValueError naming the allowed keys).
+
+Objects that act (the Policy protocol of :mod:`uavnav.planners.base`) are not dicts and do not come from here:
+:func:`uavnav.agents.load` (a trained model), :func:`uavnav.agents.make_agent` (a fresh one),
+:func:`uavnav.planners.make_planner` (a planner) and :class:`uavnav.deploy.policy.OnnxPolicy` (an exported file);
+:func:`fly_episode` flies any of them.
 
 The command line (:mod:`uavnav.cli`) is argument parsing, these functions and printing. Layers, lowest first:
 sim < envs < agents, planners < eval, deploy < experiments < api < cli (``tests/test_layers.py``); this module
@@ -18,9 +30,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from uavnav.eval.policy import load_policy
+from uavnav.deploy import OPSET
 
-__all__ = ["train", "evaluate", "load_policy", "fly_episode", "render_episode", "reproduce"]
+__all__ = ["train", "evaluate", "fly_episode", "render_episode", "export", "reproduce"]
 
 
 def train(algo: str, scenario: str, episodes: int, out: str | Path, *, seed: int = 0, config: str | None = None,
@@ -31,9 +43,10 @@ def train(algo: str, scenario: str, episodes: int, out: str | Path, *, seed: int
     that ``uavnav train --json`` prints (``interrupted``: Ctrl-C stopped it after a checkpoint).
 
     Writes ``out/metrics.csv``, ``out/config.toml`` and ``out/model/``; ``resume`` continues ``out/model/``.
-    ``eval_every`` K > 0: every K episodes and at the end, ``eval_episodes`` validation episodes (seed
-    ``eval_seed``) of the training scenario, a row each of ``out/evals.csv``. See
-    :func:`uavnav.agents.launch.train` for the rest.
+    ``config``: a TOML file of hyper-parameters (None: the algorithm's defaults). ``num_envs``: parallel envs
+    (None: 16; a peer: its config's). ``eval_every`` K > 0: every K episodes and at the end, ``eval_episodes``
+    validation episodes (seed ``eval_seed``) of the training scenario, a row each of ``out/evals.csv``. Runs
+    :func:`uavnav.agents.launch.train`, the one training entry point.
     """
     from uavnav.agents.launch import train as launch_train
     from uavnav.eval.evaluation import periodic_evaluation
@@ -44,22 +57,26 @@ def train(algo: str, scenario: str, episodes: int, out: str | Path, *, seed: int
                         tensorboard=tensorboard, progress=progress)
 
 
-def evaluate(model: str | None = None, policy: str | None = None, scenario: str = "mixed", *,
-             mode: str = "validation", obstacles: int | None = None, speed: float | None = None,
-             episodes: int = 150, seed: int = 0, num_envs: int | None = None, choice: str = "packed",
-             onnx: str | None = None, csv: str | Path | None = None) -> dict[str, Any]:
+def evaluate(model: str | Path | None = None, policy: str | None = None, scenario: str = "mixed", *,
+             onnx: str | Path | None = None, mode: str = "validation", num_obstacles: int | None = None,
+             obstacle_speed: float | None = None, episodes: int = 150, seed: int = 0, num_envs: int | None = None,
+             choice: str = "packed", csv: str | Path | None = None, **overrides: Any) -> dict[str, Any]:
     """The paper's indicators (SR, CN, MN, PL with 95% CIs, ...) of one evaluation: the summary that
     ``uavnav evaluate --json`` prints.
 
     Exactly one of ``model`` (a model directory), ``policy`` (a planner name) and ``onnx`` (an exported file).
-    ``csv``: also write one row per episode there (the summary's ``csv`` names it). The per-episode dicts:
-    :func:`uavnav.eval.evaluation.evaluate`.
+    ``num_obstacles``, ``obstacle_speed`` and ``overrides`` (other scenario fields) override the scenario.
+    ``seed``: the evaluation seed (episode k is reset with ``1_000_000 + 10_000 * seed + k``). ``choice``
+    (Layered-RQN models): ``packed``, ``avoid`` or ``acquire``. ``csv``: also write one row per episode there
+    (the summary's ``csv`` names it). The per-episode dicts: :func:`uavnav.eval.evaluation.evaluate`.
     """
     from uavnav.eval.evaluation import evaluate as _evaluate
     from uavnav.eval.evaluation import write_csv
 
-    summary, eps = _evaluate(model, policy, scenario, mode=mode, obstacles=obstacles, speed=speed, episodes=episodes,
-                             seed=seed, num_envs=num_envs, choice=choice, onnx=onnx)
+    summary, eps = _evaluate(None if model is None else str(model), policy, scenario, mode=mode,
+                             num_obstacles=num_obstacles, obstacle_speed=obstacle_speed, episodes=episodes,
+                             seed=seed, num_envs=num_envs, choice=choice, onnx=None if onnx is None else str(onnx),
+                             **overrides)
     if csv:
         write_csv(csv, eps)
         summary["csv"] = str(csv)
@@ -67,29 +84,36 @@ def evaluate(model: str | None = None, policy: str | None = None, scenario: str 
 
 
 def _resolve_policy(policy: Any, scenario: Any) -> tuple[Any, str]:
-    """(policy object, name): a Policy as given, a model directory, or a planner name."""
+    """(policy object, name): a Policy as given, a model directory, an exported .onnx file, or a planner name."""
+    from uavnav.eval.policy import load_policy
+
     if not isinstance(policy, (str, Path)):
         return policy, str(getattr(policy, "name", type(policy).__name__))
     if Path(policy).is_dir():
         pol, name, _ = load_policy(str(policy), None, scenario)
+    elif str(policy).endswith(".onnx"):
+        pol, name, _ = load_policy(None, None, scenario, onnx=str(policy))
     else:
         pol, name, _ = load_policy(None, str(policy), scenario)
     return pol, name
 
 
 def fly_episode(policy: Any, scenario: str = "mixed", seed: int = 0, *, mode: str = "validation",
-                record: bool = True, snapshots: bool = False, **overrides: Any) -> dict[str, Any]:
+                num_obstacles: int | None = None, obstacle_speed: float | None = None, record: bool = True,
+                snapshots: bool = False, **overrides: Any) -> dict[str, Any]:
     """One episode of ``policy`` on ``scenario`` from reset seed ``seed`` (evaluation episodes use seeds from
     1_000_000 on), flown by :func:`uavnav.eval.runner.run_episodes`; its dict (indicators, ``timeout``,
     ``out_of_bounds``; ``record``: ``trajectory``, ``actions``, ``target_pos``; ``snapshots``: the world's
-    snapshots) plus ``policy`` (its name).
+    snapshots) plus ``policy`` (its name). Arrays stay numpy arrays (``record=False`` leaves only JSON-able values).
 
-    ``policy``: a Policy object, a model directory or a planner name. ``overrides``: scenario overrides
-    (``num_obstacles=``, ``obstacle_speed=``, ...).
+    ``policy``: a Policy object, a model directory, an exported ``.onnx`` file or a planner name.
+    ``num_obstacles``, ``obstacle_speed`` and ``overrides`` (other scenario fields) override the scenario.
     """
+    from uavnav.eval.evaluation import scenario_overrides
     from uavnav.eval.runner import run_episodes
     from uavnav.sim.scenarios import make_scenario
 
+    overrides = scenario_overrides(num_obstacles, obstacle_speed, **overrides)
     scen = make_scenario(scenario, **overrides)
     pol, name = _resolve_policy(policy, scen)
     (episode,) = run_episodes(pol, scenario, mode=mode, seeds=[seed], record=record, snapshots=snapshots,
@@ -97,23 +121,23 @@ def fly_episode(policy: Any, scenario: str = "mixed", seed: int = 0, *, mode: st
     return dict(episode, policy=name)
 
 
-def render_episode(out: str | Path = "run.gif", *, model: str | None = None, policy: str | None = None,
-                   scenario: str = "mixed", mode: str = "validation", seed: int = 0, obstacles: int | None = None,
-                   speed: float | None = None, fps: int = 20, rays: bool = True) -> dict[str, Any]:
+def render_episode(out: str | Path = "run.gif", *, model: str | Path | None = None, policy: str | None = None,
+                   scenario: str = "mixed", mode: str = "validation", seed: int = 0,
+                   num_obstacles: int | None = None, obstacle_speed: float | None = None, fps: int = 20,
+                   rays: bool = True, **overrides: Any) -> dict[str, Any]:
     """Fly one episode (the single env, reset seed ``seed``) with a planner (``policy``, default greedy) or a
     trained ``model`` and write it to ``out`` as an animation (GIF, or MP4 with ffmpeg); the episode's
-    indicators, what ``uavnav render --json`` prints."""
+    indicators, what ``uavnav render --json`` prints. ``num_obstacles``, ``obstacle_speed`` and ``overrides``
+    (other scenario fields) override the scenario."""
+    from uavnav.eval.evaluation import scenario_overrides
+    from uavnav.eval.policy import load_policy
     from uavnav.eval.runner import fly_rendered, rendered_env
     from uavnav.sim.render import save_animation
 
-    overrides: dict[str, Any] = {}
-    if obstacles is not None:
-        overrides["num_obstacles"] = obstacles
-    if speed is not None:
-        overrides["obstacle_speed"] = speed
-    env = rendered_env(scenario, mode, show_rays=rays, **overrides)
+    env = rendered_env(scenario, mode, show_rays=rays,
+                       **scenario_overrides(num_obstacles, obstacle_speed, **overrides))
     scen = env.unwrapped.scenario
-    pol, name, _ = load_policy(model, policy or (None if model else "greedy"), scen)
+    pol, name, _ = load_policy(None if model is None else str(model), policy or (None if model else "greedy"), scen)
     flown = list(fly_rendered(env, pol, seed))
     path = save_animation([f.image for f in flown], out, fps=fps)
     info = flown[-1].info
@@ -121,13 +145,26 @@ def render_episode(out: str | Path = "run.gif", *, model: str | None = None, pol
                 policy=name, scenario=scen.name, seed=seed, out=str(path))
 
 
+def export(model: str | Path, out: str | Path, *, opset: int = OPSET, check: bool = True) -> dict[str, Any]:
+    """Export the trained ``model`` (a model or run directory; an SB3 peer's too) as one ONNX file ``out``: the
+    summary that ``uavnav export --json`` prints (``out``, ``bytes``, ``opset``, ``inputs``, ``outputs``,
+    ``check``, ...). ``opset`` >= 17. ``check``: run the file in onnxruntime beside the agent first (a
+    RuntimeError if they differ). The file flies with ``evaluate(onnx=out)`` or ``examples/fly_onnx.py``.
+    Needs the ``deploy`` extra (onnx, onnxruntime)."""
+    from uavnav.deploy.export import export_onnx
+
+    if isinstance(opset, bool) or not isinstance(opset, int) or opset < 17:
+        raise ValueError(f"opset {opset!r} is not allowed; use 17 or later (default {OPSET})")
+    return export_onnx(str(model), str(out), opset=opset, check=check)
+
+
 def reproduce(name: str, *, executor: str = "local", workers: int = 2, ray_address: str | None = None,
               quick: bool = False, runs: str | Path | None = None, out: str | Path | None = None,
-              results: str | Path | None = None, progress: bool = True) -> tuple[dict[str, Any], str]:
+              results: str | Path | None = None, progress: bool = True) -> dict[str, Any]:
     """Run one of the paper's experiments (``configs/experiments/NAME.toml``; "models": train and copy the
-    shipped models) and regenerate its figures and RESULTS.md section: (the summary that ``uavnav reproduce
-    --json`` prints, the section's body). Jobs already done are reused. See
-    :func:`uavnav.experiments.reproduce.reproduce`."""
+    shipped models) and regenerate its figures and RESULTS.md section: the summary that ``uavnav reproduce
+    --json`` prints, its ``section`` the section's Markdown body (for "models": the directories written, one a
+    line). Jobs already done are reused. See :func:`uavnav.experiments.reproduce.reproduce`."""
     from uavnav.experiments.reproduce import reproduce as _reproduce
 
     return _reproduce(name, executor=executor, workers=workers, ray_address=ray_address, quick=quick, runs=runs,

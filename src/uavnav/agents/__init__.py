@@ -6,7 +6,7 @@
     agent.save("runs/x/model")
     agent = agents.load("runs/x")                                     # a run dir or a model dir
     state = agent.reset_state(agent.initial_state(n), np.ones(n, bool))
-    actions, state = agent.act(obs_n18, state)                        # the Policy protocol
+    actions, state = agent.act(obs, state)                            # the Policy protocol
 
 Every agent implements the Policy protocol of ``uavnav.planners.base`` (``uses_ground_truth`` is
 False: it sees the 18 sensor numbers only). Torch is imported when an agent is built or loaded.

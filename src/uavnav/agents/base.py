@@ -6,7 +6,7 @@ Evaluation (the Policy protocol of ``planners/base.py``)::
 
     state = agent.initial_state(n)
     state = agent.reset_state(state, mask_n)             # zero hidden state where an episode starts
-    actions_n, state = agent.act(obs_n18, state)          # or a single obs (18,) -> python int
+    actions_n, state = agent.act(obs, state)              # (N, num_sectors + 2); a single obs -> python int
 
 Training (``train.py``), every vector-env step::
 

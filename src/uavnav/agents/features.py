@@ -112,24 +112,24 @@ def env_obs_width(env: Any) -> int | None:
     return None
 
 
-def seen_offset(obs_n18: np.ndarray, diagonal: float) -> tuple[np.ndarray, np.ndarray]:
+def seen_offset(obs: np.ndarray, diagonal: float) -> tuple[np.ndarray, np.ndarray]:
     """(visible (N,), offset to the target in metres (N, 2), NaN where covered) from the sensors."""
-    dist = target_distance_of(obs_n18)                     # the last two columns, whatever num_sectors is
+    dist = target_distance_of(obs)                         # the last two columns, whatever num_sectors is
     visible = dist >= 0.0
     d = dist.astype(np.float64) * diagonal
-    b = target_bearing_of(obs_n18).astype(np.float64) * np.pi
+    b = target_bearing_of(obs).astype(np.float64) * np.pi
     off = np.stack([d * np.cos(b), d * np.sin(b)], axis=1)
     off[~visible] = np.nan
     return visible, off
 
 
-def network_input(obs_n18: np.ndarray, memory_n2: np.ndarray, spec: EnvSpec,
+def network_input(obs: np.ndarray, memory_n2: np.ndarray, spec: EnvSpec,
                   target_memory: bool) -> tuple[np.ndarray, np.ndarray]:
     """(float32 network input (N, obs_dim), target offset now (N, 2), NaN if never seen).
 
     ``memory_n2`` is the dead-reckoned offset carried in the agent's state (NaN: none yet).
     """
-    obs = np.asarray(obs_n18, dtype=np.float32)
+    obs = np.asarray(obs, dtype=np.float32)
     visible, seen = seen_offset(obs, spec.diagonal)
     offset = np.where(visible[:, None], seen, memory_n2)
     if not target_memory:

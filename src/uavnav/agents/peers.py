@@ -718,26 +718,26 @@ class PeerPolicy:
         return spec if spec is not None and spec.obs_dim == self.obs_dim else EnvSpec(obs_dim=self.obs_dim,
                                                                                       scenario=scen)
 
-    def act(self, obs_n18: np.ndarray, state: dict[str, np.ndarray], explore: bool = False,
+    def act(self, obs: np.ndarray, state: dict[str, np.ndarray], explore: bool = False,
             world: Any = None) -> tuple[Any, dict[str, np.ndarray]]:
         """Batched (N, W) -> (int64 actions (N,), state); single (W,) -> (int, state), as our agents' ``act``."""
-        obs = np.asarray(obs_n18, dtype=np.float32)
-        single = obs.ndim == 1
+        batch = np.asarray(obs, dtype=np.float32)
+        single = batch.ndim == 1
         if single:
-            obs = obs[None]
-        if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
+            batch = batch[None]
+        if batch.ndim != 2 or batch.shape[1] != self.obs_dim:
             raise ValueError(f"{self.algo} model takes observations of {self.obs_dim} numbers (N, {self.obs_dim}) "
-                             f"or ({self.obs_dim},), got shape {np.shape(obs_n18)}")
-        frames = push_frames(state["frames"], obs, state["fresh"])
-        x = frames.reshape(obs.shape[0], -1)
-        new = {"frames": frames, "fresh": np.zeros(obs.shape[0], dtype=bool)}
+                             f"or ({self.obs_dim},), got shape {np.shape(obs)}")
+        frames = push_frames(state["frames"], batch, state["fresh"])
+        x = frames.reshape(batch.shape[0], -1)
+        new = {"frames": frames, "fresh": np.zeros(batch.shape[0], dtype=bool)}
         if self.recurrent:
             actions, (h, c) = self.model.predict(x, state=(state["lstm_h"], state["lstm_c"]),
                                                  episode_start=state["fresh"], deterministic=not explore)
             new["lstm_h"], new["lstm_c"] = np.asarray(h, dtype=np.float32), np.asarray(c, dtype=np.float32)
         else:
             actions, _ = self.model.predict(x, deterministic=not explore)
-        a = np.asarray(actions, dtype=np.int64).reshape(obs.shape[0])
+        a = np.asarray(actions, dtype=np.int64).reshape(batch.shape[0])
         return (int(a[0]) if single else a), new
 
 

@@ -42,12 +42,12 @@ def register(sub: Any, bench_sub: Any) -> None:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    """Handler of `uavnav export`: :func:`uavnav.deploy.export.export_onnx`, then its summary."""
-    from uavnav.deploy.export import export_onnx
+    """Handler of `uavnav export`: :func:`uavnav.api.export`, then its summary."""
+    from uavnav import api
 
     if args.opset < 17:
         raise ValueError(f"--opset {args.opset} is not allowed; use 17 or later")
-    res = export_onnx(args.model, args.out, opset=args.opset)
+    res = api.export(args.model, args.out, opset=args.opset)
     if args.json:
         print_json(res)
     else:

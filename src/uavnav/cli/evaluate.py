@@ -77,9 +77,9 @@ def handle(args: argparse.Namespace) -> int:
     """Handler of `uavnav evaluate`: :func:`uavnav.api.evaluate`, then the table or the JSON line."""
     from uavnav import api
 
-    summary = api.evaluate(args.model, args.policy, args.scenario, mode=args.mode, obstacles=args.obstacles,
-                           speed=args.speed, episodes=args.episodes, seed=args.seed, num_envs=args.num_envs,
-                           choice=args.choice, onnx=args.onnx, csv=args.csv)
+    summary = api.evaluate(args.model, args.policy, args.scenario, onnx=args.onnx, mode=args.mode,
+                           num_obstacles=args.obstacles, obstacle_speed=args.speed, episodes=args.episodes,
+                           seed=args.seed, num_envs=args.num_envs, choice=args.choice, csv=args.csv)
     if args.json:
         print_json(summary)
     else:

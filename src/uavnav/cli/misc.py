@@ -61,7 +61,7 @@ def render_episode(args: argparse.Namespace) -> int:
     from uavnav import api
 
     m = api.render_episode(args.out, model=args.model, policy=args.policy, scenario=args.scenario, mode=args.mode,
-                           seed=args.seed, obstacles=args.obstacles, speed=args.speed, fps=args.fps,
+                           seed=args.seed, num_obstacles=args.obstacles, obstacle_speed=args.speed, fps=args.fps,
                            rays=not args.no_rays)
     if args.json:
         print_json(m)

@@ -41,16 +41,15 @@ def reproduce(args: argparse.Namespace) -> int:
     """Handler of `uavnav reproduce`: :func:`uavnav.api.reproduce`, then the section and where it went."""
     from uavnav import api
 
-    summary, body = api.reproduce(args.name, executor=args.executor, workers=args.workers,
-                                  ray_address=args.ray_address, quick=args.quick, runs=args.runs, out=args.out,
-                                  results=args.results)
+    summary = api.reproduce(args.name, executor=args.executor, workers=args.workers, ray_address=args.ray_address,
+                            quick=args.quick, runs=args.runs, out=args.out, results=args.results)
     if args.json:
         print_json(summary)
     elif args.name == "models":
-        print(body)
+        print(summary["section"])
     else:
         _, out, _ = default_paths(args.quick, args.runs, args.out, args.results)
-        print(body)
+        print(summary["section"])
         print(f"{summary['experiment']}: {summary['jobs']} jobs ({summary['jobs_reused']} reused) in "
               f"{summary['wall_s']} s -> {out}, {summary['results_md']}")
     return 0

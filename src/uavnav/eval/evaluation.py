@@ -22,25 +22,21 @@ CHOICES = ("packed", "avoid", "acquire")
 
 
 def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "validation",
-             obstacles: int | None = None, speed: float | None = None, episodes: int = 150, seed: int = 0,
-             num_envs: int | None = None, choice: str = "packed",
-             onnx: str | None = None) -> tuple[dict[str, Any], list[dict]]:
+             num_obstacles: int | None = None, obstacle_speed: float | None = None, episodes: int = 150,
+             seed: int = 0, num_envs: int | None = None, choice: str = "packed", onnx: str | None = None,
+             **overrides: Any) -> tuple[dict[str, Any], list[dict]]:
     """(summary, per-episode dicts) of one evaluation; the summary is what `uavnav evaluate --json` prints.
 
-    Exactly one of ``model`` (directory), ``policy`` (planner name) and ``onnx`` (file). ``obstacles`` and
-    ``speed`` override the scenario's ``num_obstacles`` and ``obstacle_speed``. ``choice`` (Layered-RQN models
-    only): "packed" flies the agent's own choice (the Packed Network's, or with ``fusion = "verdict"`` the verdict's),
-    "avoid" or "acquire" always that sub-network's heading.
+    Exactly one of ``model`` (directory), ``policy`` (planner name) and ``onnx`` (file). ``num_obstacles``,
+    ``obstacle_speed`` (None: the scenario's) and ``overrides`` (any other scenario field) override the scenario.
+    ``choice`` (Layered-RQN models only): "packed" flies the agent's own choice (the Packed Network's, or with
+    ``fusion = "verdict"`` the verdict's), "avoid" or "acquire" always that sub-network's heading.
     """
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} is not allowed; choose one of {', '.join(MODES)}")
     if choice not in CHOICES:
         raise ValueError(f"--choice {choice!r} is not allowed; choose one of {', '.join(CHOICES)}")
-    overrides: dict[str, Any] = {}
-    if obstacles is not None:
-        overrides["num_obstacles"] = obstacles
-    if speed is not None:
-        overrides["obstacle_speed"] = speed
+    overrides = scenario_overrides(num_obstacles, obstacle_speed, **overrides)
     scen = make_scenario(scenario, **overrides)          # validates the name and the overrides
     if onnx is not None and choice != "packed":
         raise ValueError(f"--choice {choice} needs --model: an exported ONNX policy flies its own choice (the Packed "
@@ -70,6 +66,18 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
         summary["onnx"] = str(onnx)
         summary["onnx_metadata"] = meta
     return summary, eps
+
+
+def scenario_overrides(num_obstacles: int | None = None, obstacle_speed: float | None = None,
+                       **overrides: Any) -> dict[str, Any]:
+    """The scenario overrides of an evaluation or an episode: ``overrides`` with ``num_obstacles`` and
+    ``obstacle_speed`` added where they are not None (make_scenario validates them all)."""
+    out = dict(overrides)
+    if num_obstacles is not None:
+        out["num_obstacles"] = num_obstacles
+    if obstacle_speed is not None:
+        out["obstacle_speed"] = obstacle_speed
+    return out
 
 
 def write_csv(path: str | Path, episodes: list[dict]) -> None:

@@ -69,10 +69,11 @@ def execute(jobs: list[dict], executor: str = "local", workers: int = 2, ray_add
 
 def reproduce(name: str, *, executor: str = "local", workers: int = 2, ray_address: str | None = None,
               quick: bool = False, runs: str | Path | None = None, out: str | Path | None = None,
-              results: str | Path | None = None, progress: bool = True) -> tuple[dict[str, Any], str]:
-    """(summary, the RESULTS.md section's body) of experiment ``name``: its jobs planned, those not done run,
-    its figures rendered into ``out`` and its section of ``results`` updated. ``name == "models"``:
-    :func:`ship_models` (its body lists the models)."""
+              results: str | Path | None = None, progress: bool = True) -> dict[str, Any]:
+    """The summary of experiment ``name`` (what ``uavnav reproduce --json`` prints): its jobs planned, those not
+    done run, its figures rendered into ``out`` and its section of ``results`` updated; ``section`` is the
+    section's Markdown body. ``name == "models"``: :func:`ship_models`'s dict, its ``section`` the directories
+    written, one a line."""
     from uavnav.experiments import spec
     from uavnav.experiments.jobs import is_done, plan
     from uavnav.experiments.report import RENDERERS, update_results_md
@@ -84,7 +85,7 @@ def reproduce(name: str, *, executor: str = "local", workers: int = 2, ray_addre
     if name == "models":
         summary = ship_models(runs_p, out, quick=quick, executor=executor, workers=workers,
                               ray_address=ray_address, progress=progress)
-        return summary, "\n".join(summary["models"])
+        return dict(summary, section="\n".join(summary["models"]))
     exp = spec.load(name, quick=quick)
     trains, evals = plan(exp, runs_p)
     reused = sum(is_done(j) for j in trains + evals)
@@ -100,8 +101,8 @@ def reproduce(name: str, *, executor: str = "local", workers: int = 2, ray_addre
     files = sorted(str(p) for p in out_p.glob(f"{exp.name}*"))
     summary = {"experiment": exp.name, "quick": quick, "executor": executor, "jobs": len(trains) + len(evals),
                "jobs_reused": reused, "wall_s": round(time.perf_counter() - t0, 1), "files": files,
-               "results_md": str(results_p)}
-    return summary, body
+               "results_md": str(results_p), "section": body}
+    return summary
 
 
 def shipped_seed(experiment: str, algo: str, seeds: Any) -> int:

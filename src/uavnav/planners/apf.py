@@ -49,9 +49,9 @@ class APFPlanner(GreedyPlanner):
         self.uav_radius = float(uav_radius)
         self.k_att, self.k_rep, self.d0, self.c_min = float(k_att), float(k_rep), float(d0), float(c_min)
 
-    def force(self, obs_n18: np.ndarray, off_n2: np.ndarray) -> np.ndarray:
+    def force(self, obs: np.ndarray, off_n2: np.ndarray) -> np.ndarray:
         """The resulting force (N, 2) for observations and target offsets."""
-        d = readings(obs_n18).astype(np.float64) * self.sensor_range
+        d = readings(obs).astype(np.float64) * self.sensor_range
         ns = d.shape[1]                                   # num_sectors (16 = the paper)
         k_rep = self.k_rep * (NUM_SECTORS / ns)           # the gains are per 22.5 degrees of sensor ring
         c = np.maximum(d - self.uav_radius, self.c_min)
@@ -62,8 +62,8 @@ class APFPlanner(GreedyPlanner):
         att = self.k_att * off_n2 / np.where(norm > 0, norm, 1.0)[:, None]
         return att + rep
 
-    def act(self, obs_n18: np.ndarray, state: np.ndarray, explore: bool = False, world=None):
-        off = self.target_offset(obs_n18, state)
-        f = self.force(obs_n18, off)
+    def act(self, obs: np.ndarray, state: np.ndarray, explore: bool = False, world=None):
+        off = self.target_offset(obs, state)
+        f = self.force(obs, off)
         a = heading_index(np.arctan2(f[:, 1], f[:, 0]))
         return a, off - self.uav_speed * UNIT_HEADINGS[a]

@@ -3,7 +3,7 @@
 A policy maps a batch of observations to a batch of actions, carrying a per-env state:
     state = policy.initial_state(n)
     state = policy.reset_state(state, mask_n)          # episode starts where mask_n is True
-    actions_n, state = policy.act(obs_n18, state, explore=False, world=world)
+    actions_n, state = policy.act(obs, state, explore=False, world=world)
 ``world`` is the batched World the observations came from; only policies with
 ``uses_ground_truth = True`` may read it (the oracle, and planners documented as such).
 """
@@ -27,7 +27,7 @@ class Policy(Protocol):
 
     def reset_state(self, state: Any, mask_n: np.ndarray) -> Any: ...
 
-    def act(self, obs_n18: np.ndarray, state: Any, explore: bool = False,
+    def act(self, obs: np.ndarray, state: Any, explore: bool = False,
             world: Any = None) -> tuple[np.ndarray, Any]: ...
 
 

@@ -33,16 +33,16 @@ class GreedyPlanner:
         state[np.asarray(mask_n, dtype=bool)] = np.nan
         return state
 
-    def target_offset(self, obs_n18: np.ndarray, state: np.ndarray) -> np.ndarray:
+    def target_offset(self, obs: np.ndarray, state: np.ndarray) -> np.ndarray:
         """Offset to the target: from the sensors when visible, else the dead-reckoned memory."""
-        dist = target_distance_of(obs_n18)        # the last two columns, whatever num_sectors is
+        dist = target_distance_of(obs)        # the last two columns, whatever num_sectors is
         d = dist.astype(np.float64) * self.diagonal
-        b = target_bearing_of(obs_n18).astype(np.float64) * np.pi
+        b = target_bearing_of(obs).astype(np.float64) * np.pi
         visible = dist >= 0.0
         seen = np.stack([d * np.cos(b), d * np.sin(b)], axis=1)
         return np.where(visible[:, None], seen, np.nan_to_num(state))
 
-    def act(self, obs_n18: np.ndarray, state: np.ndarray, explore: bool = False, world=None):
-        off = self.target_offset(obs_n18, state)
+    def act(self, obs: np.ndarray, state: np.ndarray, explore: bool = False, world=None):
+        off = self.target_offset(obs, state)
         a = heading_index(np.arctan2(off[:, 1], off[:, 0]))
         return a, off - self.uav_speed * UNIT_HEADINGS[a]

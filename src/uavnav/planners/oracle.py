@@ -164,10 +164,10 @@ class OraclePlanner:
         c["cost"] = np.where(dup.reshape(na, BK), np.inf, cost)
         return np.argsort(c["cost"], axis=1, kind="stable")[:, :B]             # (na, B)
 
-    def act(self, obs_n18: np.ndarray, state: None, explore: bool = False, world=None, active=None):
+    def act(self, obs: np.ndarray, state: None, explore: bool = False, world=None, active=None):
         if world is None:
             raise ValueError("oracle knows the simulator's future: pass world=")
-        n = obs_n18.shape[0]
+        n = obs.shape[0]
         rows = np.arange(n) if active is None else np.flatnonzero(np.asarray(active, dtype=bool)[:n])
         a = np.zeros(n, dtype=np.int64)
         if rows.size:

@@ -165,17 +165,17 @@ class TrackPlanner:
         envs = [(_Env() if mask[i] else e) for i, e in enumerate(state.envs)]
         return TrackState(self.target.reset_state(state.offset, mask), envs)
 
-    def act(self, obs_n18: np.ndarray, state: TrackState, explore: bool = False, world=None, active=None):
-        obs, num_sectors = self._check(obs_n18)
-        n = obs.shape[0]
-        off = self.target.target_offset(obs_n18, state.offset)
+    def act(self, obs: np.ndarray, state: TrackState, explore: bool = False, world=None, active=None):
+        x, num_sectors = self._check(obs)
+        n = x.shape[0]
+        off = self.target.target_offset(obs, state.offset)
         want = np.arctan2(off[:, 1], off[:, 0]) / (2 * np.pi) * NUM_HEADINGS
         rows = range(n) if active is None else np.flatnonzero(np.asarray(active, dtype=bool)[:n])
         a = np.zeros(n, dtype=np.int64)
         envs = list(state.envs)
         for i in rows:
             e = envs[i]
-            clear = self._assess(e, readings(obs[i]) * self.range, num_sectors)
+            clear = self._assess(e, readings(x[i]) * self.range, num_sectors)
             if self.fallback and not (clear > 0).any():
                 clear = self._relaxed(e, clear)
             if self.boxed and not (clear > 0).any():           # known walls (-1e9) stay excluded
@@ -184,30 +184,30 @@ class TrackPlanner:
             self._advance(e, int(a[i]))
         return a, TrackState(off - self.uav_speed * UNIT_HEADINGS[a], envs)
 
-    def clearances(self, obs_n18: np.ndarray, state: TrackState) -> np.ndarray:
+    def clearances(self, obs: np.ndarray, state: TrackState) -> np.ndarray:
         """Take in this frame's readings and return every heading's worst clearance (N, 16), metres.
 
         Known walls count as -1e9. The tracks are not advanced: call :meth:`advance` with the headings
         actually flown (a teacher for a learner that flies its own headings).
         """
-        obs, num_sectors = self._check(obs_n18)
-        return np.stack([self._assess(e, readings(obs[i]) * self.range, num_sectors)
+        x, num_sectors = self._check(obs)
+        return np.stack([self._assess(e, readings(x[i]) * self.range, num_sectors)
                          for i, e in enumerate(state.envs)])
 
-    def advance(self, obs_n18: np.ndarray, state: TrackState, actions_n: np.ndarray) -> TrackState:
+    def advance(self, obs: np.ndarray, state: TrackState, actions_n: np.ndarray) -> TrackState:
         """Dead-reckon the flown headings and predict every track one frame (after :meth:`clearances`)."""
         actions_n = np.asarray(actions_n, dtype=np.int64)
-        off = self.target.target_offset(obs_n18, state.offset)
+        off = self.target.target_offset(obs, state.offset)
         for e, a in zip(state.envs, actions_n):
             self._advance(e, int(a))
         return TrackState(off - self.uav_speed * UNIT_HEADINGS[actions_n], list(state.envs))
 
-    def _check(self, obs_n18: np.ndarray) -> tuple[np.ndarray, int]:
-        obs = np.asarray(obs_n18, dtype=np.float64)
-        if obs.ndim != 2 or num_sectors_of(obs) < 4:
+    def _check(self, obs: np.ndarray) -> tuple[np.ndarray, int]:
+        x = np.asarray(obs, dtype=np.float64)
+        if x.ndim != 2 or num_sectors_of(x) < 4:
             raise ValueError(f"track: observations must be (N, num_sectors + 2) with num_sectors >= 4, "
-                             f"got shape {obs.shape}")
-        return obs, num_sectors_of(obs)
+                             f"got shape {x.shape}")
+        return x, num_sectors_of(x)
 
     def _assess(self, e: _Env, r: np.ndarray, num_sectors: int) -> np.ndarray:
         self._observe(e, r, num_sectors)

@@ -98,10 +98,10 @@ class VOPlanner:
             worst = np.minimum(worst, (ca - reach - self.growth * speed * t).min(axis=2))
         return worst
 
-    def act(self, obs_n18: np.ndarray, state: VOState, explore: bool = False, world=None):
+    def act(self, obs: np.ndarray, state: VOState, explore: bool = False, world=None):
         if world is None:
             raise ValueError("vo uses ground-truth obstacle positions: pass world=")
-        n = obs_n18.shape[0]
+        n = obs.shape[0]
         q = np.asarray(world.obs_pos_nm2, dtype=np.float64)[:n]
         p = np.asarray(world.uav_pos_n2, dtype=np.float64)[:n]
         if state.prev_pos is None or state.prev_pos.shape != q.shape:
@@ -109,7 +109,7 @@ class VOPlanner:
         else:
             prev, has_prev = state.prev_pos, state.has_prev
         vel = np.where(has_prev[:, None, None], q - prev, 0.0)
-        off = self.target.target_offset(obs_n18, state.offset)
+        off = self.target.target_offset(obs, state.offset)
         want = np.arctan2(off[:, 1], off[:, 0]) / (2 * np.pi) * NUM_HEADINGS        # fractional heading index
 
         clear = self.clearance(p, q, vel, np.asarray(world.obstacle_radius_m, dtype=np.float64))
