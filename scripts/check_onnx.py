@@ -1,4 +1,4 @@
-"""The full ONNX export check of issue 11, for every shipped model (or the ones named).
+"""The full ONNX export check, for every shipped model (or the ones named).
 
     .venv/bin/python scripts/check_onnx.py [MODEL_DIR ...] [--episodes 20] [--scenario mixed] [--seed 0] [--json]
 

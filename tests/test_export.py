@@ -1,4 +1,4 @@
-"""Issue 11: a trained policy exported as one ONNX step, identical to the Python agent, runnable without torch.
+"""A trained policy exported as one ONNX step, identical to the Python agent, runnable without torch.
 
 The full check (20 episodes for every shipped model) is ``scripts/check_onnx.py``; here the paper's
 Layered-RQN (no front end) flies 20 full validation episodes on ``mixed`` (1000-frame limit, target covered

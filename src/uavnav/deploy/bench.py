@@ -4,9 +4,8 @@ Both are timed through the Policy protocol, ``act(obs, state)`` -> (actions, nex
 recorded observations (the agent flying validation episodes of its training scenario), in the same
 process, interleaved in rounds so that machine load hits both alike. At batch 1 the rounds are one flight cut in
 pieces: each side's state is carried from the warm-up into the first round and from each round into the next, and
-reset only where an episode starts (until session 20 each round began from ``initial_state``, mid-episode: the
-front end had lost its tracks and its wall fixes, which made both sides' frames after a round boundary unlike any a
-flight has):
+reset only where an episode starts (a round that began from ``initial_state`` mid-episode would fly with a front
+end that had lost its tracks and its wall fixes, frames unlike any a flight has):
 
 - batch 1: one env, every call timed alone (``perf_counter_ns``), p50 and p99 in microseconds;
 - batch 256: 256 envs, throughput in env-steps/s (and the per-call p50): keys ``torch_batch256_steps_per_s``,
@@ -29,8 +28,9 @@ the run started (on a shared 2-core box other jobs' preemptions show in the p99s
 (the frames of each round, torch's then onnxruntime's, back to back): on a shared box whose speed changes from
 minute to minute they show how far one run's ratio can move. ``round_ratio_median``: their median, a figure that a
 change of the box's speed between rounds moves less than ``ratio`` (the pooled p50s: with some rounds slow, both
-land in the upper part of the fast rounds' samples, where the two latency distributions' shapes differ; session 18,
-pass 15: dqn-mixed's rounds 0.253-0.329, ``ratio`` 0.403). ``ratio`` stays the figure of record.
+land in the upper part of the fast rounds' samples, where the two latency distributions' shapes differ; one run
+of dqn-mixed on the 2-core x86_64 dev box (2026-12-21) had its rounds at 0.253-0.329, ``ratio`` 0.403). ``ratio``
+stays the figure of record.
 """
 
 from __future__ import annotations

@@ -425,8 +425,8 @@ def _encode_bearing(m: Any, x_t: Any, encoding: str) -> Any:
 
 def _target_cos_sin(m: Any, obs: Any, memory: Any) -> tuple[Any, Any]:
     """(the target columns (B, 3) float32 under ``cos_sin`` with ``target_memory``: distance, cos b, sin b; target
-    offset now (B, 2) float64): :func:`_target_columns` then :func:`_encode_bearing` in 11 nodes fewer (session 13,
-    the node count ``scripts/bench_ort_options.py`` prints: 244 -> 233 for dqn-mixed).
+    offset now (B, 2) float64): :func:`_target_columns` then :func:`_encode_bearing` in 11 nodes fewer (the
+    node count ``research/bench_ort_options.py`` prints: 244 -> 233 for dqn-mixed).
 
     Seen now: the sensors' distance and the cosine and sine of their bearing (the same values as the two steps
     give). Covered, with a remembered offset o: min(|o| / diagonal, 1) and o / |o| (the agent: the cosine and sine

@@ -1,10 +1,10 @@
-"""Rewrites of the exported ONNX graph that the torch exporter cannot emit (issue 11: fewer nodes at batch 1).
+"""Rewrites of the exported ONNX graph that the torch exporter cannot emit (fewer nodes at batch 1).
 
 :func:`fold_any` turns each ``any`` the exporter writes as three nodes, ``Greater(ReduceSum(Cast(b)), c)`` (or with
 ``ReduceMax``) for a bool ``b`` and a constant ``0 <= c < 1``, into one ``ReduceMax`` of ``b`` itself (bool
 ``ReduceMax``: ONNX opset 20), in the graph and in every ``If``/``Loop`` body. The result is the same bool tensor
 (a sum or a max of 0/1 entries exceeds such a ``c`` exactly when some entry is 1). The ``If`` conditions of the
-track front end are such ``any`` s, and onnxruntime at batch 1 pays per node (``scripts/bench_op_cost.py``).
+track front end are such ``any`` s, and onnxruntime at batch 1 pays per node (``research/bench_op_cost.py``).
 """
 
 from __future__ import annotations

@@ -34,7 +34,7 @@ class _Pool:
     ``IOBinding`` (the graph writes its outputs in place and reads its state where the last call wrote it).
 
     A flight stack's loop runs the step this way: no output is allocated per call and the state stays at the same
-    addresses (``python scripts/bench_onnx_act.py --model M``, 2-core dev box, session 12: ``act`` through the pool
+    addresses (``python research/bench_onnx_act.py --model M``, 2-core dev box, 2026-12-15: ``act`` through the pool
     at 0.93-0.96 of the same ``act`` through ``InferenceSession.run``, for drqn-mixed, dqn-mixed and
     layered-rqn-fast). A set of outputs is
     written only while nothing outside the pool refers to any of its arrays, so a state someone keeps is never
@@ -122,7 +122,7 @@ def _ort():
 def session_options(threads: int = 1):
     """onnxruntime options for batch-1 latency: one intra-op thread, sequential, all graph optimisations, and no
     memory reuse between the graph's tensors (each gets its own place in the planned block: 2-4% faster at batch 1
-    on this box, ``python scripts/bench_ort_options.py MODEL``, variant ``mem_reuse``)."""
+    on this box, ``python research/bench_ort_options.py MODEL``, variant ``mem_reuse``)."""
     ort = _ort()
     so = ort.SessionOptions()
     so.intra_op_num_threads = int(threads)

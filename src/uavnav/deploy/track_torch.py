@@ -6,8 +6,8 @@ on a batch of N envs, with tensor ops only (no ``.item()``), so that ``torch.onn
 opset_version=20, dynamo=False)`` (the exporter ``deploy/export.py`` uses) turns it into one graph with a
 dynamic batch axis that onnxruntime runs on CPU. Everything is float64.
 
-Written for onnxruntime at batch 1, where a node costs ~0.25-0.4 us before any work and a broadcast or a
-``Where`` 1-2 us (``scripts/bench_front_end.py --node-cost``):
+Written for onnxruntime at batch 1, where a node costs 0.24-0.66 us before any work (an ``Identity``, by the
+box's state) and a ``Where`` 0.55-1.7 us more (``research/bench_op_cost.py``):
 
 - every stage works on track rows (N, K, 21) = x (4), p row by row (16), misses + 1 (0: an empty slot), so
   that keeping, compacting and births are one 0/1 selection product, and the prediction is one constant product
@@ -27,54 +27,18 @@ Written for onnxruntime at batch 1, where a node costs ~0.25-0.4 us before any w
   (``_rounds``: an ``If`` holding the ``Loop``, the first round being plain nodes); the wall-signature fix
   (``_fix_walls``: once every axis is fixed, or where no wall's nearest sector reads anything), the two-sector asin
   (``_spread``), the mirroring (``_mirror``) and the capacity ranking (``_nearest``: only where more than T slots
-  are in use). The wall check (``_wall_block``) had an ``If`` of its own in session 13; without it (session 14: the
-  check runs in 45-71% of the frames, ``scripts/frame_kinds.py``'s ``near_wall``, and its test cost 4 nodes) the step
-  is 0-1.5% faster. An ``If`` around the Kalman update alone cost more than it saved (sessions 10 and 11: the
-  update runs in most frames); the one around the cost, the association and the update together pays (session
-  13, below), one around the detections (where no sector reads an obstacle) did not: the DQN family's p50 frames
-  all have obstacles, and paid 1-4% for it (``scripts/bench_step_ab.py``, session 13). The scripted code reshapes
+  are in use). The wall check (``_wall_block``) is plain nodes: it runs in 45-71% of ``bench act``'s frames
+  (``research/frame_kinds.py``'s ``near_wall``), and an ``If`` of its own made the step 0-1.5% slower (its test
+  costs 4 nodes). An ``If`` around the Kalman update alone costs more than it saves (the update runs in most
+  frames); the one around the cost, the association and the update together pays; one around the detections (where
+  no sector reads an obstacle) does not: the DQN family's p50 frames all have obstacles, and paid 1-4% for it
+  (``research/bench_step_ab.py``). The scripted code reshapes
   through ``torch.ops.uavnav.reshape0`` (one ``Reshape`` with a constant shape, where a scripted
   ``reshape(x.shape[0], ...)`` adds the nodes that compute the shape).
 
-History (``python scripts/bench_front_end.py``, batch-1 p50 on recorded ``mixed`` frames, old and new alternating on
-the 2-core dev box): session 6 859 -> 584 nodes, 720-798 -> 462-549 us; session 9 (the association as mutual-best
-rounds in a ``Loop``) 584 -> 555 nodes, 410 -> 382-395 us; session 10 (the rows, the tables, ``TopK``, two ``If``
-nodes, then the slots in use) 555 -> 366 nodes, 380 -> 197-200 us; session 11 (the association's later rounds behind
-an ``If``, the clearance and Kalman maps, slices for the slots in use, fewer comparisons) 366 -> 325 nodes, 198-205
--> 179-181 us, about 2.9x faster than the numpy planner's front end in the agent (~516 us,
-``scripts/bench_policy_parts.py``); session 12 (one ``Slice`` per cut to the slots in use, index constants sliced
-instead of ``Range``, cheaper ``If`` conditions, x/y as an axis of the clearance, the cost from one subtraction, the
-Kalman maps merged, one ``GatherND`` for the detection order) 304 -> 270 nodes, p50 8% lower (``python
-scripts/bench_front_end.py --against`` session 11's ``track_torch.py``: 151.5 against 165.5 us over 6 alternating
-rounds); session 13 (the ``If`` nodes of ``_associate``, ``_one_pair``, ``_wall_block``, the second one in
-``_fix_walls`` and ``_nearest``'s, the origin carried with its NaN, the prediction as one product) 270 -> 200 nodes
-at the top level (the rest inside branches a frame takes or not); its effect is measured on the whole exported step
-(``docs/deploy-latency.md``, ``scripts/bench_step_ab.py``), as the frames that skip the association are what moves
-the p50; session 14 (the general association from every pair's update terms, the wall check and the links without
-masks of their own, NaN comparing False; the track and detection numbers sliced only in the general path,
-``uavnav::head``; det S as one product and one sum; the mirroring returning whole rows; ``_nearest``'s tests nested;
-the kept tracks, the births and the mid mask as (N, M, 1); and, in ``uavnav.deploy.graph_pass``, each ``any`` as one
-bool ``ReduceMax``; the wall check as plain nodes) 227 -> 213 top-level nodes for dqn-mixed's step, 486 -> 440 with
-the branches (``scripts/profile_step.py``), the step about 5% faster (``scripts/bench_step_ab.py --paired``,
-docs/deploy-latency.md); session 15 (the first free sector by one ``ArgMin``, the obstacle sectors' readings as r /
-obstacle instead of a ``Where``) about 1% (docs/deploy-latency.md); handing the update's rows to the clearance and
-the prediction unpacked, with a mask, so that one pack remains (12 nodes fewer), was slower (``bench_step_ab.py
---paired`` 1.009 on dqn-mixed) and was dropped; session 16 (one product of the mid rows for the clearance and the
-prediction, ``mid_map``; no link where no sector is free by r / (ob - min ob); the empty slots' clearance bar by a
-division, not a ``Where``; the wall fix's ``If`` with one output; the general association updating the tracks, not
-every pair) 215 -> 211 top-level nodes for dqn-mixed, about 2% (docs/deploy-latency.md); session 17 (the Kalman terms
-and the pair cost as (..., r, 2) views of one product, no reshape per term; births by ``Xor``; the walls' NaN test on
-the gathered values and a fifth "wall" at the sensor's range, no ``Clip``; the mid count from the pack's cumsum;
-``ReduceSumSquare``; one clamp for the widening; a detection row's 1, so that a birth is one product; the one-pair
-update in an (N, 13, 2) view; the mirroring's ``If`` on any track outside, the valid test inside) 211 -> 200
-top-level nodes (the last, the walls' (N, 5, 1) gather, below the noise), the one-pair branch 28 -> 24, the general
-one 59 -> 55 (docs/deploy-latency.md). Tried and dropped in session 17: one ``If`` level for the association (the
-one-pair path as the small side, the general path for every other frame, those without a pair included):
-``bench_step_ab.py --paired`` 1.029 ddqn-fast, 1.046 dqn-mixed, as the frames without a pair then ran the one-pair
-update; the track count carried as a state tensor (3 nodes fewer, one more input and output): 0.995 and 1.007; one
-``If`` for the mirroring, the keep test and the capacity rule (197 top-level nodes, one ``If`` a frame fewer, the
-keep test's nodes inside it): 1.002 and 0.997; the walk's minimum and its first index as one ``TopK`` (k = 1) and the
-table rows by one ``GatherND``: 1.004 and 0.993.
+Where the step's batch-1 time goes, node by node, is in docs/deploy.md ("Where the step's time goes");
+``research/bench_step_ab.py --paired`` measures a change to this module on the whole exported step, against the
+export before it.
 
 State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
 
@@ -128,10 +92,10 @@ numpy's einsum/matmul, ``hypot`` (here ``sqrt(dx^2 + dy^2)``), each horizon fram
 in another order) and ``asin`` (here float32 asin refined by one float64 Newton step, via
 ``asin x = pi/2 - 2 asin sqrt((1 - x) / 2)`` above 0.5: onnxruntime has no float64 Asin; one step takes
 float32's ~1e-7 to ~1e-15), and where the relative speed is below 1e-150 m/s (the closest approach's
-|dv|^2 is clamped at 1e-300). Measured (session 10, ``pytest tests/test_track_torch.py -s``): clearances
+|dv|^2 is clamped at 1e-300). Measured (``pytest tests/test_track_torch.py -s``): clearances
 and tracks within 1.9e-12 of numpy's over the test's 2,720 env frames of ``mixed``, ``fast`` (40 m/s) and
 300 obstacles at T = 8 (269 frames cut by the capacity rule), with no discrete difference; within 2e-12
-over 16,800 env frames of ``mixed`` and ``fast`` in session 6.
+over 16,800 env frames of ``mixed`` and ``fast`` in a longer run of the same comparison.
 
 The one known divergence is an EXACT tie in the association: two (track, detection) pairs with
 bit-for-bit equal Mahalanobis costs (mirror-symmetric tracks, e.g. births from a ring of detections
@@ -364,7 +328,7 @@ def _nearest(keep: torch.Tensor, dist: torch.Tensor, t: int, slots: torch.Tensor
 
     Scripted: an ONNX ``If`` on K > t holding a second on the count, so that most frames run one ``If`` (no
     count: K <= t), the count runs only where K > t and the (N, K, K) ranking only in the rare frames that have
-    more than t tracks (session 14: one ``If`` in most frames, where an ``and`` of the two tests made two).
+    more than t tracks (nested: one ``If`` in most frames, where an ``and`` of the two tests makes two).
     """
     if bool(slots > t):
         if bool(keep.long().sum(1).max() > t):
@@ -387,7 +351,7 @@ def _fix_walls(r: torch.Tensor, pos: torch.Tensor, origin: torch.Tensor, tab: to
     Scripted: one ONNX ``If`` that skips the signature tests once every axis of the batch is fixed (on recorded
     ``mixed`` frames, all but the first few of an episode), holding a second that skips them where no wall on an
     axis still unknown has its nearest sector reading anything (a signature needs that reading): on ``bench act``'s
-    frames of dqn-fast an axis is unknown in 54% of the frames, a candidate in 13% (``scripts/frame_kinds.py``).
+    frames of dqn-fast an axis is unknown in 54% of the frames, a candidate in 13% (``research/frame_kinds.py``).
     """
     org = origin
     if bool(torch.isnan(origin.sum())):     # an axis not fixed yet (origin: finite or NaN)
@@ -604,18 +568,19 @@ def _associate(go: torch.Tensor, one: torch.Tensor, n_t: torch.Tensor, n_d: torc
     implies ``go``).
 
     Scripted: an ONNX ``If`` on ``one`` takes :func:`_one_pair` (30% of ``bench act``'s frames of dqn-mixed, 19% of
-    dqn-fast's, ``scripts/frame_kinds.py``), in one ``If`` level; its other side holds a second ``If`` on ``go``, so
+    dqn-fast's, ``research/frame_kinds.py``), in one ``If`` level; its other side holds a second ``If`` on ``go``, so
     that the frames where no pair can exist (no track or no detection: 32% of dqn-mixed's frames) skip the cost, the
-    association and the update: every track then misses, every detection is born. (Until session 18 the ``If`` on
-    ``go`` held the one on one pair: the frames with one pair ran two ``If`` levels, those with none one. An ``If``
-    costs 1-2 us in the step, ``scripts/step_costs.py``, and the frames with one pair lie nearer the p50:
-    ``bench_step_ab.py --paired`` 0.991 dqn-mixed, 0.993 drqn-mixed, 1.004 ddqn-mixed, A / A 0.995-1.008.)
+    association and the update: every track then misses, every detection is born. (With the ``If`` on ``go``
+    holding the one on one pair instead, the frames with one pair run two ``If`` levels, those with none one. An
+    ``If`` costs 1-2 us in the step, ``research/step_costs.py``, and the frames with one pair lie nearer the p50:
+    this order, against that one, ``research/bench_step_ab.py --paired`` 0.991 dqn-mixed, 0.993 drqn-mixed, 1.004
+    ddqn-mixed, A / A 0.995-1.008.)
     The general path computes every pair's cost (:func:`_pair_cost`), associates, then picks each track's detection
     by a product
-    and updates the T' tracks as :func:`_one_pair` updates one. Session 14 had computed every pair's update terms
-    and picked the assigned pairs' updates (5 nodes fewer); session 16 went back to updating the tracks only,
-    as the pairs' 2 x 2 products, batched over T' D' pairs, cost more than the nodes (``bench_step_ab.py
-    --paired`` 0.987-0.992, docs/deploy-latency.md).
+    and updates the T' tracks as :func:`_one_pair` updates one. Computing every pair's update terms and picking
+    the assigned pairs' updates takes 5 nodes fewer but is slower, as the pairs' 2 x 2 products, batched over T' D'
+    pairs, cost more than the nodes (updating the tracks only, against it: ``research/bench_step_ab.py --paired``
+    0.987-0.992).
     """
     if bool(one):
         return _one_pair(det, dvalid, rows, rows20, m1, valid_t, kal_in, kal_out, kal_half, gate)
@@ -640,8 +605,8 @@ def _wall_block(clear: torch.Tensor, pos3: torch.Tensor, org3: torch.Tensor, ahe
     """``clear`` (N, 16) with -1e9 where the heading's steps ``ahead`` (16, 2) leave the airspace on a fixed axis
     (``pos3``: the UAV's position, ``org3``: the origin, NaN where not fixed, both (N, 1, 2)). A comparison with NaN
     (an axis not fixed) is False, so the unknown axes need no mask. Plain nodes: an ``If`` that skipped the check
-    where the UAV was far from every fixed wall cost more than it saved (session 14: the check runs in 45-71% of
-    ``bench act``'s frames, ``scripts/frame_kinds.py``'s ``near_wall``; ``scripts/bench_step_ab.py --paired``
+    where the UAV was far from every fixed wall cost more than it saved (the check runs in 45-71% of
+    ``bench act``'s frames, ``research/frame_kinds.py``'s ``near_wall``; ``research/bench_step_ab.py --paired``
     0.985-0.999 without it)."""
     a = (pos3 + ahead) + org3                                       # (N, 16, 2), the planner's sum in its order
     out = (a < radius) | (a > size - radius)                        # the planner's not (a >= r and a <= size - r)
@@ -904,13 +869,6 @@ class TrackFrontEnd(nn.Module):
                          csum)
         return (out, n_mid) if with_n else out
 
-    def _cost(self, det, dvalid, rows):
-        """(Mahalanobis cost (N, T, D) of every (track, detection) pair, where both slots are in use (N, T, D), the
-        tracks' m1 (N, T, 1): misses + 1), as :func:`_associate` computes them (for ``scripts/bench_front_end.py``'s
-        parts)."""
-        m1 = rows[..., 20:]
-        return _pair_cost(det, rows, self.cost_row, self.cost_det), (m1 > 0.5) & dvalid[:, None, :], m1
-
     @staticmethod
     def _pack(mask, rows, slots, csum=None):
         """The rows where ``mask`` (N, M) or (N, M, 1) is set, in order, in the slots ``slots`` (1, K, 1) numbers
@@ -942,8 +900,8 @@ class TrackFrontEnd(nn.Module):
         products and the norm are one reduction over it (the same two-term sums). The big tensors are
         (N, K, 2, H, 16): the tracks lead and the headings are the innermost axis, so that every broadcast in
         onnxruntime's element-wise kernels repeats a value or a span of 16 or more (with the tracks innermost, a
-        span was K values, 1 to 5 in most frames: ``scripts/step_costs.py`` timed the d0 - u w of a two-track frame
-        at 1.46 us more than an ``Identity`` then, 0.28 now).
+        span was K values, 1 to 5 in most frames: ``research/step_costs.py`` timed the d0 - u w of a two-track frame
+        at 1.46 us more than an ``Identity`` in that layout, 0.28 in this one).
         """
         return self._clearance_cols(pos, torch.matmul(rows, self.clear_map))
 
