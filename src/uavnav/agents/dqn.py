@@ -23,7 +23,7 @@ import torch
 from uavnav.agents.base import Agent, OneQ
 from uavnav.agents.config import DQNConfig
 from uavnav.agents.extras import ExtraInputs
-from uavnav.agents.features import encode_bearing, input_width, learning_reward
+from uavnav.agents.features import input_width, learning_reward
 from uavnav.agents.nets import MLPQ, adam, optimise, soft_update, td_loss
 from uavnav.agents.replay import Replay
 
@@ -60,14 +60,6 @@ class DQNAgent(ExtraInputs, OneQ, Agent):
     def blank_state(self, n: int) -> dict[str, np.ndarray]:
         return {"stack": np.zeros((n, self.config.frame_stack, self.frame_dim), dtype=np.float32),
                 "fresh": np.ones(n, dtype=bool), **self.extra_blank(n)}
-
-    def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
-        """The shared network input (target memory applied) with the bearing encoded (``bearing_encoding``), then
-        the optional inputs (``sensor_delta``, ``tracker_input``: agents/extras.py)."""
-        x, offset = super().preprocess(obs, state)
-        x = encode_bearing(x, self.config.bearing_encoding)
-        extra = self.extra_features(obs, state)
-        return (np.concatenate([x, *extra], axis=1) if extra else x), offset
 
     def stacked(self, x: np.ndarray, state: dict) -> np.ndarray:
         """The frame stack with ``x`` pushed in (filled with ``x`` at an episode start)."""

@@ -27,7 +27,7 @@ import torch
 from uavnav.agents.base import Agent, OneQ
 from uavnav.agents.config import DRQNConfig
 from uavnav.agents.extras import ExtraInputs
-from uavnav.agents.features import encode_bearing, input_width, learning_reward
+from uavnav.agents.features import input_width, learning_reward
 from uavnav.agents.nets import LSTMQ, adam, optimise, soft_update
 from uavnav.agents.replay import EpisodeReplay
 
@@ -56,14 +56,6 @@ class DRQNAgent(ExtraInputs, OneQ, Agent):
     # ------------------------------------------------------------------------------- acting
     def blank_state(self, n: int) -> dict[str, np.ndarray]:
         return {"s": self.q.zero_state(n).numpy(), **self.extra_blank(n)}
-
-    def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
-        """The shared network input (target memory applied) with the bearing encoded (``bearing_encoding``), then
-        the optional inputs (``sensor_delta``, ``tracker_input``: agents/extras.py)."""
-        x, offset = super().preprocess(obs, state)
-        x = encode_bearing(x, self.config.bearing_encoding)
-        extra = self.extra_features(obs, state)
-        return (np.concatenate([x, *extra], axis=1) if extra else x), offset
 
     def policy_step(self, obs: np.ndarray, state: dict, eps: float):
         x, offset = self.preprocess(obs, state)

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from uavnav.agents.features import encode_bearing
 from uavnav.sim.world import NUM_HEADINGS
 
 
@@ -56,6 +57,14 @@ class ExtraInputs:
             front = self.front_end()
             st.update(front.pack(front.initial_state(n), c.tracker_tracks))
         return st
+
+    def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
+        """The shared network input (``Agent.preprocess``: target memory applied) with the bearing encoded
+        (``bearing_encoding``), then the optional inputs (:meth:`extra_features`)."""
+        x, offset = super().preprocess(obs, state)   # type: ignore[misc]  (the Agent after this mixin)
+        x = encode_bearing(x, self.config.bearing_encoding)
+        extra = self.extra_features(obs, state)
+        return (np.concatenate([x, *extra], axis=1) if extra else x), offset
 
     def extra_features(self, obs: np.ndarray, state: dict) -> list[np.ndarray]:
         """The options' inputs for raw observations ``obs`` (N, obs_dim) given the carried ``state``."""

@@ -24,8 +24,9 @@ A thin adapter, no copied algorithm code (needs the optional extra: ``pip instal
   state, both zeroed where an episode starts, so ``uavnav.eval.runner.run_episodes`` drives it like
   any agent.
 
-Hyper-parameters: SB3's defaults except what issue 9 names (PPO: an MLP of 256x256, 4 stacked frames,
-8 envs), in ``configs/algos/sb3-*.toml``; every value validated, an unknown key is a ValueError naming it.
+Hyper-parameters: SB3's defaults except the adapter's settings (8 envs, 4 stacked frames; QR-DQN 4 envs,
+RecurrentPPO no stack) and PPO's MLP of 256x256, in ``configs/algos/sb3-*.toml``; every value validated, an
+unknown key is a ValueError naming it.
 """
 
 from __future__ import annotations
@@ -63,51 +64,64 @@ class PeerConfig:
     """What every peer shares (the adapter's settings, not SB3's)."""
 
     num_envs: int = 8
-    """Worlds of the native batched env SB3 collects from (issue 9: 8 envs)."""
+    """Worlds of the native batched env SB3 collects from."""
     frame_stack: int = 4
-    """Observations stacked into the policy input, oldest first (issue 9: 4 stacked frames; 1 = none)."""
+    """Observations stacked into the policy input, oldest first (1 = none)."""
     torch_threads: int = 1
     """torch.set_num_threads during training (1 is fastest for these small nets on 2 cores)."""
 
 
 @dataclass
-class SB3PPOConfig(PeerConfig):
-    """Stable-Baselines3 PPO with an MLP over stacked frames (SB3's defaults but net_arch, frame_stack, num_envs)."""
+class _PPOConfig(PeerConfig):
+    """What PPO and RecurrentPPO share: SB3 PPO's defaults (sb3-contrib's RecurrentPPO has the same ones but for
+    its rollout and its LSTM)."""
 
-    net_arch: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of the policy and of the value MLP (issue 9: 256x256; SB3's default 64x64)."""
+    net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the policy and of the value MLP (SB3 and sb3-contrib default)."""
     learning_rate: float = 3e-4
-    """Adam learning rate (SB3 default)."""
+    """Adam learning rate (SB3 and sb3-contrib default)."""
     n_steps: int = 2048
-    """Frames per env per rollout (SB3 default; a rollout is n_steps * num_envs frames)."""
+    """Frames per env per rollout (SB3 PPO's default; a rollout is n_steps * num_envs frames)."""
     batch_size: int = 64
-    """Minibatch size (SB3 default)."""
+    """Minibatch size (SB3 PPO's default)."""
     n_epochs: int = 10
-    """Epochs over each rollout (SB3 default)."""
+    """Epochs over each rollout (SB3 and sb3-contrib default)."""
     gamma: float = 0.99
-    """Discount factor (SB3 default)."""
+    """Discount factor (SB3 and sb3-contrib default)."""
     gae_lambda: float = 0.95
-    """GAE lambda (SB3 default)."""
+    """GAE lambda (SB3 and sb3-contrib default)."""
     clip_range: float = 0.2
-    """PPO clip range (SB3 default)."""
+    """PPO clip range (SB3 and sb3-contrib default)."""
     normalize_advantage: bool = True
-    """Normalize advantages per minibatch (SB3 default)."""
+    """Normalize advantages per minibatch (SB3 and sb3-contrib default)."""
     ent_coef: float = 0.0
-    """Entropy coefficient (SB3 default)."""
+    """Entropy coefficient (SB3 and sb3-contrib default)."""
     vf_coef: float = 0.5
-    """Value loss coefficient (SB3 default)."""
+    """Value loss coefficient (SB3 and sb3-contrib default)."""
     max_grad_norm: float = 0.5
-    """Gradient-norm clip (SB3 default)."""
+    """Gradient-norm clip (SB3 and sb3-contrib default)."""
 
 
 @dataclass
-class SB3RecurrentPPOConfig(PeerConfig):
+class SB3PPOConfig(_PPOConfig):
+    """Stable-Baselines3 PPO with an MLP over stacked frames (SB3's defaults but net_arch, frame_stack, num_envs)."""
+
+    net_arch: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of the policy and of the value MLP (256x256; SB3's default is 64x64)."""
+
+
+@dataclass
+class SB3RecurrentPPOConfig(_PPOConfig):
     """sb3-contrib RecurrentPPO (MlpLstmPolicy): its defaults, no frame stack (the LSTM is the memory)."""
 
     frame_stack: int = 1
     """Observations stacked into the policy input (1 = none: the LSTM carries the history)."""
     net_arch: tuple[int, ...] = (64, 64)
     """Hidden layer widths of the policy and value MLPs after the LSTM (SB3 default)."""
+    n_steps: int = 128
+    """Frames per env per rollout (sb3-contrib default; a rollout is n_steps * num_envs frames)."""
+    batch_size: int = 128
+    """Minibatch size (sb3-contrib default)."""
     lstm_hidden_size: int = 256
     """LSTM cells (sb3-contrib default)."""
     n_lstm_layers: int = 1
@@ -116,28 +130,6 @@ class SB3RecurrentPPOConfig(PeerConfig):
     """Actor and critic share one LSTM (sb3-contrib default: no)."""
     enable_critic_lstm: bool = True
     """The critic has its own LSTM (sb3-contrib default)."""
-    learning_rate: float = 3e-4
-    """Adam learning rate (sb3-contrib default)."""
-    n_steps: int = 128
-    """Frames per env per rollout (sb3-contrib default)."""
-    batch_size: int = 128
-    """Minibatch size (sb3-contrib default)."""
-    n_epochs: int = 10
-    """Epochs over each rollout (sb3-contrib default)."""
-    gamma: float = 0.99
-    """Discount factor (sb3-contrib default)."""
-    gae_lambda: float = 0.95
-    """GAE lambda (sb3-contrib default)."""
-    clip_range: float = 0.2
-    """PPO clip range (sb3-contrib default)."""
-    normalize_advantage: bool = True
-    """Normalize advantages per minibatch (sb3-contrib default)."""
-    ent_coef: float = 0.0
-    """Entropy coefficient (sb3-contrib default)."""
-    vf_coef: float = 0.5
-    """Value loss coefficient (sb3-contrib default)."""
-    max_grad_norm: float = 0.5
-    """Gradient-norm clip (sb3-contrib default)."""
 
 
 @dataclass
@@ -194,7 +186,7 @@ def _check_algo(algo: str) -> None:
 def validate(cfg: PeerConfig) -> PeerConfig:
     """Check every value's range and the combinations that could never learn; ValueError naming the fields."""
     C.check_ranges(cfg, _POSITIVE_INT, _UNIT, _POSITIVE, _NONNEG)
-    if isinstance(cfg, (SB3PPOConfig, SB3RecurrentPPOConfig)):
+    if isinstance(cfg, _PPOConfig):
         rollout = cfg.n_steps * cfg.num_envs
         if cfg.batch_size < 2 or cfg.batch_size > rollout:
             raise ValueError(f"batch_size ({cfg.batch_size}) must be in 2..n_steps * num_envs "
@@ -211,7 +203,7 @@ def validate(cfg: PeerConfig) -> PeerConfig:
 def check_budget(cfg: PeerConfig, episodes: int, max_frames: int) -> int:
     """The horizon (most frames ``episodes`` episodes can take); ValueError if the config could never learn in it."""
     horizon = (episodes + cfg.num_envs) * max_frames
-    if isinstance(cfg, (SB3PPOConfig, SB3RecurrentPPOConfig)) and cfg.n_steps * cfg.num_envs > horizon:
+    if isinstance(cfg, _PPOConfig) and cfg.n_steps * cfg.num_envs > horizon:
         raise ValueError(f"n_steps * num_envs ({cfg.n_steps} * {cfg.num_envs} frames a rollout) exceeds the most "
                          f"frames --episodes {episodes} can take ({horizon}): no update would ever happen; "
                          "lower n_steps or num_envs, or train more episodes")
