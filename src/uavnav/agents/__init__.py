@@ -57,7 +57,7 @@ def make_agent(name: str, env_spec: Any = None, config: Any = None, seed: int = 
     return cls(EnvSpec.coerce(env_spec), cfg, seed=seed)
 
 
-def load(path: str | Path, algo: str | None = None, scenario: Any = None, **_internal: Any):
+def load(path: str | Path, algo: str | None = None, scenario: Any = None) -> Any:
     """Load an agent from a model directory (or a run directory holding ``model/``).
 
     Reads only JSON and safetensors (never unpickles), checks every file against the sha256 in
@@ -72,18 +72,25 @@ def load(path: str | Path, algo: str | None = None, scenario: Any = None, **_int
     loader, which unpickles parts of its zip.
     """
     from uavnav.agents import checkpoint as ckpt
+    from uavnav.agents import peers
+    from uavnav.paths import resolve
+
+    path = resolve(path)                # models/NAME: the shipped model, from any directory
+    if peers.is_peer_dir(path):
+        return peers.load(path, algo=algo, scenario=scenario)
+    d, meta, files = ckpt.read_model_dir(path)
+    return load_files(d, meta, files, algo=algo, scenario=scenario)
+
+
+def load_files(directory: str | Path, meta: dict[str, Any], files: dict[str, Any], algo: str | None = None,
+               scenario: Any = None) -> Any:
+    """The agent of a model directory whose files are already read and checked
+    (``uavnav.agents.checkpoint.read_model_dir``: ``meta`` its meta.json, ``files`` name -> content, at least
+    the weights and config.json), as :func:`load` returns it; resuming a run reads its training files in the
+    same pass. ``algo`` and ``scenario``: as for :func:`load`."""
     from uavnav.agents import config as C
 
-    if "_files" in _internal:
-        d, meta, files = Path(path), _internal["_meta"], _internal["_files"]
-    else:
-        from uavnav.agents import peers
-        from uavnav.paths import resolve
-
-        path = resolve(path)                # models/NAME: the shipped model, from any directory
-        if peers.is_peer_dir(path):
-            return peers.load(path, algo=algo, scenario=scenario)
-        d, meta, files = ckpt.read_model_dir(path)
+    d = Path(directory)
     name, cfg, spec = _saved_config(d, meta, files, algo)
     if scenario is not None:
         _check_scenario_width(d, spec, scenario)
@@ -153,4 +160,4 @@ def _agent_from_weights(d: Path, name: str, spec: Any, cfg: Any, meta: dict[str,
     return agent
 
 
-__all__ = ["ALGOS", "PEER_ALGOS", "make_agent", "make_config", "load", "agent_class"]
+__all__ = ["ALGOS", "PEER_ALGOS", "make_agent", "make_config", "load", "load_files", "agent_class"]

@@ -757,7 +757,7 @@ def _save_run(out_dir: Path, agent, env, obs, state, acc, episodes_done: int, wa
 
 
 def _load_run(out_dir: Path, algo: str | None, scenario: str, seed: int, n: int, config: Any):
-    from uavnav.agents import load
+    from uavnav.agents import load_files
 
     names = (ckpt.WEIGHTS, "config.json", "target.safetensors", "optimizer.safetensors", "replay.safetensors",
              "training.json", "run.safetensors", "run.json")
@@ -769,7 +769,7 @@ def _load_run(out_dir: Path, algo: str | None, scenario: str, seed: int, n: int,
         if rj.get(key) != want:
             raise ValueError(f"{str(d)!r} was trained with {key}={rj.get(key)!r}; resume it with the same "
                              f"value (got {want!r}); nothing was changed")
-    agent = load(d, algo=meta.get("algo"), _files=files, _meta=meta)
+    agent = load_files(d, meta, files, algo=meta.get("algo"))
     if config is not None:
         want_cfg = _as_config(agent.algo, config)
         if C.to_dict(want_cfg) != C.to_dict(agent.config):
