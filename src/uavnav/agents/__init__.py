@@ -22,39 +22,45 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from uavnav.agents import registry
 from uavnav.agents.registry import ALGOS, PEER_ALGOS, agent_class
 
 
-def make_config(name: str, config: Any = None):
-    """A validated config of ``name`` from None (defaults), a config object, a dict, or a TOML path."""
+def make_config(algo: str, config: Any = None) -> Any:
+    """A validated config of ``algo`` (ours or a peer's) from None (defaults), a config object, a dict, or a TOML
+    path; a ValueError naming the field for a bad value or an unknown key."""
     from uavnav.agents import config as C
 
-    cls = C.config_class(name)
+    if registry.info(algo).family == "peer":
+        from uavnav.agents import peers
+
+        return peers.make_config(algo, config)
+    cls = C.config_class(algo)
     if config is None:
         return C.validate(cls())
     if isinstance(config, C.CommonConfig):
         if not isinstance(config, cls):
-            raise ValueError(f"config is a {type(config).__name__}, {name} needs a {cls.__name__}")
+            raise ValueError(f"config is a {type(config).__name__}, {algo} needs a {cls.__name__}")
         return C.validate(config)
     if isinstance(config, dict):
-        return C.from_mapping(name, config)
+        return C.from_mapping(algo, config)
     if isinstance(config, (str, Path)):
-        return C.load_toml(name, config)
+        return C.load_toml(algo, config)
     raise ValueError(f"config must be None, a {cls.__name__}, a dict or a TOML path, got {type(config).__name__}")
 
 
-def make_agent(name: str, env_spec: Any = None, config: Any = None, seed: int = 0):
-    """A fresh agent of algorithm ``name``.
+def make_agent(algo: str, scenario: Any = None, config: Any = None, seed: int = 0) -> Any:
+    """A fresh agent of algorithm ``algo`` (one of ``ALGOS``; a peer is built by SB3 when it trains).
 
-    ``env_spec``: an :class:`~uavnav.agents.features.EnvSpec`, a scenario name / Scenario, an env, or
-    None (the ``convergence`` scenario); ``config``: see :func:`make_config`; ``seed`` seeds the
-    network initialisation and the agent's own random generator.
+    ``scenario``: what it will fly: a scenario name / TOML path / Scenario, an env, an
+    :class:`~uavnav.agents.features.EnvSpec`, or None (the ``convergence`` scenario); ``config``: see
+    :func:`make_config`; ``seed`` seeds the network initialisation and the agent's own random generator.
     """
     from uavnav.agents.features import EnvSpec
 
-    cls = agent_class(name)
-    cfg = make_config(name, config)
-    return cls(EnvSpec.coerce(env_spec), cfg, seed=seed)
+    cls = agent_class(algo)
+    cfg = make_config(algo, config)
+    return cls(EnvSpec.coerce(scenario), cfg, seed=seed)
 
 
 def load(path: str | Path, algo: str | None = None, scenario: Any = None) -> Any:

@@ -273,7 +273,7 @@ def _sb3_kwargs(algo: str, cfg: PeerConfig) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------------ SB3 imports
-def sb3_class(algo: str):
+def sb3_class(algo: str) -> type:
     """The SB3 algorithm class of ``algo``; ValueError naming the extra when it is not installed."""
     import importlib
 
@@ -298,7 +298,7 @@ def push_frames(frames_nkd: np.ndarray, obs_nd: np.ndarray, fresh_n: np.ndarray)
     return out
 
 
-def make_vec_env(venv: Any, frame_stack: int, seed: int, on_episode: Any = None):
+def make_vec_env(venv: Any, frame_stack: int, seed: int, on_episode: Any = None) -> Any:
     """An SB3 VecEnv over the native batched ``venv`` (training mode, same-step autoreset); see SB3VecEnv."""
     from stable_baselines3.common.vec_env import VecEnv
 
@@ -679,6 +679,7 @@ class PeerPolicy:
             self.lstm_layers, self.lstm_cells = int(shape[0]), int(shape[2])
 
     def initial_state(self, n: int) -> dict[str, np.ndarray]:
+        """n envs at an episode start: zero frames (and LSTM states), every env fresh."""
         state = {"frames": np.zeros((n, self.frame_stack, self.obs_dim), dtype=np.float32),
                  "fresh": np.ones(n, dtype=bool)}
         if self.recurrent:
@@ -687,6 +688,7 @@ class PeerPolicy:
         return state
 
     def reset_state(self, state: dict[str, np.ndarray], mask_n: np.ndarray) -> dict[str, np.ndarray]:
+        """A copy of ``state`` with the envs where ``mask_n`` is True back at an episode start."""
         mask = np.asarray(mask_n, dtype=bool)
         out = {k: v.copy() for k, v in state.items()}
         out["frames"][mask] = 0.0

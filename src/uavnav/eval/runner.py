@@ -43,7 +43,7 @@ def _check_int(name: str, v: Any, lo: int, hi: int | None = None) -> int:
     return int(v)
 
 
-def run_episodes(policy, scenario: str | Scenario = "mixed", mode: str = "validation", episodes: int = 150,
+def run_episodes(policy: Any, scenario: str | Scenario = "mixed", mode: str = "validation", episodes: int = 150,
                  seed: int = 0, num_envs: int | None = None, record: bool = False, snapshots: bool = False,
                  seeds: Sequence[int] | None = None, **overrides: Any) -> list[dict]:
     """Run ``episodes`` episodes of ``policy`` and return one dict per episode, in episode order.
@@ -161,7 +161,7 @@ def rendered_env(scenario: str | Scenario = "mixed", mode: str = "validation", *
                     **overrides)
 
 
-def fly_rendered(env: gym.Env, policy, seed: int) -> Iterator[RenderedFrame]:
+def fly_rendered(env: gym.Env, policy: Any, seed: int) -> Iterator[RenderedFrame]:
     """Fly one episode of ``policy`` on ``env`` (a :func:`rendered_env`) from reset seed ``seed``: yield the
     frame after the reset, then one after every step until the episode ends (stop early by breaking off).
 

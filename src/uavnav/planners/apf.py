@@ -20,6 +20,8 @@ flown steps once it is covered (exactly like ``greedy``); the policy state is th
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from uavnav.planners.base import heading_index
@@ -62,7 +64,9 @@ class APFPlanner(GreedyPlanner):
         att = self.k_att * off_n2 / np.where(norm > 0, norm, 1.0)[:, None]
         return att + rep
 
-    def act(self, obs: np.ndarray, state: np.ndarray, explore: bool = False, world=None):
+    def act(self, obs: np.ndarray, state: np.ndarray, explore: bool = False,
+            world: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """Policy protocol: (int64 headings (N,), next state) for a batch of observations (N, num_sectors + 2)."""
         off = self.target_offset(obs, state)
         f = self.force(obs, off)
         a = heading_index(np.arctan2(f[:, 1], f[:, 0]))

@@ -23,12 +23,19 @@ class Policy(Protocol):
     name: str
     uses_ground_truth: bool
 
-    def initial_state(self, n: int) -> Any: ...
+    def initial_state(self, n: int) -> Any:
+        """The state of n envs, all at an episode start."""
+        ...
 
-    def reset_state(self, state: Any, mask_n: np.ndarray) -> Any: ...
+    def reset_state(self, state: Any, mask_n: np.ndarray) -> Any:
+        """``state`` with the envs where ``mask_n`` is True back at an episode start (the others unchanged)."""
+        ...
 
     def act(self, obs: np.ndarray, state: Any, explore: bool = False,
-            world: Any = None) -> tuple[np.ndarray, Any]: ...
+            world: Any = None) -> tuple[np.ndarray, Any]:
+        """(int64 headings (N,), next state) for observations (N, num_sectors + 2); ``world``: the batched
+        World they came from (read only by ``uses_ground_truth`` policies)."""
+        ...
 
 
 def heading_index(angle_n: np.ndarray) -> np.ndarray:

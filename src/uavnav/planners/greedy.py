@@ -7,6 +7,8 @@ target's offset; once the target is covered it dead-reckons that offset with its
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from uavnav.planners.base import heading_index
@@ -29,6 +31,7 @@ class GreedyPlanner:
         return np.full((n, 2), np.nan)
 
     def reset_state(self, state: np.ndarray, mask_n: np.ndarray) -> np.ndarray:
+        """A copy of ``state`` with the memory forgotten (NaN) where ``mask_n`` is True."""
         state = state.copy()
         state[np.asarray(mask_n, dtype=bool)] = np.nan
         return state
@@ -42,7 +45,9 @@ class GreedyPlanner:
         seen = np.stack([d * np.cos(b), d * np.sin(b)], axis=1)
         return np.where(visible[:, None], seen, np.nan_to_num(state))
 
-    def act(self, obs: np.ndarray, state: np.ndarray, explore: bool = False, world=None):
+    def act(self, obs: np.ndarray, state: np.ndarray, explore: bool = False,
+            world: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """Policy protocol: (int64 headings (N,), next state) for a batch of observations (N, num_sectors + 2)."""
         off = self.target_offset(obs, state)
         a = heading_index(np.arctan2(off[:, 1], off[:, 0]))
         return a, off - self.uav_speed * UNIT_HEADINGS[a]

@@ -33,6 +33,7 @@ oracle then plans only those rows (the others get heading 0).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -65,12 +66,14 @@ class OraclePlanner:
         self.quantum, self.mutation_cost, self.safety = float(quantum), float(mutation_cost), float(safety)
 
     def initial_state(self, n: int) -> None:
+        """No state: the oracle replans from the world every frame."""
         return None
 
     def reset_state(self, state: None, mask_n: np.ndarray) -> None:
+        """No state to reset."""
         return None
 
-    def future_obstacles(self, world, rows: np.ndarray) -> np.ndarray:
+    def future_obstacles(self, world: Any, rows: np.ndarray) -> np.ndarray:
         """Obstacle centres of ``rows`` now and in the next ``horizon`` frames: (len(rows), H+1, M, 2)."""
         future = world.clone()
         idle = np.zeros(future.n, dtype=np.int64)
@@ -80,7 +83,7 @@ class OraclePlanner:
             out.append(future.obs_pos_nm2[rows].copy())
         return np.stack(out, axis=1)
 
-    def plan(self, world, rows: np.ndarray) -> np.ndarray:
+    def plan(self, world: Any, rows: np.ndarray) -> np.ndarray:
         """The first heading of the best sequence found for each world in ``rows``.
 
         Rows whose best sequence still collides or touches the boundary are searched again with a
@@ -95,7 +98,7 @@ class OraclePlanner:
             first[bad[better]] = first2[better]
         return first
 
-    def search(self, world, rows: np.ndarray, Q: np.ndarray, B: int) -> tuple[np.ndarray, np.ndarray]:
+    def search(self, world: Any, rows: np.ndarray, Q: np.ndarray, B: int) -> tuple[np.ndarray, np.ndarray]:
         """Beam search of width ``B`` for ``rows`` given their obstacle futures ``Q`` (na, H+1, M, 2):
         (first heading, cost) of the cheapest sequence of each row."""
         s = world.scenario
@@ -164,7 +167,10 @@ class OraclePlanner:
         c["cost"] = np.where(dup.reshape(na, BK), np.inf, cost)
         return np.argsort(c["cost"], axis=1, kind="stable")[:, :B]             # (na, B)
 
-    def act(self, obs: np.ndarray, state: None, explore: bool = False, world=None, active=None):
+    def act(self, obs: np.ndarray, state: None, explore: bool = False, world: Any = None,
+            active: np.ndarray | None = None) -> tuple[np.ndarray, None]:
+        """Policy protocol: the first heading of each world's best plan (``world`` required; ``active``: only
+        those rows are planned, the others get heading 0)."""
         if world is None:
             raise ValueError("oracle knows the simulator's future: pass world=")
         n = obs.shape[0]

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -158,14 +159,19 @@ class TrackPlanner:
 
     # ------------------------------------------------------------ policy protocol
     def initial_state(self, n: int) -> TrackState:
+        """n envs at an episode start: no target memory, no tracks, no walls fixed."""
         return TrackState(self.target.initial_state(n), [_Env() for _ in range(n)])
 
     def reset_state(self, state: TrackState, mask_n: np.ndarray) -> TrackState:
+        """``state`` with the envs where ``mask_n`` is True back at an episode start."""
         mask = np.asarray(mask_n, dtype=bool)
         envs = [(_Env() if mask[i] else e) for i, e in enumerate(state.envs)]
         return TrackState(self.target.reset_state(state.offset, mask), envs)
 
-    def act(self, obs: np.ndarray, state: TrackState, explore: bool = False, world=None, active=None):
+    def act(self, obs: np.ndarray, state: TrackState, explore: bool = False, world: Any = None,
+            active: np.ndarray | None = None) -> tuple[np.ndarray, TrackState]:
+        """Policy protocol from the sensors alone (``world`` is not read; ``active``: only those rows are
+        flown, the others get heading 0 and keep their tracks)."""
         x, num_sectors = self._check(obs)
         n = x.shape[0]
         off = self.target.target_offset(obs, state.offset)

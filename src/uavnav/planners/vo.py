@@ -26,6 +26,7 @@ carries the remembered offset). Defaults: ``horizon = 5`` frames, ``margin = 1.0
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -71,9 +72,11 @@ class VOPlanner:
             int(wall_frames)
 
     def initial_state(self, n: int) -> VOState:
+        """n envs at an episode start: no target memory, no previous obstacle positions."""
         return VOState(self.target.initial_state(n), None, np.zeros(n, dtype=bool), np.full(n, -1, dtype=np.int64))
 
     def reset_state(self, state: VOState, mask_n: np.ndarray) -> VOState:
+        """``state`` with the envs where ``mask_n`` is True back at an episode start."""
         mask = np.asarray(mask_n, dtype=bool)
         has_prev = state.has_prev.copy()
         has_prev[mask] = False
@@ -98,7 +101,10 @@ class VOPlanner:
             worst = np.minimum(worst, (ca - reach - self.growth * speed * t).min(axis=2))
         return worst
 
-    def act(self, obs: np.ndarray, state: VOState, explore: bool = False, world=None):
+    def act(self, obs: np.ndarray, state: VOState, explore: bool = False,
+            world: Any = None) -> tuple[np.ndarray, VOState]:
+        """Policy protocol: (int64 headings (N,), next state) for a batch of observations (N, num_sectors + 2);
+        ``world`` is required (ground truth)."""
         if world is None:
             raise ValueError("vo uses ground-truth obstacle positions: pass world=")
         n = obs.shape[0]
