@@ -46,9 +46,8 @@ the front end's tracks predicted after flying the chosen heading.
 
 ``metadata_props`` (all strings; JSON where structured): ``format`` (``uavnav-policy-step/1``),
 ``algorithm``, ``uavnav_version``, ``training_scenario``, ``observation_width``,
-``observation_sectors``, ``observation_layout``, ``action_count``, ``action_headings``, ``packed_network``
-(Layered-RQN: ``in the graph``, or why not),
-(``2*pi*k/16``), ``state`` (JSON list of {name, next, dtype, shape, initial, doc}: the per-row
+``observation_sectors``, ``observation_layout``, ``action_count``, ``action_headings`` (``2*pi*k/16``),
+``packed_network`` (Layered-RQN: ``in the graph``, or why not), ``state`` (JSON list of {name, next, dtype, shape, initial, doc}: the per-row
 ``initial`` value is ``0``, ``-1``, ``"nan"`` or ``true``: a caller builds the episode-start state from
 it), ``outputs``, ``env_spec``, ``source_model``.
 
