@@ -47,9 +47,9 @@ the front end's tracks predicted after flying the chosen heading.
 ``metadata_props`` (all strings; JSON where structured): ``format`` (``uavnav-policy-step/1``),
 ``algorithm``, ``uavnav_version``, ``training_scenario``, ``observation_width``,
 ``observation_sectors``, ``observation_layout``, ``action_count``, ``action_headings`` (``2*pi*k/16``),
-``packed_network`` (Layered-RQN: ``in the graph``, or why not), ``state`` (JSON list of {name, next, dtype, shape, initial, doc}: the per-row
-``initial`` value is ``0``, ``-1``, ``"nan"`` or ``true``: a caller builds the episode-start state from
-it), ``outputs``, ``env_spec``, ``source_model``.
+``packed_network`` (Layered-RQN: ``in the graph``, or why not), ``state`` (JSON list of {name, next, dtype,
+shape, initial, doc}: the per-row ``initial`` value is ``0``, ``-1``, ``"nan"`` or ``true``: a caller builds the
+episode-start state from it), ``outputs``, ``env_spec``, ``source_model``.
 
 The file is ONNX opset 20 (``OPSET``): after the TorchScript export, ``graph_pass.fold_any`` writes each ``any``
 the exporter spells as three nodes as one bool ``ReduceMax``, which opset 20 has (fewer nodes at batch 1).
