@@ -1,6 +1,6 @@
-"""Probe: can a network learn, from the rangefinder alone, which headings are safe? (reconstruction, section 9)
+"""Probe: can a network learn, from the rangefinder alone, which headings are safe? (docs/findings.md)
 
-A rung of the dodge ladder, outside the agent so that it is cheap to vary. Dense self-supervised labels
+A screen of docs/findings.md, outside the agent so that it is cheap to vary. Dense self-supervised labels
 from the simulator (``uavnav.sim.lookahead.heading_clear``): for every frame and every heading k, would
 holding k for ``--horizon`` frames stay free of collisions and walls. A behaviour policy (``track`` with
 ``--eps`` random headings) flies ``--frames`` training frames of ``mixed``; a heading-shared network on

@@ -1,6 +1,7 @@
 """Can a learnt critic on `track`'s own estimates rank headings better than its hand-set clearance rule?
 
-A screen of section 9 of docs/reconstruction.md. Three steps, all on `mixed`, Table 3's protocol:
+A screen of docs/findings.md ("Can learning beat the front end where it is boxed in?"). Three steps, all on
+`mixed`, Table 3's protocol:
 
 1. ``collect``: fly ``track`` (with ``--explore`` of its headings random, for variety) on collection seeds and
    record, every frame and every heading, features computed from the tracker alone (``heading_features``:

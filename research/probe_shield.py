@@ -1,4 +1,4 @@
-"""Probe (docs/reconstruction.md, section 8): how much of dodging is in the current frame's readings?
+"""Probe (docs/findings.md, "Why is dodging hard here?"): how much of dodging is in the current frame's readings?
 
 Flies 256 `mixed` training worlds for 2400 frames with a half-greedy, half-wandering policy, fits a
 classifier of "this heading collides in this frame" on the 16 readings rotated to the heading, and flies

@@ -1,4 +1,4 @@
-"""How well do `track`'s clearances predict the simulator's look-ahead labels? (reconstruction, section 9)
+"""How well do `track`'s clearances predict the simulator's look-ahead labels? (docs/findings.md)
 
 32 `mixed` training envs flown by `track` with 20 % random headings for 600 steps (seed 777). Each frame, a
 heading is "unsafe" by the truth when holding it for H frames collides or leaves the airspace

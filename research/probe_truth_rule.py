@@ -1,4 +1,4 @@
-"""The dodge ladder's ceiling: `track`'s rule flown on the *true* look-ahead labels (reconstruction, section 9).
+"""The dodge ladder's ceiling: `track`'s rule flown on the *true* look-ahead labels (docs/findings.md).
 
 Clairvoyant (reads the world): each frame, the heading nearest the (dead-reckoned) target among those that
 `heading_clear` says stay safe for H frames, else the least unsafe; the Table 3 protocol, 150 episodes.

@@ -28,7 +28,7 @@ protocol) with the rule that picks its heading changed, one variant after the ot
 
 Prints one JSON line per variant (``acquire_on_target``: the share of frames where the Acquire Network's
 argmax is the heading nearest the remembered target bearing, the heading its reward pays most for).
-Tune on seeds you never report (docs/reconstruction.md, section 9).
+Tune on seeds you never report (docs/findings.md).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@
 ``key=value`` (JSON values) override its fields; OUT is a run directory as ``uavnav train --out`` writes it, or
 ``-`` for none. Training is ``uavnav train``'s (``uavnav.agents.train.run``, the same seeds); each ``--eval`` runs
 ``uavnav evaluate``'s runner in validation mode on the trained network. The tuning table of
-docs/reconstruction.md, section 10, was made with it (seed 5 is the tuning seed).
+docs/findings.md ("Why did the baselines fail, and what fixed them?") was made with it (seed 5 is the tuning seed).
 """
 
 import json

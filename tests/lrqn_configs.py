@@ -1,6 +1,6 @@
 """Layered-RQN config bases shared by the tests (tests/ is on sys.path under pytest: ``from lrqn_configs import``).
 
-Our defaults are section 9's agent (docs/reconstruction.md): the tracker front end as input, the Avoid Network
+Our defaults are docs/findings.md's agent: the tracker front end as input, the Avoid Network
 trained on dense look-ahead labels ("truth"), the tracker's veto on its verdict and the fusion by that verdict.
 Tests of the paper's machinery (the Avoid Network's TD updates on its reward, the Packed Network choosing and
 its own exploration coin) start from TD_MACHINERY, which sets those fields as configs/algos/layered-rqn-paper.toml

@@ -20,7 +20,7 @@ def test_every_field_has_a_docstring_and_the_shipped_toml_is_the_default(algo):
 
 
 def test_paper_hyper_parameters_are_the_paper_configs():
-    # every algorithm's paper settings are its -paper.toml (reconstruction, sections 8 and 10)
+    # every algorithm's paper settings are its -paper.toml (docs/findings.md)
     paper = C.load_toml("layered-rqn", "configs/algos/layered-rqn-paper.toml")
     default = C.LayeredRQNConfig()
     for lay in (paper, default):      # our defaults keep the paper's sizes, rates and schedule
@@ -29,7 +29,7 @@ def test_paper_hyper_parameters_are_the_paper_configs():
     for algo in agents.ALGOS:
         c = C.load_toml(algo, f"configs/algos/{algo}-paper.toml")
         assert (c.gamma, c.eps_start, c.eps_decay, c.soft_update_keep, c.buffer_size) == (0.99, 0.3, 1e-3, 0.95, 8100)
-    # the paper's Avoid TD updates and Packed Network choosing (exploring its choice); ours are section 9's
+    # the paper's Avoid TD updates and Packed Network choosing (exploring its choice); ours are docs/findings.md's
     section9 = ("avoid_critic", "tracker_input", "tracker_veto", "fusion", "explore_choice")
     assert [getattr(paper, k) for k in section9] == ["td", False, False, "packed", True]
     assert [getattr(default, k) for k in section9] == ["truth", True, True, "verdict", False]

@@ -203,7 +203,7 @@ def test_shipping_models_keeps_only_what_evaluation_needs(tmp_path, capsys):
 def test_shipped_seed_follows_the_tuning_choice_only_where_the_grid_trained_it():
     from uavnav.experiments.reproduce import SHIP_SEEDS, shipped_seed
 
-    assert SHIP_SEEDS[("table3", "layered-rqn")] == 1             # the choice on tuning seeds (rung 4q)
+    assert SHIP_SEEDS[("table3", "layered-rqn")] == 1             # the choice on tuning seeds (docs/findings.md)
     assert shipped_seed("table3", "layered-rqn", (0, 1, 2)) == 1
     assert shipped_seed("table3", "layered-rqn", (0,)) == 0       # --quick trains seed 0 only
     assert shipped_seed("table3", "dqn", (0, 1, 2)) == 0          # everything else ships seed 0

@@ -54,11 +54,11 @@ class CommonConfig:
 class DQNConfig(CommonConfig):
     """DQN (Mnih et al. 2015): MLP Q-network over stacked frames, uniform replay, target network.
 
-    Our defaults; the paper's settings are ``configs/algos/dqn-paper.toml`` (docs/reconstruction.md, section 10).
+    Our defaults; the paper's settings are ``configs/algos/dqn-paper.toml`` (docs/findings.md, the baselines).
     """
 
     gamma: float = 0.9
-    """Discount factor (paper: 0.99; ours: 0.9, docs/reconstruction.md, section 10)."""
+    """Discount factor (paper: 0.99; ours: 0.9; docs/findings.md, the baselines)."""
     soft_update_keep: float = 0.995
     """Soft update ratio: after each gradient step target <- keep * target + (1 - keep) * eval (paper: 0.95)."""
     reward_scale: float = 0.1
@@ -115,11 +115,11 @@ class DPQNConfig(DQNConfig):
 class DRQNConfig(CommonConfig):
     """DRQN (Hausknecht & Stone 2015): LSTM Q-network trained at episode ends on sequences from a zero state.
 
-    Our defaults; the paper's settings are ``configs/algos/drqn-paper.toml`` (docs/reconstruction.md, section 10).
+    Our defaults; the paper's settings are ``configs/algos/drqn-paper.toml`` (docs/findings.md, the baselines).
     """
 
     gamma: float = 0.9
-    """Discount factor (paper: 0.99; ours: 0.9, docs/reconstruction.md, section 10)."""
+    """Discount factor (paper: 0.99; ours: 0.9; docs/findings.md, the baselines)."""
     soft_update_keep: float = 0.995
     """Soft update ratio: after each gradient step target <- keep * target + (1 - keep) * eval (paper: 0.95)."""
     reward_scale: float = 0.1

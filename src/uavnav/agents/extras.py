@@ -1,5 +1,6 @@
 """Optional network inputs of the baselines (DQN family, DRQN): the inputs our Layered-RQN gets, so that a
-comparison with it can give both the same information (docs/reconstruction.md, section 10).
+comparison with it can give both the same information (docs/findings.md, "What do the baselines gain from
+Layered-RQN's front end?").
 
 ``sensor_delta``   the readings' change since the last frame (S numbers; 0 at an episode's first frame).
 ``tracker_input``  the ``track`` front end's clearance of each of the 16 headings (16 numbers: its worst

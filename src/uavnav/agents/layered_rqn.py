@@ -28,7 +28,7 @@ step from the state that step produced:
     target <- 0.95 * target + 0.05 * eval after each step.
 Packed transitions are sampled only once their window is complete (the newest (tau-1) * N are skipped).
 
-Our options for the Avoid Network (docs/reconstruction.md, section 9), ``avoid_critic``:
+Our options for the Avoid Network (docs/findings.md, "What teaches the Avoid Network to dodge?"), ``avoid_critic``:
     "td"     the above (the paper's).
     "truth"  dense self-supervised labels: for every frame and heading k, y_k = 1 if holding k for
              ``safety_horizon`` frames stays free of collisions and walls (the simulator's true future,
@@ -40,8 +40,9 @@ Our options for the Avoid Network (docs/reconstruction.md, section 9), ``avoid_c
 With "truth" or "track", a heading is safe when Q_v > 0, and the Avoid Network's action is the safe heading
 nearest the Acquire Network's (the least unsafe one when none is); the Packed Network still chooses, unless
 ``fusion`` = "verdict": then c_t = acquire if Q_v(Acquire's heading) > 0 else avoid, so the agent flies the
-Acquire Network's heading unless the Avoid Network finds it unsafe (section 9 of docs/reconstruction.md: the
-Packed Network lost a fifth of the Avoid Network's successes); the Packed Network is then not trained.
+Acquire Network's heading unless the Avoid Network finds it unsafe (docs/findings.md, "Why does the Packed
+Network lose the dodging, and what replaces it?": the Packed Network lost a fifth of the Avoid Network's
+successes); the Packed Network is then not trained.
 ``tracker_veto`` (with ``tracker_input``): a heading is safe only if the front end's clearance of it is > 0
 as well as Q_v > 0 (the hand-built tracker can veto the learnt verdict, never overrule an objection).
 ``history`` K > 0 appends the readings of the K previous frames and the K previous flown headings

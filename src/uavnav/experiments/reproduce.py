@@ -25,7 +25,7 @@ MODEL_SOURCES = ("table3", "fig8")
 SHIP_SEEDS = {("table3", "layered-rqn"): 1}
 """(experiment, algo) -> the training seed shipped instead of 0, chosen by SR on tuning evaluation seeds that are
 never reported: ``python scripts/select_shipped.py table3 layered-rqn --seeds 5 6 8 9 --episodes 300``
-(docs/reconstruction.md, section 9). A grid without that seed (``--quick``) ships its seed 0."""
+(docs/findings.md, "Which training seed ships?"). A grid without that seed (``--quick``) ships its seed 0."""
 SHIPPED = (*registry.ALGOS, "layered-rqn-paper")
 """Which of those runs are shipped: our algorithms and the paper's Layered-RQN (not the peers or other variants)."""
 
