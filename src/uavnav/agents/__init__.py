@@ -1,19 +1,25 @@
 """Learning agents: Layered-RQN (the paper) and its baselines DQN, DDQN, DPQN, DRQN.
 
     from uavnav import agents
+    from uavnav.agents.launch import train
+    summary = train("layered-rqn", "convergence", 200, "runs/x")     # the one training entry point (uavnav train)
     agent = agents.make_agent("layered-rqn", "convergence")          # env spec from a scenario name
-    summary = agent.learn(200, num_envs=16)                           # train 200 episodes
+    summary = agent.learn(200, num_envs=16)                           # 200 more episodes, through the same entry
     agent.save("runs/x/model")
     agent = agents.load("runs/x")                                     # a run dir or a model dir
     state = agent.reset_state(agent.initial_state(n), np.ones(n, bool))
     actions, state = agent.act(obs, state)                            # the Policy protocol
 
 Every agent implements the Policy protocol of ``uavnav.planners.base`` (``uses_ground_truth`` is
-False: it sees the 18 sensor numbers only). Torch is imported when an agent is built or loaded.
+False: it sees the ``num_sectors + 2`` sensor numbers only, 18 with the paper's 16 sectors). Torch is imported
+when an agent is built or loaded.
 
 The names (``ALGOS``, ``PEER_ALGOS``) and classes come from the one registry, ``uavnav.agents.registry``.
+Every training run, ours or a peer's, starts at :func:`uavnav.agents.launch.train` (``uavnav train``,
+``uavnav.api.train``, the experiments' training jobs and :meth:`Agent.learn <uavnav.agents.base.Agent.learn>`),
+which checks the arguments and runs the family's loop from the registry (``train.run``, ``peers.run``).
 The peers from the ecosystem (``PEER_ALGOS``: Stable-Baselines3 PPO, sb3-contrib RecurrentPPO and
-QR-DQN, the optional extra ``peers``) train with ``uavnav.agents.peers.train``; :func:`load` returns
+QR-DQN, the optional extra ``peers``) train with SB3's own ``learn``; :func:`load` returns
 a peer model directory as a ``peers.PeerPolicy`` (that runs SB3's loader, which unpickles).
 """
 

@@ -414,31 +414,31 @@ class _SB3VecEnvBody:
 
 
 # ---------------------------------------------------------------------------------------- training
-def train(algo: str, scenario: Any = "convergence", *, episodes: int, seed: int = 0, out: str | Path | None = None,
-          config: Any = None, num_envs: int | None = None, checkpoint_every: int = 100, tensorboard: bool = False,
-          progress: bool = False, log: Any = None) -> dict[str, Any]:
-    """Train peer ``algo`` until ``episodes`` training episodes have ended; the summary ``uavnav train`` prints.
+def run(algo: str, scenario: Any = "convergence", *, episodes: int, seed: int = 0, out: str | Path | None = None,
+        config: Any = None, resume: bool = False, num_envs: int | None = None, checkpoint_every: int = 100,
+        eval_every: int = 0, evaluate: Any = None, tensorboard: bool = False, progress: bool = False,
+        log: Any = None) -> dict[str, Any]:
+    """The peers' training loop (``registry.TRAINERS``; train through :func:`uavnav.agents.launch.train`, the one
+    entry point): SB3's ``learn`` until ``episodes`` training episodes have ended; the summary (``rows``: one
+    dict per episode; ``model``: the SB3 model).
 
     Writes ``out/metrics.csv`` (our trainer's columns, ``epsilon`` blank for PPO, then ``env_steps``),
     ``out/config.toml`` and ``out/model/`` (every ``checkpoint_every`` episodes, at the end, on Ctrl-C).
-    ``num_envs`` overrides the config's.
+    ``num_envs`` overrides the config's. ``resume`` and ``eval_every`` are ValueErrors (SB3 trains in one go;
+    evaluate its model after), so ``evaluate`` is never called.
     """
     from uavnav.agents.base import torch_threads
     from uavnav.agents.train import BASE_COLUMNS, SEED_STRIDE, Metrics, _Interrupt, _progress, make_env
-    from uavnav.sim.scenarios import make_scenario
 
+    if resume:
+        raise ValueError(f"--resume is not supported for {algo} (SB3 peers train in one go)")
+    if eval_every:
+        raise ValueError(f"--eval-every is not supported for {algo} (SB3 trains it; evaluate its model after)")
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     cls = sb3_class(algo)
-    cfg = make_config(algo, config)
-    if num_envs is not None:
-        cfg = validate(dataclasses.replace(cfg, num_envs=num_envs))
-    n = cfg.num_envs
-    _check_train_args(episodes, seed, n, checkpoint_every, SEED_STRIDE)
-    scen = make_scenario(scenario)
-    horizon = check_budget(cfg, episodes, int(scen.max_frames_training))
+    cfg, scen_name, horizon = _run_settings(algo, scenario, episodes, seed, config, num_envs, checkpoint_every)
     out_dir = _new_run_dir(out, algo)
-    scen_name = scenario if isinstance(scenario, str) else scen.name
-
+    n = cfg.num_envs
     torch_threads(cfg.torch_threads)
     if out_dir is not None:
         _write_run_config(out_dir, algo, cfg, scen_name, episodes, seed)
@@ -466,15 +466,20 @@ def train(algo: str, scenario: Any = "convergence", *, episodes: int, seed: int 
     return r.summary(scen_name, seed, interrupted, cfg, horizon)
 
 
-def _check_train_args(episodes: Any, seed: Any, n: int, checkpoint_every: int, stride: int) -> None:
-    """ValueError for an argument of :func:`train` out of its range (``n`` envs, env seeds ``seed * stride + i``)."""
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0 or seed * stride + n > 1_000_000:
-        raise ValueError(f"seed must be an integer in 0..{(1_000_000 - n) // stride} "
-                         f"(training seeds stay below the evaluation seeds), got {seed!r}")
-    if checkpoint_every < 1:
-        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+def _run_settings(algo: str, scenario: Any, episodes: Any, seed: Any, config: Any, num_envs: int | None,
+                  checkpoint_every: int) -> tuple[PeerConfig, str, int]:
+    """(config, scenario name, horizon) of a run, every argument checked (the same checks and messages as our
+    trainer's) before anything is written."""
+    from uavnav.agents.train import _check_run_args
+    from uavnav.sim.scenarios import make_scenario
+
+    cfg = make_config(algo, config)
+    if num_envs is not None:
+        cfg = validate(dataclasses.replace(cfg, num_envs=num_envs))
+    _check_run_args(episodes, cfg.num_envs, seed, checkpoint_every, 0)
+    scen = make_scenario(scenario)
+    horizon = check_budget(cfg, episodes, int(scen.max_frames_training))
+    return cfg, scenario if isinstance(scenario, str) else scen.name, horizon
 
 
 def _new_run_dir(out: str | Path | None, algo: str) -> Path | None:
@@ -539,7 +544,7 @@ class _PeerRun:
         self.vec.close()
 
     def summary(self, scen_name: str, seed: int, interrupted: bool, cfg: PeerConfig, horizon: int) -> dict[str, Any]:
-        """What :func:`train` returns."""
+        """What :func:`run` returns."""
         elapsed = time.perf_counter() - self.t0
         rows = self.metrics.rows
         last = rows[-100:]
@@ -736,5 +741,5 @@ class PeerPolicy:
 
 
 __all__ = ["PEER_ALGOS", "PEER_FORMAT", "CONFIG_CLASSES", "SB3PPOConfig", "SB3RecurrentPPOConfig", "SB3QRDQNConfig",
-           "make_config", "from_mapping", "validate", "check_budget", "push_frames", "make_vec_env", "train", "load",
+           "make_config", "from_mapping", "validate", "check_budget", "push_frames", "make_vec_env", "run", "load",
            "is_peer_dir", "PeerPolicy"]

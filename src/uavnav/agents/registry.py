@@ -6,14 +6,17 @@
     registry.config_class("sb3-ppo")     # SB3PPOConfig (imports the module, not SB3)
 
 Everything else (the CLI's choices, ``make_agent``, ``load``, the configs, the experiment specs,
-``export``) reads its names from here. Nothing here imports torch or another uavnav module at import
+``export``) reads its names from here, and the one training entry point (:func:`uavnav.agents.launch.train`)
+its family's training loop (:func:`trainer`). Nothing here imports torch or another uavnav module at import
 time: the classes are imported when first asked for.
 """
 
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 
 @dataclass(frozen=True)
@@ -60,9 +63,13 @@ REGISTRY: dict[str, AlgoInfo] = {a.name: a for a in (
 """Algorithm name -> its entry."""
 
 ALGOS: tuple[str, ...] = tuple(n for n, a in REGISTRY.items() if a.family == "uavnav")
-"""Our algorithms (trained by ``uavnav.agents.train``)."""
+"""Our algorithms (their training loop: ``uavnav.agents.train.run``)."""
 PEER_ALGOS: tuple[str, ...] = tuple(n for n, a in REGISTRY.items() if a.family == "peer")
-"""The peers from the ecosystem (trained by ``uavnav.agents.peers.train``)."""
+"""The peers from the ecosystem (their training loop: ``uavnav.agents.peers.run``, SB3's ``learn``)."""
+TRAINERS: dict[str, str] = {"uavnav": "uavnav.agents.train:run", "peer": "uavnav.agents.peers:run"}
+"""Family -> ``module:function`` of its training loop; :func:`uavnav.agents.launch.train` calls it with keyword
+arguments ``algo``, ``scenario``, ``episodes``, ``seed``, ``out``, ``config``, ``resume``, ``num_envs``,
+``checkpoint_every``, ``eval_every``, ``evaluate``, ``tensorboard``, ``progress`` and ``log``."""
 EXPORTABLE: tuple[str, ...] = tuple(n for n, a in REGISTRY.items() if a.exportable)
 """The algorithms ``uavnav export`` writes as ONNX."""
 
@@ -81,7 +88,7 @@ def info(name: str, family: str | None = None) -> AlgoInfo:
     return REGISTRY[name]
 
 
-def _resolve(target: str) -> type:
+def _resolve(target: str) -> Any:
     mod, cls = target.split(":")
     return getattr(importlib.import_module(mod), cls)
 
@@ -96,5 +103,12 @@ def config_class(name: str) -> type:
     return _resolve(info(name).config)
 
 
-__all__ = ["AlgoInfo", "REGISTRY", "ALGOS", "PEER_ALGOS", "EXPORTABLE", "with_network", "info", "agent_class",
-           "config_class"]
+def trainer(name: str) -> Callable[..., dict[str, Any]]:
+    """The training loop of ``name``'s family (:data:`TRAINERS`; imports its module, not torch or SB3 yet);
+    ValueError for an unknown name. Train through :func:`uavnav.agents.launch.train`, which checks the
+    arguments first."""
+    return _resolve(TRAINERS[info(name).family])
+
+
+__all__ = ["AlgoInfo", "REGISTRY", "ALGOS", "PEER_ALGOS", "EXPORTABLE", "TRAINERS", "with_network", "info",
+           "agent_class", "config_class", "trainer"]
