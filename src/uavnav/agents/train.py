@@ -3,6 +3,8 @@
     env i of a run with seed S is seeded S * 1000 + i (evaluation uses seeds >= 1_000_000)
     every vector step: batched act -> env.step -> store -> learn -> reset the ended envs' state
     a row of metrics.csv per finished episode, in the order episodes finish (env index breaks ties)
+    the step that reaches ``episodes`` may end more episodes (other envs): those rows are held back, kept
+    in the checkpoint, and a resume records them first, as an uninterrupted longer run would
 
 The env runs with ``autoreset_mode="same_step"``: an ended env is reset inside the step and its
 true last observation is ``info["final_obs"]``, which is what the stored transition gets. So there
@@ -10,8 +12,8 @@ is no autoreset transition at all, and nothing crosses an episode boundary.
 
 Checkpoints (every ``checkpoint_every`` episodes, at the end, and on Ctrl-C) hold everything the
 run depends on: networks, targets, Adam moments, replay, RNG states, schedules, the env's exact
-state, the agents' acting state and the half-finished episodes' sums. A resumed run therefore
-continues bit for bit: its metrics.csv equals an uninterrupted run's, wall_time aside.
+state, the agents' acting state, the half-finished episodes' sums and the rows held back. A resumed run
+therefore continues bit for bit: its metrics.csv equals an uninterrupted run's, wall_time aside.
 """
 
 from __future__ import annotations
@@ -299,6 +301,9 @@ class _Run:
     last_post: float = 0.0
     last_eval: int = 0
     evals: list[dict[str, Any]] = field(default_factory=list)
+    pending: list[dict[str, Any]] = field(default_factory=list)
+    """Rows of episodes that ended in the step that reached ``episodes``, beyond it (env order, no episode
+    number yet): an uninterrupted longer run records them next, so the checkpoint keeps them for a resume."""
 
     def wall(self) -> float:
         """The run's wall time so far (a resumed run's earlier time included)."""
@@ -310,7 +315,8 @@ class _Run:
             return
         self.metrics.flush(force=True)
         _save_run(self.out_dir, self.agent, self.env, self.obs, self.state, self.acc, self.episodes_done,
-                  self.wall(), self.seed, self.scen_name, self.env.num_envs, self.episodes, self.eval_wall)
+                  self.wall(), self.seed, self.scen_name, self.env.num_envs, self.episodes, self.eval_wall,
+                  self.pending)
 
     def run_eval(self) -> None:
         """Evaluate the agent now: a row of the summary's evals and of ``evals.csv``, and a log line."""
@@ -362,13 +368,18 @@ def _start(agent: Any, *, algo: str | None, scenario: Any, episodes: int, seed: 
     recent: deque = deque(metrics.tail, maxlen=100)
     tb = _tensorboard(out_dir) if tensorboard and out_dir is not None else None
     bar = _progress(progress, episodes, episodes_done)
-    return _Run(agent=agent, env=env, out_dir=out_dir, metrics=metrics, scen_name=scen_name, seed=seed,
-                episodes=episodes, checkpoint_every=checkpoint_every, stop=stop, max_env_steps=max_env_steps,
-                log=log, evaluate=evaluate, eval_every=eval_every, obs=obs, state=state, acc=acc,
-                episodes_done=episodes_done, wall_before=wall_before,
-                eval_wall=float(run_json.get("eval_wall_time", 0.0)) if run_json is not None else 0.0,
-                recent=recent, tb=tb, bar=bar, t0=time.perf_counter(), steps_at_start=agent.env_steps,
-                last_ckpt=episodes_done, last_eval=episodes_done)
+    r = _Run(agent=agent, env=env, out_dir=out_dir, metrics=metrics, scen_name=scen_name, seed=seed,
+             episodes=episodes, checkpoint_every=checkpoint_every, stop=stop, max_env_steps=max_env_steps,
+             log=log, evaluate=evaluate, eval_every=eval_every, obs=obs, state=state, acc=acc,
+             episodes_done=episodes_done, wall_before=wall_before,
+             eval_wall=float(run_json.get("eval_wall_time", 0.0)) if run_json is not None else 0.0,
+             recent=recent, tb=tb, bar=bar, t0=time.perf_counter(), steps_at_start=agent.env_steps,
+             last_ckpt=episodes_done, last_eval=episodes_done)
+    if run_json is not None:
+        r.pending = [_row_from_json(row) for row in run_json.get("pending_rows", [])]
+        _add_pending(r)
+        r.last_ckpt = r.last_eval = r.episodes_done
+    return r
 
 
 def _get_agent(agent: Any, algo: str | None, scenario: Any, scen_name: str, seed: int, out_dir: Path | None,
@@ -480,24 +491,44 @@ def _end_episodes(r: _Run, ended: np.ndarray, reward: np.ndarray, info: dict, ne
 
 
 def _add_rows(r: _Run, idx: np.ndarray, em: dict, extra: dict, eps: float) -> None:
-    """A metrics.csv row per episode that ended in envs ``idx`` (env order; none beyond ``episodes``)."""
+    """A metrics.csv row per episode that ended in envs ``idx`` (env order). Those beyond ``episodes`` (ended in
+    the step that reached it) go to ``r.pending``: the checkpoint keeps them and a resume records them first."""
     for j, i in enumerate(idx):
-        if r.episodes_done >= r.episodes:
-            break
-        r.episodes_done += 1
-        r.agent.episodes = r.episodes_done
         acc = r.acc
-        row = {"episode": r.episodes_done, "env": int(i),
+        row = {"env": int(i),
                "return": float(acc["return"][i]), "reward_avoid": float(acc["reward_avoid"][i]),
                "reward_acquire": float(acc["reward_acquire"][i]),
                "reward_packed": float(extra["reward_packed"][j]) if "reward_packed" in extra else "",
                "collisions": int(em["collisions"][i]), "reached": bool(em["reached"][i]),
-               "frames": int(em["frames"][i]), "success": bool(em["success"][i]),
-               "epsilon": eps, "wall_time": round(r.wall(), 3)}
+               "frames": int(em["frames"][i]), "success": bool(em["success"][i]), "epsilon": eps}
         for k in r.agent.extra_columns:
             row[k] = float(extra[k][j])
+        r.pending.append(row)
+    _add_pending(r)
+
+
+def _add_pending(r: _Run) -> None:
+    """Record the pending rows, oldest first, while the run has fewer than ``episodes`` episodes."""
+    while r.pending and r.episodes_done < r.episodes:
+        r.episodes_done += 1
+        r.agent.episodes = r.episodes_done
+        r.agent.metadata["episodes"] = r.episodes_done
+        row = {"episode": r.episodes_done, **r.pending.pop(0), "wall_time": round(r.wall(), 3)}
         r.metrics.add(row)
         r.recent.append((row["success"], row["return"]))
+
+
+_NONFINITE = {"nan": float("nan"), "inf": float("inf"), "-inf": float("-inf")}
+
+
+def _row_to_json(row: dict[str, Any]) -> dict[str, Any]:
+    """A pending row for run.json: its values exactly (JSON floats round-trip), NaN and infinities as strings."""
+    return {k: (repr(v) if isinstance(v, float) and not np.isfinite(v) else v) for k, v in row.items()}
+
+
+def _row_from_json(row: dict[str, Any]) -> dict[str, Any]:
+    """The inverse of :func:`_row_to_json`."""
+    return {k: (_NONFINITE[v] if isinstance(v, str) and v in _NONFINITE else v) for k, v in row.items()}
 
 
 def _log(r: _Run, ended: np.ndarray, eps: float) -> None:
@@ -741,7 +772,8 @@ def _write_config_toml(path: Path, agent, scenario: str, episodes: int, seed: in
 
 
 def _save_run(out_dir: Path, agent, env, obs, state, acc, episodes_done: int, wall: float, seed: int,
-              scenario: str, n: int, episodes: int, eval_wall: float = 0.0) -> None:
+              scenario: str, n: int, episodes: int, eval_wall: float = 0.0,
+              pending: list[dict[str, Any]] | None = None) -> None:
     from uavnav.envs.vector import vector_state
 
     env_arrays, env_meta = vector_state(env.unwrapped if hasattr(env, "unwrapped") else env)
@@ -751,7 +783,8 @@ def _save_run(out_dir: Path, agent, env, obs, state, acc, episodes_done: int, wa
     arrays.update({f"acc.{k}": v for k, v in acc.items()})
     run_json = {"episodes_done": episodes_done, "wall_time": wall, "eval_wall_time": eval_wall, "seed": seed,
                 "scenario": scenario,
-                "num_envs": n, "episodes_target": episodes, "env": env_meta, "state_keys": sorted(state)}
+                "num_envs": n, "episodes_target": episodes, "env": env_meta, "state_keys": sorted(state),
+                "pending_rows": [_row_to_json(row) for row in pending or ()]}
     agent.save(out_dir / "model", extra_files={"run.safetensors": arrays, "run.json": run_json},
                extra_meta={"episodes": episodes_done, "num_envs": n})
 
