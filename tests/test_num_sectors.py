@@ -204,4 +204,4 @@ def test_a_32_sector_agent_trains_on_its_own_scenario(algo):
     agent = make_agent(algo, make_scenario("convergence", num_sectors=32),
                        config={"learning_starts": 20, "batch_size": 8, "buffer_size": 4000}, seed=0)
     summary = agent.learn(2, num_envs=2)             # the default scenario keeps the agent's 32 sectors
-    assert agent.episodes >= 2 and summary["rows"] and agent.updates > 0
+    assert agent.episodes >= 2 and summary["episodes"] == agent.episodes and agent.updates > 0

@@ -325,11 +325,12 @@ class Agent:
 
     def learn(self, episodes: int, scenario: Any = None, seed: int | None = None, num_envs: int = 16,
               out: str | Path | None = None, **kwargs: Any) -> dict[str, Any]:
-        """Train for ``episodes`` more episodes on ``scenario`` (default: the one it was built for).
-
-        Returns the run summary of :func:`uavnav.agents.train.run` (``rows``: one dict per episode).
+        """Train for ``episodes`` more episodes on ``scenario`` (default: the one it was built for), through the
+        one training entry point, :func:`uavnav.agents.launch.train` (``agent=self``); ``kwargs``: its other
+        keywords (``checkpoint_every``, ``eval_every``, ``evaluate``, ``progress``, ``log``, ...). Returns its
+        summary (JSON-able; no per-episode rows: ``out`` writes them to ``out/metrics.csv``).
         """
-        from uavnav.agents.train import run
+        from uavnav.agents.launch import train
 
         if scenario is None:
             scenario = self.spec.scenario or "convergence"
@@ -337,9 +338,8 @@ class Agent:
                 from uavnav.sim.scenarios import make_scenario
 
                 scenario = make_scenario(scenario, num_sectors=self.spec.num_sectors)
-        return run(self, scenario=scenario,
-                   episodes=self.episodes + int(episodes), seed=self.seed if seed is None else seed,
-                   num_envs=num_envs, out=out, **kwargs)
+        return train(self.algo, scenario, self.episodes + int(episodes), out, seed=self.seed if seed is None else seed,
+                     num_envs=num_envs, agent=self, **kwargs)
 
 
 def torch_threads(n: int) -> None:
