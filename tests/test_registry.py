@@ -75,3 +75,62 @@ def test_train_help_lists_every_algorithm(capsys):
     out = capsys.readouterr().out
     for entry in registry.REGISTRY.values():
         assert f"{entry.name}" in out and entry.summary in out, entry.name
+
+
+def test_each_family_has_one_training_loop():
+    from uavnav.agents import train
+
+    assert registry.trainer("dqn") is train.run and registry.trainer("sb3-ppo") is peers.run
+    with pytest.raises(ValueError, match="unknown algorithm 'nope'"):
+        registry.trainer("nope")
+
+
+class _Recorder:
+    """A training loop that records its keywords and returns a summary."""
+
+    def __init__(self) -> None:
+        self.calls: list[dict] = []
+
+    def __call__(self, **kw):
+        self.calls.append(kw)
+        return {"algo": kw["algo"], "scenario": str(kw["scenario"]), "episodes": kw["episodes"], "interrupted": False,
+                "env_steps": 1, "success_last_100": 0.0, "steps_per_s": 1.0, "wall_s": 0.0, "out": str(kw["out"]),
+                "rows": [{"episode": 1}], "agent": object(), "model": object()}
+
+
+def test_every_way_to_train_goes_through_launch_and_the_registry(monkeypatch, tmp_path):
+    from uavnav import api
+    from uavnav.cli import main
+    from uavnav.experiments import jobs
+
+    rec = _Recorder()
+    monkeypatch.setattr(registry, "trainer", lambda name: rec)
+    s = api.train("dqn", "convergence", 3, tmp_path / "a", progress=False)
+    assert "rows" not in s and "agent" not in s and rec.calls[-1]["num_envs"] == 16
+    assert main(["train", "--algo", "sb3-ppo", "--scenario", "mixed", "--episodes", "2", "--out",
+                 str(tmp_path / "b"), "--no-progress", "--json"]) == 0
+    assert rec.calls[-1]["algo"] == "sb3-ppo" and rec.calls[-1]["num_envs"] is None
+    jobs._train({"kind": "train", "algo": "dqn", "scenario": "convergence", "seed": 1, "episodes": 2,
+                 "num_envs": 0, "dir": str(tmp_path / "runs" / "c"), "label": "train dqn s1"})
+    assert rec.calls[-1]["seed"] == 1 and rec.calls[-1]["out"] == tmp_path / "runs" / "c"
+    agent = agents.make_agent("dqn", "convergence")
+    assert "rows" not in agent.learn(2, num_envs=2) and rec.calls[-1]["agent"] is agent
+    assert [c["algo"] for c in rec.calls] == ["dqn", "sb3-ppo", "dqn", "dqn"]
+
+
+def test_the_entry_point_checks_before_any_loop_runs(tmp_path):
+    from uavnav.agents.launch import train
+
+    agent = agents.make_agent("dqn", "convergence")
+    for kw, match in [(dict(algo="nope"), "unknown algorithm 'nope'"),
+                      (dict(scenario="nowhere"), "nowhere"),
+                      (dict(config={"lr_typo": 1}), "lr_typo"),
+                      (dict(algo="ddqn", agent=agent), "not one of 'ddqn'"),
+                      (dict(agent=agent, resume=True), "no config, no resume"),
+                      (dict(algo="sb3-ppo", resume=True), "--resume is not supported for sb3-ppo"),
+                      (dict(algo="sb3-ppo", eval_every=5), "--eval-every is not supported"),
+                      (dict(algo="sb3-ppo", seed=-1), "seed must be an integer")]:
+        args = dict(dict(algo="dqn", scenario="convergence"), **kw)
+        with pytest.raises(ValueError, match=match):
+            train(args.pop("algo"), args.pop("scenario"), 2, tmp_path / "x", **args)
+    assert not (tmp_path / "x").exists()
