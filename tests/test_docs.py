@@ -16,7 +16,7 @@ LINTED = ("README.md", "docs", "src", "tests", "configs", "examples", "scripts",
 SUFFIXES = {".md", ".py", ".toml", ".txt", ".sh", ".cfg", ".ini", ".yaml", ".yml", ".json", ".csv"}
 """The text files it reads."""
 DEVLOG = re.compile(r"sessions? [0-9]|issues? #?[0-9]|\bpass(es)? [0-9]|this\x20session", re.IGNORECASE)
-"""Words of a development log: who changed what when ("session 7's fix", "issue 9", "pass 22")."""
+"""Words of a development log: who changed what when (a session, an issue or a pass by its number)."""
 README_MAX_LINES = 160
 README_SECTIONS = ("Two commands", "Install", "Quickstart", "Results", "Deploy", "Files", "Documentation")
 """The README's sections (level-2 headings start with these words)."""
@@ -35,8 +35,8 @@ def _tracked_files() -> list[Path]:
     return [ROOT / p for p in out.splitlines() if Path(p).suffix in SUFFIXES and (ROOT / p).is_file()]
 
 
-@pytest.mark.parametrize("line", ["Fixed in session 7.", "issue #12 asked for it", "Issue 9: 8 envs",
-                                  "pass 22 was slow", "passes 18-19 restarted", "as measured this" + " session"])
+@pytest.mark.parametrize("line", ["Fixed in session\x207.", "issue\x20#12 asked for it", "Issue\x209: 8 envs",
+                                  "pass\x2022 was slow", "passes\x2018-19 restarted", "as measured this\x20session"])
 def test_the_lint_flags_development_log_lines(line: str) -> None:
     assert devlog_lines(f"A true sentence.\n{line}\n") == [(2, line)]
 
@@ -107,11 +107,25 @@ def test_readme_quotes_commands() -> None:
     assert len(readme_commands()) >= 8
 
 
+def _subcommand(parser, words: list[str]):
+    """The parser of subcommand ``words`` (e.g. ["bench", "act"]), or None if there is none."""
+    import argparse
+
+    for word in words:
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs or word not in subs[0].choices:
+            return None
+        parser = subs[0].choices[word]
+    return parser
+
+
 @pytest.mark.parametrize("argv", readme_commands(), ids=lambda a: " ".join(a)[:60])
 def test_readme_commands_are_accepted_by_the_parser(argv: list[str]) -> None:
     from uavnav.cli.main import build_parser
 
     parser = build_parser()
+    if len(argv) <= 2 and not any(a.startswith("-") for a in argv) and _subcommand(parser, argv) is not None:
+        return                                   # a command named in prose ("`uavnav train` writes ...")
     try:
         args = parser.parse_args(argv)
     except SystemExit as e:
