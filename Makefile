@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(PIP) install -q --upgrade pip
 	# torch first, pinned: a CPU build on local disk (a looser requirement pulls a multi-GB CUDA build)
 	$(PIP) install -q torch==2.13.0
-	$(PIP) install -q -e ".[test,ray,tensorboard,peers,deploy]"
+	$(PIP) install -q -e ".[test,ray,tensorboard,peers,deploy,swarm]"
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -5,7 +5,8 @@ The layers, lowest first (a module may import its own layer and any layer below;
     0  bottom       uavnav.paths, uavnav.errors, uavnav.fileio       (import nothing from uavnav)
     1  sim          uavnav.sim                             (the world, sensors, scenarios, drawing)
     2  envs         uavnav.envs, and the package root ``uavnav/__init__.py``, which registers the env id and
-                    re-exports ENV_ID / make_scenario (so ``import uavnav`` is an envs-level import)
+                    re-exports ENV_ID / make_scenario (so ``import uavnav`` is an envs-level import);
+                    uavnav.swarm, the multi-UAV envs (it imports sim and envs only)
     3  agents, planners
     4  eval, deploy deploy sits at the eval level: ``uavnav.eval.policy.load_policy`` flies an exported file
                     (``uavnav.deploy.policy``) and ``uavnav.deploy.check`` compares evaluations
@@ -32,7 +33,7 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 LAYERS: dict[str, int] = {
     "uavnav.paths": 0, "uavnav.errors": 0, "uavnav.fileio": 0,
     "uavnav.sim": 1,
-    "uavnav": 2, "uavnav.envs": 2,
+    "uavnav": 2, "uavnav.envs": 2, "uavnav.swarm": 2,
     "uavnav.agents": 3, "uavnav.planners": 3,
     "uavnav.eval": 4, "uavnav.deploy": 4,
     "uavnav.experiments": 5,

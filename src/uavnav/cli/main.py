@@ -9,6 +9,7 @@
     uavnav demo           the shipped Layered-RQN on Table 3's protocol   (uavnav.cli.reproduce)
     uavnav export         a model as one ONNX file                        (uavnav.cli.deploy)
     uavnav bench act      act latency, torch vs ONNX                      (uavnav.cli.deploy)
+    uavnav bench swarm    batched multi-UAV swarm vs PettingZoo one world (uavnav.cli.swarm)
 
 The handlers parse, call the library (:mod:`uavnav.api` and the areas' own functions) and print; heavy
 imports happen lazily. With ``--json`` the last line printed is one JSON object.
@@ -25,7 +26,7 @@ from uavnav.cli.common import plain
 from uavnav.errors import UavnavError
 
 COMMAND_MODULES = ("uavnav.cli.misc", "uavnav.cli.train", "uavnav.cli.evaluate", "uavnav.cli.reproduce",
-                   "uavnav.cli.deploy")
+                   "uavnav.cli.deploy", "uavnav.cli.swarm")
 """The subcommand modules, in the order they register (their ``register(sub, bench_sub)``)."""
 
 

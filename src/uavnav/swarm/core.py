@@ -1,0 +1,126 @@
+"""The batched swarm episode logic: E worlds x N UAVs, each UAV with the single UAV's rewards, ends and indicators.
+
+:class:`SwarmAirspace` is the vectorised swarm (``num_envs`` worlds, partial resets by index) and the engine of the
+PettingZoo face (:mod:`uavnav.swarm.parallel`, one world). Per UAV, everything is as in
+:class:`uavnav.envs.core.Airspace`, with the other UAVs as bodies:
+
+- the rangefinder, ``d_min`` and the avoid reward see the other active UAVs like obstacles;
+- a UAV-UAV contact is a collision for both: it costs ``collision_penalty``, sets ``info["collision"]``, ends the
+  UAV's episode in training mode and spoils its success, but is counted apart (``uav_collisions``; the metric
+  ``collisions`` stays the obstacle collisions, as the single env's);
+- a UAV ends (terminated) when it reaches its target or touches the wall, and in training mode also at any
+  collision; all UAVs still flying at the frame limit are truncated. A UAV that ended leaves the episode: it is
+  no longer a body and its rows read reward 0, terminated = truncated = False from then on (``info["acted"]``
+  tells which rows flew this frame). Validation mode counts collisions and flies on, as the single env does.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from uavnav.envs.core import check_actions
+from uavnav.sim.scenarios import Scenario
+from uavnav.swarm.world import SwarmWorld
+
+METRIC_KEYS = ("collisions", "uav_collisions", "path_length", "mutations", "reached", "success", "frames")
+"""Per-UAV indicators: the single env's (``uavnav.envs.core.METRIC_KEYS``) and ``uav_collisions``."""
+STEP_INFO_KEYS = ("collision", "reached", "out_of_bounds", "target_visible", "d_min", "d_obstacle", "d_target",
+                  "reward_avoid", "reward_acquire", "collisions_in_frame", "uav_collision", "uav_collisions_in_frame",
+                  "d_uav")
+"""Per-UAV step info: the single env's keys (``d_obstacle`` the nearest body, obstacle or UAV) and the UAV ones."""
+
+
+class SwarmAirspace:
+    """E episodes of one scenario with N UAVs each: world + sensors + rewards + ends + indicators."""
+
+    def __init__(self, scenario: Scenario, num_envs: int = 1, num_uavs: int = 1, mode: str = "training") -> None:
+        self.world = SwarmWorld(scenario, num_envs, num_uavs, mode)
+        self.scenario, self.mode = scenario, mode
+        self.num_envs, self.num_uavs = self.world.e, self.world.n
+        self.max_frames = self.world.max_frames
+
+    @property
+    def active(self) -> np.ndarray:
+        """(E, N) bool: the UAVs still in their episode (a copy)."""
+        return self.world.active_en.copy()
+
+    def seed(self, seed: int | list[int | None] | None) -> None:
+        """Seed world i with ``seed + i`` (an int), or each world with its own entry of a list (None: entropy)."""
+        if seed is None:
+            return
+        seeds = [int(seed) + i for i in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"seed must be an int or a list of {self.num_envs} seeds, got {len(seeds)}")
+        for i, s in enumerate(seeds):
+            if s is not None and (isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0):
+                raise ValueError(f"seed must be a non-negative integer or None, got {s!r}")
+            self.world.seed(i, None if s is None else int(s))
+
+    def reset(self, indices: np.ndarray | list[int]) -> np.ndarray:
+        """Start new episodes in worlds ``indices``; returns their observations (len(indices), N, S + 2)."""
+        idx = np.asarray(indices, dtype=np.int64)
+        self.world.reset(idx)
+        return self.world.observe(rows=idx)
+
+    def observe(self) -> np.ndarray:
+        """Current (E, N, S + 2) observations."""
+        return self.world.observe()
+
+    def step(self, actions_en: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """One frame everywhere: (obs (E, N, S + 2), reward (E, N), terminated (E, N), truncated (E, N), info of
+        (E, N) arrays). Actions of UAVs that left are ignored; the UAVs that end leave (see the module doc)."""
+        s, w = self.scenario, self.world
+        a = check_actions(np.asarray(actions_en).reshape(-1), self.num_envs * self.num_uavs)
+        acted = w.active_en.copy()
+        ev = w.step(a.reshape(self.num_envs, self.num_uavs))
+        dist = w.range_distances(only=acted)       # the UAVs that left are not sensed (their rows are not read)
+        obs = w.observe(dist)
+        d_min = dist.min(axis=-1)
+        d_obstacle, d_uav = w.clearances()
+        d_target, _ = w.target_features()
+        closeness = 1.0 - np.minimum(d_min / s.sensor_range, 1.0)
+        events = ev.collisions + ev.uav_collisions
+        reward_avoid = (-s.alpha * closeness ** s.beta - s.collision_penalty * events
+                        - s.boundary_penalty * ev.out_of_bounds)
+        heading_error = w.uav_heading_en - ev.bearing_before
+        reward_acquire = (s.rho * np.cos(heading_error) * np.exp(-s.sigma * d_target / s.diagonal)
+                          + s.reach_bonus * ev.reached)
+        collision = events > 0
+        ends = collision | ev.reached | ev.out_of_bounds if self.mode == "training" else ev.reached | ev.out_of_bounds
+        terminated = ends & acted
+        truncated = acted & ~terminated & (w.frame_e[:, None] >= self.max_frames)
+        w.active_en = acted & ~(terminated | truncated)
+        # shared sensing (share_range) will attach here: each UAV's echoes of this frame, sent to the others
+        info = {
+            "acted": acted, "collision": collision, "collisions_in_frame": ev.collisions,
+            "uav_collision": ev.uav_collisions > 0, "uav_collisions_in_frame": ev.uav_collisions,
+            "reached": ev.reached.copy(), "out_of_bounds": ev.out_of_bounds, "target_visible": w.target_visible(),
+            "d_min": d_min, "d_obstacle": d_obstacle, "d_uav": d_uav, "d_target": d_target,
+            "reward_avoid": np.where(acted, reward_avoid, 0.0), "reward_acquire": np.where(acted, reward_acquire, 0.0),
+        }
+        return obs, np.where(acted, reward_avoid + reward_acquire, 0.0), terminated, truncated, info
+
+    def episode_metrics(self) -> dict[str, np.ndarray]:
+        """Indicators of the current episodes so far, (E, N) each: CN (obstacles), UAV collisions, PL, MN, reached,
+        success (reached without any collision), frames flown."""
+        w = self.world
+        return {
+            "collisions": w.collisions_en.copy(),
+            "uav_collisions": w.uav_collisions_en.copy(),
+            "path_length": w.path_length_en.copy(),
+            "mutations": w.mutations_en.copy(),
+            "reached": w.reached_en.copy(),
+            "success": w.reached_en & (w.collisions_en == 0) & (w.uav_collisions_en == 0),
+            "frames": w.frames_en.copy(),
+        }
+
+
+def metrics_of(all_metrics: dict[str, np.ndarray], i: int, u: int) -> dict[str, Any]:
+    """UAV u of world i's indicators as plain Python values."""
+    out: dict[str, Any] = {}
+    for k in METRIC_KEYS:
+        v = all_metrics[k][i, u]
+        out[k] = bool(v) if v.dtype == bool else float(v) if k == "path_length" else int(v)
+    return out
