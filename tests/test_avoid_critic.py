@@ -4,12 +4,12 @@ and the fusion by the Avoid Network's verdict."""
 import numpy as np
 import pytest
 import torch
+from track_reference import ReferenceTracker
 
 from uavnav import agents
 from uavnav.agents import train
 from uavnav.agents.config import from_mapping
 from uavnav.agents.layered_rqn import ACQUIRE, AVOID, LayeredRQNAgent
-from uavnav.planners import make_planner
 from uavnav.sim.lookahead import heading_clear
 from uavnav.sim.world import NUM_HEADINGS
 
@@ -146,7 +146,7 @@ def test_safe_heading_ranks_the_unsafe_exactly_in_float32():
 def test_dense_labels_are_stored_with_their_frame(critic):
     agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic=critic, history=1))
     env = train.make_env("mixed", 3, max_frames_training=12)
-    teacher, tstate = make_planner("track", "mixed"), None
+    teacher = ReferenceTracker()               # the brute-force definition of the track front end (mixed's geometry)
     obs, _ = env.reset(seed=5)
     n = 3
     state = agent.initial_state(n)
@@ -161,7 +161,7 @@ def test_dense_labels_are_stored_with_their_frame(critic):
             want = np.clip(teacher.clearances(obs, tstate), -20, 20) / 20
             tstate = teacher.advance(obs, tstate, a)
         agent.label(rec, obs, a, env)
-        np.testing.assert_allclose(rec["y_avoid"], want, rtol=1e-6)
+        np.testing.assert_allclose(rec["y_avoid"], want, rtol=1e-6, atol=1e-9)
         nobs, r, term, trunc, info = env.step(a)
         ended = term | trunc
         true_next = nobs.copy()
@@ -272,7 +272,7 @@ def test_tracker_front_end_input_is_tracks_clearances_and_replays_as_acted():
     tracks travel in the acting state (reset per env), and the stored next input is the next frame's input."""
     agent = agents.make_agent("layered-rqn", "mixed", dict(SMALL, avoid_critic="truth", tracker_input=True))
     env = train.make_env("mixed", 3, max_frames_training=15)
-    teacher = make_planner("track", "mixed")
+    teacher = ReferenceTracker()               # the brute-force definition of the track front end (mixed's geometry)
     obs, _ = env.reset(seed=8)
     state = agent.initial_state(3)
     agent.on_reset(obs, np.ones(3, bool))
@@ -282,7 +282,7 @@ def test_tracker_front_end_input_is_tracks_clearances_and_replays_as_acted():
         with torch.no_grad():
             a, new_state, rec = agent.policy_step(obs, state, 0.3)
         want = np.clip(teacher.clearances(obs, tstate), -20, 20) / 20
-        np.testing.assert_allclose(rec["x"][:, -16:], want, rtol=1e-6)
+        np.testing.assert_allclose(rec["x"][:, -16:], want, rtol=1e-6, atol=1e-7)
         tstate = teacher.advance(obs, tstate, a)
         nobs, r, term, trunc, info = env.step(a)
         ended = term | trunc
@@ -300,20 +300,6 @@ def test_tracker_front_end_input_is_tracks_clearances_and_replays_as_acted():
         x2, ended = x2s[t]
         cont = ~ended
         np.testing.assert_allclose(x2[cont], xs[t + 1][cont], rtol=1e-6)
-
-
-def test_pack_and_unpack_keep_the_tracks():
-    env = train.make_env("mixed", 2)
-    obs, _ = env.reset(seed=4)
-    p = make_planner("track", "mixed")
-    st = p.initial_state(2)
-    for _ in range(20):
-        a, st = p.act(obs, st)
-        obs, *_ = env.step(a)
-    back = p.unpack(p.pack(st, 32))
-    np.testing.assert_array_equal(p.clearances(obs, back), p.clearances(obs, st))
-    small = p.unpack(p.pack(st, 1))
-    assert all(e.x.shape[0] <= 1 for e in small.envs)
 
 
 def test_packed_sees_the_avoid_verdict_on_the_acquire_heading_and_replays_it():

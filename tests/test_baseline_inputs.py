@@ -1,13 +1,14 @@
 """The baselines' optional inputs (agents/extras.py): ``sensor_delta`` and ``tracker_input`` against
-references computed outside the agent, per-env state reset, and a save/load round trip."""
+references computed outside the agent (the front end against its brute-force definition,
+tests/track_reference.py), per-env state reset, and a save/load round trip."""
 
 import numpy as np
 import pytest
 import torch
+from track_reference import ReferenceTracker
 
 from uavnav import agents
 from uavnav.envs.vector import AirspaceVectorEnv
-from uavnav.planners.track import TrackPlanner
 from uavnav.sim.world import NUM_HEADINGS
 
 ALGOS = ("dqn", "drqn")
@@ -56,7 +57,7 @@ def test_sensor_delta_is_the_readings_change(algo):
 def test_tracker_input_is_the_front_ends_clearance(algo):
     agent = agents.make_agent(algo, "mixed", {"tracker_input": True, "tracker_clip": 20.0, "torch_threads": 1})
     spec = agent.spec
-    ref = TrackPlanner(diagonal=spec.diagonal, uav_speed=spec.uav_speed, size=spec.diagonal / np.sqrt(2.0),
+    ref = ReferenceTracker(diagonal=spec.diagonal, uav_speed=spec.uav_speed, size=spec.diagonal / np.sqrt(2.0),
                        sensor_range=spec.sensor_range)
     frames = _frames()
     state, rs = agent.initial_state(3), ref.initial_state(3)

@@ -29,7 +29,6 @@ from uavnav import agents  # noqa: E402
 from uavnav.deploy import FORMAT  # noqa: E402
 from uavnav.deploy.check import TIE, TOL_Q, SideBySide  # noqa: E402
 from uavnav.deploy.export import (  # noqa: E402
-    AGENT_ONLY_STATE,
     ROWS_OF,
     agent_only_state,
     export_onnx,
@@ -46,7 +45,7 @@ from uavnav.eval.runner import run_episodes  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 MODELS = sorted(p.name for p in (ROOT / "models").iterdir() if (p / "meta.json").exists())
 EXPORTABLE = [m for m in MODELS if unsupported(agents.load(ROOT / "models" / m)) is None]
-"""Shipped models the ONNX step holds: all of them (the track front end is in the graph: deploy/track_torch.py)."""
+"""Shipped models the ONNX step holds: all of them (the track front end is in the graph: planners/track_graph.py)."""
 TRACKER = {m for m in MODELS if getattr(agents.load(ROOT / "models" / m).config, "tracker_input", False)}
 """Shipped models with the track front end (our default Layered-RQN; the baselines once shipped with it)."""
 LRQN = "layered-rqn-paper-mixed"
@@ -75,7 +74,7 @@ def exported(tmp_path_factory):
 
 def test_every_shipped_model_is_covered():
     """Every shipped model exports, the baselines with or without the front end (plain ones are shipped now,
-    ones with the front end may replace them): the graph's state is the agent's less its AGENT_ONLY_STATE, the
+    ones with the front end may replace them): the graph's state is the agent's less its agent-only state, the
     track arrays as one trk_rows."""
     assert len(MODELS) >= 11 and set(EXPORTABLE) == set(MODELS), sorted(set(MODELS) - set(EXPORTABLE))
     assert {LRQN, DEFAULT_LRQN} <= set(EXPORTABLE) and DEFAULT_LRQN in TRACKER
@@ -85,7 +84,7 @@ def test_every_shipped_model_is_covered():
         assert names == graph_state_names(agent)
         trk = [k for k in agent.initial_state(1) if k.startswith("trk_")]
         packed = () if packed_in_graph(agent) else ("s_packed",)
-        assert set(agent.initial_state(1)) - set(names) == set((AGENT_ONLY_STATE + ROWS_OF if trk else ()) + packed)
+        assert set(agent.initial_state(1)) - set(names) == set((ROWS_OF if trk else ()) + packed)
         assert set(names) - set(agent.initial_state(1)) == ({"trk_rows"} if trk else set())
         assert (name in TRACKER) == bool(trk)
 

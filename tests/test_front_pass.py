@@ -1,7 +1,7 @@
 """Agent.front_pass: the track front end's pass over a frame, reused between observe and the next policy_step.
 
-The reuse is an exact cache: training with it gives bit-for-bit the weights of training without it, and a
-row whose observation or tracks changed (an env reset, an ended env's final observation) is computed again.
+The reuse is an exact cache: training with it gives bit-for-bit the weights of training without it, and a batch
+where any row's observation or tracks changed (an env reset, an ended env's final observation) is computed again.
 """
 
 import numpy as np
@@ -45,9 +45,8 @@ def test_training_with_the_reused_pass_is_bit_identical(algo, monkeypatch):
         assert torch.equal(weights[False][k], weights[True][k]), k
 
 
-def test_changed_rows_are_computed_again():
+def _tracked_agent():
     agent = agents.make_agent("dqn", "mixed", TINY["dqn"])
-    front = agent.front_end()
     env = AirspaceVectorEnv(3, scenario="mixed", mode="validation")
     obs, _ = env.reset(seed=1)
     state = agent.initial_state(3)
@@ -56,6 +55,24 @@ def test_changed_rows_are_computed_again():
             a, state, _ = agent.policy_step(obs, state, 0.0)
         obs, *_ = env.step(a)
     env.close()
+    return agent, obs, state
+
+
+def test_the_same_frame_is_taken_from_the_cache_once():
+    agent, obs, state = _tracked_agent()
+    front = agent.front_end()
+    agent.next_input(obs, state)                                # observe's pass, kept
+    kept = agent._front_cache["mid"]
+    clear, mid = agent.front_pass(front, obs, state)
+    assert mid is kept and agent._front_cache is None            # reused, and used once
+    want, want_mid = front.observe(obs, state)
+    np.testing.assert_array_equal(clear, want)
+    np.testing.assert_array_equal(mid.rows, want_mid.rows)
+
+
+def test_changed_rows_are_computed_again():
+    agent, obs, state = _tracked_agent()
+    front = agent.front_end()
     tracked = np.flatnonzero((state["trk_misses"] >= 0).any(axis=1))
     assert len(tracked), "no env has tracks: the test would be vacuous"
     reset, other = int(tracked[0]), int((tracked[0] + 1) % 3)
@@ -64,14 +81,11 @@ def test_changed_rows_are_computed_again():
     state2 = agent.reset_state(state, np.arange(3) == reset)    # that env starts again, same observation
     obs2 = obs.copy()
     obs2[other, :4] *= 0.5                                       # another sees something else
-    clear, after = agent.front_pass(front, obs2, state2)
-    want = front.clearances(obs2, front.unpack(state2))
+    clear, mid = agent.front_pass(front, obs2, state2)
+    want, want_mid = front.observe(obs2, state2)
     assert not np.array_equal(kept[reset], want[reset])          # reusing the kept row would be wrong
     np.testing.assert_array_equal(clear, want)
     assert clear.shape == (3, NUM_HEADINGS)
     assert agent._front_cache is None                            # used once
-    ref = front.unpack(state2)
-    front.clearances(obs2, ref)
-    for e, r in zip(after.envs, ref.envs):                       # and the tracks after the frame agree too
-        np.testing.assert_array_equal(e.x, r.x)
-        np.testing.assert_array_equal(e.misses, r.misses)
+    np.testing.assert_array_equal(mid.rows, want_mid.rows)       # and the tracks after the frame agree too
+    np.testing.assert_array_equal(mid.origin, want_mid.origin)

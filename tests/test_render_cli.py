@@ -55,6 +55,20 @@ def test_bench_env_prints_the_contract_keys(capsys):
         out["batched_steps_per_s"] / out["sync_vector_steps_per_s"], rel=0.02)
 
 
+def test_bench_eval_times_the_episodes_evaluate_flies(capsys):
+    from uavnav.eval.evaluation import evaluate
+
+    assert main(["bench", "eval", "--policy", "track", "--episodes", "6", "--seed", "3", "--json"]) == 0
+    out = _last_json(capsys)
+    summary, eps = evaluate(None, "track", "mixed", mode="validation", episodes=6, seed=3)
+    assert out["episodes"] == 6 and out["frames"] == sum(e["frames"] for e in eps)
+    assert out["success_rate"] == summary["success_rate"] and out["policy"] == "track"
+    assert out["frames_per_s"] == pytest.approx(out["frames"] / out["wall_s"], rel=0.02)
+    assert out["episodes_per_s"] == pytest.approx(6 / out["wall_s"], rel=0.02)
+    with pytest.raises(SystemExit):
+        main(["bench", "eval", "--policy", "track", "--episodes", "0"])
+
+
 def test_render_command_writes_an_animation(tmp_path, capsys):
     out = tmp_path / "run.gif"
     assert main(["render", "--scenario", "fast", "--policy", "greedy", "--seed", "0", "--out", str(out),

@@ -9,7 +9,8 @@ import pytest
 import uavnav  # noqa: F401
 from uavnav.eval import run_episodes
 from uavnav.planners import make_planner
-from uavnav.planners.track import TrackPlanner, wall_scale
+from uavnav.planners.track import TrackPlanner, pick_heading, wall_scale
+from uavnav.planners.tracker import STATE_KEYS
 from uavnav.sim.sensors import wall_distances
 
 
@@ -37,13 +38,13 @@ def test_dead_reckoning_and_wall_fix_match_the_truth():
     """After the walls have been seen, the tracker's absolute position is the UAV's true centre."""
     p = make_planner("track", "mixed")
     for state, env, _ in _fly(p, 40, seed=11):
-        e = state.envs[0]
+        origin, pos = state["trk_origin"][0], state["trk_pos"][0]
         truth = env.unwrapped.snapshot()["uav_pos"]
         for axis in (0, 1):
-            if e.origin[axis] is not None:
-                assert abs(e.origin[axis] + e.pos[axis] - truth[axis]) < 0.5
+            if not np.isnan(origin[axis]):
+                assert abs(origin[axis] + pos[axis] - truth[axis]) < 0.5
     # `mixed` starts in a corner square (walls within 100 m): both axes are fixed by then
-    assert None not in e.origin
+    assert not np.isnan(origin).any()
 
 
 def test_wall_scale_matches_the_sensor():
@@ -64,12 +65,12 @@ def test_tracks_follow_constant_velocity_obstacles():
     checked = 0
     for state, env, _ in _fly(p, 30, seed=5, scenario="convergence", motion="constant_velocity",
                               obstacle_speed=10.0, num_obstacles=12):
-        e = state.envs[0]
+        pos = state["trk_pos"][0]
         snap = env.unwrapped.snapshot()
         # tracks were predicted to this frame; in the tracker's frame (origin at the start)
-        q_next = snap["obstacle_pos"] - (snap["uav_pos"] - e.pos)
-        for x, cov, misses in zip(e.x, e.p, e.misses):
-            if cov[2, 2] > 4.0 or misses or np.hypot(*(x[:2] - e.pos)) > 100.0:   # unconfirmed, coasting, far
+        q_next = snap["obstacle_pos"] - (snap["uav_pos"] - pos)
+        for x, cov, misses in zip(state["trk_x"][0], state["trk_p"][0], state["trk_misses"][0]):
+            if misses != 0 or cov[2, 2] > 4.0 or np.hypot(*(x[:2] - pos)) > 100.0:   # empty, unconfirmed, coasting, far
                 continue
             j = np.argmin(np.hypot(*(q_next - x[:2]).T))
             assert np.hypot(*(q_next[j] - x[:2])) < 5.0
@@ -89,94 +90,81 @@ def test_track_dodges_better_than_greedy():
 
 
 @pytest.mark.parametrize("kw", [{"horizon": 0}, {"margin": -1.0}, {"gate": float("nan")}, {"max_misses": 1.5},
-                                {"bearing": "uniform"}, {"speeds": (5.0, -1.0)}, {"fallback": ((1.0, 2.0),)},
-                                {"boxed": (1.0, 2.0)}])
+                                {"max_tracks": 0}, {"wall_frames": True}])
 def test_bad_settings_name_the_field(kw):
     with pytest.raises(ValueError, match=next(iter(kw))):
         TrackPlanner(**kw)
 
 
 
-def test_teacher_mode_is_act_and_follows_other_headings():
-    """clearances() + advance(flown) equals act() when the flown headings are track's own; with other
-    headings flown, its dead reckoning still follows the true UAV."""
+def test_the_tracker_is_act_and_follows_other_headings():
+    """The planner's tracker, observe + predict(flown), equals act() when the flown headings are track's own; with
+    other headings flown, its dead reckoning still follows the true UAV."""
     env = gym.make_vec("uavnav/Airspace-v0", num_envs=3, vectorization_mode="vector_entry_point",
                        scenario="mixed", mode="validation")
     obs, _ = env.reset(seed=21)
     start = env.unwrapped.world.uav_pos_n2.copy()
-    a_pol, b_pol = make_planner("track", "mixed"), make_planner("track", "mixed")
-    sa, sb = a_pol.initial_state(3), b_pol.initial_state(3)
+    planner = make_planner("track", "mixed")
+    front = planner.tracker(16)
+    sa, sb = planner.initial_state(3), front.initial_state(3)
     rng = np.random.default_rng(0)
     for t in range(30):
-        clear = b_pol.clearances(obs, sb)
+        clear, mid = front.observe(obs, sb)
         if t < 15:
-            flown, sa = a_pol.act(obs, sa)
-            np.testing.assert_array_equal(clear, np.stack([e.clear for e in sa.envs]))
+            flown, sa = planner.act(obs, sa)
+            assert ((clear[np.arange(3), flown] > 0) | ~(clear > 0).any(axis=1)).all()   # a clear one, if any
         else:
             flown = rng.integers(0, 16, 3)
-        sb = b_pol.advance(obs, sb, flown)
+        sb = front.predict(mid, flown)
+        if t < 15:
+            for k in STATE_KEYS:
+                np.testing.assert_array_equal(sb[k], sa[k])
         obs, _, term, trunc, _ = env.step(flown)
         assert not (term | trunc).any()
-        np.testing.assert_allclose(np.stack([e.pos for e in sb.envs]) + start, env.unwrapped.world.uav_pos_n2,
-                                   atol=1e-9)
+        np.testing.assert_allclose(sb["trk_pos"] + start, env.unwrapped.world.uav_pos_n2, atol=1e-9)
 
 
-def _one_track(planner: TrackPlanner, bearing_deg: float, dist: float = 60.0, std_deg: float = 1.0):
-    """An env state with the UAV at the origin and one track at ``bearing_deg`` (lateral std ``std_deg``)."""
-    from uavnav.planners.track import _Env
-
-    b = np.radians(bearing_deg)
-    e = _Env()
-    e.x = np.array([[dist * np.cos(b), dist * np.sin(b), 0.0, 0.0]])
-    lat = (dist * np.radians(std_deg)) ** 2
-    u = np.array([-np.sin(b), np.cos(b)])
-    e.p = np.zeros((1, 4, 4))
-    e.p[0, :2, :2] = lat * np.outer(u, u) + 0.3 ** 2 * np.eye(2)
-    e.p[0, 2, 2] = e.p[0, 3, 3] = 4.0
-    e.misses = np.zeros(1, dtype=np.int64)
-    return e
-
-
-def test_interval_bearing_keeps_an_off_centre_track_where_it_is():
-    """A track 8 deg off a sector's centre, detected in that sector for 10 frames: the Gaussian model pulls it
-    toward the centre; the interval model, whose likelihood is flat inside the sector, leaves it near 8 deg."""
-    r = np.full(16, 100.0)
-    r[0] = 59.0                                    # sector 0 (centred on 0 deg) reads the disc's near side
-    got = {}
-    for model in ("gaussian", "interval"):
-        p = TrackPlanner(bearing=model)
-        e = _one_track(p, 8.0, std_deg=3.0)
-        for _ in range(10):
-            p._observe(e, r, 16)
-        got[model] = np.degrees(np.arctan2(e.x[0, 1], e.x[0, 0]))
-        assert abs(np.hypot(e.x[0, 0], e.x[0, 1]) - 60.0) < 0.5       # the range is used by both
-    assert got["gaussian"] < 4.0
-    assert abs(got["interval"] - 8.0) < 1.5
+def test_a_world_flies_the_same_alone_or_in_a_batch():
+    """Every row is computed on its own: 5 worlds batched give each world's clearances and tracks bit for bit as
+    flown alone (the graph's only cross-row quantity, the slots in use, changes nothing)."""
+    env = gym.make_vec("uavnav/Airspace-v0", num_envs=5, vectorization_mode="vector_entry_point",
+                       scenario="mixed", mode="validation")
+    obs, _ = env.reset(seed=2)
+    front = make_planner("track", "mixed").tracker(16)
+    batch = front.initial_state(5)
+    alone = [front.initial_state(1) for _ in range(5)]
+    rng = np.random.default_rng(1)
+    most = 0
+    for _ in range(40):
+        a = rng.integers(0, 16, 5)
+        clear, mid = front.observe(obs, batch)
+        batch = front.predict(mid, a)
+        for i in range(5):
+            c1, m1 = front.observe(obs[i:i + 1], alone[i])
+            np.testing.assert_array_equal(c1[0], clear[i])
+            alone[i] = front.predict(m1, a[i:i + 1])
+            for k in STATE_KEYS:
+                np.testing.assert_array_equal(alone[i][k][0], batch[k][i])
+        most = max(most, int((batch["trk_misses"] >= 0).sum()))
+        obs, _, term, trunc, _ = env.step(a)
+        if (term | trunc).any():
+            break
+    assert most >= 3                                             # there were tracks to compare
 
 
-def test_interval_bearing_pulls_a_track_outside_the_sector_to_its_edge():
-    """The same detection with the track predicted at 14 deg (outside sector 0's 11.25 deg edge): the
-    interval update moves it inside, near the edge, not to the centre."""
-    r = np.full(16, 100.0)
-    r[0] = 59.0
-    p = TrackPlanner(bearing="interval")
-    e = _one_track(p, 14.0, std_deg=3.0)
-    p._observe(e, r, 16)
-    b = np.degrees(np.arctan2(e.x[0, 1], e.x[0, 0]))
-    assert 8.0 < b < 12.5
+def test_bad_observations_and_actions_name_what_is_wrong():
+    front = make_planner("track", "mixed").tracker(16)
+    with pytest.raises(ValueError, match="observations"):
+        front.observe(np.zeros((2, 10), np.float32), front.initial_state(2))
+    _, mid = front.observe(np.ones((2, 18), np.float32), front.initial_state(2))
+    with pytest.raises(ValueError, match="3 actions for 2 worlds"):
+        front.predict(mid, np.zeros(3, np.int64))
 
 
-def test_speed_hypotheses_have_the_known_speed_and_the_measured_range_rate():
-    p = TrackPlanner(speeds=(15.0, 25.0), hyp_sigma=10.0)
-    e = _one_track(p, 30.0)
-    b = np.radians(30.0)
-    e.x[0, 2:] = -10.0 * np.array([np.cos(b), np.sin(b)])      # closing at 10 m/frame, no lateral estimate
-    e.p[0, 2:, 2:] = 100.0 * np.eye(2)
-    xs, ps = p._hypotheses(e)
-    assert xs.shape == (5, 4) and ps.shape == (5, 4, 4)           # the estimate + 2 speeds x 2 sides
-    u = np.array([np.cos(b), np.sin(b)])
-    np.testing.assert_allclose(xs[1:, 2:] @ u, -10.0, atol=1e-9)
-    np.testing.assert_allclose(np.sort(np.hypot(xs[1:, 2], xs[1:, 3])), [15, 15, 25, 25], atol=1e-9)
-    # a track whose lateral velocity is already known keeps only the hypotheses near it
-    e.p[0, 2:, 2:] = 0.01 * np.eye(2)
-    assert p._hypotheses(e)[0].shape[0] == 1
+def test_pick_heading_takes_the_clear_one_nearest_the_target_else_the_least_blocked():
+    clear = np.full((3, 16), -5.0)
+    clear[0, [3, 6]] = 1.0                                   # clear: 3 and 6; the target at 5.2 -> 6
+    clear[1, [4, 6]] = 1.0                                   # a tie at 5.0: the last heading (4) wins
+    clear[2, 9] = -0.5                                       # none clear: the least blocked
+    got = pick_heading(clear, np.array([5.2, 5.0, 0.0]), np.array([-1, 4, -1]))
+    np.testing.assert_array_equal(got, [6, 4, 9])

@@ -34,10 +34,6 @@ from uavnav.agents import checkpoint as ckpt
 from uavnav.agents import config as C
 from uavnav.agents.features import EnvSpec, check_obs_width, fly, network_input
 from uavnav.sim.sensors import NUM_SECTORS
-from uavnav.sim.world import NUM_HEADINGS
-
-_TRACK_ARRAYS = ("trk_pos", "trk_origin", "trk_x", "trk_p", "trk_misses", "trk_last", "trk_offset")
-"""The front end's part of the acting state (``TrackPlanner.pack``), compared by ``Agent.front_pass``."""
 
 
 class Agent:
@@ -198,13 +194,16 @@ class Agent:
         return network_input(obs, state["memory"], self.spec, self.config.target_memory)
 
     def make_tracker(self, **settings: Any):
-        """A ``track`` planner for this agent's geometry (a peer of the agents: a teacher or a front end);
-        ``settings``: other ``TrackPlanner`` settings than its defaults (screens only: the agents use none)."""
+        """The batched ``track`` front end (:class:`uavnav.planners.tracker.Tracker`) for this agent's geometry, with
+        ``tracker_tracks`` tracks a world (32 where the config has none); ``settings``: other ``TrackPlanner``
+        settings than its defaults (screens only: the agents use none)."""
         from uavnav.planners.track import TrackPlanner
 
         sc = self.spec
-        return TrackPlanner(diagonal=sc.diagonal, uav_speed=sc.uav_speed, size=sc.diagonal / math.sqrt(2.0),
-                            sensor_range=sc.sensor_range, **settings)
+        settings.setdefault("max_tracks", int(getattr(self.config, "tracker_tracks", 32)))
+        planner = TrackPlanner(diagonal=sc.diagonal, uav_speed=sc.uav_speed, size=sc.diagonal / math.sqrt(2.0),
+                               sensor_range=sc.sensor_range, **settings)
+        return planner.tracker(sc.num_sectors)
 
     def remember(self, offset: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """The memory after flying ``actions``: the offset dead-reckoned one frame."""
@@ -219,41 +218,28 @@ class Agent:
             self._caching_front = False
 
     def front_pass(self, front: Any, obs: np.ndarray, state: dict) -> tuple[np.ndarray, Any]:
-        """(clearances (N, 16), the front end's state after taking in ``obs``): ``front.clearances(obs,
-        front.unpack(state))``, the carried ``state`` unchanged.
+        """(clearances (N, 16), the tracks after taking in ``obs``): ``front.observe(obs, state)``, the carried
+        ``state`` unchanged.
 
-        In training every frame is taken in twice: by ``observe`` (``next_input``, for the replay's next
-        input) and by the next ``policy_step``. The first pass is kept, and the second reuses its rows whose
-        observation and track arrays are bit for bit the same (not an env that ended and was reset, nor an
-        ended env's final observation); the rest are computed. The kept tracks were never advanced (only a
-        ``policy_step`` advances them), and the cache is used once.
+        In training every frame is taken in twice: by ``observe`` (``next_input``, for the replay's next input)
+        and by the next ``policy_step``. The first pass is kept, and the second reuses it where the whole batch's
+        observations and track arrays are bit for bit the same (no env ended and was reset in between); else it
+        is computed again. The kept tracks were never advanced (only a ``policy_step`` advances them), and the
+        cache is used once.
         """
-        from uavnav.planners.track import TrackState
+        from uavnav.planners.tracker import STATE_KEYS
 
         obs = np.asarray(obs)
         cache, self._front_cache = self._front_cache, None
-        hit = np.zeros(len(obs), dtype=bool)
-        if cache is not None and cache["obs"].shape == obs.shape:
-            hit = (cache["obs"] == obs).all(axis=1)
-            for k in _TRACK_ARRAYS:
-                a, b = cache[k], state[k]
-                hit &= ((a == b) | (np.isnan(a) & np.isnan(b))).reshape(len(obs), -1).all(axis=1)
-        clear = np.empty((len(obs), NUM_HEADINGS), dtype=np.float64)
-        envs: list[Any] = [None] * len(obs)
-        miss = np.flatnonzero(~hit)
-        if len(miss):                          # only these rows are unpacked and taken in
-            sub = front.unpack({k: state[k][miss] for k in _TRACK_ARRAYS})
-            clear[miss] = front.clearances(obs[miss], sub)
-            for i, e in zip(miss, sub.envs):
-                envs[i] = e
-        for i in np.flatnonzero(hit):
-            envs[i] = cache["envs"][i]
-            clear[i] = cache["clear"][i]
-        after = TrackState(np.array(state["trk_offset"], dtype=np.float64), envs)
+        if cache is not None and cache["obs"].shape == obs.shape and np.array_equal(cache["obs"], obs) and all(
+                np.array_equal(cache[k], state[k], equal_nan=k == "trk_origin") for k in STATE_KEYS):
+            clear, mid = cache["clear"], cache["mid"]
+        else:
+            clear, mid = front.observe(obs, state)
         if self._caching_front:
-            self._front_cache = {"obs": obs.copy(), "clear": clear.copy(), "envs": list(after.envs),
-                                 **{k: np.array(state[k], copy=True) for k in _TRACK_ARRAYS}}
-        return clear, after
+            self._front_cache = {"obs": obs.copy(), "clear": clear, "mid": mid,
+                                 **{k: np.array(state[k], copy=True) for k in STATE_KEYS}}
+        return clear, mid
 
     # ---------------------------------------------------------------------------- checkpoints
     def weights_arrays(self) -> dict[str, np.ndarray]:

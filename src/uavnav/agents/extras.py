@@ -44,7 +44,7 @@ class ExtraInputs:
         return (self.spec.num_sectors if c.sensor_delta else 0) + (NUM_HEADINGS if c.tracker_input else 0)
 
     def front_end(self):
-        """The ``track`` planner used as the front end (built once, for this agent's geometry)."""
+        """The batched ``track`` front end (built once, for this agent's geometry: ``Agent.make_tracker``)."""
         if self._front is None:
             self._front = self.make_tracker()           # Agent.make_tracker: the geometry Layered-RQN's uses
         return self._front
@@ -55,8 +55,7 @@ class ExtraInputs:
         if c.sensor_delta:
             st["prev_range"] = np.full((n, self.spec.num_sectors), np.nan, dtype=np.float32)   # NaN: none yet
         if c.tracker_input:
-            front = self.front_end()
-            st.update(front.pack(front.initial_state(n), c.tracker_tracks))
+            st.update(self.front_end().initial_state(n))
         return st
 
     def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -95,6 +94,5 @@ class ExtraInputs:
         if c.sensor_delta:
             st["prev_range"] = np.ascontiguousarray(np.asarray(obs, dtype=np.float32)[:, :self.spec.num_sectors])
         if c.tracker_input:
-            front = self.front_end()
-            st.update(front.pack(front.advance(obs, self._front_after, actions), c.tracker_tracks))
+            st.update(self.front_end().predict(self._front_after, actions))
         return st

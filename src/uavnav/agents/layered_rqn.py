@@ -131,7 +131,7 @@ class LayeredRQNAgent(Agent):
             st["hist_range"] = np.full((n, k, self.spec.num_sectors), np.nan, dtype=np.float32)   # newest first
             st["hist_act"] = np.full((n, k), -1, dtype=np.int64)                                 # -1: none yet
         if self.config.tracker_input:
-            st.update(self.front.pack(self.front.initial_state(n), self.config.tracker_tracks))
+            st.update(self.front.initial_state(n))
         return st
 
     def preprocess(self, obs: np.ndarray, state: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -217,7 +217,7 @@ class LayeredRQNAgent(Agent):
             nxt["hist_range"] = np.concatenate([x[:, None, :self.spec.num_sectors], state["hist_range"][:, :-1]], 1)
             nxt["hist_act"] = np.concatenate([a[:, None].astype(np.int64), state["hist_act"][:, :-1]], 1)
         if self.config.tracker_input:
-            nxt.update(self.front.pack(self.front.advance(obs, self._front_after, a), self.config.tracker_tracks))
+            nxt.update(self.front.predict(self._front_after, a))
         return a, nxt, rec
 
     @staticmethod
@@ -249,10 +249,10 @@ class LayeredRQNAgent(Agent):
             rec["y_avoid"] = heading_clear(world, c.safety_horizon).astype(np.float32)
         elif c.avoid_critic == "track":
             n = len(obs)
-            if self.teacher_state is None or len(self.teacher_state.envs) != n:
+            if self.teacher_state is None or len(self.teacher_state["trk_pos"]) != n:
                 self.teacher_state = self.teacher.initial_state(n)
-            clear = self.teacher.clearances(obs, self.teacher_state)
-            self.teacher_state = self.teacher.advance(obs, self.teacher_state, actions)
+            clear, mid = self.teacher.observe(obs, self.teacher_state)
+            self.teacher_state = self.teacher.predict(mid, actions)
             rec["y_avoid"] = (np.clip(clear, -c.safety_clip, c.safety_clip) / c.safety_clip).astype(np.float32)
 
     # ----------------------------------------------------------------------------- learning
@@ -292,8 +292,9 @@ class LayeredRQNAgent(Agent):
     def on_reset(self, obs: np.ndarray, mask: np.ndarray) -> None:
         if self.n_envs != len(mask):
             self._alloc(len(mask))
-        if self.teacher is not None and self.teacher_state is not None and len(self.teacher_state.envs) == len(mask):
-            self.teacher_state = self.teacher.reset_state(self.teacher_state, mask)
+        ts = self.teacher_state
+        if self.teacher is not None and ts is not None and len(ts["trk_pos"]) == len(mask):
+            self.teacher_state = self.teacher.reset(self.teacher_state, mask)
         dist = target_distance_of(obs)      # the second-last column, whatever num_sectors is
         d = np.where(dist >= 0, dist.astype(np.float64) * self.spec.diagonal, np.nan)
         self.d_prev = np.where(mask, d, self.d_prev)
@@ -566,8 +567,7 @@ class LayeredRQNAgent(Agent):
         arrays.update({"lag.slots": self.lag_slots, "lag.d_prev": self.d_prev, "ep.packed": self.ep_packed,
                        "ep.avoid": self.ep_avoid, "ep.frames": self.ep_frames})
         if self.teacher is not None and self.teacher_state is not None:     # the track teacher's tracks
-            most = max([e.x.shape[0] for e in self.teacher_state.envs] + [1])
-            arrays.update({f"teacher.{k}": v for k, v in self.teacher.pack(self.teacher_state, most).items()})
+            arrays.update({f"teacher.{k}": v for k, v in self.teacher_state.items()})
         return arrays, dict(meta, vec_steps=self.vec_steps, n_envs=self.n_envs)
 
     def load_replay_state(self, arrays, meta) -> None:
@@ -577,7 +577,7 @@ class LayeredRQNAgent(Agent):
         self.d_prev = np.array(arrays["lag.d_prev"], dtype=np.float64)
         self.ep_packed = np.array(arrays["ep.packed"], dtype=np.float64)
         self.ep_avoid = np.array(arrays["ep.avoid"], dtype=np.int64)
-        if self.teacher is not None and "teacher.trk_last" in arrays:
-            self.teacher_state = self.teacher.unpack(
-                {k[len("teacher."):]: v for k, v in arrays.items() if k.startswith("teacher.")})
+        if self.teacher is not None and "teacher.trk_pos" in arrays:
+            self.teacher_state = {k[len("teacher."):]: np.array(v) for k, v in arrays.items()
+                                  if k.startswith("teacher.")}
         self.ep_frames = np.array(arrays["ep.frames"], dtype=np.int64)

@@ -25,7 +25,7 @@ from uavnav.sim.scenarios import MODES
 
 
 def register(sub: Any, bench_sub: Any) -> None:
-    """Add the `evaluate` subcommand."""
+    """Add `evaluate` to the top-level subcommands and `eval` to `bench`."""
     p = sub.add_parser("evaluate", help="the paper's indicators (CN, PL, SR, MN) of a model or a planner",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", metavar="DIR", help="a trained model directory (uavnav.agents.load)")
@@ -43,6 +43,35 @@ def register(sub: Any, bench_sub: Any) -> None:
     p.add_argument("--csv", metavar="FILE", default=None, help="write one row per episode")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     p.set_defaults(func=handle)
+    b = bench_sub.add_parser("eval", help="evaluation speed: episodes/s and frames/s of one evaluation",
+                             description="Flies the episodes `uavnav evaluate` flies (rows of the batched env) and "
+                             "prints how fast: episodes_per_s, frames_per_s, wall_s, episodes, frames "
+                             "(uavnav.eval.bench).")
+    b.add_argument("--model", metavar="DIR", help="a trained model directory")
+    b.add_argument("--policy", metavar="NAME", help=f"a planner: one of {', '.join(PLANNERS)}")
+    b.add_argument("--onnx", metavar="FILE", help="an exported policy, run by onnxruntime")
+    b.add_argument("--scenario", default="mixed", help="convergence, mixed, fast or a .toml file (default mixed)")
+    b.add_argument("--mode", default="validation", help=f"one of {', '.join(MODES)} (default validation)")
+    b.add_argument("--episodes", type=positive_int, default=60, help="episodes flown (default 60)")
+    b.add_argument("--seed", type=nonneg_int, default=0, help="evaluation seed (default 0)")
+    b.add_argument("--num-envs", type=positive_int, default=None, help="episodes run at once (default: all, <= 256)")
+    b.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    b.set_defaults(func=handle_bench)
+
+
+def handle_bench(args: argparse.Namespace) -> int:
+    """Handler of `uavnav bench eval`: :func:`uavnav.eval.bench.bench_eval`, then its figures."""
+    from uavnav.eval.bench import bench_eval
+
+    res = bench_eval(args.model, args.policy, args.onnx, scenario=args.scenario, mode=args.mode,
+                     episodes=args.episodes, seed=args.seed, num_envs=args.num_envs)
+    if args.json:
+        print_json(res)
+    else:
+        print(f"{res['policy']} on {res['scenario']} ({res['mode']}): {res['episodes']} episodes, {res['frames']} "
+              f"frames in {res['wall_s']:.2f} s = {res['episodes_per_s']} episodes/s, {res['frames_per_s']} "
+              f"frames/s (SR {res['success_rate']:.3f})")
+    return 0
 
 
 def _fmt_ci(ci: list) -> str:

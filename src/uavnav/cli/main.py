@@ -5,6 +5,7 @@
     uavnav train          train an agent                                  (uavnav.cli.train)
     uavnav bench train    training throughput                             (uavnav.cli.train)
     uavnav evaluate       the paper's indicators                          (uavnav.cli.evaluate)
+    uavnav bench eval     evaluation speed: episodes/s, frames/s          (uavnav.cli.evaluate)
     uavnav reproduce      the paper's experiments                         (uavnav.cli.reproduce)
     uavnav demo           the shipped Layered-RQN on Table 3's protocol   (uavnav.cli.reproduce)
     uavnav export         a model as one ONNX file                        (uavnav.cli.deploy)

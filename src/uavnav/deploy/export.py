@@ -18,14 +18,13 @@ inputs
     hist_act   (B, K) int64       the K previous flown headings (-1: none yet; history K > 0)
     with sensor_delta (any algorithm):
     prev_range (B, S) float32     the last frame's readings (NaN at an episode start)
-    with tracker_input (any algorithm): the track front end's state (``deploy/track_torch.py``, T = tracker_tracks)
+    with tracker_input (any algorithm): the track front end's state (``planners/track_graph.py``, T = tracker_tracks)
     trk_pos    (B, 2) float64     UAV position dead-reckoned from the start (0 at the start)
     trk_origin (B, 2) float64     absolute coordinate of the start per axis (NaN: not fixed by a wall yet)
     trk_rows   (B, T, 21) float64 one row per track slot, used slots first: 0-3 the mean (x, y, vx, vy), 4-19 the
                                 covariance row by row, 20 consecutive misses + 1 (0: an empty slot, all zeros);
                                 the agent's trk_x, trk_p, trk_misses as one tensor (``graph_state``)
-    The inputs come in the agent's state order (``graph_state_names``); the agent's ``trk_offset`` and
-    ``trk_last`` (the front end's own target part, read by nothing) are not inputs.
+    The inputs come in the agent's state order (``graph_state_names``).
 outputs
     action     (B,) int64       heading index k: fly 2*pi*k/16 (greedy: argmax, first on ties; with
                                 tracker_veto among the clear headings; Layered-RQN: see below)
@@ -160,11 +159,6 @@ BASELINE_PLAIN: tuple[tuple[str, Any], ...] = ()
 """Baseline (DQN family, DRQN) input options the ONNX step does not hold yet (agents/extras.py), with their
 exportable value (none left: ``sensor_delta``, ``tracker_input`` and ``tracker_veto`` are in the graph)."""
 
-AGENT_ONLY_STATE = ("trk_offset", "trk_last")
-"""Keys of the agent's acting state that the graph neither reads nor writes: the track front end's target
-part (its own dead-reckoned target and last heading; the agents read neither)."""
-
-
 def unsupported(agent: Any) -> str | None:
     """Why ``agent`` cannot be exported (an error message naming the option), or None if it can."""
     algo = getattr(agent, "algo", None)
@@ -196,9 +190,9 @@ def packed_in_graph(agent: Any) -> bool:
 
 
 def agent_only_state(agent: Any) -> tuple[str, ...]:
-    """The agent's acting state keys the graph neither reads nor writes: :data:`AGENT_ONLY_STATE` (with the front
-    end) and, where :func:`packed_in_graph` is False, the Packed Network's ``s_packed``."""
-    return AGENT_ONLY_STATE + (() if packed_in_graph(agent) else ("s_packed",))
+    """The agent's acting state keys the graph neither reads nor writes: where :func:`packed_in_graph` is False, the
+    Packed Network's ``s_packed``."""
+    return () if packed_in_graph(agent) else ("s_packed",)
 
 
 def graph_state_names(agent: Any) -> list[str]:
@@ -346,9 +340,9 @@ def _step_init(m: Any, agent: Any, names: list[str], tracker: bool, clip: float)
     m.sectors = sectors
     m.tracker = tracker
     if tracker:
-        from uavnav.deploy.track_torch import TrackFrontEnd
+        from uavnav.planners.track_graph import TrackFrontEnd
 
-        planner = agent.front if agent.algo == "layered-rqn" else agent.front_end()
+        planner = (agent.front if agent.algo == "layered-rqn" else agent.front_end()).planner
         m.front = TrackFrontEnd(planner, num_sectors=sectors, max_tracks=int(cfg.tracker_tracks))
         m.clip = clip
 

@@ -1,10 +1,11 @@
-"""The ``track`` front end (:class:`uavnav.planners.track.TrackPlanner`) as a torch module for ONNX.
+"""The ``track`` front end as a torch module: the one implementation of the tracker's stages.
 
-:class:`TrackFrontEnd` computes what the Layered-RQN agent's front end computes each frame
-(``clearances`` then ``advance``, with the acting state packed to ``max_tracks`` tracks between frames),
-on a batch of N envs, with tensor ops only (no ``.item()``), so that ``torch.onnx.export(...,
-opset_version=20, dynamo=False)`` (the exporter ``deploy/export.py`` uses) turns it into one graph with a
-dynamic batch axis that onnxruntime runs on CPU. Everything is float64.
+:class:`TrackFrontEnd` computes a frame of the ``track`` front end (take in the readings, then predict after the
+flown heading, with ``max_tracks`` tracks a world between frames) on a batch of N worlds, with tensor ops only (no
+``.item()``), so that ``torch.onnx.export(..., opset_version=20, dynamo=False)`` turns it into graphs with a
+dynamic batch axis that onnxruntime runs on CPU. Everything is float64. :class:`uavnav.planners.tracker.Tracker`
+runs it so for the ``track`` planner and every agent's front end; ``uavnav export`` (``deploy/export.py``) traces
+it into the policy's one graph. Its settings are a :class:`uavnav.planners.track.TrackPlanner`'s.
 
 Written for onnxruntime at batch 1, where a node costs 0.24-0.66 us before any work (an ``Identity``, by the
 box's state) and a ``Where`` 0.55-1.7 us more (``research/bench_op_cost.py``):
@@ -40,7 +41,7 @@ Where the step's batch-1 time goes, node by node, is in docs/deploy.md ("Where t
 ``research/bench_step_ab.py --paired`` measures a change to this module on the whole exported step, against the
 export before it.
 
-State tensors (one row per env; the arrays of ``TrackPlanner.pack``, slot for slot):
+State tensors (one row per env; the ``trk_*`` arrays of :mod:`uavnav.planners.tracker`, slot for slot):
 
 =============  =================  ========  ==================================================================
 name           shape              dtype     meaning
@@ -82,7 +83,8 @@ is ``clear, *mid = fe.clearances(obs, *state); state = fe.advance(*mid, a)`` wit
 state_tensors(arrays)``. Exported, the graph's ``obs`` keeps the dtype it was traced with (float32 for
 the agent's observations); onnxruntime has float64 kernels for every op used (asin: see below).
 
-Agreement with the numpy planner (``tests/test_track_torch.py``): every discrete decision is the same
+Agreement with the brute-force per-world definition (``tests/track_reference.py``, compared by
+``tests/test_track_graph.py``): every discrete decision is the same
 arithmetic on the same float64 values (wall signatures, wall-reading removal, grouping, detection
 order, births, misses, mirroring, dead reckoning, the wall check), and the bearing's sines and cosines
 are the planner's own ``math.cos``/``math.sin`` values, tabulated. What differs by a few ulps is linear
@@ -92,7 +94,7 @@ numpy's einsum/matmul, ``hypot`` (here ``sqrt(dx^2 + dy^2)``), each horizon fram
 in another order) and ``asin`` (here float32 asin refined by one float64 Newton step, via
 ``asin x = pi/2 - 2 asin sqrt((1 - x) / 2)`` above 0.5: onnxruntime has no float64 Asin; one step takes
 float32's ~1e-7 to ~1e-15), and where the relative speed is below 1e-150 m/s (the closest approach's
-|dv|^2 is clamped at 1e-300). Measured (``pytest tests/test_track_torch.py -s``): clearances
+|dv|^2 is clamped at 1e-300). Measured (``pytest tests/test_track_graph.py -s``): clearances
 and tracks within 1.9e-12 of numpy's over the test's 2,720 env frames of ``mixed``, ``fast`` (40 m/s) and
 300 obstacles at T = 8 (269 frames cut by the capacity rule), with no discrete difference; within 2e-12
 over 16,800 env frames of ``mixed`` and ``fast`` in a longer run of the same comparison.

@@ -1,11 +1,13 @@
-"""deploy/track_torch.py: the fixed-shape torch ``track`` front end against the numpy TrackPlanner, and its ONNX file.
+"""planners/track_graph.py, the one implementation of the ``track`` front end, against its brute-force definition
+(tests/track_reference.py: each world on its own, every stage the textbook operation), in torch and as the
+product runs it (:class:`uavnav.planners.tracker.Tracker`: the two exported graphs in onnxruntime).
 
-Rollouts of the batched env (8 envs x 150 frames, ``mixed`` and ``fast`` at 40 m/s) fly the numpy
-planner's own heading choice (its ``_pick`` on its clearances) or, in a quarter of the frames, a
-random heading. The numpy state is carried like the agent carries it (``unpack`` -> ``clearances`` ->
-``advance`` -> ``pack(., 32)`` every frame); the torch state is carried on its own (never re-synced), and
-every frame compares the clearances and the packed tracks slot by slot, after the observation step
-(against ``pack(., 32 + 16)``) and after the prediction.
+Rollouts of the batched env (8 envs x 150 frames, ``mixed`` and ``fast`` at 40 m/s) fly the reference's own
+heading choice (its ``_pick`` on its clearances) or, in a quarter of the frames, a random heading. The
+reference's state is carried like the agent carries it (``unpack`` -> ``clearances`` -> ``advance`` ->
+``pack(., 32)`` every frame); the torch state and the Tracker's are carried on their own (re-synced only after
+a near-tie), and every frame compares the clearances and the packed tracks slot by slot, after the observation
+step (against ``pack(., 32 + 16)``) and after the prediction.
 """
 
 from __future__ import annotations
@@ -17,9 +19,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from uavnav.deploy.track_torch import TrackFrontEnd, state_tensors  # noqa: E402
+from track_reference import ReferenceTracker as TrackPlanner  # noqa: E402
+
 from uavnav.envs.vector import AirspaceVectorEnv  # noqa: E402
-from uavnav.planners.track import TrackPlanner  # noqa: E402
+from uavnav.planners.track_graph import TrackFrontEnd, state_tensors  # noqa: E402
+from uavnav.planners.tracker import Tracker  # noqa: E402
 from uavnav.sim.world import NUM_HEADINGS  # noqa: E402
 
 T = 32          # the agent's tracker_tracks
@@ -108,6 +112,7 @@ def _rollout(scenario: str, seed: int, wanderers: int = 3, frames: int = FRAMES,
     planner = _planner(env)
     fe = TrackFrontEnd(planner, num_sectors=env.scenario.num_sectors, max_tracks=tracks)
     s = fe.num_sectors
+    product = Tracker(planner, num_sectors=s, max_tracks=tracks)
     rng = np.random.default_rng(seed)
     wander = np.arange(N_ENVS) >= N_ENVS - wanderers
     sticky = rng.integers(0, NUM_HEADINGS, size=N_ENVS)
@@ -115,6 +120,7 @@ def _rollout(scenario: str, seed: int, wanderers: int = 3, frames: int = FRAMES,
     blank = planner.pack(planner.initial_state(N_ENVS), tracks)
     arrays = {k: v.copy() for k, v in blank.items()}
     state = fe.initial_state(N_ENVS)
+    pstate = product.initial_state(N_ENVS)
     st = dict(frames=0, rows=0, rows_tracks=0, rows_fixed=0, rows_wall=0, rows_full=0, rows_many=0, resets=0,
               max_clear=0.0, max_state=0.0, most=0, ties=[], batch=[])
     for f in range(frames):
@@ -126,10 +132,13 @@ def _rollout(scenario: str, seed: int, wanderers: int = 3, frames: int = FRAMES,
             st["batch"].append((obs.copy(), tuple(t.clone() for t in state)))
         with torch.no_grad():
             clear_t, *after = fe.clearances(torch.from_numpy(obs), *state)
+        clear_p, pmid = product.observe(obs, pstate)
         mid = planner.pack(ref, tracks + s)
         ok_c, dc = _clear_rows(clear, clear_t.numpy())
+        ok_p, dp = _clear_rows(clear, clear_p)
         ok_m, dm = _state_rows(mid, tuple(after))
-        diverged = ~(ok_c & ok_m)
+        diverged = ~(ok_c & ok_m & ok_p)
+        dc = max(dc, dp)
         for i in np.flatnonzero(diverged):
             gap = _assoc_tie(planner, before, obs, i)
             assert gap is not None, (
@@ -160,7 +169,11 @@ def _rollout(scenario: str, seed: int, wanderers: int = 3, frames: int = FRAMES,
         arrays = planner.pack(nxt, tracks)
         with torch.no_grad():
             state = fe.advance(*after, torch.from_numpy(a))
+        pstate = product.predict(pmid, a)
         ok_a, da = _state_rows(arrays, state)
+        ok_pa, dpa = _state_rows(arrays, tuple(torch.from_numpy(pstate[f"trk_{k}"]) for k in KEYS))
+        ok_a &= ok_pa
+        da = max(da, dpa)
         for i in np.flatnonzero(~ok_a & ~diverged):
             assert _cut_tie(nxt.envs[i], tracks), f"{where} env {i}: the advanced state differs without a near-tie"
             st["ties"].append((f, int(i), "capacity cut tie"))
@@ -169,6 +182,8 @@ def _rollout(scenario: str, seed: int, wanderers: int = 3, frames: int = FRAMES,
         if resync.any():         # a tie went the other way: carry on from the numpy state
             state = tuple(torch.where(resync.reshape((-1,) + (1,) * (t.dim() - 1)), r, t)
                           for t, r in zip(state, state_tensors(arrays)))
+            for k in KEYS:
+                pstate[f"trk_{k}"][resync.numpy()] = arrays[f"trk_{k}"][resync.numpy()]
 
         obs, _, term, trunc, _ = env.step(a)
         ended = term | trunc
@@ -177,6 +192,7 @@ def _rollout(scenario: str, seed: int, wanderers: int = 3, frames: int = FRAMES,
             for k in arrays:
                 arrays[k][ended] = blank[k][ended]
             state = fe.reset(state, torch.from_numpy(ended))
+            pstate = product.reset(pstate, ended)
         st["frames"] += 1
     return st
 
@@ -290,7 +306,7 @@ def _greedy_reference(cost: np.ndarray, gate: float) -> np.ndarray:
 
 
 def test_mutual_best_association_is_greedy_on_ties_gates_and_nan():
-    from uavnav.deploy.track_torch import _mutual_best
+    from uavnav.planners.track_graph import _mutual_best
 
     rng = np.random.default_rng(0)
     cases = 0
@@ -314,7 +330,7 @@ def test_one_pair_update_is_the_general_association_of_one_track_and_one_detecti
     """``_associate``'s small path (one track slot, one detection slot: ``_one_pair``) against its general path on
     the same (N, 1, .) inputs (forced by the slot counts it is handed): the same pairs taken (near detections, ones
     beyond the gate, empty track slots, invalid detections), the same tracks after the update to 1e-9."""
-    from uavnav.deploy.track_torch import _associate
+    from uavnav.planners.track_graph import _associate
 
     planner = TrackPlanner(diagonal=707.1, uav_speed=5.0, size=500.0, sensor_range=100.0)
     fe = TrackFrontEnd(planner, num_sectors=16, max_tracks=T)
