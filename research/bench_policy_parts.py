@@ -28,9 +28,10 @@ call, so that each call starts with cold caches: how much of a variant's time is
 of float32 weights stream through this box's 2 MB L2 at every step and evict the rest of the graph's working
 set).
 
-On the same frames, in the same rounds, it also times the PyTorch agent (``numpy_front_end``: the agent's own
-numpy front end, ``front_pass`` then ``advance`` and ``pack`` as ``policy_step`` runs them; ``torch_act``: the
-whole ``act``), so that the front end's share of each side is measured, not guessed.
+On the same frames, in the same rounds, it also times the PyTorch agent (``agent_front_end``: the agent's own
+front end, the batched tracker ``uavnav.planners.tracker.Tracker`` run by onnxruntime, ``front_pass`` (its
+``observe``) then ``predict`` as ``policy_step`` runs them; ``torch_act``: the whole ``act``), so that the front
+end's share of each side is measured, not guessed.
 
 The two parts are not exact complements (``full`` - ``networks`` is the front end in place), but together
 they show which part a faster graph must shrink. Node counts are after onnxruntime's graph optimisation.
@@ -189,8 +190,8 @@ def _time(sess, feeds: list, thrash: np.ndarray | None = None) -> np.ndarray:
 
 
 def _time_agent(agent, xs, starts) -> tuple[np.ndarray, np.ndarray]:
-    """Microseconds per frame of the agent's numpy front end and of its whole ``act`` (batch 1, state carried)."""
-    front, tracks = agent.front, int(agent.config.tracker_tracks)
+    """Microseconds per frame of the agent's front end and of its whole ``act`` (batch 1, state carried)."""
+    front = agent.front
     state = agent.initial_state(1)
     fe, act = [], []
     for t in range(xs.shape[0]):
@@ -200,8 +201,8 @@ def _time_agent(agent, xs, starts) -> tuple[np.ndarray, np.ndarray]:
         t0 = time.perf_counter_ns()
         a, nxt = agent.act(obs[0], state)                          # one observation, as bench act times it
         t1 = time.perf_counter_ns()
-        _, after = agent.front_pass(front, obs, state)            # what act's front end did, once more
-        front.pack(front.advance(obs, after, np.atleast_1d(a)), tracks)
+        _, mid = agent.front_pass(front, obs, state)              # what act's front end did, once more
+        front.predict(mid, np.atleast_1d(a))
         t2 = time.perf_counter_ns()
         act.append(t1 - t0)
         fe.append(t2 - t1)
@@ -243,14 +244,14 @@ def main(argv: list[str] | None = None) -> int:
         _time_agent(agent, xs[:50], starts[:50])
         cold = [f"{k}_cold" for k in names] if a.thrash_mb > 0 else []
         buf = np.zeros(max(1, int(a.thrash_mb * 1e6 / 8)))
-        times: dict = {k: [] for k in (*names, *cold, "numpy_front_end", "torch_act")}
+        times: dict = {k: [] for k in (*names, *cold, "agent_front_end", "torch_act")}
         for _ in range(a.rounds):
             for k in names:
                 times[k].append(_time(built[k][0], feeds))
                 if cold:
                     times[f"{k}_cold"].append(_time(built[k][0], feeds, buf))
             fe, act = _time_agent(agent, xs, starts)
-            times["numpy_front_end"].append(fe)
+            times["agent_front_end"].append(fe)
             times["torch_act"].append(act)
     out = {"model": a.model, "frames": a.frames, "rounds": a.rounds, "loadavg_1min_at_start": load0}
     for k in times:

@@ -4,7 +4,7 @@
 
 Records the frames ``uavnav bench act`` times (the agent flying validation episodes of its training scenario from
 seed 0, one env, after 100 warm-up frames) and, from the agent's own state at each frame, counts the fraction of
-frames by what the track front end's ``If`` nodes (``uavnav.deploy.track_torch``) see: ``no_pair`` (no track or no
+frames by what the track front end's ``If`` nodes (``uavnav.planners.track_graph``) see: ``no_pair`` (no track or no
 detection: the association and the Kalman update are skipped), ``one_pair`` (one track and one detection: the small
 update), ``more`` (the rest); ``no_obstacle`` (no sector reads an obstacle); ``axis_unknown`` (an axis of the origin
 not fixed yet: the wall signatures are looked at), ``wall_candidate`` (and a wall on such an axis has its nearest

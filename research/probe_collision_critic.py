@@ -80,6 +80,7 @@ def collect(frames: int, horizon: int, stack: int, eps: float, seed: int, n: int
                        scenario="mixed", mode="training")
     world = env.unwrapped.world
     pol = make_planner("track", "mixed")
+    front = pol.tracker(NUM_HEADINGS)                  # the planner's own batched tracker (16 sectors)
     obs, _ = env.reset(seed=seed * 100_000)
     state = pol.reset_state(pol.initial_state(n), np.ones(n, dtype=bool))
     hist = History(n, stack)
@@ -92,9 +93,11 @@ def collect(frames: int, horizon: int, stack: int, eps: float, seed: int, n: int
         y = heading_clear(world, horizon)
         keep = ~skip
         feats.append(f[keep])
+        # the teacher's clearance of each heading at this frame (metres, clipped and scaled): what act's tracker
+        # computes from this frame before it picks (observe leaves the state as it was)
+        clear, _ = front.observe(obs, state)
+        yt = np.clip(clear, -CLIP, CLIP).astype(np.float32) / CLIP
         a, state = pol.act(obs, state)
-        # the teacher's clearance of each heading at this frame (metres, clipped and scaled)
-        yt = np.stack([np.clip(e.clear, -CLIP, CLIP) for e in state.envs]).astype(np.float32) / CLIP
         labels.append(y[keep])
         teacher.append(yt[keep])
         coin = rng.random(n) < eps

@@ -24,7 +24,9 @@ import numpy as np
 
 from uavnav.eval.runner import run_episodes
 from uavnav.planners import make_planner
+from uavnav.planners.tracker import take
 from uavnav.sim.lookahead import heading_clear
+from uavnav.sim.sensors import num_sectors_of
 
 
 class Logged:
@@ -48,11 +50,14 @@ class Logged:
             if frames and frames[-1]["hit"] is None:
                 frames[-1]["hit"] = world.last_hit_nm[i].copy()
         truth = heading_clear(world, 3)
+        rows = np.arange(len(obs)) if active is None else np.flatnonzero(np.asarray(active, dtype=bool)[:len(obs)])
+        # the clearances act's tracker computes from this frame before it picks (observe leaves the state as it was)
+        clear = (self.p.tracker(num_sectors_of(obs)).observe(obs[rows], take(state, rows))[0] if len(rows)
+                 else np.zeros((0, 16)))
         a, state = self.p.act(obs, state, explore, world=None, active=active)
-        rows = range(len(obs)) if active is None else np.flatnonzero(active)
-        for i in rows:
+        for c, i in zip(clear, rows):
             self.log[int(i)].append(dict(
-                clear=state.envs[i].clear.copy(), truth=truth[i].copy(), a=int(a[i]),
+                clear=c, truth=truth[i].copy(), a=int(a[i]),
                 dist=np.hypot(*(world.obs_pos_nm2[i] - world.uav_pos_n2[i]).T), hit=None))
         return a, state
 

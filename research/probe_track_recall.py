@@ -17,7 +17,9 @@ import numpy as np
 
 import uavnav  # noqa: F401
 from uavnav.planners import make_planner
+from uavnav.planners.track import pick_heading
 from uavnav.sim.lookahead import heading_clear
+from uavnav.sim.world import UNIT_HEADINGS
 
 
 def main() -> None:
@@ -27,6 +29,7 @@ def main() -> None:
                        scenario="mixed", mode="training")
     world = env.unwrapped.world
     pol = make_planner("track", "mixed")
+    front = pol.tracker(16)                             # the planner's batched tracker: observe, then predict
     obs, _ = env.reset(seed=777)
     state = pol.reset_state(pol.initial_state(n), np.ones(n, bool))
     rng = np.random.default_rng(0)
@@ -34,15 +37,15 @@ def main() -> None:
     skip = np.zeros(n, bool)                            # next_step autoreset: this step only resets
     for _ in range(600):
         labels = {h: heading_clear(world, h) for h in counts}
-        clear = pol.clearances(obs, state)                          # this frame's, before any heading is flown
-        off = pol.target.target_offset(obs, state.offset)
+        clear, mid = front.observe(obs, state)                      # this frame's, before any heading is flown
+        off = pol.target.target_offset(obs, state["offset"])
         want = np.arctan2(off[:, 1], off[:, 0]) / (2 * np.pi) * 16
-        flown = np.array([pol._pick(c, w, e.last) for c, w, e in zip(clear, want, state.envs)])
+        flown = pick_heading(clear, want, state["last"])
         flown = np.where(rng.random(n) < 0.2, rng.integers(0, 16, n), flown)
         for h, y in labels.items():
             y, unsafe_pred = y[~skip], clear[~skip] <= 0
             counts[h] += [(unsafe_pred & ~y).sum(), (~y).sum(), (unsafe_pred & y).sum(), y.sum()]
-        state = pol.advance(obs, state, flown)
+        state = {**front.predict(mid, flown), "offset": off - pol.uav_speed * UNIT_HEADINGS[flown], "last": flown}
         obs, _, term, trunc, _ = env.step(flown)
         if skip.any():
             state = pol.reset_state(state, skip)

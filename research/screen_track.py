@@ -5,11 +5,15 @@ is the planner as shipped. Every variant flies the same episodes (``--episodes``
 ``--seeds``), so differences are paired; the output also gives each variant's successes gained and lost
 against the first variant.
 
-    python research/screen_track.py --seeds 5 6 --episodes 300 defaults wide:widen=3 'fast:speeds=(25,);hyp_sigma=1'
+    python research/screen_track.py --seeds 5 6 --episodes 300 defaults wide:widen=3 'wider:widen=3;widen_cap=12'
     python research/screen_track.py --scenario fast --speed 40 --seeds 5 --episodes 300 defaults
     python research/screen_track.py --json ...      (one JSON line per variant)
 
 Prints, per variant: SR pooled and per seed, collisions per episode, and the paired gains / losses.
+
+The four options docs/reconstruction.md (section 6) screens beside the defaults (``bearing='interval'``,
+``speeds`` with ``hyp_sigma``, ``fallback``, ``boxed``) were measured with the per-world tracker of commit dbe82e4
+and are not in the product (none beat the defaults): those variants run on a checkout of that commit.
 """
 
 from __future__ import annotations
@@ -52,8 +56,14 @@ def main() -> None:
     args = ap.parse_args()
     overrides = {} if args.speed is None else {"obstacle_speed": args.speed}
     first = None
-    for text in args.variants:
-        name, kw = parse_variant(text)
+    variants = [parse_variant(text) for text in args.variants]
+    for name, kw in variants:
+        try:
+            make_planner("track", args.scenario, **kw)
+        except (TypeError, ValueError) as e:
+            raise SystemExit(f"variant {name!r}: {e} (the options the per-world tracker had, bearing, speeds, "
+                             "hyp_sigma, fallback and boxed, run on a checkout of commit dbe82e4)") from None
+    for name, kw in variants:
         t0 = time.perf_counter()
         ok, col, per_seed = [], [], {}
         for seed in args.seeds:
