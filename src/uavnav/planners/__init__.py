@@ -39,9 +39,11 @@ def make_planner(name: str, scenario: str | Scenario = "mixed", **kwargs: Any) -
         return APFPlanner(diagonal=s.diagonal, uav_speed=s.uav_speed, sensor_range=s.sensor_range,
                           uav_radius=s.uav_radius, **kwargs)
     if name == "track":
-        return TrackPlanner(diagonal=s.diagonal, uav_speed=s.uav_speed, uav_radius=s.uav_radius,
-                            obstacle_radius=s.obstacle_radius, size=s.size, sensor_range=s.sensor_range,
-                            drift_std=s.drift_std, **kwargs)
+        p = TrackPlanner(diagonal=s.diagonal, uav_speed=s.uav_speed, uav_radius=s.uav_radius,
+                         obstacle_radius=s.obstacle_radius, size=s.size, sensor_range=s.sensor_range,
+                         drift_std=s.drift_std, **kwargs)
+        p.tracker(s.num_sectors)            # its graphs loaded now, as an agent's are when it is built
+        return p
     if name == "vo":
         return VOPlanner(diagonal=s.diagonal, uav_speed=s.uav_speed, uav_radius=s.uav_radius, size=s.size,
                          **kwargs)

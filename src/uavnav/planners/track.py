@@ -138,7 +138,12 @@ class TrackPlanner:
         rows = np.arange(n) if active is None else np.flatnonzero(np.asarray(active, dtype=bool)[:n])
         a = np.zeros(n, dtype=np.int64)
         nxt = dict(state)
-        if len(rows):
+        if len(rows) == n:                      # every row flies: no rows to take out and put back
+            front = self.tracker(num_sectors_of(x))
+            clear, mid = front.observe(x, state)
+            a = pick_heading(clear, want, state["last"])
+            nxt.update(front.predict(mid, a), last=a)
+        elif len(rows):
             front = self.tracker(num_sectors_of(x))
             clear, mid = front.observe(x[rows], take(state, rows))
             a[rows] = pick_heading(clear, want[rows], state["last"][rows])

@@ -25,7 +25,7 @@ key            shape            dtype     meaning
 
 Every row is computed on its own (the graph's only cross-row quantity is how many slots the batch uses, and an
 empty slot changes no row's result), so a world flies the same whether it is batched with others or alone.
-Batching is what makes it fast: one call costs about the same for 1 world as for 16 (``research/bench_tracker.py``).
+Batching is what makes it fast: most of a call's cost is per call, not per world (README.md, "Speed").
 """
 
 from __future__ import annotations
