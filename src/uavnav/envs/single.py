@@ -94,7 +94,7 @@ class AirspaceEnv(gym.Env):
             raise RuntimeError("the episode has ended (or never started): call reset() first")
         a = check_actions(action, 1)
         obs, reward, term, trunc, info_n = self.core.step(a)
-        info: dict[str, Any] = {k: _scalar(v[0]) for k, v in info_n.items()}
+        info: dict[str, Any] = {k: python_scalar(v[0]) for k, v in info_n.items()}
         terminated, truncated = bool(term[0]), bool(trunc[0])
         if terminated or truncated:
             info["episode_metrics"] = metrics_of(self.core.episode_metrics(), 0)
@@ -139,7 +139,8 @@ class AirspaceEnv(gym.Env):
             self._window = None
 
 
-def _scalar(v: Any) -> Any:
+def python_scalar(v: Any) -> Any:
+    """A numpy scalar as the Python bool, int or float it holds (anything else as it is): an info value."""
     if isinstance(v, np.bool_):
         return bool(v)
     if isinstance(v, np.integer):

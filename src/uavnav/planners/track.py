@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from uavnav.planners.greedy import GreedyPlanner
-from uavnav.planners.tracker import blank_tracks, put, take
+from uavnav.planners.tracker import blank_rows, blank_tracks, put, take
 from uavnav.sim.sensors import num_sectors_of
 from uavnav.sim.world import NUM_HEADINGS, UNIT_HEADINGS
 
@@ -123,9 +123,7 @@ class TrackPlanner:
 
     def reset_state(self, state: dict[str, np.ndarray], mask_n: np.ndarray) -> dict[str, np.ndarray]:
         """A copy of ``state`` with the worlds where ``mask_n`` is True back at an episode start."""
-        mask = np.asarray(mask_n, dtype=bool)
-        blank = self.initial_state(len(mask))
-        return {k: np.where(mask.reshape((-1,) + (1,) * (v.ndim - 1)), blank[k], v) for k, v in state.items()}
+        return blank_rows(state, mask_n, self.initial_state(len(mask_n)))
 
     def act(self, obs: np.ndarray, state: dict[str, np.ndarray], explore: bool = False, world: Any = None,
             active: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -138,16 +136,13 @@ class TrackPlanner:
         rows = np.arange(n) if active is None else np.flatnonzero(np.asarray(active, dtype=bool)[:n])
         a = np.zeros(n, dtype=np.int64)
         nxt = dict(state)
-        if len(rows) == n:                      # every row flies: no rows to take out and put back
+        if len(rows):
             front = self.tracker(num_sectors_of(x))
-            clear, mid = front.observe(x, state)
-            a = pick_heading(clear, want, state["last"])
-            nxt.update(front.predict(mid, a), last=a)
-        elif len(rows):
-            front = self.tracker(num_sectors_of(x))
-            clear, mid = front.observe(x[rows], take(state, rows))
+            every = len(rows) == n                      # then no rows to take out and put back
+            clear, mid = front.observe(x if every else x[rows], state if every else take(state, rows))
             a[rows] = pick_heading(clear, want[rows], state["last"][rows])
-            nxt.update(put(state, rows, front.predict(mid, a[rows])))
+            tracks = front.predict(mid, a[rows])
+            nxt.update(tracks if every else put(state, rows, tracks))
             nxt["last"] = state["last"].copy()
             nxt["last"][rows] = a[rows]
         nxt["offset"] = off - self.uav_speed * UNIT_HEADINGS[a]

@@ -187,9 +187,8 @@ class Tracker:
 
     def reset(self, state: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarray]:
         """A copy of ``state`` with the rows where ``mask`` (N,) is True at the episode start."""
-        mask = np.asarray(mask, dtype=bool)
         blank = blank_tracks(len(mask), self.max_tracks)
-        return {k: np.where(mask.reshape((-1,) + (1,) * (state[k].ndim - 1)), blank[k], state[k]) for k in STATE_KEYS}
+        return blank_rows({k: state[k] for k in STATE_KEYS}, mask, blank)
 
     def observe(self, obs: np.ndarray, state: dict[str, np.ndarray]) -> tuple[np.ndarray, Mid]:
         """(clear (N, 16), mid): every heading's worst predicted clearance in metres after taking in the frame
@@ -224,6 +223,12 @@ def blank_tracks(n: int, max_tracks: int) -> dict[str, np.ndarray]:
     t = int(max_tracks)
     return {"trk_pos": np.zeros((n, 2)), "trk_origin": np.full((n, 2), np.nan), "trk_x": np.zeros((n, t, 4)),
             "trk_p": np.zeros((n, t, 4, 4)), "trk_misses": np.full((n, t), -1, dtype=np.int64)}
+
+
+def blank_rows(state: dict[str, np.ndarray], mask: np.ndarray, blank: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A copy of ``state`` (arrays with one row per world) with ``blank``'s rows where ``mask`` (N,) is True."""
+    mask = np.asarray(mask, dtype=bool)
+    return {k: np.where(mask.reshape((-1,) + (1,) * (v.ndim - 1)), blank[k], v) for k, v in state.items()}
 
 
 def take(state: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:

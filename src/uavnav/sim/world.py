@@ -33,6 +33,12 @@ MUTATION_STEPS = 3
 """A heading change of more than 45 degrees (>= 3 of the 22.5-degree steps) is a mutation."""
 
 
+def heading_towards(start: np.ndarray, target: np.ndarray) -> float:
+    """The heading (radians) of the 16 nearest the bearing from ``start`` to ``target`` (an episode's first)."""
+    b = math.atan2(target[1] - start[1], target[0] - start[0])
+    return float(HEADINGS[int(round(b / (2 * math.pi) * NUM_HEADINGS)) % NUM_HEADINGS])
+
+
 def segment_closest_approach(d0: np.ndarray, dv: np.ndarray) -> np.ndarray:
     """Min over t in [0, 1] of |d0 + t dv| (vectors on the last axis of size 2)."""
     vv = np.einsum("...i,...i->...", dv, dv)
@@ -109,7 +115,7 @@ class World:
             self._reset_one(int(i))
 
     def _reset_one(self, i: int) -> None:
-        s, rng = self.scenario, self.rngs[i]
+        rng = self.rngs[i]
         for _ in range(START_REDRAWS):
             start, target = self._draw_start_target(rng)
             obstacles = self._draw_obstacles(rng, start, target)
@@ -119,22 +125,15 @@ class World:
             raise RuntimeError("could not place obstacles; the spawn clearances leave no room")
         self.uav_pos_n2[i] = start
         self.target_pos_n2[i] = target
-        b = math.atan2(target[1] - start[1], target[0] - start[0])
-        k0 = int(round(b / (2 * math.pi) * NUM_HEADINGS)) % NUM_HEADINGS
-        self.uav_heading_n[i] = HEADINGS[k0]
+        self.uav_heading_n[i] = heading_towards(start, target)
         self.last_action_n[i] = -1
         self.obs_pos_nm2[i] = obstacles
-        self.obs_heading_nm[i] = rng.uniform(-math.pi, math.pi, self.m)
-        self.obs_vel_nm2[i] = self.obstacle_speed_m[:, None] * np.stack(
-            [np.cos(self.obs_heading_nm[i]), np.sin(self.obs_heading_nm[i])], axis=1)
-        if s.motion == "random_drift" and s.drift_std > 0:
-            self.drift_ntm[i] = rng.normal(0.0, s.drift_std, (self.max_frames, self.m))
-        else:
-            self.drift_ntm[i] = 0.0
-        if self.sensor_noise_nt16 is not None:
-            self.sensor_noise_nt16[i] = rng.normal(0.0, s.sensor_noise_std, self.sensor_noise_nt16.shape[1:])
-        if self.sensor_drop_nt16 is not None:
-            self.sensor_drop_nt16[i] = rng.random(self.sensor_drop_nt16.shape[1:]) < s.sensor_dropout
+        self.obs_heading_nm[i], self.obs_vel_nm2[i], self.drift_ntm[i] = self._draw_motion(rng)
+        noise, drop = self._draw_sensor_tape(rng, self.sensor_noise_nt16, self.sensor_drop_nt16)
+        if noise is not None:
+            self.sensor_noise_nt16[i] = noise
+        if drop is not None:
+            self.sensor_drop_nt16[i] = drop
         self.frame_n[i] = 0
         self.collisions_n[i] = 0
         self.mutations_n[i] = 0
@@ -166,19 +165,42 @@ class World:
 
     def _draw_obstacles(self, rng: np.random.Generator, start: np.ndarray, target: np.ndarray) -> np.ndarray | None:
         """The obstacles' start centres (M, 2), or None where this start and target leave them no room (huge
-        obstacles: their centres' square can lie inside a spawn clearance); the caller then draws another pair."""
+        obstacles: their centres' square can lie inside a spawn clearance); the caller then draws another pair.
+        ``start`` and ``target`` may be (K, 2): the centres then keep their clearances from every one of them."""
         s = self.scenario
         r = s.obstacle_radius
+        starts, targets = np.atleast_2d(start), np.atleast_2d(target)
         out = np.zeros((0, 2))
         for _ in range(10_000):
             if len(out) >= self.m:
                 break
             c = rng.uniform(r, s.size - r, (4 * self.m + 8, 2))
-            ok = (np.hypot(*(c - start).T) >= s.spawn_clear_start) & (np.hypot(*(c - target).T) >= s.spawn_clear_target)
-            out = np.concatenate([out, c[ok]])
+            d_start = np.hypot(*(c[:, None, :] - starts[None]).transpose(2, 0, 1)).min(axis=1)
+            d_target = np.hypot(*(c[:, None, :] - targets[None]).transpose(2, 0, 1)).min(axis=1)
+            out = np.concatenate([out, c[(d_start >= s.spawn_clear_start) & (d_target >= s.spawn_clear_target)]])
         if len(out) < self.m:
             return None
         return out[: self.m].copy()
+
+    def _draw_motion(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """An episode's obstacle headings (M,), velocities (M, 2) and drift tape (T, M) (zeros without drift)."""
+        s = self.scenario
+        heading = rng.uniform(-math.pi, math.pi, self.m)
+        vel = self.obstacle_speed_m[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+        if s.motion == "random_drift" and s.drift_std > 0:
+            drift = rng.normal(0.0, s.drift_std, (self.max_frames, self.m))
+        else:
+            drift = np.zeros((self.max_frames, self.m))
+        return heading, vel, drift
+
+    def _draw_sensor_tape(self, rng: np.random.Generator, noise_like: np.ndarray | None,
+                          drop_like: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """An episode's sensor noise and dropout tapes, shaped like one row of ``noise_like`` / ``drop_like`` (None
+        where the scenario has none)."""
+        s = self.scenario
+        noise = None if noise_like is None else rng.normal(0.0, s.sensor_noise_std, noise_like.shape[1:])
+        drop = None if drop_like is None else rng.random(drop_like.shape[1:]) < s.sensor_dropout
+        return noise, drop
 
     # ------------------------------------------------------------------- step
     def step(self, actions_n: np.ndarray) -> StepEvents:

@@ -16,7 +16,7 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from uavnav.envs.core import check_actions
-from uavnav.envs.single import observation_space
+from uavnav.envs.single import observation_space, python_scalar
 from uavnav.sim.scenarios import MODES, Scenario, check_choice, make_scenario
 from uavnav.sim.world import NUM_HEADINGS
 from uavnav.swarm.core import SwarmAirspace, metrics_of
@@ -136,7 +136,7 @@ class SwarmParallelEnv(ParallelEnv):
             out_obs[agent] = obs[0, u]
             rewards[agent] = float(reward[0, u])
             terminations[agent], truncations[agent] = bool(term[0, u]), bool(trunc[0, u])
-            infos[agent] = {k: _scalar(v[0, u]) for k, v in info.items() if k != "acted"}
+            infos[agent] = {k: python_scalar(v[0, u]) for k, v in info.items() if k != "acted"}
             if term[0, u] or trunc[0, u]:
                 infos[agent]["episode_metrics"] = metrics_of(metrics, 0, u)
         self._share_sensing(infos)
@@ -154,13 +154,3 @@ class SwarmParallelEnv(ParallelEnv):
 
     def close(self) -> None:
         pass
-
-
-def _scalar(v: Any) -> Any:
-    if isinstance(v, np.bool_):
-        return bool(v)
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.floating):
-        return float(v)
-    return v

@@ -28,7 +28,15 @@ import numpy as np
 
 from uavnav.sim import sensors
 from uavnav.sim.scenarios import MODES, Scenario, check_choice
-from uavnav.sim.world import HEADINGS, MUTATION_STEPS, NUM_HEADINGS, START_REDRAWS, UNIT_HEADINGS, World
+from uavnav.sim.world import (
+    HEADINGS,
+    MUTATION_STEPS,
+    NUM_HEADINGS,
+    START_REDRAWS,
+    UNIT_HEADINGS,
+    World,
+    heading_towards,
+)
 from uavnav.sim.world import segment_closest_approach as closest_approach
 
 PLACE_TRIES = 1000
@@ -134,32 +142,25 @@ class SwarmWorld:
             self._reset_one(int(i))
 
     def _reset_one(self, i: int) -> None:
-        s, rng = self.scenario, self.rngs[i]
+        rng = self.rngs[i]
         for _ in range(START_REDRAWS):
             starts, targets = self._draw_starts_targets(rng)
-            obstacles = self._draw_obstacles(rng, starts, targets)
+            obstacles = self._placer._draw_obstacles(rng, starts, targets)
             if obstacles is not None:
                 break
         else:
             raise RuntimeError("could not place obstacles; the spawn clearances leave no room")
         self.uav_pos_en2[i] = starts
         self.target_pos_en2[i] = targets
-        for u in range(self.n):
-            b = math.atan2(targets[u, 1] - starts[u, 1], targets[u, 0] - starts[u, 0])
-            self.uav_heading_en[i, u] = HEADINGS[int(round(b / (2 * math.pi) * NUM_HEADINGS)) % NUM_HEADINGS]
+        self.uav_heading_en[i] = [heading_towards(a, b) for a, b in zip(starts, targets)]
         self.last_action_en[i] = -1
         self.obs_pos_em2[i] = obstacles
-        self.obs_heading_em[i] = rng.uniform(-math.pi, math.pi, self.m)
-        self.obs_vel_em2[i] = self.obstacle_speed_m[:, None] * np.stack(
-            [np.cos(self.obs_heading_em[i]), np.sin(self.obs_heading_em[i])], axis=1)
-        if s.motion == "random_drift" and s.drift_std > 0:
-            self.drift_etm[i] = rng.normal(0.0, s.drift_std, (self.max_frames, self.m))
-        else:
-            self.drift_etm[i] = 0.0
-        if self.sensor_noise_ents is not None:
-            self.sensor_noise_ents[i] = rng.normal(0.0, s.sensor_noise_std, self.sensor_noise_ents.shape[1:])
-        if self.sensor_drop_ents is not None:
-            self.sensor_drop_ents[i] = rng.random(self.sensor_drop_ents.shape[1:]) < s.sensor_dropout
+        self.obs_heading_em[i], self.obs_vel_em2[i], self.drift_etm[i] = self._placer._draw_motion(rng)
+        noise, drop = self._placer._draw_sensor_tape(rng, self.sensor_noise_ents, self.sensor_drop_ents)
+        if noise is not None:
+            self.sensor_noise_ents[i] = noise
+        if drop is not None:
+            self.sensor_drop_ents[i] = drop
         self.frame_e[i] = 0
         for arr in (self.collisions_en, self.uav_collisions_en, self.mutations_en, self.path_length_en,
                     self.reached_en, self.frames_en):
@@ -180,24 +181,6 @@ class SwarmWorld:
                 raise ValueError(f"num_uavs={self.n} is too many to place: UAV {u} found no start and target "
                                  f"{self.separation:g} m from the others' in {PLACE_TRIES} draws")
         return starts, targets
-
-    def _draw_obstacles(self, rng: np.random.Generator, starts: np.ndarray, targets: np.ndarray) -> np.ndarray | None:
-        """The obstacles' start centres (M, 2) clear of every start and target, or None where they find no room
-        (the single world's draw, with its clearances from every UAV's start and target)."""
-        s = self.scenario
-        r = s.obstacle_radius
-        out = np.zeros((0, 2))
-        for _ in range(10_000):
-            if len(out) >= self.m:
-                break
-            c = rng.uniform(r, s.size - r, (4 * self.m + 8, 2))
-            d_start = np.hypot(*(c[:, None, :] - starts[None]).transpose(2, 0, 1)).min(axis=1)
-            d_target = np.hypot(*(c[:, None, :] - targets[None]).transpose(2, 0, 1)).min(axis=1)
-            ok = (d_start >= s.spawn_clear_start) & (d_target >= s.spawn_clear_target)
-            out = np.concatenate([out, c[ok]])
-        if len(out) < self.m:
-            return None
-        return out[: self.m].copy()
 
     # ------------------------------------------------------------------- step
     def step(self, actions_en: np.ndarray) -> SwarmEvents:
