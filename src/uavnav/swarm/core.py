@@ -12,6 +12,11 @@ PettingZoo face (:mod:`uavnav.swarm.parallel`, one world). Per UAV, everything i
   collision; all UAVs still flying at the frame limit are truncated. A UAV that ended leaves the episode: it is
   no longer a body and its rows read reward 0, terminated = truncated = False from then on (``info["acted"]``
   tells which rows flew this frame). Validation mode counts collisions and flies on, as the single env does.
+- with ``share_range`` set (metres, ``inf`` = all), each step's info also holds the echoes the other UAVs sensed
+  one frame earlier (:mod:`uavnav.swarm.sharing`): the echoes sensed after frame t (or at the reset, frame 0) are
+  delivered in the info of step t + 1 as ``shared_points`` (E, N, M, 2), relative to the receiver's position after
+  step t + 1, ``shared_spread`` (E, N, M) and ``shared_valid`` (E, N, M), to the UAVs that flew step t + 1. A reset
+  delivers none. With ``share_range=None`` (the default) the info has no such keys and nothing is computed.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import numpy as np
 
 from uavnav.envs.core import check_actions
 from uavnav.sim.scenarios import Scenario
+from uavnav.swarm.sharing import SharedEchoes, check_share_range, delay, no_echoes, shared_echoes
 from uavnav.swarm.world import SwarmWorld
 
 METRIC_KEYS = ("collisions", "uav_collisions", "path_length", "mutations", "reached", "success", "frames")
@@ -35,11 +41,16 @@ STEP_INFO_KEYS = ("collision", "reached", "out_of_bounds", "target_visible", "d_
 class SwarmAirspace:
     """E episodes of one scenario with N UAVs each: world + sensors + rewards + ends + indicators."""
 
-    def __init__(self, scenario: Scenario, num_envs: int = 1, num_uavs: int = 1, mode: str = "training") -> None:
+    def __init__(self, scenario: Scenario, num_envs: int = 1, num_uavs: int = 1, mode: str = "training",
+                 share_range: float | None = None) -> None:
+        self.share_range = check_share_range(share_range)
         self.world = SwarmWorld(scenario, num_envs, num_uavs, mode)
         self.scenario, self.mode = scenario, mode
         self.num_envs, self.num_uavs = self.world.e, self.world.n
         self.max_frames = self.world.max_frames
+        self._pending = no_echoes(self.num_envs, self.num_uavs, scenario.num_sectors)
+        """The echoes sensed after the last frame, relative to the receivers at ``_sent_from`` (delivered next)."""
+        self._sent_from = np.zeros((self.num_envs, self.num_uavs, 2))
 
     @property
     def active(self) -> np.ndarray:
@@ -62,7 +73,23 @@ class SwarmAirspace:
         """Start new episodes in worlds ``indices``; returns their observations (len(indices), N, S + 2)."""
         idx = np.asarray(indices, dtype=np.int64)
         self.world.reset(idx)
-        return self.world.observe(rows=idx)
+        obs = self.world.observe(rows=idx)
+        if self.share_range is not None:
+            sent = shared_echoes(self.world, obs[..., :self.scenario.num_sectors], self.share_range, rows=idx)
+            for mine, new in zip((self._pending.points, self._pending.spread, self._pending.valid),
+                                 (sent.points, sent.spread, sent.valid)):
+                mine[idx] = new
+            self._sent_from[idx] = self.world.uav_pos_en2[idx]
+        return obs
+
+    def _share(self, obs: np.ndarray, acted: np.ndarray) -> SharedEchoes:
+        """The echoes delivered in this step's info (sensed after the previous frame, for the UAVs that flew this
+        one), and this frame's echoes kept for the next step (while ``world.active_en`` is still ``acted``)."""
+        w = self.world
+        out = delay(self._pending, self._sent_from, w.uav_pos_en2, acted)
+        self._pending = shared_echoes(w, obs[..., :self.scenario.num_sectors], self.share_range)
+        self._sent_from = w.uav_pos_en2.copy()
+        return out
 
     def observe(self) -> np.ndarray:
         """Current (E, N, S + 2) observations."""
@@ -91,8 +118,8 @@ class SwarmAirspace:
         ends = collision | ev.reached | ev.out_of_bounds if self.mode == "training" else ev.reached | ev.out_of_bounds
         terminated = ends & acted
         truncated = acted & ~terminated & (w.frame_e[:, None] >= self.max_frames)
+        shared = None if self.share_range is None else self._share(obs, acted)
         w.active_en = acted & ~(terminated | truncated)
-        # shared sensing (share_range) will attach here: each UAV's echoes of this frame, sent to the others
         info = {
             "acted": acted, "collision": collision, "collisions_in_frame": ev.collisions,
             "uav_collision": ev.uav_collisions > 0, "uav_collisions_in_frame": ev.uav_collisions,
@@ -100,6 +127,8 @@ class SwarmAirspace:
             "d_min": d_min, "d_obstacle": d_obstacle, "d_uav": d_uav, "d_target": d_target,
             "reward_avoid": np.where(acted, reward_avoid, 0.0), "reward_acquire": np.where(acted, reward_acquire, 0.0),
         }
+        if shared is not None:
+            info.update(shared_points=shared.points, shared_spread=shared.spread, shared_valid=shared.valid)
         return obs, np.where(acted, reward_avoid + reward_acquire, 0.0), terminated, truncated, info
 
     def episode_metrics(self) -> dict[str, np.ndarray]:

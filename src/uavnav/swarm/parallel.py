@@ -7,8 +7,6 @@ agent whose episode ends (terminated or truncated) is then removed from ``env.ag
 
 from __future__ import annotations
 
-import math
-import numbers
 from typing import Any
 
 import gymnasium as gym
@@ -20,18 +18,9 @@ from uavnav.envs.single import observation_space, python_scalar
 from uavnav.sim.scenarios import MODES, Scenario, check_choice, make_scenario
 from uavnav.sim.world import NUM_HEADINGS
 from uavnav.swarm.core import SwarmAirspace, metrics_of
+from uavnav.swarm.sharing import SHARED_INFO_KEYS, check_share_range
 
-
-def check_share_range(share_range: Any) -> float | None:
-    """``share_range`` as a float (metres, ``inf`` = all) or None (no sharing); ValueError naming it otherwise."""
-    if share_range is None:
-        return None
-    if isinstance(share_range, (bool, np.bool_)) or not isinstance(share_range, numbers.Real):
-        raise ValueError(f"share_range must be None, a number of metres >= 0 or inf, got {share_range!r}")
-    v = float(share_range)
-    if math.isnan(v) or v < 0:
-        raise ValueError(f"share_range must be None, a number of metres >= 0 or inf, got {share_range!r}")
-    return v
+__all__ = ["SwarmParallelEnv", "agent_name", "check_share_range"]
 
 
 def agent_name(u: int) -> str:
@@ -46,8 +35,9 @@ class SwarmParallelEnv(ParallelEnv):
         scenario: preset name, a path to a TOML file, or a Scenario.
         num_uavs: UAVs in the airspace (>= 1; 1 flies exactly as ``uavnav/Airspace-v0``).
         mode: 'training' (a collision ends that UAV's episode) or 'validation' (collisions are counted only).
-        share_range: metres within which UAVs will share their echoes (None = no sharing, inf = all); validated and
-            kept in ``self.share_range``; the observations do not use it yet.
+        share_range: metres within which UAVs share their echoes (None = no sharing, inf = all): each agent's info
+            then holds ``shared_points`` (M, 2), ``shared_spread`` (M,), ``shared_valid`` (M,), the other UAVs'
+            echoes of the previous frame (:mod:`uavnav.swarm.sharing`; none at the reset).
         **overrides: any Scenario field, validated.
     """
 
@@ -58,7 +48,7 @@ class SwarmParallelEnv(ParallelEnv):
         check_choice("mode", mode, MODES)
         self.scenario = make_scenario(scenario, **overrides)
         self.share_range = check_share_range(share_range)
-        self.core = SwarmAirspace(self.scenario, 1, num_uavs, mode)
+        self.core = SwarmAirspace(self.scenario, 1, num_uavs, mode, share_range=self.share_range)
         self.mode, self.num_uavs, self.render_mode = mode, self.core.num_uavs, None
         self.possible_agents = [agent_name(u) for u in range(self.num_uavs)]
         self.agents: list[str] = []
@@ -101,6 +91,11 @@ class SwarmParallelEnv(ParallelEnv):
         infos = {a: {"target_visible": bool(vis[0, u]), "d_target": float(d_target[0, u]),
                      "d_min": float(d_min[0, u]), "d_obstacle": float(d_obstacle[0, u]), "d_uav": float(d_uav[0, u])}
                  for u, a in enumerate(self.agents)}
+        if self.share_range is not None:
+            m = (self.num_uavs - 1) * self.scenario.num_sectors
+            for info in infos.values():
+                info.update(shared_points=np.full((m, 2), np.nan), shared_spread=np.full(m, np.nan),
+                            shared_valid=np.zeros(m, dtype=bool))
         return {a: obs[u].copy() for u, a in enumerate(self.agents)}, infos
 
     def _actions(self, actions: Any) -> np.ndarray:
@@ -136,17 +131,13 @@ class SwarmParallelEnv(ParallelEnv):
             out_obs[agent] = obs[0, u]
             rewards[agent] = float(reward[0, u])
             terminations[agent], truncations[agent] = bool(term[0, u]), bool(trunc[0, u])
-            infos[agent] = {k: python_scalar(v[0, u]) for k, v in info.items() if k != "acted"}
+            infos[agent] = {k: python_scalar(v[0, u]) for k, v in info.items()
+                            if k != "acted" and k not in SHARED_INFO_KEYS}
+            infos[agent].update({k: info[k][0, u].copy() for k in SHARED_INFO_KEYS if k in info})
             if term[0, u] or trunc[0, u]:
                 infos[agent]["episode_metrics"] = metrics_of(metrics, 0, u)
-        self._share_sensing(infos)
         self.agents = [agent for agent in flying if not (terminations[agent] or truncations[agent])]
         return out_obs, rewards, terminations, truncations, infos
-
-    def _share_sensing(self, infos: dict[str, dict]) -> None:
-        """Where shared sensing attaches: with ``share_range`` set, each UAV will receive here the other UAVs'
-        echoes of the previous frame (from the senders within ``share_range``) in its info. Not built yet: with
-        any ``share_range`` the UAVs sense alone."""
 
     def snapshot(self) -> dict:
         """Read-only ground truth of the airspace (:meth:`uavnav.swarm.world.SwarmWorld.snapshot`)."""
