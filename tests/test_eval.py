@@ -199,6 +199,27 @@ def test_a_rendered_episode_is_the_runners_episode():
     for k in ("collisions", "path_length", "mutations", "reached", "success", "frames"):
         assert ep[k] == m[k], k
 
+    late = list(fly_rendered(rendered_env("mixed", "validation"), g, eval_seed(5, 1), draw_from=len(flown) - 3))
+    assert [f.image is None for f in late] == [True] * (len(flown) - 3) + [False] * 3
+    for a, b in zip(flown[-3:], late[-3:]):
+        assert np.array_equal(a.image, b.image)         # the same frames, drawn or not before
+
+
+def test_a_gif_keeps_every_frame_and_its_colours(tmp_path):
+    import imageio.v2 as imageio
+
+    from uavnav.sim.render import save_animation
+
+    g = make_planner("greedy", "mixed")
+    frames = [f.image for f in fly_rendered(rendered_env("mixed", "validation"), g, eval_seed(5, 1))][:40]
+    back = imageio.mimread(save_animation(frames, tmp_path / "a.gif", fps=10))
+    assert len(back) == len(frames)
+    for a, b in zip(frames[::13], back[::13]):
+        err = np.abs(a.astype(int) - np.asarray(b)[..., :3].astype(int))
+        assert np.mean(err) < 2.0 and np.quantile(err, 0.999) < 40     # one shared palette, no dithering noise
+    with pytest.raises(ValueError, match="frame"):
+        save_animation([], tmp_path / "b.gif")
+
 
 # -------------------------------------------------------------------- CLI
 def _last_json(capsys):

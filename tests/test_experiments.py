@@ -110,6 +110,19 @@ def test_local_and_ray_executors_agree_and_finished_jobs_are_not_redone(tmp_path
     assert all(Path(j["result"]).stat().st_mtime_ns == stamps[j["result"]] for j in evals_a)
 
 
+def test_batches_of_jobs_share_one_pool_of_workers(tmp_path):
+    exp = _planner_exp()
+    _, first = jobs.plan(exp, tmp_path / "a")
+    _, second = jobs.plan(exp, tmp_path / "b")
+    broken = dict(first[0], policy="no-such-planner")
+    with pytest.raises(executors.JobsFailed, match="1 job"):
+        list(executors.run([broken, first[1]], "local", workers=2))
+    pool = executors._POOLS[2]
+    assert len(list(executors.run(second, "local", workers=2))) == 2 and executors._POOLS[2] is pool
+    executors.shutdown_pools()
+    assert not executors._POOLS
+
+
 def test_a_killed_run_keeps_finished_results(tmp_path):
     exp = _planner_exp()
     _, evals = jobs.plan(exp, tmp_path)

@@ -146,8 +146,8 @@ def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snaps
 class RenderedFrame(NamedTuple):
     """One frame of :func:`fly_rendered`: the drawing, the step's info and how the episode stands."""
 
-    image: np.ndarray
-    """(H, W, 3) uint8, ``env.render()``."""
+    image: np.ndarray | None
+    """(H, W, 3) uint8, ``env.render()``; None for the frames before ``draw_from``."""
     info: dict
     """The step's info ({} after the reset)."""
     terminated: bool
@@ -161,18 +161,22 @@ def rendered_env(scenario: str | Scenario = "mixed", mode: str = "validation", *
                     **overrides)
 
 
-def fly_rendered(env: gym.Env, policy: Any, seed: int) -> Iterator[RenderedFrame]:
+def fly_rendered(env: gym.Env, policy: Any, seed: int, draw_from: int = 0) -> Iterator[RenderedFrame]:
     """Fly one episode of ``policy`` on ``env`` (a :func:`rendered_env`) from reset seed ``seed``: yield the
     frame after the reset, then one after every step until the episode ends (stop early by breaking off).
+    Frames before number ``draw_from`` (0: the reset's) are not drawn (``image`` None): drawing costs more than
+    flying, so a figure that needs the end of an episode flies it once to find the frames, then draws only those.
 
     While a frame is yielded the env stands at it (``env.unwrapped.snapshot()`` is that frame's truth).
     """
     obs, _ = env.reset(seed=seed)
     state = policy.reset_state(policy.initial_state(1), np.ones(1, dtype=bool))
-    yield RenderedFrame(env.render(), {}, False, False)
+    yield RenderedFrame(env.render() if draw_from <= 0 else None, {}, False, False)
+    t = 0
     while True:
         a, state = policy.act(obs[None], state, explore=False, world=env.unwrapped.world)
         obs, _, terminated, truncated, info = env.step(int(np.asarray(a).reshape(-1)[0]))
-        yield RenderedFrame(env.render(), info, terminated, truncated)
+        t += 1
+        yield RenderedFrame(env.render() if t >= draw_from else None, info, terminated, truncated)
         if terminated or truncated:
             return

@@ -8,6 +8,7 @@ failed ones (their results are simply missing, so a rerun retries exactly those)
 
 from __future__ import annotations
 
+import atexit
 import multiprocessing as mp
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -17,6 +18,10 @@ from uavnav.errors import UavnavError
 from uavnav.experiments.jobs import is_done, run_job
 
 EXECUTORS = ("local", "ray")
+
+_POOLS: dict[int, ProcessPoolExecutor] = {}
+"""The local process pool of each size, started once a process and kept for the next batch of jobs (an
+experiment's training and evaluation jobs share its workers and their loaded libraries)."""
 
 
 class JobsFailed(UavnavError, RuntimeError):
@@ -55,16 +60,41 @@ def run_local(jobs: list[dict], workers: int = 2) -> Iterator[tuple[dict, dict]]
     if workers <= 1:
         yield from _settle((j, partial(run_job, j)) for j in todo)
         return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        pending = {pool.submit(run_job, j): j for j in todo}
+    if not todo:
+        return
+    pool = _pool(workers)
+    pending = {pool.submit(run_job, j): j for j in todo}
 
-        def finished() -> Iterator[tuple[dict, Callable[[], dict]]]:
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for f in done:
-                    yield pending.pop(f), f.result
+    def finished() -> Iterator[tuple[dict, Callable[[], dict]]]:
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                yield pending.pop(f), f.result
 
+    try:
         yield from _settle(finished())
+    except BaseException:
+        for f in pending:
+            f.cancel()
+        if any(f.running() for f in pending):      # interrupted: do not leave workers running
+            _POOLS.pop(workers, None)
+            pool.shutdown(wait=False, cancel_futures=True)
+        raise
+
+
+def _pool(workers: int) -> ProcessPoolExecutor:
+    """The process pool of ``workers`` processes, started on first use (a broken one is replaced)."""
+    pool = _POOLS.get(workers)
+    if pool is None or getattr(pool, "_broken", False):
+        pool = _POOLS[workers] = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    return pool
+
+
+@atexit.register
+def shutdown_pools() -> None:
+    """Stop the kept process pools (at exit; also callable to free their workers)."""
+    while _POOLS:
+        _POOLS.popitem()[1].shutdown(wait=True, cancel_futures=True)
 
 
 def run_ray(jobs: list[dict], workers: int = 2, address: str | None = None) -> Iterator[tuple[dict, dict]]:

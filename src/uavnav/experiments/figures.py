@@ -71,6 +71,10 @@ def eval_curves(path: Path, runs: dict[str, list[tuple[int, list[dict]]]], mark:
     _save(plt, fig, path)
 
 
+GALLERY_OFFSETS = (4, 1, 0)
+"""The failure gallery's frames: this many frames before an episode's event."""
+
+
 def failure_gallery(path: Path, panels: list[dict], title: str) -> None:
     """One row per re-flown episode (``panels``: {"episode", "frames", "centres", "event", "size"}): three frames,
     4 and 1 before its event (first collision or last frame) and at it, zoomed on the UAV at the event."""
@@ -79,7 +83,7 @@ def failure_gallery(path: Path, panels: list[dict], title: str) -> None:
     for row, p in enumerate(panels):
         e, frames, k = p["episode"], p["frames"], p["event"]
         cx, cy = int(p["centres"][k][0]), int(p["size"] - p["centres"][k][1])     # zoom on the UAV at the event
-        for col, f in enumerate((max(k - 4, 0), max(k - 1, 0), k)):
+        for col, f in enumerate(max(k - o, 0) for o in GALLERY_OFFSETS):
             x0 = min(max(cx - ZOOM, 0), frames[f].shape[1] - 2 * ZOOM)
             y0 = min(max(cy - ZOOM, 0), frames[f].shape[0] - 2 * ZOOM)
             axes[row, col].imshow(frames[f][y0:y0 + 2 * ZOOM, x0:x0 + 2 * ZOOM], interpolation="nearest")

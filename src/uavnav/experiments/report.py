@@ -11,8 +11,10 @@ CSV, and :func:`uavnav.eval.runner.fly_rendered` re-flies the episodes that figu
 
 from __future__ import annotations
 
+import json
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -164,18 +166,17 @@ def render_eval_curves(train, path: Path, mark: float = 0.8) -> str:
             f"\n\n![curves](results/{path.name})\n\n" + "\n".join(lines) + "\n")
 
 
-def _refly(res: dict, seed: int, stop_after_hit: int | None = None) -> dict:
-    """Re-fly episode ``seed`` of an evaluation result's job, drawn with its rangefinder rays: {"frames",
-    "centres" (the UAV's, per frame), "hit" (the first collision's frame, or None), "size" (the airspace's)}.
-    ``stop_after_hit``: stop that many frames after the first collision."""
+def _refly(res: dict, seed: int, stop_after_hit: int | None = None, draw_from: int = 0) -> dict:
+    """Re-fly episode ``seed`` of an evaluation result's job, drawn with its rangefinder rays: {"frames" (None
+    before ``draw_from``), "centres" (the UAV's, per frame), "hit" (the first collision's frame, or None), "size"
+    (the airspace's)}. ``stop_after_hit``: stop that many frames after the first collision."""
     from uavnav.eval.runner import fly_rendered, rendered_env
-    from uavnav.experiments.jobs import job_policy
 
     job = res["job"]
     env = rendered_env(job["scenario"], job["mode"], show_rays=True, **job["overrides"])
     scen = env.unwrapped.scenario
     frames, centres, hit = [], [], None
-    for t, step in enumerate(fly_rendered(env, job_policy(job, scen), seed)):
+    for t, step in enumerate(fly_rendered(env, _policy_of(job, scen), seed, draw_from=draw_from)):
         frames.append(step.image)
         centres.append(env.unwrapped.snapshot()["uav_pos"])
         if step.info.get("collision") and hit is None:
@@ -183,6 +184,20 @@ def _refly(res: dict, seed: int, stop_after_hit: int | None = None) -> dict:
         if stop_after_hit is not None and hit is not None and t >= hit + stop_after_hit:
             break
     return {"frames": frames, "centres": centres, "hit": hit, "size": scen.size}
+
+
+_POLICIES: dict[str, Any] = {}
+
+
+def _policy_of(job: dict, scen: Any) -> Any:
+    """The job's policy, loaded once per figure run (the gallery re-flies one model several times)."""
+    from uavnav.experiments.jobs import job_policy
+
+    key = json.dumps(job, sort_keys=True, default=str)
+    if key not in _POLICIES:
+        _POLICIES.clear()
+        _POLICIES[key] = job_policy(job, scen)
+    return _POLICIES[key]
 
 
 def render_failures(methods: dict[str, list[dict]], out: Path, worst: int = 3) -> tuple[Path, str] | None:
@@ -200,9 +215,11 @@ def render_failures(methods: dict[str, list[dict]], out: Path, worst: int = 3) -
     if not bad:
         return None
     panels = []
-    for e in bad[:worst]:
-        flown = _refly(res, e["seed"], stop_after_hit=3)
+    for i, e in enumerate(bad[:worst]):
+        flown = _refly(res, e["seed"], stop_after_hit=3, draw_from=0 if i == 0 else 10**9)   # the first: a GIF
         event = flown["hit"] if flown["hit"] is not None else len(flown["frames"]) - 1
+        if i > 0:           # the panels need the last frames only: fly it again, drawing those
+            flown = _refly(res, e["seed"], stop_after_hit=3, draw_from=event - max(figures.GALLERY_OFFSETS))
         panels.append(dict(flown, episode=e, event=event))
     path = out / "table3_failures.png"
     figures.failure_gallery(path, panels, f"Failure gallery: {name}, worst episodes")

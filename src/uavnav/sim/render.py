@@ -103,7 +103,8 @@ def draw(snapshot: dict, trail: Sequence[np.ndarray] | np.ndarray | None = None,
 
 def to_array(surf: pygame.Surface) -> np.ndarray:
     """(H, W, 3) uint8 copy of a surface."""
-    return np.ascontiguousarray(pygame.surfarray.array3d(surf).transpose(1, 0, 2))
+    w, h = surf.get_size()
+    return np.frombuffer(pygame.image.tobytes(surf, "RGB"), dtype=np.uint8).reshape(h, w, 3).copy()
 
 
 class Window:
@@ -135,7 +136,21 @@ def save_animation(frames: Sequence[np.ndarray], path: str | Path, fps: int = 20
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix.lower() == ".gif":
-        imageio.mimsave(path, list(frames), duration=1000.0 / fps, loop=0)
+        _save_gif(list(frames), path, fps)
     else:
         imageio.mimsave(path, list(frames), fps=fps)
     return path
+
+
+def _save_gif(frames: list[np.ndarray], path: Path, fps: int) -> None:
+    """A looping GIF with one 256-colour palette for every frame, taken from up to 8 frames spread over the clip
+    (quantizing each frame on its own costs about 10x more for the same picture)."""
+    from PIL import Image
+
+    if not frames:
+        raise ValueError("save_animation needs at least one frame")
+    sample = frames[::max(1, len(frames) // 8)][:8]
+    palette = Image.fromarray(np.concatenate(sample, axis=0)).quantize(256, method=Image.Quantize.MEDIANCUT)
+    images = [Image.fromarray(np.ascontiguousarray(f)).quantize(palette=palette, dither=Image.Dither.NONE)
+              for f in frames]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=round(1000.0 / fps), loop=0)
