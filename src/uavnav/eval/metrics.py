@@ -6,6 +6,8 @@
   the paper: "in those successful navigation tasks"); None when no episode succeeded.
   ``path_length_all_mean`` is the mean over every episode.
 - SR: share of episodes that reached the target with zero collisions (``success_rate``).
+- UAV collisions (swarm episodes, :mod:`uavnav.eval.swarm`: one episode per UAV): ``uav_collisions_total`` and
+  ``uav_collisions_mean`` (with ``uav_collisions_mean_ci``), present when the episodes carry ``uav_collisions``.
 - ``timeouts``: episodes truncated at the frame limit; ``out_of_bounds``: episodes that ended on
   the boundary; ``reached_rate``: share that reached the target (collisions or not).
 Intervals (``*_ci``, [low, high]): Wilson score for the rates, seeded percentile bootstrap for
@@ -58,7 +60,7 @@ def summarize(episodes: Sequence[dict], bootstrap_seed: int = 0, resamples: int 
     for e in episodes:
         for k, v in e.get("collisions_by_speed", {}).items():
             by_speed[k] = by_speed.get(k, 0) + int(v)
-    return {
+    out = {
         "episodes": n,
         "success_rate": float(ok.mean()),
         "success_rate_ci": _ci(wilson_interval(int(ok.sum()), n)),
@@ -80,6 +82,11 @@ def summarize(episodes: Sequence[dict], bootstrap_seed: int = 0, resamples: int 
         "timeout_rate_ci": _ci(wilson_interval(timeouts, n)),
         "out_of_bounds": oob,
     }
+    if any("uav_collisions" in e for e in episodes):
+        uc = np.array([e.get("uav_collisions", 0) for e in episodes], dtype=np.float64)
+        out.update(uav_collisions_total=int(uc.sum()), uav_collisions_mean=float(uc.mean()),
+                   uav_collisions_mean_ci=boot(uc))
+    return out
 
 
 def episode_rows(episodes: Sequence[dict]) -> list[dict[str, Any]]:

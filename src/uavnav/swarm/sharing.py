@@ -75,8 +75,8 @@ class SharedEchoes:
 
     def flat(self) -> SharedEchoes:
         """The (E, N, ...) echoes as (E * N, ...) rows, receiver u of world i at row i * N + u."""
-        m = self.valid.shape[-1]
-        return SharedEchoes(self.points.reshape(-1, m, 2), self.spread.reshape(-1, m), self.valid.reshape(-1, m))
+        r, m = int(np.prod(self.valid.shape[:-1])), self.valid.shape[-1]
+        return SharedEchoes(self.points.reshape(r, m, 2), self.spread.reshape(r, m), self.valid.reshape(r, m))
 
 
 def no_echoes(num_envs: int, num_uavs: int, num_sectors: int) -> SharedEchoes:
