@@ -60,7 +60,8 @@ def train(algo: str, scenario: str, episodes: int, out: str | Path, *, seed: int
 def evaluate(model: str | Path | None = None, policy: str | None = None, scenario: str = "mixed", *,
              onnx: str | Path | None = None, mode: str = "validation", num_obstacles: int | None = None,
              obstacle_speed: float | None = None, episodes: int = 150, seed: int = 0, num_envs: int | None = None,
-             choice: str = "packed", csv: str | Path | None = None, **overrides: Any) -> dict[str, Any]:
+             choice: str = "packed", csv: str | Path | None = None, uavs: int | None = None,
+             share_range: float | None = None, **overrides: Any) -> dict[str, Any]:
     """The paper's indicators (SR, CN, MN, PL with 95% CIs, ...) of one evaluation: the summary that
     ``uavnav evaluate --json`` prints.
 
@@ -69,6 +70,9 @@ def evaluate(model: str | Path | None = None, policy: str | None = None, scenari
     ``seed``: the evaluation seed (episode k is reset with ``1_000_000 + 10_000 * seed + k``). ``choice``
     (Layered-RQN models): ``packed``, ``avoid`` or ``acquire``. ``csv``: also write one row per episode there
     (the summary's ``csv`` names it). The per-episode dicts: :func:`uavnav.eval.evaluation.evaluate`.
+    ``uavs``: airspaces of that many UAVs, one result per UAV-episode (adds ``uavs``, ``share_range``,
+    ``uav_collisions_total``, ``uav_collisions_mean``); ``share_range`` (metres or inf): the UAVs share their
+    echoes (docs/swarm.md).
     """
     from uavnav.eval.evaluation import evaluate as _evaluate
     from uavnav.eval.evaluation import write_csv
@@ -76,7 +80,7 @@ def evaluate(model: str | Path | None = None, policy: str | None = None, scenari
     summary, eps = _evaluate(None if model is None else str(model), policy, scenario, mode=mode,
                              num_obstacles=num_obstacles, obstacle_speed=obstacle_speed, episodes=episodes,
                              seed=seed, num_envs=num_envs, choice=choice, onnx=None if onnx is None else str(onnx),
-                             **overrides)
+                             uavs=uavs, share_range=share_range, **overrides)
     if csv:
         write_csv(csv, eps)
         summary["csv"] = str(csv)
@@ -124,15 +128,30 @@ def fly_episode(policy: Any, scenario: str = "mixed", seed: int = 0, *, mode: st
 def render_episode(out: str | Path = "run.gif", *, model: str | Path | None = None, policy: str | None = None,
                    scenario: str = "mixed", mode: str = "validation", seed: int = 0,
                    num_obstacles: int | None = None, obstacle_speed: float | None = None, fps: int = 20,
-                   rays: bool = True, **overrides: Any) -> dict[str, Any]:
+                   rays: bool = True, uavs: int | None = None, share_range: float | None = None,
+                   **overrides: Any) -> dict[str, Any]:
     """Fly one episode (the single env, reset seed ``seed``) with a planner (``policy``, default greedy) or a
     trained ``model`` and write it to ``out`` as an animation (GIF, or MP4 with ffmpeg); the episode's
     indicators, what ``uavnav render --json`` prints. ``num_obstacles``, ``obstacle_speed`` and ``overrides``
-    (other scenario fields) override the scenario."""
+    (other scenario fields) override the scenario. ``uavs``: an airspace of that many UAVs (reset seed ``seed``),
+    every UAV's trail in its own colour (``share_range``: they share their echoes); the indicators are then
+    ``uav_metrics`` (one dict per UAV) and their totals."""
     from uavnav.eval.evaluation import scenario_overrides
     from uavnav.eval.policy import load_policy
     from uavnav.eval.runner import fly_rendered, rendered_env
     from uavnav.sim.render import save_animation
+
+    if share_range is not None and uavs is None:
+        raise ValueError("--share-range needs --uavs N: echoes are shared among the UAVs of one airspace")
+    if uavs is not None:
+        from uavnav.eval.swarm import render_swarm
+        from uavnav.sim.scenarios import make_scenario
+
+        scen = make_scenario(scenario, **scenario_overrides(num_obstacles, obstacle_speed, **overrides))
+        pol, name, _ = load_policy(None if model is None else str(model), policy or (None if model else "greedy"),
+                                   scen)
+        out_m = render_swarm(pol, scen, uavs, seed, share_range=share_range, mode=mode, fps=fps, out=out)
+        return dict(out_m, policy=name, scenario=scen.name, seed=seed)
 
     env = rendered_env(scenario, mode, show_rays=rays,
                        **scenario_overrides(num_obstacles, obstacle_speed, **overrides))

@@ -46,6 +46,17 @@ def finite_nonneg(text: str) -> float:
 
 
 
+def share_range(text: str) -> float:
+    """argparse type of ``--share-range``: metres (a number >= 0) or ``inf`` (every UAV)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of metres >= 0 or inf, got {text!r}") from None
+    if math.isnan(v) or v < 0 or (math.isinf(v) and text.strip().lower() not in ("inf", "+inf", "infinity")):
+        raise argparse.ArgumentTypeError(f"expected a number of metres >= 0 or inf, got {text!r}")
+    return v
+
+
 def plain(text: str | None) -> str | None:
     """Help text without reST markup: ``x``, `x` and :role:`x` become x."""
     if text is None:

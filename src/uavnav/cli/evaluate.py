@@ -3,7 +3,7 @@
     uavnav evaluate (--model DIR | --policy {greedy,apf,track,vo,oracle} | --onnx FILE) --scenario NAME
                     [--mode validation|training] [--obstacles N] [--speed V]
                     --episodes N --seed S [--num-envs B] [--choice packed|avoid|acquire]
-                    [--csv FILE] [--json]
+                    [--uavs N [--share-range R]] [--csv FILE] [--json]
 
 ``--obstacles`` overrides ``num_obstacles``, ``--speed`` sets a single obstacle speed class
 (``obstacle_speed``). With ``--json`` the last line printed is one JSON object (the summary of
@@ -11,6 +11,10 @@
 ``collisions_by_speed`` counts the collision events by the speed class of the obstacle hit.
 ``--choice avoid`` (or ``acquire``) flies a Layered-RQN model's sub-network alone, to see what each
 network learnt.
+``--uavs N`` flies --episodes airspaces of N UAVs each, every UAV with the policy (docs/swarm.md); the indicators
+are per UAV-episode and the JSON adds ``uavs``, ``share_range``, ``uav_collisions_total`` and
+``uav_collisions_mean``. ``--share-range R`` (metres, or ``inf``) lets the UAVs within R metres share their
+rangefinder echoes, delivered one frame late.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from uavnav.cli.common import finite_nonneg, nonneg_int, positive_int, print_json
+from uavnav.cli.common import finite_nonneg, nonneg_int, positive_int, print_json, share_range
 from uavnav.eval.evaluation import CHOICES
 from uavnav.planners import PLANNERS
 from uavnav.sim.scenarios import MODES
@@ -40,6 +44,10 @@ def register(sub: Any, bench_sub: Any) -> None:
     p.add_argument("--num-envs", type=positive_int, default=None, help="episodes run at once (default: all, <= 256)")
     p.add_argument("--choice", default="packed", help=f"Layered-RQN models: {', '.join(CHOICES)} (default packed: "
                    "the Packed Network chooses; avoid / acquire: always that sub-network, to see what each learnt)")
+    p.add_argument("--uavs", type=positive_int, default=None, metavar="N",
+                   help="fly airspaces of N UAVs, every UAV with the policy (one result per UAV-episode)")
+    p.add_argument("--share-range", type=share_range, default=None, metavar="R",
+                   help="with --uavs: the UAVs within R metres (a number or inf) share their echoes")
     p.add_argument("--csv", metavar="FILE", default=None, help="write one row per episode")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     p.set_defaults(func=handle)
@@ -97,6 +105,13 @@ def format_table(s: dict[str, Any]) -> str:
     head = (f"{s['policy']} on {s['scenario']} ({s['mode']}, {s['num_obstacles']} obstacles at "
             f"{'/'.join(f'{v:g}' for v in s['obstacle_speeds'])} m/frame), {s['episodes']} episodes, "
             f"seed {s['seed']}, {s['wall_s']:.1f} s")
+    if "uavs" in s:
+        rows.insert(3, ("UAV collisions total", str(s["uav_collisions_total"]), ""))
+        rows.insert(4, ("UAV coll. per UAV-ep", f"{s['uav_collisions_mean']:.3f}",
+                        _fmt_ci(s["uav_collisions_mean_ci"])))
+        share = ("no sharing" if s["share_range"] is None else "echoes shared among all" if s["share_range"] == "inf"
+                 else f"echoes shared within {s['share_range']:g} m")
+        head += f"\n{s['airspaces']} airspaces of {s['uavs']} UAVs ({share}): one row per UAV-episode"
     lines = [head, f"{'indicator':<20} {'value':>10}  95% CI"]
     lines += [f"{a:<20} {b:>10}  {c}" for a, b, c in rows]
     return "\n".join(lines)
@@ -108,7 +123,8 @@ def handle(args: argparse.Namespace) -> int:
 
     summary = api.evaluate(args.model, args.policy, args.scenario, onnx=args.onnx, mode=args.mode,
                            num_obstacles=args.obstacles, obstacle_speed=args.speed, episodes=args.episodes,
-                           seed=args.seed, num_envs=args.num_envs, choice=args.choice, csv=args.csv)
+                           seed=args.seed, num_envs=args.num_envs, choice=args.choice, csv=args.csv,
+                           uavs=args.uavs, share_range=args.share_range)
     if args.json:
         print_json(summary)
     else:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from uavnav.cli.common import nonneg_int, positive_int, print_json
+from uavnav.cli.common import nonneg_int, positive_int, print_json, share_range
 
 
 def register(sub: Any, bench_sub: Any) -> None:
@@ -37,6 +37,10 @@ def register(sub: Any, bench_sub: Any) -> None:
     r.add_argument("--out", default="run.gif", help="output file (.gif, or .mp4 if ffmpeg is available)")
     r.add_argument("--fps", type=positive_int, default=20)
     r.add_argument("--no-rays", action="store_true", help="do not draw the rangefinder rays")
+    r.add_argument("--uavs", type=positive_int, default=None, metavar="N",
+                   help="an airspace of N UAVs, every UAV with the policy, each trail in its own colour")
+    r.add_argument("--share-range", type=share_range, default=None, metavar="R",
+                   help="with --uavs: the UAVs within R metres (a number or inf) share their echoes")
     r.add_argument("--json", action="store_true", help="print the episode's indicators as JSON")
     r.set_defaults(func=render_episode)
 
@@ -62,9 +66,13 @@ def render_episode(args: argparse.Namespace) -> int:
 
     m = api.render_episode(args.out, model=args.model, policy=args.policy, scenario=args.scenario, mode=args.mode,
                            seed=args.seed, num_obstacles=args.obstacles, obstacle_speed=args.speed, fps=args.fps,
-                           rays=not args.no_rays)
+                           rays=not args.no_rays, uavs=args.uavs, share_range=args.share_range)
     if args.json:
         print_json(m)
+    elif args.uavs is not None:
+        print(f"{m['policy']} on {m['scenario']} (seed {args.seed}), {m['uavs']} UAVs: reached={m['reached']} "
+              f"success={m['success']} collisions={m['collisions']} uav_collisions={m['uav_collisions']} "
+              f"frames={m['frames']} -> {m['out']}")
     else:
         print(f"{m['policy']} on {m['scenario']} (seed {args.seed}): reached={m['reached']} "
               f"collisions={m['collisions']} mutations={m['mutations']} path={m['path_length']:.0f} m "

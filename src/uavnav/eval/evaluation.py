@@ -15,6 +15,7 @@ from typing import Any
 from uavnav.eval.metrics import CSV_COLUMNS, episode_rows, summarize
 from uavnav.eval.policy import load_policy
 from uavnav.eval.runner import run_episodes
+from uavnav.eval.swarm import run_swarm_episodes, summarize_swarm
 from uavnav.sim.scenarios import MODES, make_scenario
 
 CHOICES = ("packed", "avoid", "acquire")
@@ -24,6 +25,7 @@ CHOICES = ("packed", "avoid", "acquire")
 def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "validation",
              num_obstacles: int | None = None, obstacle_speed: float | None = None, episodes: int = 150,
              seed: int = 0, num_envs: int | None = None, choice: str = "packed", onnx: str | None = None,
+             uavs: int | None = None, share_range: float | None = None,
              **overrides: Any) -> tuple[dict[str, Any], list[dict]]:
     """(summary, per-episode dicts) of one evaluation; the summary is what `uavnav evaluate --json` prints.
 
@@ -31,6 +33,9 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
     ``obstacle_speed`` (None: the scenario's) and ``overrides`` (any other scenario field) override the scenario.
     ``choice`` (Layered-RQN models only): "packed" flies the agent's own choice (the Packed Network's, or with
     ``fusion = "verdict"`` the verdict's), "avoid" or "acquire" always that sub-network's heading.
+    ``uavs``: fly airspaces of that many UAVs (:func:`uavnav.eval.swarm.run_swarm_episodes`, ``episodes``
+    airspaces, one result per UAV-episode; the summary adds ``uavs``, ``share_range``, ``uav_collisions_total``
+    and ``uav_collisions_mean``); ``share_range`` (metres or inf, with ``uavs`` only) shares the UAVs' echoes.
     """
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} is not allowed; choose one of {', '.join(MODES)}")
@@ -50,9 +55,16 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
         pol.force_choice = AVOID if choice == "avoid" else ACQUIRE
         name = f"{name}[{choice}]"
     t0 = time.perf_counter()
-    eps = run_episodes(pol, scenario, mode=mode, episodes=episodes, seed=seed, num_envs=num_envs, **overrides)
+    if uavs is None:
+        if share_range is not None:
+            raise ValueError("--share-range needs --uavs N: echoes are shared among the UAVs of one airspace")
+        eps = run_episodes(pol, scenario, mode=mode, episodes=episodes, seed=seed, num_envs=num_envs, **overrides)
+        summary = summarize(eps)
+    else:
+        eps = run_swarm_episodes(pol, scenario, uavs, share_range=share_range, mode=mode, episodes=episodes,
+                                 seed=seed, num_envs=num_envs, **overrides)
+        summary = summarize_swarm(eps, uavs, share_range)
     wall = time.perf_counter() - t0
-    summary = summarize(eps)
     summary.update({
         "policy": name, "scenario": scenario, "mode": mode, "seed": seed, "choice": choice,
         "num_obstacles": scen.num_obstacles, "obstacle_speeds": list(scen.obstacle_speeds),
@@ -85,10 +97,11 @@ def write_csv(path: str | Path, episodes: list[dict]) -> None:
     p = Path(path)
     if p.parent and not p.parent.exists():
         p.parent.mkdir(parents=True, exist_ok=True)
+    rows = episode_rows(episodes)
     with p.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(CSV_COLUMNS))
+        w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else list(CSV_COLUMNS))
         w.writeheader()
-        w.writerows(episode_rows(episodes))
+        w.writerows(rows)
 
 
 def periodic_evaluation(scenario: str, episodes: int, seed: int) -> Callable[[Any], dict]:

@@ -89,6 +89,14 @@ def summarize(episodes: Sequence[dict], bootstrap_seed: int = 0, resamples: int 
     return out
 
 
+SWARM_CSV_COLUMNS = ("uav", "uav_collisions")
+"""The columns swarm episodes add after ``episode`` and ``collisions`` (one row per UAV-episode)."""
+
+
 def episode_rows(episodes: Sequence[dict]) -> list[dict[str, Any]]:
-    """The CSV rows (CSV_COLUMNS) of per-episode dicts."""
-    return [{k: e[k] for k in CSV_COLUMNS} for e in episodes]
+    """The CSV rows (CSV_COLUMNS, and SWARM_CSV_COLUMNS for swarm episodes) of per-episode dicts."""
+    cols = list(CSV_COLUMNS)
+    if episodes and all(k in episodes[0] for k in SWARM_CSV_COLUMNS):
+        cols.insert(cols.index("episode") + 1, "uav")
+        cols.insert(cols.index("collisions") + 1, "uav_collisions")
+    return [{k: e[k] for k in cols} for e in episodes]

@@ -31,7 +31,7 @@ import numpy as np
 from uavnav.eval.metrics import summarize
 from uavnav.eval.runner import MAX_BATCH, SEEDS_PER_EVAL, _check_int, eval_seed
 from uavnav.sim.scenarios import MODES, Scenario, check_choice, make_scenario
-from uavnav.swarm.core import SwarmAirspace, metrics_of
+from uavnav.swarm.core import METRIC_KEYS, SwarmAirspace, metrics_of
 from uavnav.swarm.sharing import SharedEchoes, check_share_range, no_echoes, others
 
 
@@ -220,7 +220,32 @@ def share_range_label(share_range: float | None) -> float | str | None:
 
 def summarize_swarm(episodes: Sequence[dict], num_uavs: int, share_range: float | None = None) -> dict[str, Any]:
     """:func:`uavnav.eval.metrics.summarize` of the UAV-episodes (SR, collisions with obstacles, UAV collisions,
-    PL, MN, timeouts, with their intervals), with ``uavs`` and ``share_range`` (:func:`share_range_label`)."""
+    PL, MN, timeouts, with their intervals), with ``uavs``, ``share_range`` (:func:`share_range_label`) and
+    ``airspaces`` (the airspaces flown; ``episodes`` counts the UAV-episodes)."""
     out = summarize(episodes)
-    out.update(uavs=int(num_uavs), share_range=share_range_label(share_range))
+    out.update(uavs=int(num_uavs), share_range=share_range_label(share_range),
+               airspaces=len({(e["episode"], e["seed"]) for e in episodes}))
     return out
+
+
+def render_swarm(policy: Any, scenario: Scenario, num_uavs: int, seed: int, share_range: float | None = None,
+                 mode: str = "validation", fps: int = 20, out: str | Any = "run.gif") -> dict[str, Any]:
+    """Fly one airspace of ``num_uavs`` UAVs (reset seed ``seed``) and write it to ``out`` as an animation, every
+    UAV's trail in its own colour (:func:`uavnav.sim.render.draw_swarm`); ``uav_metrics`` (one dict per UAV), the
+    totals (``reached``, ``success``, ``collisions``, ``uav_collisions``), ``frames`` and ``out``."""
+    from uavnav.sim.render import draw_swarm, save_animation, to_array
+
+    eps = run_swarm_episodes(policy, scenario, num_uavs, share_range=share_range, mode=mode, seeds=[seed],
+                             record=True, snapshots=True)
+    snaps, cover = eps[0]["snapshots"], scenario.cover_target_from
+    frames = []
+    for t, snap in enumerate(snaps):
+        trails = [e["trajectory"][: min(t, e["frames"]) + 1] for e in eps]
+        covered = cover >= 0 and snap["frame"] >= cover
+        frames.append(to_array(draw_swarm(snap, trails, covered=covered, caption=str(getattr(policy, "name", "")))))
+    path = save_animation(frames, out, fps=fps)
+    per_uav = [{k: e[k] for k in ("uav", *METRIC_KEYS, "timeout", "out_of_bounds")} for e in eps]
+    return {"uavs": len(eps), "share_range": share_range_label(check_share_range(share_range)),
+            "uav_metrics": per_uav, **{k: int(sum(m[k] for m in per_uav)) for k in
+                                       ("reached", "success", "collisions", "uav_collisions")},
+            "frames": len(snaps) - 1, "out": str(path)}

@@ -101,6 +101,52 @@ def draw(snapshot: dict, trail: Sequence[np.ndarray] | np.ndarray | None = None,
     return surf
 
 
+SWARM_COLOURS = ((30, 90, 200), (200, 60, 160), (20, 150, 150), (120, 70, 200), (200, 110, 30), (60, 60, 60),
+                 (0, 120, 60), (150, 90, 60))
+"""The UAVs' colours in a swarm drawing (UAV u: ``SWARM_COLOURS[u % 8]``); a trail is drawn a little lighter."""
+
+
+def _lighter(c: tuple[int, int, int]) -> tuple[int, int, int]:
+    return tuple(int(v + 0.35 * (255 - v)) for v in c)
+
+
+def draw_swarm(snapshot: dict, trails: Sequence[np.ndarray], covered: bool = False, caption: str = "",
+               scale: float = 1.0) -> pygame.Surface:
+    """Draw one snapshot of a swarm airspace (:meth:`uavnav.swarm.world.SwarmWorld.snapshot`: one row per UAV of
+    ``uav_pos`` and ``target_pos``, and ``active``): UAV u, its trail (``trails[u]``, (k, 2) centres) and its target
+    in its own colour (:data:`SWARM_COLOURS`); a UAV that has left is drawn as a ring."""
+    size = snapshot["size"]
+    px = int(round(size * scale))
+    surf = pygame.Surface((px, px))
+    surf.fill(BACKGROUND)
+
+    def to_px(p: np.ndarray) -> tuple[int, int]:
+        return int(round(p[0] * scale)), int(round((size - p[1]) * scale))
+
+    for g in range(0, int(size) + 1, 100):
+        pygame.draw.line(surf, GRID, to_px((g, 0)), to_px((g, size)))
+        pygame.draw.line(surf, GRID, to_px((0, g)), to_px((size, g)))
+    tr = max(int(round(snapshot["target_radius"] * scale)), 4)
+    ur = max(int(round(snapshot["uav_radius"] * scale)), 4)
+    for u, (pos, tgt, flying) in enumerate(zip(snapshot["uav_pos"], snapshot["target_pos"], snapshot["active"])):
+        c = SWARM_COLOURS[u % len(SWARM_COLOURS)]
+        pygame.draw.circle(surf, COVERED if covered else c, to_px(tgt), tr + 2, width=2)
+        if len(trails[u]) > 1:
+            pygame.draw.lines(surf, _lighter(c), False, [to_px(p) for p in trails[u]], 2)
+        pygame.draw.circle(surf, c, to_px(pos), ur, width=0 if flying else 2)
+    for p, v, r, sp in zip(snapshot["obstacle_pos"], snapshot["obstacle_vel"],
+                           snapshot["obstacle_radius"], snapshot["obstacle_speed"]):
+        c = speed_colour(float(sp))
+        pygame.draw.line(surf, c, to_px(p), to_px(p + v), 1)
+        pygame.draw.circle(surf, c, to_px(p), max(int(round(r * scale)), 4))
+    font = _get_font()
+    if font is not None:
+        text = f"frame {snapshot['frame']}  {int(np.sum(snapshot['active']))}/{len(snapshot['active'])} flying"
+        text = (caption + "  " + text if caption else text) + ("  targets covered" if covered else "")
+        surf.blit(font.render(text, True, TEXT), (6, 6))
+    return surf
+
+
 def to_array(surf: pygame.Surface) -> np.ndarray:
     """(H, W, 3) uint8 copy of a surface."""
     w, h = surf.get_size()
