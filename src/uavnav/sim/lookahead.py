@@ -2,9 +2,10 @@
 
 ``heading_clear(world, horizon)`` answers, for every world i and every action heading k at once: if the
 UAV held heading k for the next ``horizon`` frames from the world's current state, would it stay free of
-collisions and of the boundary? It steps a 16-fold copy of the worlds (the episode tape included, so the
-obstacles' drift is their real future), never the worlds themselves. Reaching the target ends the look
-ahead as safe. Ground truth: for training signals only, never for acting.
+collisions and of the boundary? It steps a copy of the worlds (the episode tape included, so the obstacles'
+drift is their real future), never the worlds themselves. Reaching the target ends the look
+ahead as safe. Ground truth: for training signals only, never for acting. The obstacles' motion does not depend
+on the UAV, so it is stepped once for the N worlds and every heading's swept contacts are checked against it.
 """
 
 from __future__ import annotations
@@ -13,30 +14,29 @@ import copy
 
 import numpy as np
 
-from uavnav.sim.world import NUM_HEADINGS, World
-
-
-def repeat_worlds(world: World, k: int) -> World:
-    """A copy of ``world`` with each world repeated ``k`` times in a row (world i -> rows i*k .. i*k+k-1)."""
-    w = copy.copy(world)
-    w.n = world.n * k
-    for name in world.ARRAYS:
-        arr = getattr(world, name)
-        setattr(w, name, None if arr is None else np.repeat(arr, k, axis=0))
-    w.rngs = []            # stepping draws nothing; a reset of the copy would be an error
-    return w
+from uavnav.sim.world import NUM_HEADINGS, UNIT_HEADINGS, World, segment_closest_approach
 
 
 def heading_clear(world: World, horizon: int = 5) -> np.ndarray:
     """(N, 16) bool: holding heading k for ``horizon`` frames stays collision- and boundary-free."""
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
         raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
-    w = repeat_worlds(world, NUM_HEADINGS)
-    actions = np.tile(np.arange(NUM_HEADINGS), world.n)
-    bad = np.zeros(w.n, dtype=bool)
-    done = np.zeros(w.n, dtype=bool)
+    s = world.scenario
+    w = copy.copy(world)            # the obstacles move the same whatever the UAV flies: once for all 16 headings
+    step_u = np.broadcast_to(s.uav_speed * UNIT_HEADINGS, (world.n, NUM_HEADINGS, 2))
+    p0 = np.repeat(world.uav_pos_n2[:, None, :], NUM_HEADINGS, axis=1)          # (N, 16, 2)
+    target = world.target_pos_n2[:, None, :]
+    bad = np.zeros((world.n, NUM_HEADINGS), dtype=bool)
+    done = np.zeros_like(bad)
     for _ in range(int(horizon)):
-        ev = w.step(actions)
-        bad |= ~done & ((ev.collisions > 0) | ev.out_of_bounds)
-        done |= ev.reached | bad
-    return ~bad.reshape(world.n, NUM_HEADINGS)
+        q0 = w.obs_pos_nm2
+        q1, _, heading = w.obstacles_next()
+        hit = w.swept_hits(p0, step_u, q0, q1).any(axis=2)
+        reached = segment_closest_approach(p0 - target, step_u) <= s.target_radius
+        p0 = p0 + step_u
+        out = ((p0 < s.uav_radius) | (p0 > s.size - s.uav_radius)).any(axis=2) & ~reached
+        bad |= ~done & (hit | out)
+        done |= reached | bad
+        w.obs_pos_nm2, w.obs_heading_nm = q1, np.arctan2(np.sin(heading), np.cos(heading))
+        w.frame_n = w.frame_n + 1
+    return ~bad

@@ -41,13 +41,14 @@ def heading_towards(start: np.ndarray, target: np.ndarray) -> float:
 
 def segment_closest_approach(d0: np.ndarray, dv: np.ndarray) -> np.ndarray:
     """Min over t in [0, 1] of |d0 + t dv| (vectors on the last axis of size 2)."""
-    vv = np.einsum("...i,...i->...", dv, dv)
-    dvv = np.einsum("...i,...i->...", d0, dv)
+    dx, dy, vx, vy = d0[..., 0], d0[..., 1], dv[..., 0], dv[..., 1]
+    vv = vx * vx + vy * vy
+    dvv = dx * vx + dy * vy
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.where(vv > 0.0, -dvv / np.where(vv > 0.0, vv, 1.0), 0.0)
     t = np.clip(t, 0.0, 1.0)
-    closest = d0 + t[..., None] * dv
-    return np.sqrt(np.einsum("...i,...i->...", closest, closest))
+    cx, cy = dx + t * vx, dy + t * vy
+    return np.sqrt(cx * cx + cy * cy)
 
 
 @dataclass
@@ -212,26 +213,9 @@ class World:
         step_u = s.uav_speed * UNIT_HEADINGS[a]
         p1 = p0 + step_u
 
-        # obstacles: perturb heading, move, mirror at the walls
         q0 = self.obs_pos_nm2
-        t = np.minimum(self.frame_n, self.max_frames - 1)
-        heading = self.obs_heading_nm + self.drift_ntm[np.arange(self.n), t]
-        vel = self.obstacle_speed_m[None, :, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
-        q1 = q0 + vel
-        lo, hi = s.obstacle_radius, s.size - s.obstacle_radius
-        over, under = q1 > hi, q1 < lo
-        q1 = np.where(over, 2 * hi - q1, np.where(under, 2 * lo - q1, q1))
-        flip = over | under
-        vel = np.where(flip, -vel, vel)
-        heading = np.where(flip[..., 0], np.pi - heading, heading)
-        heading = np.where(flip[..., 1], -heading, heading)
-
-        # swept collision: closest approach of the relative motion within the frame
-        d0 = p0[:, None, :] - q0
-        dv = step_u[:, None, :] - (q1 - q0)
-        reach_r = s.uav_radius + self.obstacle_radius_m[None, :]
-        in_contact_before = np.sqrt(np.einsum("nmi,nmi->nm", d0, d0)) <= reach_r
-        hit = (segment_closest_approach(d0, dv) <= reach_r) & ~in_contact_before
+        q1, vel, heading = self.obstacles_next()
+        hit = self.swept_hits(p0, step_u, q0, q1)
         collisions = hit.sum(axis=1)
         self.last_hit_nm = hit
 
@@ -256,6 +240,36 @@ class World:
         self.path_length_n = self.path_length_n + s.uav_speed
         self.reached_n = self.reached_n | reached
         return StepEvents(collisions, reached, out, mutation, bearing_before)
+
+    def obstacles_next(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(positions, velocities, headings) of the obstacles after this frame, (N, M, ...): heading perturbed by
+        the episode's drift tape, moved, mirrored at the walls. Changes nothing."""
+        s = self.scenario
+        t = np.minimum(self.frame_n, self.max_frames - 1)
+        heading = self.obs_heading_nm + self.drift_ntm[np.arange(self.n), t]
+        vel = self.obstacle_speed_m[None, :, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+        q1 = self.obs_pos_nm2 + vel
+        lo, hi = s.obstacle_radius, s.size - s.obstacle_radius
+        over, under = q1 > hi, q1 < lo
+        q1 = np.where(over, 2 * hi - q1, np.where(under, 2 * lo - q1, q1))
+        flip = over | under
+        vel = np.where(flip, -vel, vel)
+        heading = np.where(flip[..., 0], np.pi - heading, heading)
+        heading = np.where(flip[..., 1], -heading, heading)
+        return q1, vel, heading
+
+    def swept_hits(self, p0: np.ndarray, step_u: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+        """(N, ..., M) bool: the UAV flying from ``p0`` by ``step_u`` ((N, ..., 2) each) enters contact with obstacle
+        m, moving from ``q0`` to ``q1`` ((N, M, 2)), within the frame: the closest approach of the relative motion
+        is <= the radii's sum and they were not in contact at the frame's start."""
+        extra = (1,) * (p0.ndim - 2)            # the UAV's axes between the worlds' and the obstacles'
+        q0 = q0.reshape(q0.shape[:1] + extra + q0.shape[1:])
+        q1 = q1.reshape(q0.shape)
+        d0 = p0[..., None, :] - q0
+        dv = step_u[..., None, :] - (q1 - q0)
+        reach_r = self.scenario.uav_radius + self.obstacle_radius_m
+        in_contact_before = np.sqrt(d0[..., 0] * d0[..., 0] + d0[..., 1] * d0[..., 1]) <= reach_r
+        return (segment_closest_approach(d0, dv) <= reach_r) & ~in_contact_before
 
     # ------------------------------------------------------------ inspection
     def snapshot(self, i: int = 0) -> dict:
