@@ -360,3 +360,138 @@ def test_one_pair_update_is_the_general_association_of_one_track_and_one_detecti
     taken = (general[1][:, 0, 0].numpy() == 1.0) & (m1 > 0)
     assert 50 < int(taken.sum()) < n - 50, "the cases should mix taken and refused pairs"
     assert np.allclose(small[0].numpy(), general[0].numpy(), rtol=1e-9, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------- shared echoes
+class _Shared:
+    """Shared echoes as the front end takes them: ``points`` (N, M, 2), ``spread`` (N, M), ``valid`` (N, M), ``axis``
+    (N, M, 2) the senders' rays."""
+
+    def __init__(self, points: np.ndarray, spread: np.ndarray, valid: np.ndarray, axis: np.ndarray) -> None:
+        self.points, self.spread, self.valid, self.axis = points, spread, valid, axis
+
+
+def synthetic_echoes(obstacles: np.ndarray, senders: np.ndarray, uav: np.ndarray, rng: np.random.Generator,
+                     sectors: int = 16, radius: float = 1.0, sensor_range: float = 100.0) -> _Shared:
+    """Echoes of ``obstacles`` (N, O, 2) (where they were one frame ago) as ``senders`` (N, K, 2) at those positions
+    would share them, relative to the receivers at ``uav`` (N, 2) now: each sender's obstacles within its range, the
+    surface reading d along the sector's centre ray (a disc straddling two sectors echoes in both), spread
+    d tan(pi / S); a few invalid and NaN slots in between. Many senders see one obstacle."""
+    width = 2 * np.pi / sectors
+    rel = obstacles[:, None, :, :] - senders[:, :, None, :]                        # (N, K, O, 2)
+    dist = np.hypot(rel[..., 0], rel[..., 1])
+    bearing = np.arctan2(rel[..., 1], rel[..., 0])
+    d = dist - radius + rng.normal(0.0, 0.1, dist.shape)
+    u = bearing / width
+    k0 = np.round(u)
+    off = np.abs(u - k0) * width                                                   # from the centre ray
+    reach = np.arcsin(np.minimum(radius / np.maximum(dist, radius), 1.0))
+    pts, spr, ok, ax = [], [], [], []
+    for k, seen in ((k0, d < sensor_range), (k0 + np.where(u > k0, 1.0, -1.0), (d < sensor_range)
+                                             & (0.5 * width - off < reach))):
+        c = k * width
+        pts.append(senders[:, :, None, :] + d[..., None] * np.stack([np.cos(c), np.sin(c)], -1) - uav[:, None, None])
+        spr.append(d * np.tan(np.pi / sectors))
+        ok.append(seen)
+        ax.append(np.stack([np.cos(c), np.sin(c)], -1))
+    n = len(uav)
+    points = np.concatenate([a.reshape(n, -1, 2) for a in pts], 1)
+    spread = np.concatenate([a.reshape(n, -1) for a in spr], 1)
+    valid = np.concatenate([a.reshape(n, -1) for a in ok], 1)
+    valid &= rng.random(valid.shape) > 0.05                                        # a few dropouts
+    points[~valid & (rng.random(valid.shape) < 0.5)] = np.nan
+    axis = np.concatenate([a.reshape(n, -1, 2) for a in ax], 1)
+    axis[:, ::7] = 0.0                                                             # some rays not known
+    return _Shared(points, spread, valid, axis)
+
+
+def _front_shared(fe: TrackFrontEnd, obs: np.ndarray, state: tuple, sh: _Shared):
+    """The torch front end's frame with shared echoes: (clear, the mid state as (pos, origin, x, p, misses) with
+    2 T + S slots, the mid tuple for ``predict``)."""
+    t = fe.max_tracks
+    k = 2 * t + fe.num_sectors
+    with torch.no_grad():
+        clear, mid = fe.observe_shared_rows(torch.from_numpy(obs), state[0], state[1], fe.rows(*state[2:], t),
+                                            *(torch.from_numpy(np.asarray(a)) for a in (sh.points, sh.spread,
+                                                                                       sh.valid, sh.axis)))
+    rows = torch.nn.functional.pad(mid[2][..., :21], (0, 0, 0, k - mid[2].shape[1]))
+    return clear.numpy(), (mid[0], mid[1], *fe.unrows(rows, k)), mid
+
+
+def _rollout_shared(scenario: str, seed: int, frames: int, senders: int = 2, **overrides) -> dict:
+    """As :func:`_rollout`, with synthetic echoes of other UAVs hovering at random places (and one near the UAV):
+    the reference, the torch front end and the Tracker's shared graphs, compared every frame."""
+    n = 6
+    env = AirspaceVectorEnv(n, scenario=scenario, mode="validation", autoreset_mode="same_step", **overrides)
+    sc = env.scenario
+    planner = TrackPlanner(diagonal=sc.diagonal, uav_speed=sc.uav_speed, size=sc.size, sensor_range=sc.sensor_range,
+                           max_tracks=T)
+    fe = TrackFrontEnd(planner, num_sectors=sc.num_sectors, max_tracks=T)
+    product = Tracker(planner, num_sectors=sc.num_sectors, max_tracks=T)
+    world = env.world
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    hover = np.concatenate([rng.uniform(50, 450, (n, senders - 1, 2)), world.uav_pos_n2[:, None] + 60.0], 1)
+    blank = planner.pack(planner.initial_state(n), T)
+    arrays = {k: v.copy() for k, v in blank.items()}
+    state, pstate = fe.initial_state(n), product.initial_state(n)
+    prev = world.obs_pos_nm2.copy()
+    st = dict(frames=0, max_clear=0.0, max_state=0.0, taken=0, tracks=0, far=0, ties=0)
+    for f in range(frames):
+        sh = synthetic_echoes(prev, hover, world.uav_pos_n2, rng, sc.num_sectors, sc.obstacle_radius)
+        ref = planner.unpack(arrays)
+        clear = planner.clearances(obs, ref, shared=sh)
+        clear_t, mid_t, mid = _front_shared(fe, obs, state, sh)
+        clear_p, pmid = product.observe(obs, pstate, shared=sh)
+        want = planner.pack(ref, 2 * T + sc.num_sectors)
+        ok_c, dc = _clear_rows(clear, clear_t)
+        ok_p, dp = _clear_rows(clear, clear_p)
+        ok_m, dm = _state_rows(want, mid_t)
+        bad = ~(ok_c & ok_p & ok_m)
+        st["ties"] += int(bad.sum())
+        assert bad.sum() <= 1, f"{scenario} frame {f}: rows {np.flatnonzero(bad)} differ ({dc}, {dp}, {dm})"
+        st["max_clear"], st["max_state"] = max(st["max_clear"], dc, dp), max(st["max_state"], dm)
+        st["taken"] += int(sh.valid.sum())
+        count = (want["trk_misses"] >= 0).sum(1)
+        st["tracks"] += int(count.sum())
+        st["far"] += sum(int((np.hypot(*(e.x[:, :2] - e.pos).T) > sc.sensor_range + 30).sum()) for e in ref.envs)
+        off = planner.target.target_offset(obs, ref.offset)
+        head = np.arctan2(off[:, 1], off[:, 0]) / (2 * np.pi) * NUM_HEADINGS
+        a = np.array([planner._pick(clear[i], float(head[i]), ref.envs[i].last) for i in range(n)], dtype=np.int64)
+        nxt = planner.advance(obs, ref, a)
+        arrays = planner.pack(nxt, T)
+        with torch.no_grad():
+            state = fe.predict(mid, torch.from_numpy(a), shared=True)
+        pstate = product.predict(pmid, a)
+        ok_a, da = _state_rows(arrays, state)
+        ok_pa, dpa = _state_rows(arrays, tuple(torch.from_numpy(pstate[f"trk_{k}"]) for k in KEYS))
+        assert (ok_a & ok_pa).sum() >= n - 1, f"{scenario} frame {f}: the predicted tracks differ"
+        st["max_state"] = max(st["max_state"], da, dpa)
+        resync = ~(ok_a & ok_pa) | bad                         # a near-tie went the other way: go on from numpy's
+        if resync.any():
+            state = tuple(torch.where(torch.from_numpy(resync).reshape((-1,) + (1,) * (t.dim() - 1)), r, t)
+                          for t, r in zip(state, state_tensors(arrays)))
+            for k in KEYS:
+                pstate[f"trk_{k}"][resync] = arrays[f"trk_{k}"][resync]
+        prev = world.obs_pos_nm2.copy()
+        obs, _, term, trunc, _ = env.step(a)
+        ended = term | trunc
+        if ended.any():
+            for k in arrays:
+                arrays[k][ended] = blank[k][ended]
+            state = fe.reset(state, torch.from_numpy(ended))
+            pstate = product.reset(pstate, ended)
+            prev[ended] = world.obs_pos_nm2[ended]
+        st["frames"] += 1
+    return st
+
+
+@pytest.mark.parametrize("scenario,overrides", [("mixed", {}), ("fast", {"obstacle_speed": 40.0})])
+def test_shared_echoes_match_the_reference_every_frame(scenario, overrides):
+    """Shared echoes of the previous frame (synthetic senders): the graph's delayed update, births and keep rule
+    equal the reference's retrodict-update-predict, frame by frame, in torch and in onnxruntime."""
+    st = _rollout_shared(scenario, 31, 60, **overrides)
+    print(f"\nshared {scenario}: {st}")
+    assert st["taken"] > 500 and st["tracks"] > 300, "too few shared points or tracks: the comparison is vacuous"
+    assert st["far"] > 20, "no track beyond the own sensor's range: the keep rule went untested"
+    assert st["ties"] <= 3

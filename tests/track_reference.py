@@ -32,6 +32,7 @@ class _Env:
     misses: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     last: int = -1
     clear: np.ndarray | None = None      # the last frame's worst clearance per heading (m)
+    seen: np.ndarray | None = None       # per track: a shared echo updated it this frame (kept to share_keep)
 
 
 @dataclass
@@ -51,7 +52,7 @@ class ReferenceTracker:
                  drift_std: float = 0.05, horizon: int = 5, margin: float = 1.5, widen: float = 2.0,
                  widen_cap: float = 8.0, gate: float = 16.0, birth_vel_std: float = 15.0, q_floor: float = 0.3,
                  range_std: float = 0.3, group_tol: float = 3.0, wall_tol: float = 0.3, max_misses: int = 1,
-                 wall_frames: int = 2) -> None:
+                 wall_frames: int = 2, share_std: float = 1.0, share_keep: float = 250.0, max_tracks: int = 32) -> None:
         self.target = GreedyPlanner(diagonal=diagonal, uav_speed=uav_speed)
         self.uav_speed, self.uav_radius, self.obstacle_radius = float(uav_speed), float(uav_radius), \
             float(obstacle_radius)
@@ -62,6 +63,7 @@ class ReferenceTracker:
             float(q_floor), float(range_std)
         self.group_tol, self.wall_tol, self.max_misses, self.wall_frames = float(group_tol), float(wall_tol), \
             int(max_misses), int(wall_frames)
+        self.share_std, self.share_keep, self.max_tracks = float(share_std), float(share_keep), int(max_tracks)
         self._tables: dict[int, tuple] = {}
 
     # ------------------------------------------------------------ policy protocol
@@ -76,9 +78,10 @@ class ReferenceTracker:
         return TrackState(self.target.reset_state(state.offset, mask), envs)
 
     def act(self, obs: np.ndarray, state: TrackState, explore: bool = False, world: Any = None,
-            active: np.ndarray | None = None) -> tuple[np.ndarray, TrackState]:
+            active: np.ndarray | None = None, shared: Any = None) -> tuple[np.ndarray, TrackState]:
         """Policy protocol from the sensors alone (``world`` is not read; ``active``: only those rows are
-        flown, the others get heading 0 and keep their tracks)."""
+        flown, the others get heading 0 and keep their tracks; ``shared``: other UAVs' echoes, as
+        :meth:`clearances` takes them)."""
         x, num_sectors = self._check(obs)
         n = x.shape[0]
         off = self.target.target_offset(obs, state.offset)
@@ -88,19 +91,21 @@ class ReferenceTracker:
         envs = list(state.envs)
         for i in rows:
             e = envs[i]
-            clear = self._assess(e, readings(x[i]) * self.range, num_sectors)
+            clear = self._assess(e, readings(x[i]) * self.range, num_sectors, _row(shared, i, num_sectors))
             a[i] = self._pick(clear, float(want[i]), e.last)
             self._advance(e, int(a[i]))
         return a, TrackState(off - self.uav_speed * UNIT_HEADINGS[a], envs)
 
-    def clearances(self, obs: np.ndarray, state: TrackState) -> np.ndarray:
+    def clearances(self, obs: np.ndarray, state: TrackState, shared: Any = None) -> np.ndarray:
         """Take in this frame's readings and return every heading's worst clearance (N, 16), metres.
 
         Known walls count as -1e9. The tracks are not advanced: call :meth:`advance` with the headings
-        actually flown (a teacher for a learner that flies its own headings).
+        actually flown (a teacher for a learner that flies its own headings). ``shared``: other UAVs' echoes of the
+        previous frame (``.points`` (N, M, 2) relative to the UAV now, ``.spread``, ``.valid`` (N, M)), taken in
+        before the readings (:meth:`_share`).
         """
         x, num_sectors = self._check(obs)
-        return np.stack([self._assess(e, readings(x[i]) * self.range, num_sectors)
+        return np.stack([self._assess(e, readings(x[i]) * self.range, num_sectors, _row(shared, i, num_sectors))
                          for i, e in enumerate(state.envs)])
 
     def advance(self, obs: np.ndarray, state: TrackState, actions_n: np.ndarray) -> TrackState:
@@ -118,8 +123,9 @@ class ReferenceTracker:
                              f"got shape {x.shape}")
         return x, num_sectors_of(x)
 
-    def _assess(self, e: _Env, r: np.ndarray, num_sectors: int) -> np.ndarray:
-        self._observe(e, r, num_sectors)
+    def _assess(self, e: _Env, r: np.ndarray, num_sectors: int, shared: tuple | None = None) -> np.ndarray:
+        seen = None if shared is None else self._share(e, *shared)
+        self._observe(e, r, num_sectors, seen)
         clear = self.clearance(e)
         if self.wall_frames > 0:
             ahead = e.pos[None, :] + self.wall_frames * self.uav_speed * UNIT_HEADINGS     # (16, 2)
@@ -258,7 +264,7 @@ class ReferenceTracker:
             rs.append(cov)
         return np.array(zs), np.array(rs), np.array(spans)
 
-    def _observe(self, e: _Env, r: np.ndarray, s: int) -> None:
+    def _observe(self, e: _Env, r: np.ndarray, s: int, seen: np.ndarray | None = None) -> None:
         width, _, scale = self._table(s)
         self._fix_walls(e, r, scale)
         wall = self._wall_pred(e, scale)
@@ -281,10 +287,11 @@ class ReferenceTracker:
                     continue
                 used_t[ti] = used_d[di] = True
                 self._update(e, ti, z[di], rz[di])
-        e.misses = np.where(used_t, 0, e.misses + 1)
+        e.misses = np.where(used_t if seen is None else used_t | seen, 0, e.misses + 1)
         keep = e.misses <= self.max_misses
+        nb = int((~used_d).sum()) if d else 0
+        e.seen = None if seen is None else np.concatenate([seen[keep], np.zeros(nb, dtype=bool)])
         if d and (~used_d).any():
-            nb = int((~used_d).sum())
             xb = np.zeros((nb, 4))
             xb[:, :2] = z[~used_d]
             pb = np.zeros((nb, 4, 4))
@@ -328,8 +335,88 @@ class ReferenceTracker:
                 a = np.where(over, 2 * hi - a, np.where(under, 2 * lo - a, a))
                 x[:, axis] = a - e.origin[axis]
                 x[flip, 2 + axis] *= -1.0
-        far = np.hypot(x[:, 0] - e.pos[0], x[:, 1] - e.pos[1]) > self.range + 2 * self.obstacle_radius + 25.0
+        dist = np.hypot(x[:, 0] - e.pos[0], x[:, 1] - e.pos[1])
+        far = dist > self.range + 2 * self.obstacle_radius + 25.0
+        if e.seen is not None:            # tracks a shared echo updated this frame: kept out to share_keep
+            far &= ~(e.seen & (dist <= max(self.share_keep, self.range + 2 * self.obstacle_radius + 25.0)))
+            e.seen = None
         e.x, e.p, e.misses = x[~far], p[~far], e.misses[~far]
+
+    # ------------------------------------------------------------ shared echoes
+    def _drift(self, v: np.ndarray) -> np.ndarray:
+        """The prediction's drift noise Q (4, 4) of a track moving at ``v``."""
+        q = np.zeros((4, 4))
+        q[2, 2] = q[3, 3] = (np.hypot(v[0], v[1]) * self.drift_std + self.q_floor) ** 2
+        return q
+
+    @staticmethod
+    def _update0(x: np.ndarray, p: np.ndarray, z: np.ndarray, rz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The textbook Kalman update of a position measurement ``z`` with covariance ``rz``."""
+        k = p[:, :2] @ np.linalg.inv(p[:2, :2] + rz)
+        p = p - k @ p[:2, :]
+        return x + k @ (z - x[:2]), 0.5 * (p + p.T)
+
+    def _share(self, e: _Env, points: np.ndarray, spread: np.ndarray, valid: np.ndarray, axis: np.ndarray
+               ) -> np.ndarray:
+        """Take in other UAVs' echoes of the previous frame before this frame's readings; returns which tracks they
+        updated (seen: no miss this frame). Each point is a measurement of where its obstacle's centre was one frame
+        ago: z = pos + point + obstacle_radius along the sender's ray ``axis`` (unit, or 0: not known), covariance
+        range_std^2 + share_std^2 along the ray, spread^2 / 3 + share_std^2 across it. Every track is retrodicted one
+        frame (the last prediction undone: F^-1 x, F^-1 (P - Q) F^-T), each point takes its cheapest track within
+        the gate (many points may take one), the tracks are updated there point by point and predicted again; the
+        free points are grouped (a point's leader: the first free point within the gate of it) and each group born
+        as a track at rest one frame ago (velocity std birth_vel_std), predicted to now. At most 2 max_tracks tracks
+        after it (the births in point order)."""
+        ok = np.asarray(valid, dtype=bool) & np.isfinite(points).all(1) & np.isfinite(spread) & np.isfinite(axis).all(1)
+        ax = np.asarray(axis, dtype=np.float64)[ok]
+        z = e.pos[None, :] + np.asarray(points, dtype=np.float64)[ok] + self.obstacle_radius * ax
+        lat = np.maximum(np.asarray(spread, dtype=np.float64)[ok] ** 2 / 3.0 + self.share_std ** 2, 1e-6)
+        along = max(self.range_std ** 2 + self.share_std ** 2, 1e-6)
+        rz = [la * np.eye(2) + (along - la) * np.outer(a, a) for la, a in zip(lat, ax)]
+        f = np.eye(4)
+        f[0, 2] = f[1, 3] = 1.0
+        fi = np.linalg.inv(f)
+        qs = [self._drift(x[2:]) for x in e.x]
+        xr = [fi @ x for x in e.x]
+        pr = [fi @ (p - q) @ fi.T for p, q in zip(e.p, qs)]
+        taken = np.full(len(z), -1)
+        for j in range(len(z)):
+            cost = [float((z[j] - x[:2]) @ np.linalg.inv(p[:2, :2] + rz[j]) @ (z[j] - x[:2])) for x, p in zip(xr, pr)]
+            live = [c if c <= self.gate else np.inf for c in cost]
+            if live and np.isfinite(min(live)):
+                taken[j] = int(np.argmin(live))
+        seen = np.zeros(len(e.x), dtype=bool)
+        for j in np.flatnonzero(taken >= 0):
+            t = taken[j]
+            xr[t], pr[t] = self._update0(xr[t], pr[t], z[j], rz[j])
+            seen[t] = True
+        for t in np.flatnonzero(seen):
+            e.x[t], e.p[t] = f @ xr[t], f @ pr[t] @ f.T + qs[t]
+        free = np.flatnonzero(taken < 0)
+        self._share_births(e, z[free], [rz[j] for j in free], f)
+        return np.concatenate([seen, np.ones(len(e.x) - len(seen), dtype=bool)])
+
+    def _share_births(self, e: _Env, z: np.ndarray, rz: list, f: np.ndarray) -> None:
+        """The free shared points' births (see :meth:`_share`), appended to the tracks, cut to 2 max_tracks."""
+        leader = [next(k for k in range(len(z)) if (z[j] - z[k]) @ np.linalg.inv(rz[j] + rz[k]) @ (z[j] - z[k])
+                       <= self.gate) for j in range(len(z))]
+        xs, ps = [], []
+        for b in range(len(z)):
+            if leader[b] != b:
+                continue
+            x, p = np.array([z[b][0], z[b][1], 0.0, 0.0]), np.zeros((4, 4))
+            p[:2, :2] = rz[b]
+            p[2, 2] = p[3, 3] = self.birth_vel_std ** 2
+            for j in range(b + 1, len(z)):
+                if leader[j] == b:
+                    x, p = self._update0(x, p, z[j], rz[j])
+            xs.append(f @ x)
+            ps.append(f @ p @ f.T + self._drift(np.zeros(2)))
+        if xs:
+            cap = 2 * self.max_tracks
+            e.x = np.concatenate([e.x, np.array(xs)])[:cap]
+            e.p = np.concatenate([e.p, np.array(ps)])[:cap]
+            e.misses = np.concatenate([e.misses, np.zeros(len(xs), dtype=np.int64)])[:cap]
 
     # ------------------------------------------------------------ planning
     def clearance(self, e: _Env, margin: float | None = None, widen_gain: float | None = None,
@@ -367,3 +454,18 @@ class ReferenceTracker:
         tie = np.where(ks == last, -1e-3, 0.0)
         score = np.where(clear > 0.0, dist + tie, 1e6 - np.minimum(clear, 0.0) + 1e-3 * dist)
         return int(np.argmin(score))
+
+
+def _row(shared: Any, i: int, num_sectors: int) -> tuple | None:
+    """Row i of shared echoes (``.points``, ``.spread``, ``.valid`` and optionally ``.axis``, or a mapping of them):
+    (points, spread, valid, axis), the axis by the layout of ``uavnav.swarm.sharing`` (slot j: sector j mod S) where
+    not given; None for none."""
+    if shared is None:
+        return None
+    get = (lambda k: shared.get(k)) if isinstance(shared, dict) else (lambda k: getattr(shared, k, None))
+    points, spread, valid = (np.asarray(get(k))[i] for k in ("points", "spread", "valid"))
+    axis = get("axis")
+    if axis is None:
+        c = 2 * np.pi * (np.arange(len(points)) % num_sectors) / num_sectors
+        return points, spread, valid, np.stack([np.cos(c), np.sin(c)], -1)
+    return points, spread, valid, np.asarray(axis)[i]

@@ -3,6 +3,7 @@
 - ``greedy``: straight at the target (sensors only; dead-reckons the covered target).
 - ``apf``: artificial potential field on the rangefinder + attraction to the target (sensors only).
 - ``track``: Kalman tracks of rangefinder detections + velocity-obstacle search (sensors only).
+- ``track-shared``: ``track`` also fusing other UAVs' shared echoes (``uses_shared``; sensors only).
 - ``vo``: velocity obstacles on ground-truth positions, velocities from consecutive frames.
 - ``oracle``: beam search against the simulator's exact future (clairvoyant upper bound).
 
@@ -18,13 +19,14 @@ from uavnav.planners.apf import APFPlanner
 from uavnav.planners.base import Policy, heading_index
 from uavnav.planners.greedy import GreedyPlanner
 from uavnav.planners.oracle import OraclePlanner
-from uavnav.planners.track import TrackPlanner
+from uavnav.planners.track import TrackPlanner, TrackSharedPlanner
 from uavnav.planners.vo import VOPlanner
 from uavnav.sim.scenarios import Scenario, make_scenario
 
 PLANNER_CLASSES: dict[str, type] = {"greedy": GreedyPlanner, "apf": APFPlanner, "track": TrackPlanner,
-                                     "vo": VOPlanner, "oracle": OraclePlanner}
-"""Each planner's class by name (its ``uses_ground_truth`` says whether it reads the simulator's truth)."""
+                                     "track-shared": TrackSharedPlanner, "vo": VOPlanner, "oracle": OraclePlanner}
+"""Each planner's class by name (its ``uses_ground_truth`` says whether it reads the simulator's truth, its
+``uses_shared``, where set, whether it takes other UAVs' shared echoes)."""
 PLANNERS = tuple(PLANNER_CLASSES)
 
 
@@ -38,8 +40,8 @@ def make_planner(name: str, scenario: str | Scenario = "mixed", **kwargs: Any) -
     if name == "apf":
         return APFPlanner(diagonal=s.diagonal, uav_speed=s.uav_speed, sensor_range=s.sensor_range,
                           uav_radius=s.uav_radius, **kwargs)
-    if name == "track":
-        p = TrackPlanner(diagonal=s.diagonal, uav_speed=s.uav_speed, uav_radius=s.uav_radius,
+    if name in ("track", "track-shared"):
+        p = PLANNER_CLASSES[name](diagonal=s.diagonal, uav_speed=s.uav_speed, uav_radius=s.uav_radius,
                          obstacle_radius=s.obstacle_radius, size=s.size, sensor_range=s.sensor_range,
                          drift_std=s.drift_std, **kwargs)
         p.tracker(s.num_sectors)            # its graphs loaded now, as an agent's are when it is built
@@ -51,4 +53,4 @@ def make_planner(name: str, scenario: str | Scenario = "mixed", **kwargs: Any) -
 
 
 __all__ = ["PLANNERS", "PLANNER_CLASSES", "make_planner", "Policy", "heading_index", "GreedyPlanner", "APFPlanner",
-           "VOPlanner", "TrackPlanner", "OraclePlanner"]
+           "VOPlanner", "TrackPlanner", "TrackSharedPlanner", "OraclePlanner"]

@@ -27,6 +27,10 @@ Uses the observation only (``uses_ground_truth = False``; it runs with ``world=N
    steps touch a known wall. The UAV flies the clear heading closest to the (dead-reckoned) target
    bearing, ties to its current heading; with none clear, the one with the smallest worst shortfall.
 
+``track-shared`` (:class:`TrackSharedPlanner`) is this planner taking in other UAVs' shared echoes of the previous
+frame before its own readings (``act(..., shared=)``): they update the tracks they gate to and start new ones, so
+that obstacles beyond the UAV's own range are tracked too (docs/swarm.md).
+
 The stages 1-4 run in :class:`uavnav.planners.tracker.Tracker` (one implementation, on every world of a batch at
 once); this class holds the settings, the target memory and the choice of heading. Each world keeps at most
 ``max_tracks`` tracks, the nearest. The design and its measured results are in docs/reconstruction.md ("The
@@ -45,7 +49,7 @@ from uavnav.sim.sensors import num_sectors_of
 from uavnav.sim.world import NUM_HEADINGS, UNIT_HEADINGS
 
 _FLOATS = ("margin", "widen", "widen_cap", "gate", "birth_vel_std", "q_floor", "range_std", "group_tol", "wall_tol",
-           "drift_std")
+           "drift_std", "share_std", "share_keep")
 
 
 def wall_scale(num_sectors: int) -> np.ndarray:
@@ -78,6 +82,8 @@ class TrackPlanner:
 
     name = "track"
     uses_ground_truth = False
+    uses_shared = False
+    """The episode runners hand ``shared=`` only to policies that say they use it (``track-shared``)."""
     accepts_active = True
 
     def __init__(self, diagonal: float = 500.0 * np.sqrt(2.0), uav_speed: float = 5.0, uav_radius: float = 3.0,
@@ -85,14 +91,14 @@ class TrackPlanner:
                  drift_std: float = 0.05, horizon: int = 5, margin: float = 1.5, widen: float = 2.0,
                  widen_cap: float = 8.0, gate: float = 16.0, birth_vel_std: float = 15.0, q_floor: float = 0.3,
                  range_std: float = 0.3, group_tol: float = 3.0, wall_tol: float = 0.3, max_misses: int = 1,
-                 wall_frames: int = 2, max_tracks: int = 32) -> None:
+                 wall_frames: int = 2, max_tracks: int = 32, share_std: float = 1.0, share_keep: float = 250.0) -> None:
         for key, v in (("horizon", horizon), ("max_misses", max_misses), ("wall_frames", wall_frames),
                        ("max_tracks", max_tracks)):
             low = 1 if key in ("horizon", "max_tracks") else 0
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
                 raise ValueError(f"track: {key} must be an integer >= {low}, got {v!r}")
         values = dict(zip(_FLOATS, (margin, widen, widen_cap, gate, birth_vel_std, q_floor, range_std, group_tol,
-                                    wall_tol, drift_std)))
+                                    wall_tol, drift_std, share_std, share_keep)))
         for key, v in values.items():
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not np.isfinite(v) or v < 0:
                 raise ValueError(f"track: {key} must be a non-negative number, got {v!r}")
@@ -126,9 +132,11 @@ class TrackPlanner:
         return blank_rows(state, mask_n, self.initial_state(len(mask_n)))
 
     def act(self, obs: np.ndarray, state: dict[str, np.ndarray], explore: bool = False, world: Any = None,
-            active: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+            active: np.ndarray | None = None, shared: Any = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Policy protocol from the sensors alone (``world`` is not read; ``active``: only those rows are
-        flown, the others get heading 0 and keep their tracks)."""
+        flown, the others get heading 0 and keep their tracks; ``shared``: other UAVs' echoes of the previous
+        frame for these rows, ``.points`` (N, M, 2) relative to each UAV now, ``.spread`` and ``.valid`` (N, M),
+        fused into the tracks (:meth:`uavnav.planners.tracker.Tracker.observe`); None: as without other UAVs)."""
         x = self._check(obs)
         n = len(x)
         off = self.target.target_offset(x, state["offset"])
@@ -139,7 +147,9 @@ class TrackPlanner:
         if len(rows):
             front = self.tracker(num_sectors_of(x))
             every = len(rows) == n                      # then no rows to take out and put back
-            clear, mid = front.observe(x if every else x[rows], state if every else take(state, rows))
+            if shared is not None and not every:
+                shared = _shared_rows(shared, rows)
+            clear, mid = front.observe(x if every else x[rows], state if every else take(state, rows), shared=shared)
             a[rows] = pick_heading(clear, want[rows], state["last"][rows])
             tracks = front.predict(mid, a[rows])
             nxt.update(tracks if every else put(state, rows, tracks))
@@ -154,3 +164,20 @@ class TrackPlanner:
             raise ValueError(f"track: observations must be (N, num_sectors + 2) with num_sectors >= 4, "
                              f"got shape {x.shape}")
         return x
+
+
+class TrackSharedPlanner(TrackPlanner):
+    """``track`` fusing other UAVs' shared rangefinder echoes into its tracks (``uses_shared = True``: the swarm's
+    runners pass ``shared=``). Without ``shared=`` it flies exactly as ``track``. The fusion (a delayed measurement
+    of the previous frame's position, births of the echoes no track takes, the far keep rule) is
+    :meth:`uavnav.planners.track_graph.TrackFrontEnd.observe_shared_rows`; docs/swarm.md ("track-shared")."""
+
+    name = "track-shared"
+    uses_shared = True
+
+
+def _shared_rows(shared: Any, rows: np.ndarray) -> dict[str, np.ndarray]:
+    """The rows ``rows`` of shared echoes (an object with ``.points``, ``.spread``, ``.valid`` and optionally ``.axis``,
+    or a mapping)."""
+    get = (lambda k: shared.get(k)) if isinstance(shared, dict) else (lambda k: getattr(shared, k, None))
+    return {k: np.asarray(get(k))[rows] for k in ("points", "spread", "valid", "axis") if get(k) is not None}

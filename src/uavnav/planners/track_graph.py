@@ -624,6 +624,100 @@ with warnings.catch_warnings():
     _fix_walls = torch.jit.script(_fix_walls)
 
 
+def _inv4(m: torch.Tensor) -> torch.Tensor:
+    """The inverses of 2 x 2 matrices held row by row in the last axis (..., 4)."""
+    a, b, c, d = torch.unbind(m, -1)
+    det = a * d - b * c
+    return torch.stack([d / det, -b / det, -c / det, a / det], -1)
+
+
+def _mv4(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """m v for 2 x 2 matrices ``m`` (..., 4) row by row and vectors ``v`` (..., 2)."""
+    return torch.stack([m[..., 0] * v[..., 0] + m[..., 1] * v[..., 1], m[..., 2] * v[..., 0] + m[..., 3] * v[..., 1]],
+                       -1)
+
+
+def _shared_points(pos: torch.Tensor, points: torch.Tensor, spread: torch.Tensor, valid: torch.Tensor,
+                   axis: torch.Tensor, rad: float, lat0: float, along: float
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The shared echoes as measurements of obstacle centres: (z (N, M, 2) in the start-fixed frame: ``pos`` + the
+    point + ``rad`` along the sender's ray ``axis`` (N, M, 2), a unit vector or 0 where not known; their covariances
+    R (N, M, 4) row by row: ``along`` along the ray, spread^2 / 3 + ``lat0`` across it (both across where the ray is
+    not known); ok (N, M): valid and finite). Invalid points read 0 (finite: they pass through products)."""
+    ok = valid & torch.isfinite(points).all(2) & torch.isfinite(spread) & torch.isfinite(axis).all(2)
+    a = torch.where(ok.unsqueeze(2), axis.to(_F64), 0.0)
+    q = torch.where(ok.unsqueeze(2), points.to(_F64), 0.0) + rad * a
+    sp = torch.where(ok, spread.to(_F64), 0.0)
+    lat = torch.clamp(sp * sp / 3.0 + lat0, min=1e-6)                                     # (N, M)
+    dv = along - lat
+    a0, a1 = a[..., 0], a[..., 1]
+    cross = dv * a0 * a1
+    return pos.unsqueeze(1) + q, torch.stack([lat + dv * a0 * a0, cross, cross, lat + dv * a1 * a1], -1), ok
+
+
+def _delayed_terms(rows: torch.Tensor, drift: float, q_floor: float, e42: torch.Tensor
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The previous frame's position of each (N, T, 21) track row, as the measurement of a shared echo sees it:
+    (y = x[:2] - x[2:] (N, T, 2), its covariance Y = H G (N, T, 4) row by row, G = cov(x, y) = P H^T + [0; Q]
+    (N, T, 4, 2)) with H = [I, -I] and Q the drift noise the last prediction added (q_v I on the velocity, from the
+    speed, which a prediction and a mirroring leave as it is). ``e42``: (4, 2) ones at (2, 0) and (3, 1)."""
+    x = rows[..., :4]
+    p = _reshape0(rows[..., 4:20], [0, -1, 4, 4])
+    qv = torch.linalg.vector_norm(x[..., 2:4], dim=2) * drift + q_floor                  # (N, T)
+    g = p[..., :, 0:2] - p[..., :, 2:4] + (qv * qv)[..., None, None] * e42
+    return x[..., 0:2] - x[..., 2:4], _reshape0(g[..., 0:2, :] - g[..., 2:4, :], [0, -1, 4]), g
+
+
+def _assign_shared(z: torch.Tensor, r: torch.Tensor, ok: torch.Tensor, y: torch.Tensor, yy: torch.Tensor,
+                   valid_t: torch.Tensor, gate: float, index_t: torch.Tensor) -> torch.Tensor:
+    """(N, T, M) bool: each valid shared point's track, the cheapest (first on ties) of the valid tracks within the
+    ``gate`` in Mahalanobis distance nu^T S^-1 nu, nu = z - y, S = Y + R (the previous-frame position's), or
+    none. Many points may take one track (several UAVs see one obstacle, one UAV in two sectors)."""
+    nu = z.unsqueeze(1) - y.unsqueeze(2)                                                 # (N, T, M, 2)
+    cost = (nu * _mv4(_inv4(yy.unsqueeze(2) + r.unsqueeze(1)), nu)).sum(3)
+    live = (cost <= gate) & valid_t.unsqueeze(2) & ok.unsqueeze(1)                        # NaN: False
+    best = torch.argmin(torch.where(live, cost, math.inf), dim=1, keepdim=True)           # (N, 1, M)
+    return (index_t == best) & live
+
+
+def _fuse(member: torch.Tensor, info: torch.Tensor, iz: torch.Tensor, eye4: torch.Tensor
+          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Each row's points ``member`` (N, K, M) as one measurement of one position (independent noise): (zbar (N, K, 2),
+    its covariance (sum R_j^-1)^-1 (N, K, 4), any (N, K, 1): the row has a point), from the points' R^-1 ``info``
+    (N, M, 4) and R^-1 z ``iz`` (N, M, 2); rows without a point read zbar 0 and covariance I."""
+    m = member.to(_F64)
+    lam = torch.matmul(m, info)                                                          # (N, K, 4)
+    any_ = m.amax(2, keepdim=True) > 0.5
+    rbar = _inv4(torch.where(any_, lam, eye4))
+    return _mv4(rbar, torch.matmul(m, iz)), rbar, any_
+
+
+def _delayed_update(rows: torch.Tensor, zbar: torch.Tensor, rbar: torch.Tensor, seen: torch.Tensor, y: torch.Tensor,
+                    yy: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    """The rows (N, T, 21) after the update by the measurements ``zbar`` (covariance ``rbar``) of their previous-frame
+    position, where ``seen``: K = G S^-1, x += K (zbar - y), P -= K G^T (then symmetrised), S = Y + rbar; the
+    textbook retrodict-update-predict, exactly (the last prediction's F and Q undone, updated, done again)."""
+    inv = _reshape0(_inv4(yy + rbar), [0, -1, 2, 2])
+    k = torch.matmul(g, inv)                                                             # (N, T, 4, 2)
+    x = rows[..., :4] + torch.matmul(k, (zbar - y).unsqueeze(3))[..., 0]
+    p = _reshape0(rows[..., 4:20], [0, -1, 4, 4]) - torch.matmul(k, g.transpose(2, 3))
+    p = 0.5 * (p + p.transpose(2, 3))
+    return torch.where(seen, torch.cat([x, _reshape0(p, [0, -1, 16]), rows[..., 20:]], 2), rows)
+
+
+def _leaders(z: torch.Tensor, r: torch.Tensor, free: torch.Tensor, gate: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """(member (N, b, j) bool, born (N, M) bool) of the ``free`` shared points (valid, no track's): a free point's
+    leader is the first free point within the ``gate`` of it, (z_j - z_k)^T (R_j + R_k)^-1 (z_j - z_k) (itself if no
+    earlier one); a point that leads itself is born, from the points it leads (``member``). A point whose leader
+    leads another is dropped (a chain of three within the gate: rare; it is taken next frame)."""
+    idx = torch.cumsum(torch.ones_like(free[:1], dtype=torch.int64), 1) - 1               # (1, M): 0 .. M - 1
+    dz = z.unsqueeze(2) - z.unsqueeze(1)                                                 # (N, j, k, 2)
+    close = (dz * _mv4(_inv4(r.unsqueeze(2) + r.unsqueeze(1)), dz)).sum(3) <= gate
+    leader = torch.argmax((close & free.unsqueeze(1)).to(_F64), dim=2)                   # (N, M): the first
+    born = free & (leader == idx)
+    return (leader.unsqueeze(1) == idx.unsqueeze(2)) & free.unsqueeze(1) & born.unsqueeze(2), born
+
+
 def _range_wall(lim: float, tol: float) -> float:
     """A distance w with w - tol == lim in float64 (near lim + tol), so that min(wall, w) - tol is
     min(wall - tol, lim) to the bit (rounding is monotone); ValueError if no float within 8 ulps has it."""
@@ -692,6 +786,31 @@ class TrackFrontEnd(nn.Module):
         h = self.horizon                                              # the horizon frames as one axis
         buf("hk_lo", np.array([float(k) for k in range(h)]).reshape(h, 1))
         buf("hk_hi", np.array([float(k + 1) for k in range(h)]).reshape(h, 1))
+        self._shared_constants(pl, s, t)
+
+    def _shared_constants(self, pl: TrackPlanner, s: int, t: int) -> None:
+        """The shared echoes' settings and constants (:meth:`observe_shared_rows`): plain tensors, not buffers, so
+        that the module's buffers (and the graphs without sharing) are what they were. After the shared stage a
+        world holds at most 2 T tracks (the carried ones, then births in point order), the mid state 2 T + S."""
+        extra = float(getattr(pl, "share_std", 1.0)) ** 2
+        self.share_lat, self.share_along = extra, max(float(self.range_std) ** 2 + extra, 1e-6)
+        self.share_keep = max(float(getattr(pl, "share_keep", 250.0)), self.range + 2 * self.obstacle_radius + 25.0)
+        i64 = torch.int64
+        self.e42 = torch.tensor([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=_F64)
+        self.eye4 = torch.tensor([1.0, 0.0, 0.0, 1.0], dtype=_F64)
+        bmap, brow = np.zeros((6, ROW)), np.zeros(ROW)                       # (zb, rb row by row) -> a birth's row
+        for i, col in enumerate((0, 1, _pcol(0, 0), _pcol(0, 1), _pcol(1, 0), _pcol(1, 1))):
+            bmap[i, col] = 1.0
+        sig2 = float(self.birth_vel_std) ** 2
+        brow[_pcol(0, 0)] = brow[_pcol(1, 1)] = sig2                                           # r + sigma^2
+        for i, j in ((0, 2), (2, 0), (1, 3), (3, 1)):
+            brow[_pcol(i, j)] = sig2
+        brow[_pcol(2, 2)] = brow[_pcol(3, 3)] = sig2 + float(self.q_floor) ** 2
+        brow[20] = 1.0
+        self.birth_map, self.birth_row = torch.tensor(bmap, dtype=_F64), torch.tensor(brow, dtype=_F64)
+        self.index_tt = torch.arange(2 * t, dtype=i64).reshape(1, 2 * t, 1)
+        self.slots_tt = torch.arange(1, 2 * t + 1, dtype=i64).reshape(1, 2 * t, 1)
+        self.slots_sh = torch.arange(1, 2 * t + s + 1, dtype=i64).reshape(1, 2 * t + s, 1)
 
     def _wall_buffers(self, buf, s: int) -> None:
         """The walls' constants: each wall's nearest sector and scale (the signatures'), its axis and (sign, offset),
@@ -776,17 +895,65 @@ class TrackFrontEnd(nn.Module):
         # 1. walls; 2. detections, one per group head (a group: a run of linked circularly adjacent sectors)
         org, known, obstacle = self._walls(r, pos, origin)
         det, dvalid = self._detections(r, obstacle, pos)
+        return self._frame(pos, org, known, det, dvalid, rows)
+
+    def observe_shared_rows(self, obs, pos, origin, rows, points, spread, valid, axis):
+        """:meth:`observe_rows` with other UAVs' echoes of the previous frame fused first: ``points`` (N, M, 2), each
+        relative to the UAV's position now (world axes, metres), ``spread`` (N, M) the half-width of the sender's
+        sector at that range, ``valid`` (N, M) bool (M >= 1), ``axis`` (N, M, 2) the sender's ray (its sector's centre
+        direction, a unit vector; 0 where not known). Shared points update the tracks they gate to as
+        measurements of the previous frame's position (:func:`_fuse`, :func:`_delayed_update`), free ones are
+        grouped and born (:func:`_leaders`: at rest one frame ago, velocity std ``birth_vel_std``, predicted to
+        now), and a track a shared point updated counts as seen (no miss); then this frame's
+        own readings as :meth:`observe_rows` takes them. The mid state has at most 2 T + S slots, and its rows a
+        22nd column: 1 where a shared point updated the track this frame (``predict(..., shared=True)`` keeps those
+        out to ``share_keep`` metres)."""
+        s = self.num_sectors
+        r = obs[:, :s].to(_F64) * self.range
+        pos = pos.to(_F64)
+        org, known, obstacle = self._walls(r, pos, origin)
+        det, dvalid = self._detections(r, obstacle, pos)
+        rows, seen = self._shared_stage(rows.to(_F64), pos, points, spread, valid, axis)
+        return self._frame(pos, org, known, det, dvalid, rows, seen)
+
+    def _shared_stage(self, rows, pos, points, spread, valid, axis):
+        """The carried (N, T, 21) rows after the shared points of the previous frame: (rows (N, 2 T, 21): the tracks
+        in their order, then the births in point order, seen (N, 2 T, 1): updated or born by a shared point)."""
+        z, r, ok = _shared_points(pos, points, spread, valid, axis, float(self.obstacle_radius), self.share_lat,
+                                  self.share_along)
+        n_t = _used(rows[..., 20] > 0.5)
+        rows = _head(rows, n_t, 1)                                                  # the slots in use
+        valid_t = rows[..., 20] > 0.5
+        y, yy, g = _delayed_terms(rows, float(self.drift_std), float(self.q_floor), self.e42)
+        assign = _assign_shared(z, r, ok, y, yy, valid_t, float(self.gate), _head(self.index_t, n_t, 1))
+        info = _inv4(r)
+        iz = _mv4(info, z)
+        zbar, rbar, seen = _fuse(assign, info, iz, self.eye4)
+        upd = _delayed_update(rows, zbar, rbar, seen, y, yy, g)
+        member, born = _leaders(z, r, ok & ~assign.any(1), float(self.gate))
+        zb, rb, _ = _fuse(member, info, iz, self.eye4)
+        born_rows = torch.matmul(torch.cat([zb, rb], 2), self.birth_map) + self.birth_row      # (N, M, 21)
+        ones = torch.ones_like(born_rows[..., :1])
+        both = torch.cat([torch.cat([upd, seen.to(_F64)], 2), torch.cat([born_rows, ones], 2)], 1)
+        out = self._pack(torch.cat([valid_t, born], 1), both, self.slots_tt)        # (N, 2 T, 22)
+        return out[..., :ROW], out[..., ROW:] > 0.5
+
+    def _frame(self, pos, org, known, det, dvalid, rows, seen=None):
+        """Steps 3-4 of :meth:`observe_rows` on its detections and the tracks ``rows`` (``seen``: (N, K, 1) the tracks
+        a shared point updated, K <= 2 T; None: no sharing, K = T)."""
         c_d, c_t = _count(dvalid), _count(rows[..., 20] > 0.5)
         n_d, n_t = torch.clamp(c_d, min=1), torch.clamp(c_t, min=1)                  # as _used gives them
         pairs = c_t * c_d                  # > 0: some env has a track and some a detection; 1: one slot of each
         # 3. association, update, misses, births, on the slots in use
         head = _head
-        index = (self.index_t, self.index_d)                                         # sliced where needed
+        index = (self.index_t if seen is None else self.index_tt, self.index_d)     # sliced where needed
         mid, n_mid = self._track_update(head(det, n_d, 1), head(dvalid, n_d, 1), head(rows.to(_F64), n_t, 1), index,
-                                        pairs > 0, (n_t, n_d), with_n=True, one=pairs == 1)
+                                        pairs > 0, (n_t, n_d), with_n=True, one=pairs == 1,
+                                        seen=None if seen is None else head(seen, n_t, 1))
         # 4. clearances over every track, then the wall check
         # one product for the clearance's columns and the prediction's (see mid_map)
-        cols, pred, xy, v, m1 = torch.split(torch.matmul(mid, self.mid_map), self.mid_split, dim=2)
+        cols, pred, xy, v, m1 = torch.split(torch.matmul(mid if seen is None else mid[..., :ROW], self.mid_map),
+                                            self.mid_split, dim=2)
         clear = self._wall_check(self._clearance_cols(pos, cols), pos, org)
         return clear, (pos, org, mid, org, known, n_mid, (pred, xy, v, m1))
 
@@ -840,14 +1007,16 @@ class TrackFrontEnd(nn.Module):
         keys, order = torch.topk(torch.where(head, key, key + s), s, dim=1, largest=False, sorted=True)
         return _Rows.apply(rows, order), keys < s
 
-    def _track_update(self, det, dvalid, rows, index=None, go=None, n=None, with_n: bool = False, one=None):
+    def _track_update(self, det, dvalid, rows, index=None, go=None, n=None, with_n: bool = False, one=None,
+                      seen=None):
         """Association, Kalman update, misses and births: the track rows (N, K, 21) after the frame (K: the slots in
         use, the kept tracks in order, then the births) from the (N, T', 21) tracks and (N, D', 7) detections;
         ``index``: their numbers (1, >= T', 1) and (1, 1, >= D') (sliced to T', D' where the general association needs
         them); ``go`` (1,) bool:
         False if no pair can exist (see :func:`_associate`; None: True); ``n``: (T', D') as (1,) int64 tensors
         (None: from the shapes); ``with_n``: (rows, K as a (1,) int64 tensor); ``one`` (1,) bool: one track slot and
-        one detection slot (None: from ``go`` and ``n``)."""
+        one detection slot (None: from ``go`` and ``n``); ``seen`` (N, T', 1) bool: the tracks a shared point
+        updated this frame (no miss; None: none)."""
         t, d = rows.shape[1], det.shape[1]
         if index is None:
             index = (torch.arange(t).view(1, t, 1), torch.arange(d).view(1, 1, d))
@@ -862,13 +1031,19 @@ class TrackFrontEnd(nn.Module):
         upd, m1n, birth = _associate(go, one, n[0], n[1], det, dvalid, rows, rows20, m1, valid_t, index[0], index[1],
                                      self.kal_in, self.cost_row, self.cost_det, self.kal_out, self.kal_half,
                                      float(self.gate))
+        if seen is not None:
+            m1n = torch.where(seen, 1.0, m1n)
         keep = valid_t & (m1n < self.max_misses + 1.5)
         born = torch.matmul(det, self.det_row)                 # (N, D', 21): the 1 column adds the birth row
         mask = torch.cat([keep, birth], 1)                                           # (N, T' + D', 1)
         csum = torch.cumsum(mask.long(), 1)                   # its last entry: the row's count (_used, one node)
         n_mid = torch.clamp(csum.amax((0, 1)), min=1)                                # (1,)
-        out = self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _head(self.slots_all, n_mid, 1),
-                         csum)
+        if seen is None:
+            out = self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _head(self.slots_all, n_mid, 1),
+                             csum)
+        else:                                   # a 22nd column: seen (the own births: 0)
+            rows22 = torch.cat([torch.cat([upd, m1n, seen.to(_F64)], 2), torch.cat([born, born[..., :1] * 0.0], 2)], 1)
+            out = self._pack(mask, rows22, _head(self.slots_sh, n_mid, 1), csum)
         return (out, n_mid) if with_n else out
 
     @staticmethod
@@ -931,11 +1106,15 @@ class TrackFrontEnd(nn.Module):
         bar = r(((-reach) - widen) / (0.0 - torch.clamp(m1, max=1.0)), [0, 0, -1, 1])  # (N, K, H, 1)
         return torch.amin(ca - bar, dim=(1, 2))
 
-    def predict(self, mid, actions, as_rows: bool = False):
+    def predict(self, mid, actions, as_rows: bool = False, shared: bool = False):
         """The next carried state (pos, origin, x, p, misses), T slots, from ``observe``'s mid state after
         flying ``actions`` (N,) int64: ``TrackPlanner.advance``'s tracker part, then ``pack``'s capacity rule;
-        ``as_rows``: (pos, origin, rows (N, T, 21))."""
+        ``as_rows``: (pos, origin, rows (N, T, 21)); ``shared``: the mid state of :meth:`observe_shared_rows`, its
+        rows' 22nd column the tracks a shared point updated this frame: those are kept out to ``share_keep`` metres,
+        the others (as without sharing) to the sensor's range plus 27 m."""
         pos, origin, rows = mid[:3]
+        if shared:
+            rows, seen = rows[..., :ROW], rows[..., ROW:] > 0.5
         t = self.max_tracks
         pos = pos + self.step[actions]
         # NaN on the axes not known, so that no track flips there (a comparison with NaN is False)
@@ -956,6 +1135,8 @@ class TrackFrontEnd(nn.Module):
         # (v: noise_row leaves it as it is)
         dist = torch.linalg.vector_norm(xy - pos[:, None, :], dim=2, keepdim=True)  # (N, K, 1), as valid
         keep = valid & (dist <= self.range + 2 * self.obstacle_radius + 25.0)
+        if shared:
+            keep = keep | (valid & seen & (dist <= self.share_keep))
         slots = mid[5] if len(mid) > 5 else torch.tensor([rows.shape[1]])           # the slots in use
         keep = _nearest(keep, dist, t, slots)
         out = self._pack(keep, pred, self.slots_t)

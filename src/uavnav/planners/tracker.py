@@ -57,15 +57,19 @@ class Mid:
     origin: np.ndarray
     """(N, 2) the start's absolute coordinates, with the walls seen this frame fixed."""
     rows: np.ndarray
-    """(N, K, 21) the tracks as rows (x, p row by row, misses + 1; 0 = an empty slot), K <= T + S slots."""
+    """(N, K, 21) the tracks as rows (x, p row by row, misses + 1; 0 = an empty slot), K <= T + S slots; after shared
+    echoes (N, K, 22), K <= 2 T + S, the 22nd column 1 where a shared echo updated the track."""
     slots: np.ndarray
     """(1,) int64: K."""
+    shared: bool = False
+    """Whether shared echoes were taken in (then :meth:`Tracker.predict` keeps the tracks they updated out to
+    ``share_keep`` metres)."""
 
 
 def _settings(planner: Any) -> tuple:
     keys = ("uav_speed", "uav_radius", "obstacle_radius", "size", "range", "drift_std", "horizon", "margin", "widen",
             "widen_cap", "gate", "birth_vel_std", "q_floor", "range_std", "group_tol", "wall_tol", "max_misses",
-            "wall_frames")
+            "wall_frames", "share_std", "share_keep")
     return tuple(float(getattr(planner, k)) for k in keys)
 
 
@@ -88,18 +92,19 @@ def cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "uavnav"
 
 
-def _graphs(planner: Any, num_sectors: int, max_tracks: int) -> tuple[bytes, bytes]:
-    """The two graphs' bytes: from the cache, named by a hash of the settings and of the graph's source (so a
-    changed tracker is exported again), else exported now and written there (atomically; an unwritable cache
-    only costs the export in the next process)."""
+def _graphs(planner: Any, num_sectors: int, max_tracks: int, shared: bool = False) -> tuple[bytes, bytes]:
+    """The two graphs' bytes (``shared``: those taking in shared echoes, :func:`_export_shared_graphs`): from the
+    cache, named by a hash of the settings and of the graph's source (so a changed tracker is exported again), else
+    exported now and written there (atomically; an unwritable cache only costs the export in the next process)."""
     source = (Path(__file__).parent / "track_graph.py").read_bytes() + Path(__file__).read_bytes()
     key = hashlib.sha256(json.dumps([_settings(planner), num_sectors, max_tracks]).encode() + source).hexdigest()[:20]
-    files = [cache_dir() / f"tracker-{key}-{part}.onnx" for part in ("observe", "predict")]
+    parts = ("observe_shared", "predict_shared") if shared else ("observe", "predict")
+    files = [cache_dir() / f"tracker-{key}-{part}.onnx" for part in parts]
     try:
         return files[0].read_bytes(), files[1].read_bytes()
     except OSError:
         pass
-    graphs = _export_graphs(planner, num_sectors, max_tracks)
+    graphs = (_export_shared_graphs if shared else _export_graphs)(planner, num_sectors, max_tracks)
     try:
         files[0].parent.mkdir(parents=True, exist_ok=True)
         for f, g in zip(files, graphs):
@@ -111,8 +116,9 @@ def _graphs(planner: Any, num_sectors: int, max_tracks: int) -> tuple[bytes, byt
     return graphs
 
 
-def _build(planner: Any, num_sectors: int, max_tracks: int) -> tuple[Any, Any]:
-    """The two graphs for these settings as onnxruntime sessions (one thread each)."""
+def _build(planner: Any, num_sectors: int, max_tracks: int, shared: bool = False) -> tuple[Any, Any]:
+    """The two graphs for these settings as onnxruntime sessions (one thread each); ``shared``: the pair that takes
+    in shared echoes."""
     import onnxruntime as ort
 
     so = ort.SessionOptions()
@@ -120,7 +126,7 @@ def _build(planner: Any, num_sectors: int, max_tracks: int) -> tuple[Any, Any]:
     so.inter_op_num_threads = 1
     so.log_severity_level = 3
     return tuple(ort.InferenceSession(g, so, providers=["CPUExecutionProvider"])
-                 for g in _graphs(planner, num_sectors, max_tracks))
+                 for g in _graphs(planner, num_sectors, max_tracks, shared))
 
 
 def _export_graphs(planner: Any, num_sectors: int, max_tracks: int) -> tuple[bytes, bytes]:
@@ -158,6 +164,81 @@ def _export_graphs(planner: Any, num_sectors: int, max_tracks: int) -> tuple[byt
     return g_obs, g_pred
 
 
+def _export_shared_graphs(planner: Any, num_sectors: int, max_tracks: int) -> tuple[bytes, bytes]:
+    """``TrackFrontEnd``'s graphs with shared echoes (observe_shared: ``observe_shared_rows``, with a dynamic points
+    axis M; predict_shared: ``predict`` keeping tracks out to ``share_keep``), dynamic batch and slot axes."""
+    import torch
+
+    from uavnav.planners.track_graph import TrackFrontEnd
+
+    fe = TrackFrontEnd(planner, num_sectors=num_sectors, max_tracks=max_tracks)
+
+    class Observe(torch.nn.Module):
+        def forward(self, obs, pos, origin, rows, points, spread, valid, axis):
+            clear, mid = fe.observe_shared_rows(obs, pos, origin, rows, points, spread, valid, axis)
+            return clear, mid[1], mid[2], mid[5]
+
+    class Predict(torch.nn.Module):
+        def forward(self, pos, origin, rows, slots, actions):
+            pos, _, out = fe.predict((pos, origin, rows, origin, None, slots), actions, as_rows=True, shared=True)
+            return pos, out
+
+    n, m = 2, 3
+    pos, origin, x, p, misses = fe.initial_state(n)
+    rows = fe.rows(x, p, misses, max_tracks)
+    obs = torch.zeros(n, num_sectors + 2, dtype=torch.float32)
+    points, spread = torch.zeros(n, m, 2, dtype=torch.float64), torch.zeros(n, m, dtype=torch.float64)
+    batch, per_point = {0: "n"}, {0: "n", 1: "m"}
+    g_obs = _export(Observe(), (obs, pos, origin, rows, points, spread, torch.zeros(n, m, dtype=torch.bool),
+                                points.clone()),
+                    ["obs", "pos", "origin", "rows", "points", "spread", "valid", "axis"],
+                    ["clear", "origin_out", "mid", "slots"],
+                    {"obs": batch, "pos": batch, "origin": batch, "rows": batch, "points": per_point,
+                     "spread": per_point, "valid": per_point, "axis": per_point, "clear": batch, "origin_out": batch,
+                     "mid": {0: "n", 1: "k"}})
+    mid = torch.zeros(n, 3, rows.shape[2] + 1, dtype=torch.float64)
+    g_pred = _export(Predict(), (pos, origin, mid, torch.tensor([3]), torch.zeros(n, dtype=torch.int64)),
+                     ["pos", "origin", "mid", "slots", "actions"], ["pos_out", "rows_out"],
+                     {"pos": batch, "origin": batch, "mid": {0: "n", 1: "k"}, "actions": batch, "pos_out": batch,
+                      "rows_out": batch})
+    return g_obs, g_pred
+
+
+def shared_arrays(shared: Any, n: int, num_sectors: int) -> dict[str, np.ndarray]:
+    """The graph's inputs ``points`` (n, M, 2) float64, ``spread`` (n, M) float64, ``valid`` (n, M) bool and ``axis``
+    (n, M, 2) float64 of ``shared`` (an object with ``.points``, ``.spread``, ``.valid`` and optionally ``.axis``, or
+    a mapping with those keys), M >= 1 (no points: one invalid slot). ``axis`` is each point's sender ray (its
+    sector's centre direction); without it, the layout of :class:`uavnav.swarm.sharing.SharedEchoes`: the senders'
+    sectors in order, slot j in sector j mod S (M a multiple of S). ValueError naming the field that is not so."""
+    get = (lambda k: shared.get(k)) if isinstance(shared, dict) else (lambda k: getattr(shared, k, None))
+    pts, spr, val = (np.asarray(get(k)) for k in ("points", "spread", "valid"))
+    if pts.ndim != 3 or pts.shape[0] != n or pts.shape[2] != 2:
+        raise ValueError(f"track: shared.points must be ({n}, M, 2), got shape {pts.shape}")
+    m = pts.shape[1]
+    for name, a in (("spread", spr), ("valid", val)):
+        if a.shape != (n, m):
+            raise ValueError(f"track: shared.{name} must be ({n}, {m}) like shared.points, got {a.shape}")
+    if val.dtype != bool:
+        raise ValueError(f"track: shared.valid must be bool, got {val.dtype}")
+    axis = get("axis")
+    if axis is not None:
+        axis = np.asarray(axis, dtype=np.float64)
+        if axis.shape != pts.shape:
+            raise ValueError(f"track: shared.axis must be ({n}, {m}, 2) like shared.points, got {axis.shape}")
+    elif m % num_sectors:
+        raise ValueError(f"track: shared.points has {m} slots, not a multiple of the {num_sectors} sectors; "
+                         "give shared.axis (each point's sender ray)")
+    else:
+        from uavnav.sim.sensors import sector_units
+
+        axis = np.broadcast_to(sector_units(num_sectors)[np.arange(m) % num_sectors], (n, m, 2))
+    if m == 0:
+        return {"points": np.zeros((n, 1, 2)), "spread": np.zeros((n, 1)), "valid": np.zeros((n, 1), dtype=bool),
+                "axis": np.zeros((n, 1, 2))}
+    return {"points": np.ascontiguousarray(pts, dtype=np.float64), "spread": np.ascontiguousarray(spr, np.float64),
+            "valid": np.ascontiguousarray(val), "axis": np.ascontiguousarray(axis)}
+
+
 class Tracker:
     """The ``track`` front end of a batch of worlds (see the module docstring); ``planner``: a
     :class:`uavnav.planners.track.TrackPlanner` holding the settings."""
@@ -170,10 +251,17 @@ class Tracker:
         self.planner = planner
         """The :class:`uavnav.planners.track.TrackPlanner` whose settings these are (``uavnav export`` traces
         :class:`~uavnav.planners.track_graph.TrackFrontEnd` from it)."""
-        key = (_settings(planner), s, t)
+        self._key = (_settings(planner), s, t)
+        if self._key not in _SESSIONS:
+            _SESSIONS[self._key] = _build(planner, s, t)
+        self._observe, self._predict = _SESSIONS[self._key]
+
+    def _shared(self) -> tuple[Any, Any]:
+        """The (observe_shared, predict_shared) sessions, built the first time shared echoes come."""
+        key = (*self._key, "shared")
         if key not in _SESSIONS:
-            _SESSIONS[key] = _build(planner, s, t)
-        self._observe, self._predict = _SESSIONS[key]
+            _SESSIONS[key] = _build(self.planner, self.num_sectors, self.max_tracks, shared=True)
+        return _SESSIONS[key]
 
     def __deepcopy__(self, memo: dict) -> Tracker:
         return self                     # it holds no state of its own: settings and sessions that never change
@@ -190,10 +278,13 @@ class Tracker:
         blank = blank_tracks(len(mask), self.max_tracks)
         return blank_rows({k: state[k] for k in STATE_KEYS}, mask, blank)
 
-    def observe(self, obs: np.ndarray, state: dict[str, np.ndarray]) -> tuple[np.ndarray, Mid]:
+    def observe(self, obs: np.ndarray, state: dict[str, np.ndarray], shared: Any = None) -> tuple[np.ndarray, Mid]:
         """(clear (N, 16), mid): every heading's worst predicted clearance in metres after taking in the frame
         (``inf`` with no track, ``-1e9`` where the next ``wall_frames`` steps leave the airspace on a fixed axis),
-        and the tracks after it. ``obs``: (N, num_sectors + 2) observations."""
+        and the tracks after it. ``obs``: (N, num_sectors + 2) observations. ``shared``: other UAVs' echoes of the
+        previous frame (``.points`` (N, M, 2) relative to each UAV's position now, ``.spread`` (N, M), ``.valid``
+        (N, M), optionally ``.axis`` (N, M, 2); see :func:`shared_arrays`), fused before the readings
+        (``TrackFrontEnd.observe_shared_rows``); None: the graph without sharing."""
         x = np.asarray(obs, dtype=np.float32)
         if x.ndim != 2 or x.shape[1] != self.num_sectors + 2:
             raise ValueError(f"track: observations must be (N, {self.num_sectors + 2}), got shape {x.shape}")
@@ -201,18 +292,25 @@ class Tracker:
         rows = np.concatenate([state["trk_x"], state["trk_p"].reshape(n, t, 16),
                                (state["trk_misses"] + 1).astype(np.float64)[:, :, None]], axis=2)
         pos = np.ascontiguousarray(state["trk_pos"], dtype=np.float64)
-        clear, origin, mid, slots = self._observe.run(None, {"obs": x, "pos": pos, "origin": np.ascontiguousarray(
-            state["trk_origin"], dtype=np.float64), "rows": rows})
+        feed = {"obs": x, "pos": pos, "origin": np.ascontiguousarray(state["trk_origin"], dtype=np.float64),
+                "rows": rows}
+        if shared is not None:
+            feed.update(shared_arrays(shared, n, self.num_sectors))
+            clear, origin, mid, slots = self._shared()[0].run(None, feed)
+            return clear, Mid(pos, origin, mid, slots, shared=True)
+        clear, origin, mid, slots = self._observe.run(None, feed)
         return clear, Mid(pos, origin, mid, slots)
 
     def predict(self, mid: Mid, actions: np.ndarray) -> dict[str, np.ndarray]:
         """The next carried state after flying ``actions`` (N,): dead reckoning, every track predicted one frame
-        (constant velocity, drift noise, mirrored at fixed walls, far tracks dropped), the T nearest kept."""
+        (constant velocity, drift noise, mirrored at fixed walls, far tracks dropped: beyond the sensor's range plus
+        27 m, or ``share_keep`` after shared echoes), the T nearest kept."""
         a = np.asarray(actions, dtype=np.int64).reshape(-1)
         if len(a) != len(mid.pos):
             raise ValueError(f"track: {len(a)} actions for {len(mid.pos)} worlds")
-        pos, rows = self._predict.run(None, {"pos": mid.pos, "origin": mid.origin, "mid": mid.rows,
-                                             "slots": mid.slots, "actions": a})
+        session = self._shared()[1] if mid.shared else self._predict
+        pos, rows = session.run(None, {"pos": mid.pos, "origin": mid.origin, "mid": mid.rows, "slots": mid.slots,
+                                       "actions": a})
         n, t = len(a), self.max_tracks
         return {"trk_pos": pos, "trk_origin": mid.origin, "trk_x": rows[:, :, :4].copy(),
                 "trk_p": rows[:, :, 4:20].reshape(n, t, 4, 4), "trk_misses": rows[:, :, 20].astype(np.int64) - 1}
