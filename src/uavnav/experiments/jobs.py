@@ -72,6 +72,10 @@ def plan(exp: Experiment, runs: Path) -> tuple[list[dict], list[dict]]:
             for algo, seed, model in models:
                 evals.append(dict(common, policy=None, model=model, planner_args={}, algo=algo, train_seed=seed,
                                   label=f"eval {algo} s{seed} {setting}"))
+    if exp.swarm is not None:
+        from uavnav.experiments.swarm import swarm_jobs
+
+        evals += swarm_jobs(exp.swarm)
     for job in evals:
         job["result"] = str(runs / "eval" / f"{job_key(job)}.json")
     return trains, evals
@@ -97,6 +101,10 @@ def run_job(job: dict) -> dict:
         return _train(job)
     if job["kind"] == "eval":
         return _eval(job)
+    if job["kind"] == "swarm":
+        from uavnav.experiments.swarm import run_swarm_job
+
+        return run_swarm_job(job)
     raise ValueError(f"unknown job kind {job['kind']!r}")
 
 

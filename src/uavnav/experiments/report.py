@@ -37,10 +37,11 @@ from uavnav.experiments.results import (
     sweeps,
 )
 from uavnav.experiments.spec import Experiment
+from uavnav.experiments.swarm import render_swarm
 from uavnav.experiments.tables import PAPER_CONVERGENCE, PAPER_FIG8_40, PAPER_TABLE3, machine, update_results_md
 
 __all__ = ["RENDERERS", "render_fig5", "render_table2", "render_table3", "render_fig6", "render_fig7",
-           "render_fig8", "render_smoke", "render_eval_curves", "render_failures", "training_budget",
+           "render_fig8", "render_smoke", "render_swarm", "render_eval_curves", "render_failures", "training_budget",
            "update_results_md", "convergence_episode", "smooth", "read_metrics", "read_evals", "first_reaching",
            "machine", "ORDER", "COLOURS", "PAPER_TABLE3", "PAPER_FIG8_40", "PAPER_CONVERGENCE"]
 
@@ -308,4 +309,4 @@ def render_smoke(exp: Experiment, train, evals, out: Path) -> str:
 
 
 RENDERERS = {"fig5": render_fig5, "table2": render_table2, "fig6": render_fig6, "fig7": render_fig7,
-             "table3": render_table3, "fig8": render_fig8, "smoke": render_smoke}
+             "table3": render_table3, "fig8": render_fig8, "smoke": render_smoke, "swarm": render_swarm}

@@ -18,7 +18,7 @@ from uavnav.agents import registry
 
 ROOT = paths.work_root()
 """Where runs/ and docs/results/ go by default: the checkout, or the current directory when installed."""
-NAMES = ("fig5", "table2", "fig6", "fig7", "table3", "fig8", "smoke", "models")
+NAMES = ("fig5", "table2", "fig6", "fig7", "table3", "fig8", "smoke", "swarm", "models")
 """What ``uavnav reproduce`` accepts: the experiments (configs/experiments/NAME.toml) and 'models'."""
 MODEL_SOURCES = ("table3", "fig8")
 """Shipped models are runs of these experiments' training grids (mixed and fast): seed 0 unless SHIP_SEEDS says."""

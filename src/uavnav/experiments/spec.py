@@ -21,6 +21,15 @@ a section of docs/RESULTS.md. A ``[*.quick]`` table overrides fields for ``--qui
     policies = ["greedy", "vo"]
     settings = [{}]                 # scenario overrides, one evaluation per setting
     record = false                  # also keep trajectories (figures of single episodes)
+    [swarm]                         # airspaces of N UAVs (uavnav.eval.swarm; the `swarm` report)
+    episodes = 100                  # airspaces per (method, setting, N, share range)
+    uavs = [1, 2, 4, 8]
+    share_ranges = ["none", 200.0, "inf"]   # for the policies that use shared echoes
+    policies = ["track", "vo"]
+    [[swarm.scenarios]]             # settings: name, scenario, overrides, models
+    name = "mixed"
+    scenario = "mixed"
+    models = {layered-rqn = "models/layered-rqn-mixed"}
 """
 
 from __future__ import annotations
@@ -31,7 +40,7 @@ from typing import Any
 
 from uavnav import paths
 
-REPORTS = ("fig5", "table2", "fig6", "fig7", "table3", "fig8", "smoke")
+REPORTS = ("fig5", "table2", "fig6", "fig7", "table3", "fig8", "smoke", "swarm")
 
 
 @dataclass(frozen=True)
@@ -87,6 +96,28 @@ class EvalSpec:
 
 
 @dataclass(frozen=True)
+class SwarmSpec:
+    """Airspaces of N UAVs flown by planners and shipped models (:func:`uavnav.eval.swarm.run_swarm_episodes`)."""
+
+    episodes: int = 100
+    """Airspaces per (method, setting, N, share range); the indicators are per UAV-episode."""
+    seed: int = 0
+    """Evaluation seed (airspace k is reset as evaluation episode k)."""
+    mode: str = "validation"
+    """'validation' (collisions counted) or 'training'."""
+    uavs: tuple[int, ...] = (1, 2, 4, 8)
+    """UAVs per airspace."""
+    share_ranges: tuple = ("none",)
+    """Share ranges flown by the policies that use shared echoes (``uses_shared``): "none", metres or "inf"; every
+    other policy ignores the echoes and flies "none" only, as does every policy with one UAV."""
+    policies: tuple[str, ...] = ()
+    """Planners; one not registered in this checkout is left out (the report says so)."""
+    scenarios: tuple[dict, ...] = ()
+    """Settings: tables of ``name``, ``scenario``, ``overrides`` (scenario fields) and ``models`` ({method = model
+    directory}, flown on that setting)."""
+
+
+@dataclass(frozen=True)
 class Experiment:
     """One experiment of the paper: training runs, evaluations, and the report that renders them."""
 
@@ -98,6 +129,8 @@ class Experiment:
     """Training runs (None: planners only)."""
     evaluate: EvalSpec | None = None
     """Evaluations (None: training curves only)."""
+    swarm: SwarmSpec | None = None
+    """Evaluations of airspaces of N UAVs (None: none)."""
 
 
 def _build(cls: type, data: dict, where: str) -> Any:
@@ -183,13 +216,17 @@ def _validate(exp: Experiment) -> None:
             raise ValueError(f"{exp.name}: evaluate.mode must be 'training' or 'validation', got {ev.mode!r}")
         if ev.episodes < 1:
             raise ValueError(f"{exp.name}: evaluate.episodes must be >= 1")
+    if exp.swarm is not None:
+        from uavnav.experiments.swarm import validate
+
+        validate(exp.swarm, f"{exp.name}: swarm")
 
 
 def parse(data: dict, quick: bool = False, where: str = "experiment") -> Experiment:
     """An Experiment from a TOML dict (``quick``: apply the ``[train.quick]``/``[evaluate.quick]`` tables)."""
     data = dict(data)
     parts: dict[str, Any] = {}
-    for key, cls in (("train", TrainSpec), ("evaluate", EvalSpec)):
+    for key, cls in (("train", TrainSpec), ("evaluate", EvalSpec), ("swarm", SwarmSpec)):
         if key in data:
             table = dict(data.pop(key))
             q = table.pop("quick", {})
@@ -198,7 +235,7 @@ def parse(data: dict, quick: bool = False, where: str = "experiment") -> Experim
             parts[key] = _build(cls, {**table, **q} if quick else table, f"{where}.{key}")
     for k in data:
         if k not in ("name", "title"):
-            raise ValueError(f"{where}: unknown key {k!r}; allowed keys: name, title, train, evaluate")
+            raise ValueError(f"{where}: unknown key {k!r}; allowed keys: name, title, train, evaluate, swarm")
     if "name" not in data:
         raise ValueError(f"{where}: missing key 'name'")
     exp = Experiment(name=data["name"], title=data.get("title", ""), **parts)
