@@ -8,8 +8,9 @@ hollow grey ring while it is covered (GPS loss); optional rangefinder rays.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -51,6 +52,30 @@ def _get_font() -> pygame.font.Font | None:
     return _font
 
 
+def _canvas(size: float, scale: float) -> tuple[pygame.Surface, Callable[[Any], tuple[int, int]]]:
+    """A new (size*scale)^2 surface with the 100 m grid, and the map from metres (y up) to its pixels."""
+    px = int(round(size * scale))
+    surf = pygame.Surface((px, px))
+    surf.fill(BACKGROUND)
+
+    def to_px(p: Any) -> tuple[int, int]:
+        return int(round(p[0] * scale)), int(round((size - p[1]) * scale))
+
+    for g in range(0, int(size) + 1, 100):
+        pygame.draw.line(surf, GRID, to_px((g, 0)), to_px((g, size)))
+        pygame.draw.line(surf, GRID, to_px((0, g)), to_px((size, g)))
+    return surf, to_px
+
+
+def _obstacles(surf: pygame.Surface, to_px: Callable[[Any], tuple[int, int]], snapshot: dict, scale: float) -> None:
+    """Every obstacle in its speed's colour, with its velocity as a line."""
+    for p, v, r, sp in zip(snapshot["obstacle_pos"], snapshot["obstacle_vel"],
+                           snapshot["obstacle_radius"], snapshot["obstacle_speed"]):
+        c = speed_colour(float(sp))
+        pygame.draw.line(surf, c, to_px(p), to_px(p + v), 1)
+        pygame.draw.circle(surf, c, to_px(p), max(int(round(r * scale)), 4))
+
+
 def draw(snapshot: dict, trail: Sequence[np.ndarray] | np.ndarray | None = None,
          readings: np.ndarray | None = None, covered: bool = False, caption: str = "",
          scale: float = 1.0) -> pygame.Surface:
@@ -59,17 +84,7 @@ def draw(snapshot: dict, trail: Sequence[np.ndarray] | np.ndarray | None = None,
     ``readings``: the num_sectors normalised rangefinder readings (not the whole observation); one
     ray is drawn per sector, along its centre 2*pi*k/num_sectors.
     """
-    size = snapshot["size"]
-    px = int(round(size * scale))
-    surf = pygame.Surface((px, px))
-    surf.fill(BACKGROUND)
-
-    def to_px(p: np.ndarray) -> tuple[int, int]:
-        return int(round(p[0] * scale)), int(round((size - p[1]) * scale))
-
-    for g in range(0, int(size) + 1, 100):
-        pygame.draw.line(surf, GRID, to_px((g, 0)), to_px((g, size)))
-        pygame.draw.line(surf, GRID, to_px((0, g)), to_px((size, g)))
+    surf, to_px = _canvas(snapshot["size"], scale)
     uav = snapshot["uav_pos"]
     if readings is not None:
         rng = snapshot.get("sensor_range", 100.0)
@@ -86,11 +101,7 @@ def draw(snapshot: dict, trail: Sequence[np.ndarray] | np.ndarray | None = None,
         pygame.draw.circle(surf, TARGET, to_px(tgt), tr)
     if trail is not None and len(trail) > 1:
         pygame.draw.lines(surf, TRAIL, False, [to_px(p) for p in trail], 2)
-    for p, v, r, sp in zip(snapshot["obstacle_pos"], snapshot["obstacle_vel"],
-                           snapshot["obstacle_radius"], snapshot["obstacle_speed"]):
-        c = speed_colour(float(sp))
-        pygame.draw.line(surf, c, to_px(p), to_px(p + v), 1)
-        pygame.draw.circle(surf, c, to_px(p), max(int(round(r * scale)), 4))
+    _obstacles(surf, to_px, snapshot, scale)
     pygame.draw.circle(surf, UAV, to_px(uav), max(int(round(snapshot["uav_radius"] * scale)), 4))
     font = _get_font()
     if font is not None:
@@ -115,17 +126,7 @@ def draw_swarm(snapshot: dict, trails: Sequence[np.ndarray], covered: bool = Fal
     """Draw one snapshot of a swarm airspace (:meth:`uavnav.swarm.world.SwarmWorld.snapshot`: one row per UAV of
     ``uav_pos`` and ``target_pos``, and ``active``): UAV u, its trail (``trails[u]``, (k, 2) centres) and its target
     in its own colour (:data:`SWARM_COLOURS`); a UAV that has left is drawn as a ring."""
-    size = snapshot["size"]
-    px = int(round(size * scale))
-    surf = pygame.Surface((px, px))
-    surf.fill(BACKGROUND)
-
-    def to_px(p: np.ndarray) -> tuple[int, int]:
-        return int(round(p[0] * scale)), int(round((size - p[1]) * scale))
-
-    for g in range(0, int(size) + 1, 100):
-        pygame.draw.line(surf, GRID, to_px((g, 0)), to_px((g, size)))
-        pygame.draw.line(surf, GRID, to_px((0, g)), to_px((size, g)))
+    surf, to_px = _canvas(snapshot["size"], scale)
     tr = max(int(round(snapshot["target_radius"] * scale)), 4)
     ur = max(int(round(snapshot["uav_radius"] * scale)), 4)
     for u, (pos, tgt, flying) in enumerate(zip(snapshot["uav_pos"], snapshot["target_pos"], snapshot["active"])):
@@ -134,11 +135,7 @@ def draw_swarm(snapshot: dict, trails: Sequence[np.ndarray], covered: bool = Fal
         if len(trails[u]) > 1:
             pygame.draw.lines(surf, _lighter(c), False, [to_px(p) for p in trails[u]], 2)
         pygame.draw.circle(surf, c, to_px(pos), ur, width=0 if flying else 2)
-    for p, v, r, sp in zip(snapshot["obstacle_pos"], snapshot["obstacle_vel"],
-                           snapshot["obstacle_radius"], snapshot["obstacle_speed"]):
-        c = speed_colour(float(sp))
-        pygame.draw.line(surf, c, to_px(p), to_px(p + v), 1)
-        pygame.draw.circle(surf, c, to_px(p), max(int(round(r * scale)), 4))
+    _obstacles(surf, to_px, snapshot, scale)
     font = _get_font()
     if font is not None:
         text = f"frame {snapshot['frame']}  {int(np.sum(snapshot['active']))}/{len(snapshot['active'])} flying"
