@@ -51,6 +51,24 @@ def segment_closest_approach(d0: np.ndarray, dv: np.ndarray) -> np.ndarray:
     return np.sqrt(cx * cx + cy * cy)
 
 
+def obstacle_motion(scenario: Scenario, pos: np.ndarray, heading: np.ndarray, drift: np.ndarray,
+                    speed_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One frame of the obstacles of a batch of airspaces: (positions, velocities, headings) after it, from
+    positions (B, M, 2), headings (B, M), this frame's drift of the headings (B, M) and the speeds (M,): heading
+    perturbed, moved, mirrored at the walls."""
+    heading = heading + drift
+    vel = speed_m[None, :, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+    q1 = pos + vel
+    lo, hi = scenario.obstacle_radius, scenario.size - scenario.obstacle_radius
+    over, under = q1 > hi, q1 < lo
+    q1 = np.where(over, 2 * hi - q1, np.where(under, 2 * lo - q1, q1))
+    flip = over | under
+    vel = np.where(flip, -vel, vel)
+    heading = np.where(flip[..., 0], np.pi - heading, heading)
+    heading = np.where(flip[..., 1], -heading, heading)
+    return q1, vel, heading
+
+
 @dataclass
 class StepEvents:
     """What happened in one frame, per world (arrays of shape (N,))."""
@@ -244,19 +262,9 @@ class World:
     def obstacles_next(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(positions, velocities, headings) of the obstacles after this frame, (N, M, ...): heading perturbed by
         the episode's drift tape, moved, mirrored at the walls. Changes nothing."""
-        s = self.scenario
         t = np.minimum(self.frame_n, self.max_frames - 1)
-        heading = self.obs_heading_nm + self.drift_ntm[np.arange(self.n), t]
-        vel = self.obstacle_speed_m[None, :, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
-        q1 = self.obs_pos_nm2 + vel
-        lo, hi = s.obstacle_radius, s.size - s.obstacle_radius
-        over, under = q1 > hi, q1 < lo
-        q1 = np.where(over, 2 * hi - q1, np.where(under, 2 * lo - q1, q1))
-        flip = over | under
-        vel = np.where(flip, -vel, vel)
-        heading = np.where(flip[..., 0], np.pi - heading, heading)
-        heading = np.where(flip[..., 1], -heading, heading)
-        return q1, vel, heading
+        return obstacle_motion(self.scenario, self.obs_pos_nm2, self.obs_heading_nm,
+                               self.drift_ntm[np.arange(self.n), t], self.obstacle_speed_m)
 
     def swept_hits(self, p0: np.ndarray, step_u: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
         """(N, ..., M) bool: the UAV flying from ``p0`` by ``step_u`` ((N, ..., 2) each) enters contact with obstacle

@@ -36,6 +36,7 @@ from uavnav.sim.world import (
     UNIT_HEADINGS,
     World,
     heading_towards,
+    obstacle_motion,
 )
 from uavnav.sim.world import segment_closest_approach as closest_approach
 
@@ -227,19 +228,9 @@ class SwarmWorld:
 
     def _move_obstacles(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(positions, velocities, headings) of the obstacles after this frame: perturb, move, mirror at the walls."""
-        s = self.scenario
         t = np.minimum(self.frame_e, self.max_frames - 1)
-        heading = self.obs_heading_em + self.drift_etm[np.arange(self.e), t]
-        vel = self.obstacle_speed_m[None, :, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
-        q1 = self.obs_pos_em2 + vel
-        lo, hi = s.obstacle_radius, s.size - s.obstacle_radius
-        over, under = q1 > hi, q1 < lo
-        q1 = np.where(over, 2 * hi - q1, np.where(under, 2 * lo - q1, q1))
-        flip = over | under
-        vel = np.where(flip, -vel, vel)
-        heading = np.where(flip[..., 0], np.pi - heading, heading)
-        heading = np.where(flip[..., 1], -heading, heading)
-        return q1, vel, heading
+        return obstacle_motion(self.scenario, self.obs_pos_em2, self.obs_heading_em,
+                               self.drift_etm[np.arange(self.e), t], self.obstacle_speed_m)
 
     def _uav_contacts(self, p0: np.ndarray, step_u: np.ndarray) -> np.ndarray:
         """(E, N) new UAV-UAV contacts of each UAV this frame (the swept rule, between active UAVs)."""
