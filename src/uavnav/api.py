@@ -38,7 +38,7 @@ __all__ = ["train", "evaluate", "fly_episode", "render_episode", "export", "repr
 def train(algo: str, scenario: str, episodes: int, out: str | Path, *, seed: int = 0, config: str | None = None,
           resume: bool = False, num_envs: int | None = None, checkpoint_every: int = 100, eval_every: int = 0,
           eval_episodes: int = 150, eval_seed: int = 0, tensorboard: bool = False,
-          progress: bool = True) -> dict[str, Any]:
+          progress: bool = True, uavs: int | None = None, share_range: float | None = None) -> dict[str, Any]:
     """Train ``algo`` (ours or an SB3 peer) on ``scenario`` until ``episodes`` episodes have ended; the summary
     that ``uavnav train --json`` prints (``interrupted``: Ctrl-C stopped it after a checkpoint).
 
@@ -46,7 +46,9 @@ def train(algo: str, scenario: str, episodes: int, out: str | Path, *, seed: int
     ``config``: a TOML file of hyper-parameters (None: the algorithm's defaults). ``num_envs``: parallel envs
     (None: 16; a peer: its config's). ``eval_every`` K > 0: every K episodes and at the end, ``eval_episodes``
     validation episodes (seed ``eval_seed``) of the training scenario, a row each of ``out/evals.csv``. Runs
-    :func:`uavnav.agents.launch.train`, the one training entry point.
+    :func:`uavnav.agents.launch.train`, the one training entry point. ``uavs`` N: train in the swarm, every UAV of
+    respawning airspaces of N UAVs a row of the batch (``share_range``, metres or inf: sharing their echoes); the
+    periodic evaluations still fly the single-UAV protocol.
     """
     from uavnav.agents.launch import train as launch_train
     from uavnav.eval.evaluation import periodic_evaluation
@@ -54,7 +56,7 @@ def train(algo: str, scenario: str, episodes: int, out: str | Path, *, seed: int
     evaluate_fn = periodic_evaluation(scenario, eval_episodes, eval_seed) if eval_every else None
     return launch_train(algo, scenario, episodes, out, seed=seed, config=config, resume=resume, num_envs=num_envs,
                         checkpoint_every=checkpoint_every, eval_every=eval_every, evaluate=evaluate_fn,
-                        tensorboard=tensorboard, progress=progress)
+                        tensorboard=tensorboard, progress=progress, uavs=uavs, share_range=share_range)
 
 
 def evaluate(model: str | Path | None = None, policy: str | None = None, scenario: str = "mixed", *,

@@ -111,7 +111,8 @@ def load_files(directory: str | Path, meta: dict[str, Any], files: dict[str, Any
     agent.env_steps = int(meta.get("env_steps", 0))
     agent.updates = int(meta.get("updates", 0))
     agent.metadata = {k: meta[k] for k in ("algo", "scenario", "seed", "episodes", "env_steps", "updates",
-                                           "parameters", "git_commit", "versions", "saved_at") if k in meta}
+                                           "parameters", "git_commit", "versions", "saved_at", "uavs",
+                                           "share_range") if k in meta}
     agent.metadata["path"] = str(d)
     agent.metadata["config"] = C.to_dict(cfg)
     return agent

@@ -48,6 +48,10 @@ class Agent:
     for the rows whose observation and tracks did not change (an exact cache: False computes it again)."""
     _front_cache: dict | None = None
     _caching_front = False
+    shared_echoes: Any = None
+    """Other UAVs' echoes for the rows of the next front pass (``.points`` / ``["points"]`` (N, M, 2), ``spread``,
+    ``valid`` (N, M)), or None (no sharing): set by the training loop from a swarm env, and by :meth:`act` from its
+    ``shared=``; the ``track`` front end fuses them (:meth:`front_pass`)."""
 
     def __init__(self, spec: EnvSpec, config: C.CommonConfig, seed: int = 0, training: bool = True) -> None:
         import torch
@@ -160,10 +164,18 @@ class Agent:
             out[k] = v
         return out
 
-    def act(self, obs: np.ndarray, state: dict, explore: bool = False, world: Any = None):
+    @property
+    def uses_shared(self) -> bool:
+        """Whether the swarm runners hand this agent other UAVs' shared echoes (``act(..., shared=)``): a model
+        with the ``track`` front end (``tracker_input``) trained with shared echoes (``share_range`` in its
+        metadata, ``uavnav train --uavs N --share-range R``)."""
+        return bool(getattr(self.config, "tracker_input", False)) and self.metadata.get("share_range") is not None
+
+    def act(self, obs: np.ndarray, state: dict, explore: bool = False, world: Any = None, shared: Any = None):
         """Policy protocol: batched (N, obs_dim) -> (int64 actions (N,), state); single (obs_dim,) -> (int, state).
 
-        obs_dim = num_sectors + 2 of the scenario the agent was built for (18 = the paper's).
+        obs_dim = num_sectors + 2 of the scenario the agent was built for (18 = the paper's). ``shared``: other
+        UAVs' echoes for these rows (:attr:`shared_echoes`; the swarm runner's, for :attr:`uses_shared` agents).
         """
         import torch
 
@@ -179,8 +191,12 @@ class Agent:
         n_state = len(state["memory"])
         if n_state != len(x):
             raise ValueError(f"state is for {n_state} envs, obs for {len(x)}")
-        with torch.inference_mode():
-            actions, state, _ = self.policy_step(x, state, self.epsilon if explore else 0.0)
+        kept, self.shared_echoes = self.shared_echoes, shared
+        try:
+            with torch.inference_mode():
+                actions, state, _ = self.policy_step(x, state, self.epsilon if explore else 0.0)
+        finally:
+            self.shared_echoes = kept
         return (int(actions[0]) if single else actions), state
 
     def explore_mask(self, n: int, eps: float) -> np.ndarray:
@@ -225,19 +241,24 @@ class Agent:
         and by the next ``policy_step``. The first pass is kept, and the second reuses it where the whole batch's
         observations and track arrays are bit for bit the same (no env ended and was reset in between); else it
         is computed again. The kept tracks were never advanced (only a ``policy_step`` advances them), and the
-        cache is used once.
+        cache is used once. With :attr:`shared_echoes` set, the front end fuses them first, and the cache also
+        needs the same echoes.
         """
         from uavnav.planners.tracker import STATE_KEYS
 
         obs = np.asarray(obs)
+        shared = _echo_arrays(self.shared_echoes)
         cache, self._front_cache = self._front_cache, None
         if cache is not None and cache["obs"].shape == obs.shape and np.array_equal(cache["obs"], obs) and all(
-                np.array_equal(cache[k], state[k], equal_nan=k == "trk_origin") for k in STATE_KEYS):
+                np.array_equal(cache[k], state[k], equal_nan=k == "trk_origin") for k in STATE_KEYS) \
+                and _same_echoes(cache["shared"], shared):
             clear, mid = cache["clear"], cache["mid"]
-        else:
+        elif shared is None:
             clear, mid = front.observe(obs, state)
+        else:
+            clear, mid = front.observe(obs, state, shared=shared)
         if self._caching_front:
-            self._front_cache = {"obs": obs.copy(), "clear": clear, "mid": mid,
+            self._front_cache = {"obs": obs.copy(), "clear": clear, "mid": mid, "shared": shared,
                                  **{k: np.array(state[k], copy=True) for k in STATE_KEYS}}
         return clear, mid
 
@@ -326,6 +347,22 @@ class Agent:
                 scenario = make_scenario(scenario, num_sectors=self.spec.num_sectors)
         return train(self.algo, scenario, self.episodes + int(episodes), out, seed=self.seed if seed is None else seed,
                      num_envs=num_envs, agent=self, **kwargs)
+
+
+def _echo_arrays(shared: Any) -> dict[str, np.ndarray] | None:
+    """Shared echoes (an object with ``.points``, ``.spread``, ``.valid`` or a mapping of them) as a dict of
+    copies, or None."""
+    if shared is None:
+        return None
+    get = (lambda k: shared[k]) if isinstance(shared, dict) else (lambda k: getattr(shared, k))
+    return {k: np.array(get(k), copy=True) for k in ("points", "spread", "valid")}
+
+
+def _same_echoes(a: dict[str, np.ndarray] | None, b: dict[str, np.ndarray] | None) -> bool:
+    """Whether two :func:`_echo_arrays` results are the same (both None, or equal arrays, NaN equal to NaN)."""
+    if a is None or b is None:
+        return a is b
+    return all(a[k].shape == b[k].shape and np.array_equal(a[k], b[k], equal_nan=k != "valid") for k in a)
 
 
 def torch_threads(n: int) -> None:

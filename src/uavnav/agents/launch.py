@@ -31,7 +31,8 @@ def check_algo(name: str) -> None:
 def train(algo: str, scenario: Any, episodes: int, out: str | Path | None = None, *, seed: int = 0,
           config: Any = None, resume: bool = False, num_envs: int | None = None, checkpoint_every: int = 100,
           eval_every: int = 0, evaluate: Callable[[Any], dict] | None = None, tensorboard: bool = False,
-          progress: bool = False, log: Callable[[str], None] | None = None, agent: Any = None) -> dict[str, Any]:
+          progress: bool = False, log: Callable[[str], None] | None = None, agent: Any = None,
+          uavs: int | None = None, share_range: float | None = None) -> dict[str, Any]:
     """Train ``algo`` on ``scenario`` until ``episodes`` episodes have ended, into run directory ``out``.
 
     ``scenario``: a name, a TOML file or a Scenario. ``config``: a TOML file, a dict or a config object
@@ -39,7 +40,9 @@ def train(algo: str, scenario: Any, episodes: int, out: str | Path | None = None
     ``num_envs``: parallel envs (None: 16; peers: their config's). ``evaluate(agent)`` is called every
     ``eval_every`` episodes and at the end (not for peers; see :func:`uavnav.eval.evaluation.periodic_evaluation`).
     ``log``: where notes go (default: stderr). ``agent``: an agent of ``algo`` to train on (its own config; ``out``
-    None: no files), as :meth:`~uavnav.agents.base.Agent.learn` does. ``out`` None writes nothing.
+    None: no files), as :meth:`~uavnav.agents.base.Agent.learn` does. ``out`` None writes nothing. ``uavs`` N (ours
+    only): train in the swarm, every UAV of respawning airspaces of N UAVs a row of the batch (``num_envs`` rows, a
+    multiple of N), ``share_range`` (metres or inf): sharing their echoes (``uavnav.agents.train.run``).
     Returns the summary (``interrupted`` is True after Ctrl-C), JSON-able: no per-episode rows, no model;
     a bad argument is a ValueError raised before anything is written.
     """
@@ -59,6 +62,11 @@ def train(algo: str, scenario: Any, episodes: int, out: str | Path | None = None
         extra["agent"] = agent
     if family == "uavnav" and num_envs is None:
         num_envs = DEFAULT_NUM_ENVS
+    if uavs is not None or share_range is not None:
+        if family != "uavnav":
+            raise ValueError(f"--uavs trains our algorithms in the swarm; {algo!r} is a peer (choose one of "
+                             f"{', '.join(registry.ALGOS)})")
+        extra.update(uavs=uavs, share_range=share_range)
     run = registry.trainer(algo)
     summary = run(algo=algo, scenario=scenario, episodes=episodes, seed=seed, out=out, config=cfg, resume=resume,
                   num_envs=num_envs, checkpoint_every=checkpoint_every, eval_every=eval_every,

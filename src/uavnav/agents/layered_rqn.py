@@ -245,7 +245,9 @@ class LayeredRQNAgent(Agent):
         if c.avoid_critic == "truth":
             from uavnav.sim.lookahead import heading_clear
 
-            world = env.unwrapped.world if hasattr(env, "unwrapped") else env.world
+            base = env.unwrapped if hasattr(env, "unwrapped") else env
+            # a swarm env's rows: the other UAVs are bodies holding the headings chosen this frame
+            world = base.label_world(actions) if hasattr(base, "label_world") else base.world
             rec["y_avoid"] = heading_clear(world, c.safety_horizon).astype(np.float32)
         elif c.avoid_critic == "track":
             n = len(obs)

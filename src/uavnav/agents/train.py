@@ -45,8 +45,18 @@ SEED_STRIDE = 1000
 """Training env i of a run with seed S is seeded S * SEED_STRIDE + i."""
 
 
-def make_env(scenario: Any, num_envs: int, **overrides: Any):
-    """The native batched training env (same-step autoreset)."""
+def make_env(scenario: Any, num_envs: int, uavs: int | None = None, share_range: float | None = None,
+             **overrides: Any):
+    """The native batched training env (same-step autoreset); with ``uavs`` N, the swarm's: ``num_envs`` UAV rows
+    of ``num_envs // N`` respawning airspaces (:class:`uavnav.swarm.training.SwarmVectorEnv`; ``share_range``: the
+    UAVs share their echoes, which the loop hands to the agent's front end)."""
+    if uavs is not None:
+        from uavnav.swarm.training import SwarmVectorEnv
+
+        return SwarmVectorEnv(num_envs, scenario, uavs, share_range=share_range, **overrides)
+    if share_range is not None:
+        raise ValueError("share_range needs uavs (--share-range needs --uavs N): echoes are shared among the UAVs "
+                         "of one airspace")
     import gymnasium as gym
 
     import uavnav.envs  # noqa: F401  (registers the id)
@@ -145,7 +155,7 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
         num_envs: int = 16, checkpoint_every: int = 100, tensorboard: bool = False, progress: bool = False,
         env: Any = None, stop: Callable[[dict], bool] | None = None, max_env_steps: int | None = None,
         log: Callable[[str], None] | None = None, evaluate: Callable[[Any], dict] | None = None,
-        eval_every: int = 0) -> dict[str, Any]:
+        eval_every: int = 0, uavs: int | None = None, share_range: float | None = None) -> dict[str, Any]:
     """Train until ``episodes`` episodes have finished; returns a summary (``rows``: the per-episode dicts).
 
     Either pass a built ``agent`` or an ``algo`` (with an optional ``config``: a config object, a dict
@@ -155,7 +165,9 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
     ``max_env_steps``: stop after that many frames (benchmarks; no checkpoint).
     ``evaluate(agent) -> dict`` is called every ``eval_every`` episodes (and at the end); each result, with
     ``episode``, ``env_steps``, ``wall_time`` and ``train_wall_time`` (the run's wall time less the time spent
-    evaluating), is a row of ``DIR/evals.csv`` and of the summary's ``evals``.
+    evaluating), is a row of ``DIR/evals.csv`` and of the summary's ``evals``. ``uavs`` N: train in the swarm,
+    one row per UAV of respawning airspaces of N UAVs (parameter sharing; :func:`make_env`), ``num_envs`` rows;
+    ``share_range``: they share their echoes. The model's metadata records both; a resume must give the same.
 
     The run directory is locked for the whole run (:class:`RunLock`: a second run into it is a ValueError at
     once). A new run that fails (an OSError such as a full disk, or any other exception) before its first
@@ -167,7 +179,7 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
         r = _start(agent, algo=algo, scenario=scenario, episodes=episodes, seed=seed, out_dir=out_dir,
                    config=config, resume=resume, num_envs=num_envs, checkpoint_every=checkpoint_every,
                    tensorboard=tensorboard, progress=progress, env=env, stop=stop, max_env_steps=max_env_steps,
-                   log=log, evaluate=evaluate, eval_every=eval_every)
+                   log=log, evaluate=evaluate, eval_every=eval_every, swarm=_swarm_args(uavs, share_range))
         with contextlib.closing(r), _Interrupt() as intr:
             while r.episodes_done < episodes:
                 # One epsilon per vector step (the schedule's value now); each agent draws its exploration
@@ -342,19 +354,21 @@ class _Run:
 def _start(agent: Any, *, algo: str | None, scenario: Any, episodes: int, seed: int, out_dir: Path | None,
            config: Any, resume: bool, num_envs: int, checkpoint_every: int, tensorboard: bool, progress: bool,
            env: Any, stop: Callable[[dict], bool] | None, max_env_steps: int | None, log: Callable[[str], None],
-           evaluate: Callable[[Any], dict] | None, eval_every: int) -> _Run:
+           evaluate: Callable[[Any], dict] | None, eval_every: int, swarm: dict[str, Any] | None = None) -> _Run:
     """Agent, env, config.toml and metrics.csv of a new or resumed run, its episodes started or restored."""
     from uavnav.agents.base import torch_threads
 
     scen_name = scenario if isinstance(scenario, str) else getattr(scenario, "name", str(scenario))
     agent, run_json, run_arrays = _get_agent(agent, algo, scenario, scen_name, seed, out_dir, config, resume,
-                                             num_envs)
+                                             num_envs, swarm)
     torch_threads(agent.config.torch_threads)
     agent.ensure_training()
     if episodes <= agent.episodes and run_json is not None:
         log(f"run already has {agent.episodes} episodes (>= {episodes}); nothing to do")
+    if swarm is not None:
+        agent.metadata.update(swarm)
     if env is None:
-        env = make_env(scenario, num_envs)
+        env = make_env(scenario, num_envs, **({} if swarm is None else _swarm_env_args(swarm)))
     _check_env(env, agent, episodes, new_run=run_json is None)
     columns = BASE_COLUMNS + tuple(agent.extra_columns) + ("wall_time",)
     if out_dir is not None:
@@ -383,13 +397,14 @@ def _start(agent: Any, *, algo: str | None, scenario: Any, episodes: int, seed: 
 
 
 def _get_agent(agent: Any, algo: str | None, scenario: Any, scen_name: str, seed: int, out_dir: Path | None,
-               config: Any, resume: bool, num_envs: int) -> tuple[Any, dict | None, dict[str, np.ndarray] | None]:
+               config: Any, resume: bool, num_envs: int,
+               swarm: dict[str, Any] | None = None) -> tuple[Any, dict | None, dict[str, np.ndarray] | None]:
     """(agent, run.json, run arrays): the checkpoint's on resume (no run.json otherwise), else built or checked."""
     from uavnav.agents import make_agent
 
     if resume:
         assert out_dir is not None
-        return _load_run(out_dir, algo, scen_name, seed, num_envs, config)
+        return _load_run(out_dir, algo, scen_name, seed, num_envs, config, swarm)
     if agent is None:
         if algo is None:
             raise ValueError("give an agent or an algo")
@@ -422,8 +437,12 @@ def _begin_episodes(env: Any, agent: Any, seed: int, run_json: dict | None,
     from uavnav.envs.vector import load_vector_state
 
     assert run_arrays is not None
-    load_vector_state(env.unwrapped if hasattr(env, "unwrapped") else env,
-                      {k[4:]: v for k, v in run_arrays.items() if k.startswith("env.")}, run_json["env"])
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    env_arrays = {k[4:]: v for k, v in run_arrays.items() if k.startswith("env.")}
+    if hasattr(base, "load_run_state"):          # the swarm env restores itself
+        base.load_run_state(env_arrays, run_json["env"])
+    else:
+        load_vector_state(base, env_arrays, run_json["env"])
     obs = np.array(run_arrays["obs"])
     state = {k[4:]: np.array(v) for k, v in run_arrays.items() if k.startswith("act.")}
     acc = {k: np.array(run_arrays[f"acc.{k}"], dtype=np.float64) for k in _ACC_KEYS}
@@ -435,6 +454,9 @@ def _act(r: _Run, eps: float) -> tuple[np.ndarray, dict, dict]:
     """(actions, next acting state, record for observe) of all envs in one forward pass, without gradients."""
     import torch
 
+    current = getattr(r.env, "current_shared", None)      # a swarm env's echoes of the current observations
+    if current is not None:
+        r.agent.shared_echoes = current()
     with torch.no_grad():
         actions, new_state, rec = r.agent.policy_step(r.obs, r.state, eps)
     r.agent.label(rec, r.obs, actions, r.env)      # before the step: labels of the frame acted on
@@ -454,6 +476,9 @@ def _store(r: _Run, rec: dict, actions: np.ndarray, reward: np.ndarray, next_obs
         fm = info["_final_obs"]
         true_next[fm] = np.stack(info["final_obs"][fm]) if info["final_obs"].dtype == object \
             else info["final_obs"][fm]
+    if "shared_points" in info:      # the echoes delivered with the true next observations (the next input's)
+        r.agent.shared_echoes = {"points": info["shared_points"], "spread": info["shared_spread"],
+                                 "valid": info["shared_valid"]}
     # terminated and truncated go in apart: only terminated (collision, boundary, target) zeroes the
     # bootstrap; a time-limit end (truncated) bootstraps from its own final_obs, never through the
     # truncation into the next episode.
@@ -776,7 +801,8 @@ def _save_run(out_dir: Path, agent, env, obs, state, acc, episodes_done: int, wa
               pending: list[dict[str, Any]] | None = None) -> None:
     from uavnav.envs.vector import vector_state
 
-    env_arrays, env_meta = vector_state(env.unwrapped if hasattr(env, "unwrapped") else env)
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    env_arrays, env_meta = base.run_state() if hasattr(base, "run_state") else vector_state(base)
     arrays = {f"env.{k}": v for k, v in env_arrays.items()}
     arrays["obs"] = obs
     arrays.update({f"act.{k}": v for k, v in state.items()})
@@ -785,11 +811,14 @@ def _save_run(out_dir: Path, agent, env, obs, state, acc, episodes_done: int, wa
                 "scenario": scenario,
                 "num_envs": n, "episodes_target": episodes, "env": env_meta, "state_keys": sorted(state),
                 "pending_rows": [_row_to_json(row) for row in pending or ()]}
+    swarm = {k: agent.metadata[k] for k in SWARM_KEYS if k in agent.metadata}
+    run_json.update(swarm)
     agent.save(out_dir / "model", extra_files={"run.safetensors": arrays, "run.json": run_json},
-               extra_meta={"episodes": episodes_done, "num_envs": n})
+               extra_meta={"episodes": episodes_done, "num_envs": n, **swarm})
 
 
-def _load_run(out_dir: Path, algo: str | None, scenario: str, seed: int, n: int, config: Any):
+def _load_run(out_dir: Path, algo: str | None, scenario: str, seed: int, n: int, config: Any,
+              swarm: dict[str, Any] | None = None):
     from uavnav.agents import load_files
 
     names = (ckpt.WEIGHTS, "config.json", "target.safetensors", "optimizer.safetensors", "replay.safetensors",
@@ -798,7 +827,9 @@ def _load_run(out_dir: Path, algo: str | None, scenario: str, seed: int, n: int,
     if algo is not None and meta.get("algo") != algo:
         raise ValueError(f"{str(d)!r} holds a {meta.get('algo')!r} run, not {algo!r}; nothing was changed")
     rj = files["run.json"]
-    for key, want in (("scenario", scenario), ("seed", seed), ("num_envs", n)):
+    swarm = swarm or {}
+    for key, want in (("scenario", scenario), ("seed", seed), ("num_envs", n),
+                      *((k, swarm.get(k)) for k in SWARM_KEYS)):
         if rj.get(key) != want:
             raise ValueError(f"{str(d)!r} was trained with {key}={rj.get(key)!r}; resume it with the same "
                              f"value (got {want!r}); nothing was changed")
@@ -808,9 +839,39 @@ def _load_run(out_dir: Path, algo: str | None, scenario: str, seed: int, n: int,
         if C.to_dict(want_cfg) != C.to_dict(agent.config):
             raise ValueError("--config differs from the config of the run being resumed; omit it to resume")
     agent.load_training_files(files, files["training.json"])
+    agent.metadata.update({k: rj[k] for k in SWARM_KEYS if k in rj})
     agent.episodes = int(rj["episodes_done"])
     agent.metadata["episodes"] = agent.episodes
     return agent, rj, files["run.safetensors"]
+
+
+SWARM_KEYS = ("uavs", "share_range")
+"""What a swarm run records in its model's meta.json and run.json: the UAVs per airspace and the share range (None,
+metres, or "inf")."""
+
+
+def _swarm_args(uavs: Any, share_range: Any) -> dict[str, Any] | None:
+    """The swarm keys of a run (None for a single-UAV run); ValueError naming the argument that is out of range."""
+    from uavnav.swarm.sharing import check_share_range
+
+    if uavs is None:
+        if share_range is not None:
+            raise ValueError("share_range needs uavs (--share-range needs --uavs N): echoes are shared among the "
+                             "UAVs of one airspace")
+        return None
+    if isinstance(uavs, bool) or not isinstance(uavs, (int, np.integer)) or uavs < 1:
+        raise ValueError(f"uavs (--uavs) must be an integer >= 1, got {uavs!r}")
+    try:
+        share = check_share_range(share_range)
+    except ValueError as e:
+        raise ValueError(f"--share-range: {e}") from None
+    return {"uavs": int(uavs), "share_range": None if share is None else "inf" if np.isinf(share) else share}
+
+
+def _swarm_env_args(swarm: dict[str, Any]) -> dict[str, Any]:
+    """:func:`make_env`'s keywords of a run's swarm keys."""
+    share = swarm["share_range"]
+    return {"uavs": swarm["uavs"], "share_range": None if share is None else float(share)}
 
 
 def _as_config(algo: str, config: Any):

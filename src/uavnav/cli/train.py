@@ -6,7 +6,7 @@ import argparse
 from typing import Any
 
 from uavnav.agents import ALGOS, PEER_ALGOS, registry
-from uavnav.cli.common import nonneg_int, positive_int, print_json
+from uavnav.cli.common import nonneg_int, positive_int, print_json, share_range
 
 
 def register(sub: Any, bench_sub: Any) -> None:
@@ -36,6 +36,12 @@ def register(sub: Any, bench_sub: Any) -> None:
     p.add_argument("--eval-episodes", type=positive_int, default=150, metavar="N",
                    help="episodes per periodic evaluation (default 150, the Table 3 protocol)")
     p.add_argument("--eval-seed", type=nonneg_int, default=0, help="evaluation seed of the periodic evaluations")
+    p.add_argument("--uavs", type=positive_int, default=None, metavar="N",
+                   help="train in the swarm: respawning airspaces of N UAVs, every UAV a row of the batch (one "
+                        "network; --num-envs rows, a multiple of N); the model's metadata records it (docs/swarm.md)")
+    p.add_argument("--share-range", type=share_range, default=None, metavar="R",
+                   help="with --uavs: the UAVs within R metres (a number or inf) share their echoes, which the "
+                        "model's track front end fuses")
     p.add_argument("--tensorboard", action="store_true", help="write TensorBoard scalars to DIR/tb/")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
@@ -64,7 +70,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     summary = api.train(args.algo, args.scenario, args.episodes, args.out, seed=args.seed, config=args.config,
                         resume=args.resume, num_envs=args.num_envs, checkpoint_every=args.checkpoint_every,
                         eval_every=args.eval_every, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
-                        tensorboard=args.tensorboard, progress=not args.no_progress)
+                        tensorboard=args.tensorboard, progress=not args.no_progress, uavs=args.uavs,
+                        share_range=args.share_range)
     if args.json:
         print_json(summary)
     else:

@@ -17,6 +17,17 @@ PettingZoo face (:mod:`uavnav.swarm.parallel`, one world). Per UAV, everything i
   delivered in the info of step t + 1 as ``shared_points`` (E, N, M, 2), relative to the receiver's position after
   step t + 1, ``shared_spread`` (E, N, M) and ``shared_valid`` (E, N, M), to the UAVs that flew step t + 1. A reset
   delivers none. With ``share_range=None`` (the default) the info has no such keys and nothing is computed.
+- with ``respawn=True`` (the training airspaces; default False, the episodic airspace above): a UAV that terminates
+  (target, wall, or a collision in training mode) before the frame limit respawns in the same step
+  (:meth:`uavnav.swarm.world.SwarmWorld.respawn`: a fresh start and target drawn as at the reset, apart from the
+  UAVs flying now, the obstacles' spawn clearance from the new start), and its row of the returned observations is
+  its new episode's first; the airspace flies on to its frame limit, where every UAV still flying is truncated and
+  the airspace waits for ``reset``. A step in which any UAV ended adds ``final_obs`` (E, N, S + 2: every row's
+  observation before the respawns, the ended UAVs' last) and ``episode_metrics`` (the ended episodes' indicators,
+  (E, N) each, read before the respawns); every step adds ``respawned`` (E, N). A respawned UAV covers its target
+  from its own frames flown. The echoes it sensed in its last frame are still sent (delivered next step, relative
+  to each receiver's position then); the echoes delivered to it in the next step are those sensed in the frame it
+  ended, moved to its new position (the share-range test used its old one).
 """
 
 from __future__ import annotations
@@ -42,9 +53,13 @@ class SwarmAirspace:
     """E episodes of one scenario with N UAVs each: world + sensors + rewards + ends + indicators."""
 
     def __init__(self, scenario: Scenario, num_envs: int = 1, num_uavs: int = 1, mode: str = "training",
-                 share_range: float | None = None) -> None:
+                 share_range: float | None = None, respawn: bool = False) -> None:
         self.share_range = check_share_range(share_range)
+        if not isinstance(respawn, (bool, np.bool_)):
+            raise ValueError(f"respawn must be True or False, got {respawn!r}")
+        self.respawn = bool(respawn)
         self.world = SwarmWorld(scenario, num_envs, num_uavs, mode)
+        self.world.uav_clock = self.respawn
         self.scenario, self.mode = scenario, mode
         self.num_envs, self.num_uavs = self.world.e, self.world.n
         self.max_frames = self.world.max_frames
@@ -129,7 +144,46 @@ class SwarmAirspace:
         }
         if shared is not None:
             info.update(shared_points=shared.points, shared_spread=shared.spread, shared_valid=shared.valid)
+        if self.respawn:
+            obs = self._respawn(obs, terminated, truncated, info)
         return obs, np.where(acted, reward_avoid + reward_acquire, 0.0), terminated, truncated, info
+
+    def _respawn(self, obs: np.ndarray, terminated: np.ndarray, truncated: np.ndarray,
+                 info: dict[str, Any]) -> np.ndarray:
+        """``respawn=True``: the UAVs that terminated before the frame limit start again (their rows of ``obs``
+        become the new episodes' first observations); ``final_obs``, ``episode_metrics`` and ``respawned`` go
+        into ``info``."""
+        w = self.world
+        again = terminated & (w.frame_e[:, None] < self.max_frames)
+        info["respawned"] = again
+        if not (terminated | truncated).any():
+            return obs
+        info["final_obs"] = obs.copy()
+        info["episode_metrics"] = self.episode_metrics()
+        if not again.any():
+            return obs
+        for i, u in zip(*np.nonzero(again)):
+            w.respawn(int(i), int(u))
+        rows = np.flatnonzero(again.any(axis=1))
+        obs = obs.copy()
+        obs[rows] = np.where(again[rows][..., None], w.observe(rows=rows), obs[rows])
+        return obs
+
+    def state_dict(self) -> tuple[dict[str, np.ndarray], list[dict]]:
+        """(arrays, generator states) that restore this airspace exactly (:meth:`load_state_dict`): the world's and
+        the echoes waiting to be delivered."""
+        arrays, rngs = self.world.state_dict()
+        arrays = {f"world.{k}": v for k, v in arrays.items()}
+        arrays.update({"pending.points": self._pending.points, "pending.spread": self._pending.spread,
+                       "pending.valid": self._pending.valid, "sent_from": self._sent_from})
+        return {k: np.array(v) for k, v in arrays.items()}, rngs
+
+    def load_state_dict(self, arrays: dict[str, np.ndarray], rng_states: list[dict]) -> None:
+        """Restore what :meth:`state_dict` returned."""
+        self.world.load_state_dict({k[6:]: v for k, v in arrays.items() if k.startswith("world.")}, rng_states)
+        self._pending = SharedEchoes(np.array(arrays["pending.points"]), np.array(arrays["pending.spread"]),
+                                     np.array(arrays["pending.valid"], dtype=bool))
+        self._sent_from = np.array(arrays["sent_from"], dtype=np.float64)
 
     def episode_metrics(self) -> dict[str, np.ndarray]:
         """Indicators of the current episodes so far, (E, N) each: CN (obstacles), UAV collisions, PL, MN, reached,

@@ -15,6 +15,9 @@ of the arrays: ``_e`` worlds, ``_n`` UAVs, ``_m`` obstacles, ``_t`` frames, ``_s
   its position after it; a contact of two UAVs is the event: closest approach of the two segments
   <= 2 * uav_radius, and not already in contact at the frame's start (the rule of the obstacle collisions, with
   the relative motion of the two UAVs).
+- Respawn (:meth:`SwarmWorld.respawn`, the training airspaces of ``SwarmAirspace(respawn=True)``): one UAV starts a
+  new episode while its airspace flies on, placed as at the reset but apart from the UAVs flying now and from the
+  obstacles where they are now; it covers its target from its own frames flown (``uav_clock``).
 - Tapes. Every random number an episode uses is drawn at reset: the obstacles' drift (per world) and the sensor
   noise and dropout (per UAV), so a step is pure arithmetic and world i evolves as it would alone.
 """
@@ -131,6 +134,9 @@ class SwarmWorld:
         self.frames_en = np.zeros((e, n), dtype=np.int64)
         """Frames each UAV has flown in this episode (the world's frame until it left)."""
         self._not_self_nn = ~np.eye(n, dtype=bool)
+        self.uav_clock = False
+        """True (the respawning airspaces): a UAV's target is covered from its own ``frames_en``, not the world's
+        frame (a UAV that respawned starts its own clock); False: the world's frame, as the single world."""
 
     # ------------------------------------------------------------------ reset
     def seed(self, i: int, seed: int | None) -> None:
@@ -182,6 +188,59 @@ class SwarmWorld:
                 raise ValueError(f"num_uavs={self.n} is too many to place: UAV {u} found no start and target "
                                  f"{self.separation:g} m from the others' in {PLACE_TRIES} draws")
         return starts, targets
+
+    def respawn(self, i: int, u: int) -> None:
+        """UAV u of world i starts a new episode where the airspace is: a start and target drawn as at the reset
+        (the world's own generator), the start :attr:`separation` from every other flying UAV's position and its
+        target as far from their targets, the start ``spawn_clear_start`` from every obstacle's centre; its
+        heading towards the target, no heading flown yet, its indicators at zero, flying again. RuntimeError if
+        no draw of :data:`PLACE_TRIES` fits."""
+        s, rng = self.scenario, self.rngs[i]
+        flying = self.active_en[i] & (np.arange(self.n) != u)
+        pos, tgt, obs = self.uav_pos_en2[i, flying], self.target_pos_en2[i, flying], self.obs_pos_em2[i]
+        for _ in range(PLACE_TRIES):
+            a, b = self._placer._draw_start_target(rng)
+            if (np.hypot(*(pos - a).T).min(initial=np.inf) >= self.separation
+                    and np.hypot(*(tgt - b).T).min(initial=np.inf) >= self.separation
+                    and np.hypot(*(obs - a).T).min(initial=np.inf) >= s.spawn_clear_start):
+                break
+        else:
+            raise RuntimeError(f"UAV {u} of world {i} found no start and target to respawn at in {PLACE_TRIES} "
+                               "draws (the other UAVs' separation and the obstacles' spawn clearance)")
+        self.uav_pos_en2[i, u], self.target_pos_en2[i, u] = a, b
+        self.uav_heading_en[i, u] = heading_towards(a, b)
+        self.last_action_en[i, u] = -1
+        for arr in (self.collisions_en, self.uav_collisions_en, self.mutations_en, self.path_length_en,
+                    self.reached_en, self.frames_en):
+            arr[i, u] = 0
+        self.active_en[i, u] = True
+
+    STATE = ("uav_pos_en2", "uav_heading_en", "last_action_en", "target_pos_en2", "active_en", "obs_pos_em2",
+             "obs_heading_em", "obs_vel_em2", "frame_e", "drift_etm", "sensor_noise_ents", "sensor_drop_ents",
+             "collisions_en", "uav_collisions_en", "mutations_en", "path_length_en", "reached_en", "frames_en")
+    """The state arrays (what :meth:`state_dict` saves)."""
+
+    def state_dict(self) -> tuple[dict[str, np.ndarray], list[dict]]:
+        """(arrays, generator states): everything to continue exactly (JSON-able generator states)."""
+        arrays = {k: np.array(getattr(self, k)) for k in self.STATE if getattr(self, k) is not None}
+        return arrays, [r.bit_generator.state for r in self.rngs]
+
+    def load_state_dict(self, arrays: dict[str, np.ndarray], rng_states: list[dict]) -> None:
+        """Restore what :meth:`state_dict` returned (ValueError naming an array of another shape)."""
+        for k in self.STATE:
+            cur = getattr(self, k)
+            if cur is None:
+                continue
+            if k not in arrays or np.shape(arrays[k]) != cur.shape:
+                raise ValueError(f"swarm state {k!r}: expected shape {cur.shape}, "
+                                 f"got {None if k not in arrays else np.shape(arrays[k])}")
+            setattr(self, k, np.array(arrays[k], dtype=cur.dtype))
+        if len(rng_states) != self.e:
+            raise ValueError(f"swarm state: expected {self.e} generator states, got {len(rng_states)}")
+        for i, st in enumerate(rng_states):
+            g = np.random.Generator(getattr(np.random, st["bit_generator"])())
+            g.bit_generator.state = st
+            self.rngs[i] = g
 
     # ------------------------------------------------------------------- step
     def step(self, actions_en: np.ndarray) -> SwarmEvents:
@@ -305,6 +364,9 @@ class SwarmWorld:
         """(E, N) bool (or (len(rows), N)): the targets' positions are available this frame."""
         frame = self.frame_e if rows is None else self.frame_e[rows]
         c = self.scenario.cover_target_from
+        if self.uav_clock:
+            own = self.frames_en if rows is None else self.frames_en[rows]
+            return np.ones(own.shape, dtype=bool) if c < 0 else own < c
         vis = np.ones(len(frame), dtype=bool) if c < 0 else frame < c
         return np.broadcast_to(vis[:, None], (len(frame), self.n)).copy()
 
