@@ -37,7 +37,7 @@ from gymnasium.vector import AutoresetMode
 from uavnav.envs.core import check_actions
 from uavnav.envs.single import observation_space
 from uavnav.sim.scenarios import MODES, Scenario, check_choice, make_scenario
-from uavnav.sim.world import HEADINGS, NUM_HEADINGS, UNIT_HEADINGS, World
+from uavnav.sim.world import HEADINGS, NUM_HEADINGS, UNIT_HEADINGS, World, obstacle_motion
 from uavnav.swarm.core import METRIC_KEYS, STEP_INFO_KEYS, SwarmAirspace
 from uavnav.swarm.sharing import SHARED_INFO_KEYS, SharedEchoes, no_echoes, others
 
@@ -202,18 +202,10 @@ class SwarmLabelView:
     def obstacles_next(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(positions, velocities, headings) of the bodies after this frame, (R, M + N - 1, ...): the obstacles as
         the world moves them, the other UAVs one step along their held heading. Changes nothing."""
-        s, m = self.scenario, self.m_obstacles
+        m = self.m_obstacles
         t = np.minimum(self.frame_n, self.max_frames - 1)
-        heading = self.obs_heading_nm[:, :m] + self._drift[self._air, t]
-        vel = self.obstacle_speed_m[None, :, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
-        q1 = self.obs_pos_nm2[:, :m] + vel
-        lo, hi = s.obstacle_radius, s.size - s.obstacle_radius
-        over, under = q1 > hi, q1 < lo
-        q1 = np.where(over, 2 * hi - q1, np.where(under, 2 * lo - q1, q1))
-        flip = over | under
-        vel = np.where(flip, -vel, vel)
-        heading = np.where(flip[..., 0], np.pi - heading, heading)
-        heading = np.where(flip[..., 1], -heading, heading)
+        q1, vel, heading = obstacle_motion(self.scenario, self.obs_pos_nm2[:, :m], self.obs_heading_nm[:, :m],
+                                           self._drift[self._air, t], self.obstacle_speed_m)
         return (np.concatenate([q1, self.obs_pos_nm2[:, m:] + self._peer_step], axis=1),
                 np.concatenate([vel, self._peer_step], axis=1),
                 np.concatenate([heading, self.obs_heading_nm[:, m:]], axis=1))
