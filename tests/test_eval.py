@@ -249,7 +249,7 @@ def test_cli_table(capsys):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--policy", "astar", "--scenario", "mixed"], "greedy, apf, track, vo, oracle"),
+    (["--policy", "astar", "--scenario", "mixed"], "greedy, apf, track, track-shared, vo, oracle"),
     (["--scenario", "mixed"], "exactly one of --model"),
     (["--policy", "greedy", "--model", ".", "--scenario", "mixed"], "exactly one of --model"),
     (["--policy", "greedy", "--scenario", "mixd"], "scenario"),

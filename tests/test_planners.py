@@ -26,8 +26,8 @@ def _vec(n=4, scenario="mixed", mode="validation", seed=7, **overrides):
 
 
 def test_registry_and_unknown_name():
-    assert PLANNERS == ("greedy", "apf", "track", "vo", "oracle")
-    with pytest.raises(ValueError, match="greedy, apf, track, vo, oracle"):
+    assert PLANNERS == ("greedy", "apf", "track", "track-shared", "vo", "oracle")
+    with pytest.raises(ValueError, match="greedy, apf, track, track-shared, vo, oracle"):
         make_planner("astar", "mixed")
     with pytest.raises(ValueError, match="scenario"):
         make_planner("greedy", "nowhere")
