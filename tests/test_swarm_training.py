@@ -197,3 +197,19 @@ def test_bad_swarm_training_arguments_name_the_flag(tmp_path):
     with pytest.raises(ValueError, match="num_envs"):
         api.train("layered-rqn", "mixed", 2, tmp_path / "c", uavs=3, num_envs=16, progress=False)
     assert not any(tmp_path.iterdir())
+
+
+def test_the_swarm_experiment_trains_in_the_swarm_and_flies_those_models_sharing(tmp_path):
+    from uavnav.experiments import spec
+    from uavnav.experiments.jobs import _swarm_keywords, plan
+
+    exp = spec.load("swarm")
+    trains, jobs = plan(exp, tmp_path)
+    assert [(t["algo"], t["seed"], t["uavs"], t["share_range"]) for t in trains] == \
+        [("layered-rqn", s, 4, "inf") for s in (0, 1, 2)]
+    assert _swarm_keywords(trains[0]) == {"uavs": 4, "share_range": math.inf}
+    mine = {(j["setting"], j["uavs"], j["share_range"]) for j in jobs if j["method"] == "layered-rqn-swarm s0"}
+    assert {("mixed", n, r) for n in (2, 4, 8) for r in (None, 200.0, "inf")} <= mine
+    assert ("mixed", 1, None) in mine and not any(s != "mixed" for s, _, _ in mine)
+    with pytest.raises(ValueError, match="share_range"):
+        spec.parse({"name": "swarm", "train": {"algos": ["layered-rqn"], "scenario": "mixed", "share_range": "inf"}})

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
 import time
@@ -32,9 +33,10 @@ def job_key(job: dict) -> str:
 
 
 
-def train_dir(runs: Path, algo: str, scenario: str, seed: int, episodes: int, num_envs: int = 0) -> Path:
+def train_dir(runs: Path, algo: str, scenario: str, seed: int, episodes: int, num_envs: int = 0,
+              swarm: str = "") -> Path:
     """Where a training run lives (shared by every experiment that needs the same run)."""
-    tail = f"-n{num_envs}" if num_envs else ""
+    tail = (f"-n{num_envs}" if num_envs else "") + swarm
     return runs / "train" / Path(scenario).stem / f"{algo}-s{seed}-e{episodes}{tail}"
 
 
@@ -48,12 +50,13 @@ def plan(exp: Experiment, runs: Path) -> tuple[list[dict], list[dict]]:
         named = [(algo, None, t.seeds) for algo in t.algos]
         named += [(a, c, t.variant_seeds or t.seeds) for a, c in t.variants.items()]
         named += [(peer, None, t.peer_seeds or t.seeds) for peer in t.peers]
+        swarm, tail = _swarm_training(t)
         for algo, config, seeds in named:
             for seed in seeds:
-                d = train_dir(runs, algo, t.scenario, seed, t.episodes, t.num_envs)
+                d = train_dir(runs, algo, t.scenario, seed, t.episodes, t.num_envs, tail)
                 job = {"kind": "train", "algo": algo, "scenario": t.scenario, "seed": seed,
                        "episodes": t.episodes, "num_envs": t.num_envs, "dir": str(d),
-                       "label": f"train {algo} s{seed}"}
+                       "label": f"train {algo} s{seed}", **swarm}
                 if t.eval_every and algo not in t.peers:     # SB3 peers train in one go, unevaluated
                     job.update(eval_every=t.eval_every, eval_episodes=t.eval_episodes, eval_seed=t.eval_seed)
                 if config is not None:      # a variant: "algo" is its name, the file says what it trains
@@ -75,10 +78,24 @@ def plan(exp: Experiment, runs: Path) -> tuple[list[dict], list[dict]]:
     if exp.swarm is not None:
         from uavnav.experiments.swarm import swarm_jobs
 
-        evals += swarm_jobs(exp.swarm)
+        trained = [] if exp.train is None or not exp.train.uavs else \
+            [(f"{algo}-swarm s{seed}", model, _swarm_training(exp.train)[0]["share_range"]) for algo, seed, model
+             in models]
+        evals += swarm_jobs(exp.swarm, trained, None if exp.train is None else exp.train.scenario)
     for job in evals:
         job["result"] = str(runs / "eval" / f"{job_key(job)}.json")
     return trains, evals
+
+
+def _swarm_training(t: Any) -> tuple[dict[str, Any], str]:
+    """(the training jobs' swarm keys, the run directories' suffix) of a train section: none for one UAV alone;
+    with ``uavs``, ``uavs`` and ``share_range`` (None, metres or "inf") and ``-u{N}-r{R}``."""
+    if not t.uavs:
+        return {}, ""
+    from uavnav.experiments.swarm import share_value
+
+    share = share_value("none" if t.share_range is None else t.share_range, "train")
+    return {"uavs": int(t.uavs), "share_range": share}, f"-u{t.uavs}-r{'none' if share is None else share}"
 
 
 def is_done(job: dict) -> bool:
@@ -147,7 +164,7 @@ def _train(job: dict) -> dict:
         try:
             summary = train(algo, job["scenario"], job["episodes"], d, seed=job["seed"], config=job.get("config"),
                             resume=resume, num_envs=job.get("num_envs") or None, eval_every=eval_every,
-                            evaluate=evaluate, progress=False, log=note)
+                            evaluate=evaluate, progress=False, log=note, **_swarm_keywords(job))
         except Exception as e:
             note(f"error: {type(e).__name__}: {e}")
             raise RuntimeError(f"{job['label']}: training {algo} failed ({type(e).__name__}: {e}); "
@@ -159,6 +176,14 @@ def _train(job: dict) -> dict:
               "wall_s_this_session": round(time.perf_counter() - t0, 2)}
     write_json_atomic(done, result)
     return result
+
+
+def _swarm_keywords(job: dict) -> dict[str, Any]:
+    """``uavs`` and ``share_range`` (math.inf for "inf") of a swarm training job, for the training entry point."""
+    if not job.get("uavs"):
+        return {}
+    share = job["share_range"]
+    return {"uavs": job["uavs"], "share_range": math.inf if share == "inf" else share}
 
 
 def _eval(job: dict) -> dict:

@@ -71,6 +71,12 @@ class TrainSpec:
     """Episodes of each evaluation during training."""
     eval_seed: int = 0
     """Evaluation seed of the evaluations during training (they select nothing: the last model is the one used)."""
+    uavs: int = 0
+    """0: every run trains one UAV alone; N: in the swarm (``uavnav train --uavs N``), every UAV of respawning
+    airspaces of N UAVs a row of the batch; an experiment with a ``[swarm]`` table then flies the models there."""
+    share_range: Any = None
+    """With ``uavs``: the share range of the training (``uavnav train --share-range``): "none" (or absent), metres
+    or "inf"."""
 
 
 @dataclass(frozen=True)
@@ -199,6 +205,14 @@ def _validate(exp: Experiment) -> None:
         make_scenario(exp.train.scenario)
         if exp.train.episodes < 1:
             raise ValueError(f"{exp.name}: train.episodes must be >= 1")
+        if exp.train.uavs:
+            from uavnav.experiments.swarm import share_value
+            from uavnav.swarm.world import check_num_uavs
+
+            check_num_uavs(exp.train.uavs, make_scenario(exp.train.scenario))
+            share_value("none" if exp.train.share_range is None else exp.train.share_range, f"{exp.name}: train")
+        elif exp.train.share_range is not None:
+            raise ValueError(f"{exp.name}: train.share_range needs train.uavs (the UAVs of one airspace share)")
         if exp.train.eval_every < 0 or exp.train.eval_episodes < 1:
             raise ValueError(f"{exp.name}: train.eval_every must be >= 0 and train.eval_episodes >= 1, got "
                              f"{exp.train.eval_every} and {exp.train.eval_episodes}")

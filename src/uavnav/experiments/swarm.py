@@ -71,19 +71,24 @@ def _uses_shared(policy: str) -> bool:
     return bool(getattr(PLANNER_CLASSES.get(policy), "uses_shared", False))
 
 
-def swarm_jobs(spec: Any) -> list[dict]:
+def swarm_jobs(spec: Any, trained: list[tuple[str, str, Any]] | None = None,
+               train_scenario: str | None = None) -> list[dict]:
     """One job per (setting, method, N, share range): planners registered in this checkout and each setting's
-    models; share ranges other than "none" only for policies that use shared echoes and N > 1."""
+    models; share ranges other than "none" only for policies that use shared echoes and N > 1. ``trained``: the
+    models the experiment's train section trains in the swarm, (method, model directory, its training share range),
+    flown on the settings of ``train_scenario``, with the share ranges if they were trained sharing."""
     from uavnav.planners import PLANNERS
 
     shares = [share_value(s, "swarm") for s in spec.share_ranges]
     jobs = []
     for table in spec.scenarios:
-        methods = [(p, p, None) for p in spec.policies if p in PLANNERS]
-        methods += [(m, None, str(paths.resolve(d))) for m, d in table.get("models", {}).items()]
-        for method, policy, model in methods:
+        methods = [(p, p, None, p in PLANNERS and _uses_shared(p)) for p in spec.policies if p in PLANNERS]
+        methods += [(m, None, str(paths.resolve(d)), False) for m, d in table.get("models", {}).items()]
+        if table["scenario"] == train_scenario:
+            methods += [(m, None, d, share is not None) for m, d, share in trained or ()]
+        for method, policy, model, sharing in methods:
             for n in spec.uavs:
-                for share in shares if (policy and _uses_shared(policy) and n > 1) else [None]:
+                for share in shares if (sharing and n > 1) else [None]:
                     jobs.append({"kind": "swarm", "method": method, "algo": method, "policy": policy,
                                  "model": model, "setting": table["name"], "scenario": table["scenario"],
                                  "overrides": dict(table.get("overrides", {})), "uavs": int(n), "share_range": share,
