@@ -32,7 +32,7 @@ class _Env:
     misses: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     last: int = -1
     clear: np.ndarray | None = None      # the last frame's worst clearance per heading (m)
-    seen: np.ndarray | None = None       # per track: a shared echo updated it this frame (kept to share_keep)
+    heard: bool = False                  # shared echoes came this frame (the tracks are kept out to share_keep)
 
 
 @dataclass
@@ -52,7 +52,7 @@ class ReferenceTracker:
                  drift_std: float = 0.05, horizon: int = 5, margin: float = 1.5, widen: float = 2.0,
                  widen_cap: float = 8.0, gate: float = 16.0, birth_vel_std: float = 15.0, q_floor: float = 0.3,
                  range_std: float = 0.3, group_tol: float = 3.0, wall_tol: float = 0.3, max_misses: int = 1,
-                 wall_frames: int = 2, share_std: float = 1.0, share_keep: float = 250.0, max_tracks: int = 32) -> None:
+                 wall_frames: int = 2, share_std: float = 1.0, share_keep: float = 400.0, max_tracks: int = 32) -> None:
         self.target = GreedyPlanner(diagonal=diagonal, uav_speed=uav_speed)
         self.uav_speed, self.uav_radius, self.obstacle_radius = float(uav_speed), float(uav_radius), \
             float(obstacle_radius)
@@ -290,7 +290,6 @@ class ReferenceTracker:
         e.misses = np.where(used_t if seen is None else used_t | seen, 0, e.misses + 1)
         keep = e.misses <= self.max_misses
         nb = int((~used_d).sum()) if d else 0
-        e.seen = None if seen is None else np.concatenate([seen[keep], np.zeros(nb, dtype=bool)])
         if d and (~used_d).any():
             xb = np.zeros((nb, 4))
             xb[:, :2] = z[~used_d]
@@ -337,9 +336,9 @@ class ReferenceTracker:
                 x[flip, 2 + axis] *= -1.0
         dist = np.hypot(x[:, 0] - e.pos[0], x[:, 1] - e.pos[1])
         far = dist > self.range + 2 * self.obstacle_radius + 25.0
-        if e.seen is not None:            # tracks a shared echo updated this frame: kept out to share_keep
-            far &= ~(e.seen & (dist <= max(self.share_keep, self.range + 2 * self.obstacle_radius + 25.0)))
-            e.seen = None
+        if e.heard:                       # shared echoes came this frame: every track kept out to share_keep
+            far &= ~(dist <= max(self.share_keep, self.range + 2 * self.obstacle_radius + 25.0))
+            e.heard = False
         e.x, e.p, e.misses = x[~far], p[~far], e.misses[~far]
 
     # ------------------------------------------------------------ shared echoes
@@ -359,7 +358,8 @@ class ReferenceTracker:
     def _share(self, e: _Env, points: np.ndarray, spread: np.ndarray, valid: np.ndarray, axis: np.ndarray
                ) -> np.ndarray:
         """Take in other UAVs' echoes of the previous frame before this frame's readings; returns which tracks they
-        updated (seen: no miss this frame). Each point is a measurement of where its obstacle's centre was one frame
+        updated (seen: no miss this frame); with any echo, the prediction keeps every track out to share_keep
+        metres (:meth:`_predict`). Each point is a measurement of where its obstacle's centre was one frame
         ago: z = pos + point + obstacle_radius along the sender's ray ``axis`` (unit, or 0: not known), covariance
         range_std^2 + share_std^2 along the ray, spread^2 / 3 + share_std^2 across it. Every track is retrodicted one
         frame (the last prediction undone: F^-1 x, F^-1 (P - Q) F^-T), each point takes its cheapest track within
@@ -368,6 +368,7 @@ class ReferenceTracker:
         as a track at rest one frame ago (velocity std birth_vel_std), predicted to now. At most 2 max_tracks tracks
         after it (the births in point order)."""
         ok = np.asarray(valid, dtype=bool) & np.isfinite(points).all(1) & np.isfinite(spread) & np.isfinite(axis).all(1)
+        e.heard = bool(ok.any())
         ax = np.asarray(axis, dtype=np.float64)[ok]
         z = e.pos[None, :] + np.asarray(points, dtype=np.float64)[ok] + self.obstacle_radius * ax
         lat = np.maximum(np.asarray(spread, dtype=np.float64)[ok] ** 2 / 3.0 + self.share_std ** 2, 1e-6)

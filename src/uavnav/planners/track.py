@@ -91,7 +91,7 @@ class TrackPlanner:
                  drift_std: float = 0.05, horizon: int = 5, margin: float = 1.5, widen: float = 2.0,
                  widen_cap: float = 8.0, gate: float = 16.0, birth_vel_std: float = 15.0, q_floor: float = 0.3,
                  range_std: float = 0.3, group_tol: float = 3.0, wall_tol: float = 0.3, max_misses: int = 1,
-                 wall_frames: int = 2, max_tracks: int = 32, share_std: float = 1.0, share_keep: float = 250.0) -> None:
+                 wall_frames: int = 2, max_tracks: int = 32, share_std: float = 1.0, share_keep: float = 400.0) -> None:
         for key, v in (("horizon", horizon), ("max_misses", max_misses), ("wall_frames", wall_frames),
                        ("max_tracks", max_tracks)):
             low = 1 if key in ("horizon", "max_tracks") else 0

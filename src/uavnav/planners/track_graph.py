@@ -794,7 +794,7 @@ class TrackFrontEnd(nn.Module):
         world holds at most 2 T tracks (the carried ones, then births in point order), the mid state 2 T + S."""
         extra = float(getattr(pl, "share_std", 1.0)) ** 2
         self.share_lat, self.share_along = extra, max(float(self.range_std) ** 2 + extra, 1e-6)
-        self.share_keep = max(float(getattr(pl, "share_keep", 250.0)), self.range + 2 * self.obstacle_radius + 25.0)
+        self.share_keep = max(float(getattr(pl, "share_keep", 400.0)), self.range + 2 * self.obstacle_radius + 25.0)
         i64 = torch.int64
         self.e42 = torch.tensor([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=_F64)
         self.eye4 = torch.tensor([1.0, 0.0, 0.0, 1.0], dtype=_F64)
@@ -906,19 +906,20 @@ class TrackFrontEnd(nn.Module):
         grouped and born (:func:`_leaders`: at rest one frame ago, velocity std ``birth_vel_std``, predicted to
         now), and a track a shared point updated counts as seen (no miss); then this frame's
         own readings as :meth:`observe_rows` takes them. The mid state has at most 2 T + S slots, and its rows a
-        22nd column: 1 where a shared point updated the track this frame (``predict(..., shared=True)`` keeps those
-        out to ``share_keep`` metres)."""
+        22nd column: 1 in the rows that had a valid shared point this frame (``predict(..., shared=True)`` keeps
+        their tracks out to ``share_keep`` metres, coasting ones too)."""
         s = self.num_sectors
         r = obs[:, :s].to(_F64) * self.range
         pos = pos.to(_F64)
         org, known, obstacle = self._walls(r, pos, origin)
         det, dvalid = self._detections(r, obstacle, pos)
-        rows, seen = self._shared_stage(rows.to(_F64), pos, points, spread, valid, axis)
-        return self._frame(pos, org, known, det, dvalid, rows, seen)
+        rows, seen, heard = self._shared_stage(rows.to(_F64), pos, points, spread, valid, axis)
+        return self._frame(pos, org, known, det, dvalid, rows, seen, heard)
 
     def _shared_stage(self, rows, pos, points, spread, valid, axis):
         """The carried (N, T, 21) rows after the shared points of the previous frame: (rows (N, 2 T, 21): the tracks
-        in their order, then the births in point order, seen (N, 2 T, 1): updated or born by a shared point)."""
+        in their order, then the births in point order, seen (N, 2 T, 1): updated or born by a shared point, heard
+        (N, 1, 1): the row had a valid shared point)."""
         z, r, ok = _shared_points(pos, points, spread, valid, axis, float(self.obstacle_radius), self.share_lat,
                                   self.share_along)
         n_t = _used(rows[..., 20] > 0.5)
@@ -936,11 +937,12 @@ class TrackFrontEnd(nn.Module):
         ones = torch.ones_like(born_rows[..., :1])
         both = torch.cat([torch.cat([upd, seen.to(_F64)], 2), torch.cat([born_rows, ones], 2)], 1)
         out = self._pack(torch.cat([valid_t, born], 1), both, self.slots_tt)        # (N, 2 T, 22)
-        return out[..., :ROW], out[..., ROW:] > 0.5
+        return out[..., :ROW], out[..., ROW:] > 0.5, ok.any(1, keepdim=True).unsqueeze(2)
 
-    def _frame(self, pos, org, known, det, dvalid, rows, seen=None):
+    def _frame(self, pos, org, known, det, dvalid, rows, seen=None, heard=None):
         """Steps 3-4 of :meth:`observe_rows` on its detections and the tracks ``rows`` (``seen``: (N, K, 1) the tracks
-        a shared point updated, K <= 2 T; None: no sharing, K = T)."""
+        a shared point updated, K <= 2 T, and ``heard`` (N, 1, 1) the rows that had a shared point; None: no sharing,
+        K = T)."""
         c_d, c_t = _count(dvalid), _count(rows[..., 20] > 0.5)
         n_d, n_t = torch.clamp(c_d, min=1), torch.clamp(c_t, min=1)                  # as _used gives them
         pairs = c_t * c_d                  # > 0: some env has a track and some a detection; 1: one slot of each
@@ -950,6 +952,8 @@ class TrackFrontEnd(nn.Module):
         mid, n_mid = self._track_update(head(det, n_d, 1), head(dvalid, n_d, 1), head(rows.to(_F64), n_t, 1), index,
                                         pairs > 0, (n_t, n_d), with_n=True, one=pairs == 1,
                                         seen=None if seen is None else head(seen, n_t, 1))
+        if heard is not None:              # the 22nd column: the row heard shared echoes (kept out to share_keep)
+            mid = torch.cat([mid, heard.to(_F64).expand(-1, mid.shape[1], 1)], 2)
         # 4. clearances over every track, then the wall check
         # one product for the clearance's columns and the prediction's (see mid_map)
         cols, pred, xy, v, m1 = torch.split(torch.matmul(mid if seen is None else mid[..., :ROW], self.mid_map),
@@ -1041,9 +1045,8 @@ class TrackFrontEnd(nn.Module):
         if seen is None:
             out = self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _head(self.slots_all, n_mid, 1),
                              csum)
-        else:                                   # a 22nd column: seen (the own births: 0)
-            rows22 = torch.cat([torch.cat([upd, m1n, seen.to(_F64)], 2), torch.cat([born, born[..., :1] * 0.0], 2)], 1)
-            out = self._pack(mask, rows22, _head(self.slots_sh, n_mid, 1), csum)
+        else:                                   # up to 2 T + S slots
+            out = self._pack(mask, torch.cat([torch.cat([upd, m1n], 2), born], 1), _head(self.slots_sh, n_mid, 1), csum)
         return (out, n_mid) if with_n else out
 
     @staticmethod
@@ -1110,8 +1113,8 @@ class TrackFrontEnd(nn.Module):
         """The next carried state (pos, origin, x, p, misses), T slots, from ``observe``'s mid state after
         flying ``actions`` (N,) int64: ``TrackPlanner.advance``'s tracker part, then ``pack``'s capacity rule;
         ``as_rows``: (pos, origin, rows (N, T, 21)); ``shared``: the mid state of :meth:`observe_shared_rows`, its
-        rows' 22nd column the tracks a shared point updated this frame: those are kept out to ``share_keep`` metres,
-        the others (as without sharing) to the sensor's range plus 27 m."""
+        rows' 22nd column 1 in the rows that heard shared echoes this frame: their tracks are kept out to
+        ``share_keep`` metres, the others' (as without sharing) to the sensor's range plus 27 m."""
         pos, origin, rows = mid[:3]
         if shared:
             rows, seen = rows[..., :ROW], rows[..., ROW:] > 0.5

@@ -58,12 +58,12 @@ class Mid:
     """(N, 2) the start's absolute coordinates, with the walls seen this frame fixed."""
     rows: np.ndarray
     """(N, K, 21) the tracks as rows (x, p row by row, misses + 1; 0 = an empty slot), K <= T + S slots; after shared
-    echoes (N, K, 22), K <= 2 T + S, the 22nd column 1 where a shared echo updated the track."""
+    echoes (N, K, 22), K <= 2 T + S, the 22nd column 1 in the worlds that heard a shared echo this frame."""
     slots: np.ndarray
     """(1,) int64: K."""
     shared: bool = False
-    """Whether shared echoes were taken in (then :meth:`Tracker.predict` keeps the tracks they updated out to
-    ``share_keep`` metres)."""
+    """Whether shared echoes were taken in (then :meth:`Tracker.predict` keeps the tracks of the worlds that heard
+    one out to ``share_keep`` metres)."""
 
 
 def _settings(planner: Any) -> tuple:
