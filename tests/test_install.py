@@ -120,7 +120,7 @@ def test_without_a_checkout_experiments_variants_models_and_configs_come_from_th
     assert agents.load("models/layered-rqn-mixed").metadata["algo"] == "layered-rqn"
     dense = make_scenario(str(ROOT / "configs" / "scenarios" / "dense-fast.toml"))
     assert make_scenario("configs/scenarios/dense-fast.toml") == dense
-    with pytest.raises(ValueError, match="choose one of fig5, fig6, fig7, fig8, smoke, table2, table3"):
+    with pytest.raises(ValueError, match="choose one of fig5, fig6, fig7, fig8, smoke, swarm, table2, table3"):
         spec.load("nope")
 
 
