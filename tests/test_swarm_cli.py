@@ -41,6 +41,8 @@ def test_evaluate_uavs_prints_the_contract_keys_per_uav_episode(capsys, share, l
     (["--uavs", "2", "--share-range", "far"], "argument --share-range"),
     (["--uavs", "2", "--share-range", "nan"], "argument --share-range"),
     (["--uavs", "0"], "argument --uavs"),
+    (["--uavs", "2", "--fuse-echoes"], "--fuse-echoes needs --uavs N and --share-range"),
+    (["--uavs", "2", "--share-range", "inf", "--fuse-echoes"], "--fuse-echoes needs a model with the track front"),
 ])
 def test_bad_swarm_flags_are_errors_naming_the_flag(capsys, args, flag):
     try:
@@ -86,7 +88,19 @@ def test_render_uavs_writes_an_animation(tmp_path, capsys):
 
 
 def test_the_shared_track_planner_is_a_policy_of_evaluate(capsys):
-    if "track-shared" not in PLANNERS:
-        pytest.skip("planner track-shared is not registered in uavnav.planners.PLANNERS")
+    assert "track-shared" in PLANNERS
     assert main([*BASE[:2], "track-shared", *BASE[3:], "--uavs", "2", "--share-range", "inf", "--json"]) == 0
     assert _last_json(capsys)["uavs"] == 2
+
+
+def test_a_model_trained_alone_fuses_the_echoes_when_told(capsys):
+    args = ["evaluate", "--model", "models/layered-rqn-fast", "--scenario", "fast", "--speed", "40", "--episodes", "3",
+            "--seed", "1", "--uavs", "4", "--share-range", "inf", "--json"]
+    assert main(args) == 0
+    alone = _last_json(capsys)
+    assert main([*args, "--fuse-echoes"]) == 0
+    fused = _last_json(capsys)
+    assert not alone["uses_shared"] and fused["uses_shared"]
+    # the same airspaces; the echoes change what the front end sees, so the flights differ
+    assert (alone["collisions_total"], alone["path_length_mean"]) != (fused["collisions_total"],
+                                                                       fused["path_length_mean"])

@@ -63,7 +63,7 @@ def evaluate(model: str | Path | None = None, policy: str | None = None, scenari
              onnx: str | Path | None = None, mode: str = "validation", num_obstacles: int | None = None,
              obstacle_speed: float | None = None, episodes: int = 150, seed: int = 0, num_envs: int | None = None,
              choice: str = "packed", csv: str | Path | None = None, uavs: int | None = None,
-             share_range: float | None = None, **overrides: Any) -> dict[str, Any]:
+             share_range: float | None = None, fuse_echoes: bool = False, **overrides: Any) -> dict[str, Any]:
     """The paper's indicators (SR, CN, MN, PL with 95% CIs, ...) of one evaluation: the summary that
     ``uavnav evaluate --json`` prints.
 
@@ -74,7 +74,7 @@ def evaluate(model: str | Path | None = None, policy: str | None = None, scenari
     (the summary's ``csv`` names it). The per-episode dicts: :func:`uavnav.eval.evaluation.evaluate`.
     ``uavs``: airspaces of that many UAVs, one result per UAV-episode (adds ``uavs``, ``share_range``,
     ``uav_collisions_total``, ``uav_collisions_mean``); ``share_range`` (metres or inf): the UAVs share their
-    echoes (docs/swarm.md).
+    echoes (docs/swarm.md); ``fuse_echoes``: a model's ``track`` front end fuses them even if it was trained alone.
     """
     from uavnav.eval.evaluation import evaluate as _evaluate
     from uavnav.eval.evaluation import write_csv
@@ -82,7 +82,7 @@ def evaluate(model: str | Path | None = None, policy: str | None = None, scenari
     summary, eps = _evaluate(None if model is None else str(model), policy, scenario, mode=mode,
                              num_obstacles=num_obstacles, obstacle_speed=obstacle_speed, episodes=episodes,
                              seed=seed, num_envs=num_envs, choice=choice, onnx=None if onnx is None else str(onnx),
-                             uavs=uavs, share_range=share_range, **overrides)
+                             uavs=uavs, share_range=share_range, fuse_echoes=fuse_echoes, **overrides)
     if csv:
         write_csv(csv, eps)
         summary["csv"] = str(csv)

@@ -164,12 +164,19 @@ class Agent:
             out[k] = v
         return out
 
+    fuse_shared: bool | None = None
+    """Whether the front end fuses other UAVs' shared echoes in a swarm: None (default) as the model was trained (with
+    ``share_range`` in its metadata), True for any model with the ``track`` front end (``uavnav evaluate
+    --fuse-echoes``: a model trained alone flies with echoes), False never."""
+
     @property
     def uses_shared(self) -> bool:
         """Whether the swarm runners hand this agent other UAVs' shared echoes (``act(..., shared=)``): a model
         with the ``track`` front end (``tracker_input``) trained with shared echoes (``share_range`` in its
-        metadata, ``uavnav train --uavs N --share-range R``)."""
-        return bool(getattr(self.config, "tracker_input", False)) and self.metadata.get("share_range") is not None
+        metadata, ``uavnav train --uavs N --share-range R``), or told to (:attr:`fuse_shared`)."""
+        if not getattr(self.config, "tracker_input", False):
+            return False
+        return self.metadata.get("share_range") is not None if self.fuse_shared is None else bool(self.fuse_shared)
 
     def act(self, obs: np.ndarray, state: dict, explore: bool = False, world: Any = None, shared: Any = None):
         """Policy protocol: batched (N, obs_dim) -> (int64 actions (N,), state); single (obs_dim,) -> (int, state).

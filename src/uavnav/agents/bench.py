@@ -6,6 +6,10 @@ algorithm's default config, no files. SB3: ``stable_baselines3.DQN`` on the sing
 buffer size, learning rate, learning start, soft update, and the same train frequency (one
 gradient step per ``num_envs * train_every`` env-steps) and target update frequency. Both with
 ``torch.set_num_threads(config.torch_threads)``, in the same process, one after the other.
+
+Where a training step's time goes (env, front end, labels, networks, replay), per default agent:
+``python research/train_profile.py --vs-sb3`` and docs/findings.md, "Where does training time go?" (the gradient
+steps are 54-82 % of a run; they are the work SB3's DQN does for the same network and batch).
 """
 
 from __future__ import annotations

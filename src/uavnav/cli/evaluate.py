@@ -1,9 +1,9 @@
 """`uavnav evaluate`: the paper's indicators of a trained model or a planner.
 
-    uavnav evaluate (--model DIR | --policy {greedy,apf,track,vo,oracle} | --onnx FILE) --scenario NAME
+    uavnav evaluate (--model DIR | --policy {greedy,apf,track,track-shared,vo,oracle} | --onnx FILE) --scenario NAME
                     [--mode validation|training] [--obstacles N] [--speed V]
                     --episodes N --seed S [--num-envs B] [--choice packed|avoid|acquire]
-                    [--uavs N [--share-range R]] [--csv FILE] [--json]
+                    [--uavs N [--share-range R [--fuse-echoes]]] [--csv FILE] [--json]
 
 ``--obstacles`` overrides ``num_obstacles``, ``--speed`` sets a single obstacle speed class
 (``obstacle_speed``). With ``--json`` the last line printed is one JSON object (the summary of
@@ -14,7 +14,8 @@ network learnt.
 ``--uavs N`` flies --episodes airspaces of N UAVs each, every UAV with the policy (docs/swarm.md); the indicators
 are per UAV-episode and the JSON adds ``uavs``, ``share_range``, ``uav_collisions_total`` and
 ``uav_collisions_mean``. ``--share-range R`` (metres, or ``inf``) lets the UAVs within R metres share their
-rangefinder echoes, delivered one frame late.
+rangefinder echoes, delivered one frame late: ``track-shared`` and models trained with sharing fuse them into their
+tracks; ``--fuse-echoes`` makes any model with the ``track`` front end fuse them (a model trained alone).
 """
 
 from __future__ import annotations
@@ -48,6 +49,9 @@ def register(sub: Any, bench_sub: Any) -> None:
                    help="fly airspaces of N UAVs, every UAV with the policy (one result per UAV-episode)")
     p.add_argument("--share-range", type=share_range, default=None, metavar="R",
                    help="with --uavs: the UAVs within R metres (a number or inf) share their echoes")
+    p.add_argument("--fuse-echoes", action="store_true",
+                   help="with --share-range and a model with the track front end: its front end fuses the shared "
+                   "echoes even if it was trained alone")
     p.add_argument("--csv", metavar="FILE", default=None, help="write one row per episode")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     p.set_defaults(func=handle)
@@ -124,7 +128,7 @@ def handle(args: argparse.Namespace) -> int:
     summary = api.evaluate(args.model, args.policy, args.scenario, onnx=args.onnx, mode=args.mode,
                            num_obstacles=args.obstacles, obstacle_speed=args.speed, episodes=args.episodes,
                            seed=args.seed, num_envs=args.num_envs, choice=args.choice, csv=args.csv,
-                           uavs=args.uavs, share_range=args.share_range)
+                           uavs=args.uavs, share_range=args.share_range, fuse_echoes=args.fuse_echoes)
     if args.json:
         print_json(summary)
     else:

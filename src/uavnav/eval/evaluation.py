@@ -25,7 +25,7 @@ CHOICES = ("packed", "avoid", "acquire")
 def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "validation",
              num_obstacles: int | None = None, obstacle_speed: float | None = None, episodes: int = 150,
              seed: int = 0, num_envs: int | None = None, choice: str = "packed", onnx: str | None = None,
-             uavs: int | None = None, share_range: float | None = None,
+             uavs: int | None = None, share_range: float | None = None, fuse_echoes: bool = False,
              **overrides: Any) -> tuple[dict[str, Any], list[dict]]:
     """(summary, per-episode dicts) of one evaluation; the summary is what `uavnav evaluate --json` prints.
 
@@ -36,6 +36,8 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
     ``uavs``: fly airspaces of that many UAVs (:func:`uavnav.eval.swarm.run_swarm_episodes`, ``episodes``
     airspaces, one result per UAV-episode; the summary adds ``uavs``, ``share_range``, ``uav_collisions_total``
     and ``uav_collisions_mean``); ``share_range`` (metres or inf, with ``uavs`` only) shares the UAVs' echoes.
+    ``fuse_echoes`` (with ``share_range``, models with the ``track`` front end): the model's front end fuses the
+    shared echoes whether or not it was trained with them (``Agent.fuse_shared``).
     """
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} is not allowed; choose one of {', '.join(MODES)}")
@@ -54,6 +56,8 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
 
         pol.force_choice = AVOID if choice == "avoid" else ACQUIRE
         name = f"{name}[{choice}]"
+    if fuse_echoes:
+        _fuse_echoes(pol, name, share_range)
     t0 = time.perf_counter()
     if uavs is None:
         if share_range is not None:
@@ -69,6 +73,7 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
         "policy": name, "scenario": scenario, "mode": mode, "seed": seed, "choice": choice,
         "num_obstacles": scen.num_obstacles, "obstacle_speeds": list(scen.obstacle_speeds),
         "uses_ground_truth": bool(getattr(pol, "uses_ground_truth", False)),
+        "uses_shared": bool(getattr(pol, "uses_shared", False)) and share_range is not None,
         "wall_s": round(wall, 3), "episodes_per_s": round(len(eps) / wall, 2) if wall > 0 else None,
     })
     if model is not None:
@@ -78,6 +83,16 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
         summary["onnx"] = str(onnx)
         summary["onnx_metadata"] = meta
     return summary, eps
+
+
+def _fuse_echoes(pol: Any, name: str, share_range: float | None) -> None:
+    """``--fuse-echoes``: the model's front end takes the shared echoes (a ValueError naming what is missing)."""
+    if share_range is None:
+        raise ValueError("--fuse-echoes needs --uavs N and --share-range R: the echoes the front end is to fuse")
+    if not hasattr(pol, "fuse_shared") or not getattr(getattr(pol, "config", None), "tracker_input", False):
+        raise ValueError(f"--fuse-echoes needs a model with the track front end (tracker_input = true), got {name}; "
+                         "the planner track-shared fuses echoes itself")
+    pol.fuse_shared = True
 
 
 def scenario_overrides(num_obstacles: int | None = None, obstacle_speed: float | None = None,
