@@ -35,9 +35,8 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
     ``fusion = "verdict"`` the verdict's), "avoid" or "acquire" always that sub-network's heading.
     ``uavs``: fly airspaces of that many UAVs (:func:`uavnav.eval.swarm.run_swarm_episodes`, ``episodes``
     airspaces, one result per UAV-episode; the summary adds ``uavs``, ``share_range``, ``uav_collisions_total``
-    and ``uav_collisions_mean``); ``share_range`` (metres or inf, with ``uavs`` only) shares the UAVs' echoes.
-    ``fuse_echoes`` (with ``share_range``, models with the ``track`` front end): the model's front end fuses the
-    shared echoes whether or not it was trained with them (``Agent.fuse_shared``).
+    and ``uav_collisions_mean``); ``share_range`` (metres or inf, with ``uavs`` only) shares the UAVs' echoes;
+    ``fuse_echoes``: a model's ``track`` front end fuses them, trained with them or not (``Agent.fuse_shared``).
     """
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} is not allowed; choose one of {', '.join(MODES)}")
@@ -56,8 +55,7 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
 
         pol.force_choice = AVOID if choice == "avoid" else ACQUIRE
         name = f"{name}[{choice}]"
-    if fuse_echoes:
-        _fuse_echoes(pol, name, share_range)
+    _fuse_echoes(pol, name, share_range, fuse_echoes)
     t0 = time.perf_counter()
     if uavs is None:
         if share_range is not None:
@@ -85,8 +83,11 @@ def evaluate(model: str | None, policy: str | None, scenario: str, mode: str = "
     return summary, eps
 
 
-def _fuse_echoes(pol: Any, name: str, share_range: float | None) -> None:
-    """``--fuse-echoes``: the model's front end takes the shared echoes (a ValueError naming what is missing)."""
+def _fuse_echoes(pol: Any, name: str, share_range: float | None, fuse: bool) -> None:
+    """With ``fuse`` (``--fuse-echoes``): the model's front end takes the shared echoes (a ValueError naming what is
+    missing)."""
+    if not fuse:
+        return
     if share_range is None:
         raise ValueError("--fuse-echoes needs --uavs N and --share-range R: the echoes the front end is to fuse")
     if not hasattr(pol, "fuse_shared") or not getattr(getattr(pol, "config", None), "tracker_input", False):
