@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -67,6 +69,32 @@ def obstacle_motion(scenario: Scenario, pos: np.ndarray, heading: np.ndarray, dr
     heading = np.where(flip[..., 0], np.pi - heading, heading)
     heading = np.where(flip[..., 1], -heading, heading)
     return q1, vel, heading
+
+
+def save_arrays(obj: Any, names: Sequence[str]) -> tuple[dict[str, np.ndarray], list[dict]]:
+    """(copies of ``obj``'s arrays ``names`` that are not None, the states of its generators ``obj.rngs``)."""
+    arrays = {k: np.array(getattr(obj, k)) for k in names if getattr(obj, k) is not None}
+    return arrays, [r.bit_generator.state for r in obj.rngs]
+
+
+def load_arrays(obj: Any, names: Sequence[str], arrays: dict[str, np.ndarray], rng_states: list[dict],
+                what: str) -> None:
+    """Restore :func:`save_arrays`'s output into ``obj`` (a ValueError naming ``what`` and an array of another
+    shape, or a wrong count of generator states)."""
+    for k in names:
+        cur = getattr(obj, k)
+        if cur is None:
+            continue
+        if k not in arrays or np.shape(arrays[k]) != cur.shape:
+            raise ValueError(f"{what} state {k!r}: expected shape {cur.shape}, "
+                             f"got {None if k not in arrays else np.shape(arrays[k])}")
+        setattr(obj, k, np.array(arrays[k], dtype=cur.dtype))
+    if len(rng_states) != len(obj.rngs):
+        raise ValueError(f"{what} state: expected {len(obj.rngs)} generator states, got {len(rng_states)}")
+    for i, st in enumerate(rng_states):
+        g = np.random.Generator(getattr(np.random, st["bit_generator"])())
+        g.bit_generator.state = st
+        obj.rngs[i] = g
 
 
 @dataclass
@@ -311,25 +339,11 @@ class World:
 
     def state_dict(self) -> tuple[dict[str, np.ndarray], list[dict]]:
         """(arrays, generator states): everything needed to continue exactly (JSON-able rng states)."""
-        arrays = {k: np.array(getattr(self, k)) for k in self.ARRAYS if getattr(self, k) is not None}
-        return arrays, [r.bit_generator.state for r in self.rngs]
+        return save_arrays(self, self.ARRAYS)
 
     def load_state_dict(self, arrays: dict[str, np.ndarray], rng_states: list[dict]) -> None:
         """Restore what state_dict returned (shapes must match this World)."""
-        for k in self.ARRAYS:
-            cur = getattr(self, k)
-            if cur is None:
-                continue
-            if k not in arrays or np.shape(arrays[k]) != cur.shape:
-                raise ValueError(f"world state {k!r}: expected shape {cur.shape}, "
-                                 f"got {None if k not in arrays else np.shape(arrays[k])}")
-            setattr(self, k, np.array(arrays[k], dtype=cur.dtype))
-        if len(rng_states) != self.n:
-            raise ValueError(f"world state: expected {self.n} generator states, got {len(rng_states)}")
-        for i, st in enumerate(rng_states):
-            g = np.random.Generator(getattr(np.random, st["bit_generator"])())
-            g.bit_generator.state = st
-            self.rngs[i] = g
+        load_arrays(self, self.ARRAYS, arrays, rng_states, "world")
 
     def clone(self) -> World:
         """An independent deep copy (same future: the episode tape is copied too)."""

@@ -39,7 +39,9 @@ from uavnav.sim.world import (
     UNIT_HEADINGS,
     World,
     heading_towards,
+    load_arrays,
     obstacle_motion,
+    save_arrays,
 )
 from uavnav.sim.world import segment_closest_approach as closest_approach
 
@@ -222,25 +224,11 @@ class SwarmWorld:
 
     def state_dict(self) -> tuple[dict[str, np.ndarray], list[dict]]:
         """(arrays, generator states): everything to continue exactly (JSON-able generator states)."""
-        arrays = {k: np.array(getattr(self, k)) for k in self.STATE if getattr(self, k) is not None}
-        return arrays, [r.bit_generator.state for r in self.rngs]
+        return save_arrays(self, self.STATE)
 
     def load_state_dict(self, arrays: dict[str, np.ndarray], rng_states: list[dict]) -> None:
         """Restore what :meth:`state_dict` returned (ValueError naming an array of another shape)."""
-        for k in self.STATE:
-            cur = getattr(self, k)
-            if cur is None:
-                continue
-            if k not in arrays or np.shape(arrays[k]) != cur.shape:
-                raise ValueError(f"swarm state {k!r}: expected shape {cur.shape}, "
-                                 f"got {None if k not in arrays else np.shape(arrays[k])}")
-            setattr(self, k, np.array(arrays[k], dtype=cur.dtype))
-        if len(rng_states) != self.e:
-            raise ValueError(f"swarm state: expected {self.e} generator states, got {len(rng_states)}")
-        for i, st in enumerate(rng_states):
-            g = np.random.Generator(getattr(np.random, st["bit_generator"])())
-            g.bit_generator.state = st
-            self.rngs[i] = g
+        load_arrays(self, self.STATE, arrays, rng_states, "swarm")
 
     # ------------------------------------------------------------------- step
     def step(self, actions_en: np.ndarray) -> SwarmEvents:
