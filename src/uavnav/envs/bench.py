@@ -45,6 +45,11 @@ def bench_env(num_envs: int = 256, steps: int = 200, scenario: str = "mixed", mo
         "steps": steps,
         "scenario": scenario,
         "num_obstacles": gym.make(ENV_ID, **kw).unwrapped.scenario.num_obstacles,
-        "machine": f"{platform.machine()} {os.cpu_count()} cpu, {platform.python_implementation()} "
-                   f"{platform.python_version()}, numpy {np.__version__}",
+        "machine": machine_line(),
     }
+
+
+def machine_line() -> str:
+    """The benchmarks' machine: architecture, CPU count, Python and numpy versions."""
+    return (f"{platform.machine()} {os.cpu_count()} cpu, {platform.python_implementation()} "
+            f"{platform.python_version()}, numpy {np.__version__}")

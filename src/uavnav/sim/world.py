@@ -113,7 +113,26 @@ class StepEvents:
     """Bearing from the UAV to the target at the frame's start, radians."""
 
 
-class World:
+class Airspaces:
+    """What the single and the swarm world share: one generator per airspace (``rngs``), seeding and resets by
+    index (each airspace's episode drawn by the subclass's ``_reset_one(i)``)."""
+
+    rngs: list[np.random.Generator]
+
+    def seed(self, i: int, seed: int | None) -> None:
+        """Give world i a fresh generator (``seed=None``: from OS entropy)."""
+        self.rngs[i] = np.random.default_rng(seed)
+
+    def reset(self, indices: np.ndarray | list[int]) -> None:
+        """Draw a new episode for each world in ``indices`` from its own generator."""
+        for i in indices:
+            self._reset_one(int(i))
+
+    def _reset_one(self, i: int) -> None:
+        raise NotImplementedError
+
+
+class World(Airspaces):
     """N airspaces of one scenario, in one set of arrays (shape suffixes: _n worlds, _m obstacles)."""
 
     def __init__(self, scenario: Scenario, num_worlds: int = 1, mode: str = "training") -> None:
@@ -152,15 +171,6 @@ class World:
         self.reached_n = np.zeros(n, dtype=bool)
 
     # ------------------------------------------------------------------ reset
-    def seed(self, i: int, seed: int | None) -> None:
-        """Give world i a fresh generator (``seed=None``: from OS entropy)."""
-        self.rngs[i] = np.random.default_rng(seed)
-
-    def reset(self, indices: np.ndarray | list[int]) -> None:
-        """Draw a new episode for each world in ``indices`` from its own generator."""
-        for i in indices:
-            self._reset_one(int(i))
-
     def _reset_one(self, i: int) -> None:
         rng = self.rngs[i]
         for _ in range(START_REDRAWS):

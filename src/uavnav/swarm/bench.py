@@ -4,13 +4,12 @@ flying one frame (UAVs that have left their episode do not count)."""
 
 from __future__ import annotations
 
-import os
-import platform
 import time
 from typing import Any
 
 import numpy as np
 
+from uavnav.envs.bench import machine_line
 from uavnav.sim.scenarios import make_scenario
 from uavnav.swarm import parallel_env
 from uavnav.swarm.core import SwarmAirspace
@@ -85,6 +84,5 @@ def bench_swarm(num_envs: int = 64, num_uavs: int = 4, steps: int = 200, scenari
         "scenario": sc.name,
         "mode": mode,
         "num_obstacles": sc.num_obstacles,
-        "machine": f"{platform.machine()} {os.cpu_count()} cpu, {platform.python_implementation()} "
-                   f"{platform.python_version()}, numpy {np.__version__}",
+        "machine": machine_line(),
     }

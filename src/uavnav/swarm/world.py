@@ -37,6 +37,7 @@ from uavnav.sim.world import (
     NUM_HEADINGS,
     START_REDRAWS,
     UNIT_HEADINGS,
+    Airspaces,
     World,
     heading_towards,
     load_arrays,
@@ -99,7 +100,7 @@ class SwarmEvents:
     """Bearing from the UAV to its target at the frame's start, radians."""
 
 
-class SwarmWorld:
+class SwarmWorld(Airspaces):
     """E airspaces of one scenario with N UAVs each, in one set of arrays (see the module doc)."""
 
     def __init__(self, scenario: Scenario, num_worlds: int = 1, num_uavs: int = 1, mode: str = "training") -> None:
@@ -140,16 +141,7 @@ class SwarmWorld:
         """True (the respawning airspaces): a UAV's target is covered from its own ``frames_en``, not the world's
         frame (a UAV that respawned starts its own clock); False: the world's frame, as the single world."""
 
-    # ------------------------------------------------------------------ reset
-    def seed(self, i: int, seed: int | None) -> None:
-        """Give world i a fresh generator (``seed=None``: from OS entropy)."""
-        self.rngs[i] = np.random.default_rng(seed)
-
-    def reset(self, indices: np.ndarray | list[int]) -> None:
-        """Draw a new episode for each world in ``indices`` from its own generator (every UAV active again)."""
-        for i in indices:
-            self._reset_one(int(i))
-
+    # ------------------------------------------------------------------ reset (seed, reset: Airspaces's)
     def _reset_one(self, i: int) -> None:
         rng = self.rngs[i]
         for _ in range(START_REDRAWS):
