@@ -407,10 +407,11 @@ def test_dpqn_importance_weights_act_inside_the_huber_loss_it_optimises():
         seen["err"] = e
         return stats, e
 
-    agent.learn_batch = spy
-    train.run(agent, episodes=2, env=train.make_env("convergence", 4, max_frames_training=10), seed=0)
+    agent.learn_batch = spy      # the spy sees the gradient steps where they run: in this process
+    train.run(agent, episodes=2, env=train.make_env("convergence", 4, max_frames_training=10), seed=0,
+              learner="inline")
     assert seen["w"] is not None and seen["w"].shape == (8,) and np.all(seen["w"] <= 1.0) and np.all(seen["w"] > 0)
-    assert agent.replay.max_priority >= float(np.abs(seen["err"].numpy()).max())
+    assert agent.replay.max_priority >= float(np.abs(seen["err"]).max())
 
 
 def test_sensor_delta_input_is_the_readings_change_zero_at_episode_starts_and_replayed_as_acted():
@@ -554,17 +555,12 @@ def test_prioritized_avoid_batches_weight_the_loss_and_write_back_avoid_td_error
     before = {k: copy.deepcopy(agent.nets[k]) for k in ("avoid",)}
     tgt = copy.deepcopy(agent.targets["avoid"])
     prio_before = agent.replay.tree.get(np.arange(agent.replay.size)).copy()
-    seen = []
-    real = agent.td_step
-
-    def spy(name, b, a, r, gamma=None, done=None, last=None, weights=None, slots=None):
-        seen.append((name, weights, None if slots is None else slots.copy(), b, a, r, done))
-        return real(name, b, a, r, gamma, done, last, weights=weights, slots=slots)
-
-    agent.td_step = spy
-    agent.update(np.zeros(2, bool))
-    (name, w, slots, b, a, r, done), = [s for s in seen if s[0] == "avoid"]
-    assert all(s[1] is None and s[2] is None for s in seen if s[0] != "avoid")   # acquire, packed: uniform
+    plan = agent.plan_update(np.zeros(2, bool))
+    (avoid,) = [s for s in plan if s.args["name"] == "avoid"]
+    assert all(s.slots is None and s.args.get("weights") is None for s in plan if s is not avoid)  # acquire: uniform
+    w, slots = avoid.args["weights"], avoid.slots.copy()
+    b, a, r, done = (avoid.args[k] for k in ("b", "a", "r", "done"))
+    agent.finish_update(plan, agent.run_update(plan))
     assert w is not None and np.all((w > 0) & (w <= 1))
     # the new priorities are (|y - Q| + eps)^alpha of the pre-update networks, on the sampled slots only
     with torch.no_grad():

@@ -17,6 +17,11 @@ Training (``train.py``), every vector-env step::
     stats = agent.update(ended)                                  # gradient step(s), if due
     agent.on_reset(obs_after_reset, ended)                       # envs that start a new episode
 
+``update`` is three parts, so that the gradient steps can run beside the loop (:mod:`uavnav.agents.learner`):
+``plan_update`` samples the batches from replay (numpy only, this process), ``run_update`` takes the gradient
+steps (torch only: it reads nothing but the plan and the networks), ``finish_update`` writes what they return
+back (priorities, counters) and gives the scalars.
+
 The acting state is a dict of numpy arrays with one row per env: the dead-reckoned target offset
 (``memory``), and per algorithm the LSTM state(s) or the frame stack. ``reset_state`` puts rows back
 to their episode-start value, so nothing leaks from one episode into the next.
@@ -25,6 +30,7 @@ to their episode-start value, so nothing leaks from one episode into the next.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +40,22 @@ from uavnav.agents import checkpoint as ckpt
 from uavnav.agents import config as C
 from uavnav.agents.features import EnvSpec, check_obs_width, fly, network_input
 from uavnav.sim.sensors import NUM_SECTORS
+
+
+@dataclass
+class Step:
+    """One planned gradient step: ``agent.<method>(**args)`` on batches sampled from replay."""
+
+    method: str
+    """The agent's method that takes the step (torch only); it returns scalars, or (scalars, |TD errors|)."""
+    args: dict[str, Any]
+    """Its keyword arguments: numpy arrays and numbers."""
+    slots: np.ndarray | None = None
+    """Replay slots whose priorities become the step's |TD errors| (prioritized replay), or None."""
+    counts: int = 1
+    """What the step adds to ``Agent.updates``."""
+    stats: dict[str, float] = field(default_factory=dict)
+    """Scalars known when planned (e.g. the IS exponent), logged with the step's own."""
 
 
 class Agent:
@@ -110,9 +132,43 @@ class Agent:
     def label(self, rec: dict, obs: np.ndarray, actions: np.ndarray, env: Any) -> None:
         """Training only, before ``env.step(actions)``: add dense labels of this frame to ``rec`` (default none)."""
 
-    def update(self, ended: np.ndarray) -> dict[str, float] | None:
-        """Gradient step(s) if due; returns scalars for logging, or None."""
+    def plan_update(self, ended: np.ndarray) -> list[Step] | None:
+        """The gradient steps due after a vector step whose envs ``ended``, their batches sampled from replay
+        (numpy only), or None when none is due."""
         raise NotImplementedError
+
+    def run_update(self, plan: list[Step]) -> list[tuple[dict[str, float], np.ndarray | None]]:
+        """Take the planned gradient steps in order: (scalars, |TD errors| or None) of each. Torch only: reads
+        nothing but the plan and the networks, so it may run in a learner process."""
+        out = []
+        for step in plan:
+            res = getattr(self, step.method)(**step.args)
+            out.append(res if isinstance(res, tuple) else (res, None))
+        return out
+
+    def finish_update(self, plan: list[Step], results: list[tuple[dict[str, float], np.ndarray | None]]
+                      ) -> dict[str, float]:
+        """Write the steps' results back (priorities at their slots, the update counter); their scalars."""
+        stats: dict[str, float] = {}
+        for step, (st, td_abs) in zip(plan, results):
+            if step.slots is not None:
+                self.replay.update_priorities(step.slots, td_abs)
+            self.updates += step.counts
+            stats.update(st)
+            stats.update(step.stats)
+        return stats
+
+    def update(self, ended: np.ndarray) -> dict[str, float] | None:
+        """Gradient step(s) if due, here and now; returns scalars for logging, or None."""
+        plan = self.plan_update(ended)
+        if plan is None:
+            return None
+        return self.finish_update(plan, self.run_update(plan))
+
+    def trained_networks(self) -> dict[str, Any]:
+        """Name -> network the gradient steps change that also acts (a learner process hands these back after
+        every update; targets and optimizers only when the run saves)."""
+        return self.networks()
 
     def networks(self) -> dict[str, Any]:
         """Name -> acting (eval) network: what ``weights.safetensors`` holds."""

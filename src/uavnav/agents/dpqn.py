@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from uavnav.agents.base import Step
 from uavnav.agents.config import DPQNConfig
 from uavnav.agents.ddqn import DDQNAgent
 from uavnav.agents.replay import PrioritizedReplay
@@ -33,15 +34,12 @@ class DPQNAgent(DDQNAgent):
         c = self.config
         return c.beta_start + (1.0 - c.beta_start) * min(1.0, self.episodes / c.beta_episodes)
 
-    def update(self, ended: np.ndarray) -> dict[str, float] | None:
+    def plan_update(self, ended: np.ndarray) -> list[Step] | None:
         c = self.config
         self.vec_steps += 1
         if len(self.replay) < max(c.learning_starts, c.batch_size) or self.vec_steps % c.train_every:
             return None
         beta = self.beta
         idx, w = self.replay.sample(c.batch_size, beta, self.rng)
-        stats, err = self.learn_batch(self.replay.get(idx), weights=w)
-        self.replay.update_priorities(idx, err.abs().numpy())
-        stats["per/beta"] = beta
-        stats["per/weight_mean"] = float(w.mean())
-        return stats
+        return [Step("learn_batch", {"b": self.replay.get(idx), "weights": w}, slots=idx,
+                     stats={"per/beta": beta, "per/weight_mean": float(w.mean())})]

@@ -20,7 +20,7 @@ import copy
 import numpy as np
 import torch
 
-from uavnav.agents.base import Agent, OneQ
+from uavnav.agents.base import Agent, OneQ, Step
 from uavnav.agents.config import DQNConfig
 from uavnav.agents.extras import ExtraInputs
 from uavnav.agents.features import input_width, learning_reward
@@ -91,14 +91,13 @@ class DQNAgent(ExtraInputs, OneQ, Agent):
         self.replay.add({"x": rec["x"], "a": actions, "r": r, "x2": x2, "done": terminated.astype(np.float32)})
         self.env_steps += n
 
-    def update(self, ended: np.ndarray) -> dict[str, float] | None:
+    def plan_update(self, ended: np.ndarray) -> list[Step] | None:
         c = self.config
         self.vec_steps += 1
         if len(self.replay) < max(c.learning_starts, c.batch_size) or self.vec_steps % c.train_every:
             return None
         idx = self.replay.sample_uniform(c.batch_size, self.rng)
-        stats, _ = self.learn_batch(self.replay.get(idx))
-        return stats
+        return [Step("learn_batch", {"b": self.replay.get(idx)})]
 
     def td_target(self, r: torch.Tensor, x2: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
         """y = r + gamma * (1 - done) * max_a' Q_target(x2, a'); with ``double``: Q_target(x2, argmax_a' Q(x2, a'))."""
@@ -111,7 +110,7 @@ class DQNAgent(ExtraInputs, OneQ, Agent):
         return r + self.config.gamma * (1.0 - done) * q2
 
     def learn_batch(self, b: dict[str, np.ndarray], weights: np.ndarray | None = None):
-        """One gradient step on a batch; returns (scalars, TD errors (B,))."""
+        """One gradient step on a batch; returns (scalars, |TD errors| (B,))."""
         c = self.config
         x, x2 = torch.from_numpy(b["x"]), torch.from_numpy(b["x2"])
         a = torch.from_numpy(b["a"])
@@ -122,10 +121,9 @@ class DQNAgent(ExtraInputs, OneQ, Agent):
         loss, err = td_loss(q, y, c.huber_delta, w)
         optimise(self.opt, loss, self.q.parameters(), c.grad_clip_norm)
         soft_update(self.q_target, self.q, c.soft_update_keep)
-        self.updates += 1
         ae = err.abs()
         return {"q/td_abs": float(ae.mean()), "q/clip_rate": float((ae > c.huber_delta).float().mean()),
-                "q/loss": float(loss.detach()), "q/mean": float(q.detach().mean())}, err
+                "q/loss": float(loss.detach()), "q/mean": float(q.detach().mean())}, ae.numpy()
 
     # -------------------------------------------------------------------------- checkpoints
     def replay_state(self):

@@ -24,7 +24,7 @@ import copy
 import numpy as np
 import torch
 
-from uavnav.agents.base import Agent, OneQ
+from uavnav.agents.base import Agent, OneQ, Step
 from uavnav.agents.config import DRQNConfig
 from uavnav.agents.extras import ExtraInputs
 from uavnav.agents.features import input_width, learning_reward
@@ -96,16 +96,16 @@ class DRQNAgent(ExtraInputs, OneQ, Agent):
                 self.credit += ln
             self.stage_len[i] = 0
 
-    def update(self, ended: np.ndarray) -> dict[str, float] | None:
+    def plan_update(self, ended: np.ndarray) -> list[Step] | None:
         c = self.config
         if not ended.any() or len(self.replay) < max(c.learning_starts, 1) or self.credit < c.frames_per_update:
             return None
-        stats: dict[str, float] = {}
+        plan = []
         while self.credit >= c.frames_per_update:
             batch, mask = self.replay.sample_windows(c.batch_size, c.seq_len, self.rng)
-            stats = self.learn_windows(batch, mask)
+            plan.append(Step("learn_windows", {"b": batch, "mask": mask}))
             self.credit -= c.frames_per_update
-        return stats
+        return plan
 
     def learn_windows(self, b: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, float]:
         """One gradient step on padded windows (B, L) with validity ``mask``."""
@@ -123,7 +123,6 @@ class DRQNAgent(ExtraInputs, OneQ, Agent):
         loss = per[m].mean()
         optimise(self.opt, loss, self.q.parameters(), c.grad_clip_norm)
         soft_update(self.q_target, self.q, c.soft_update_keep)
-        self.updates += 1
         ae = (y - q.detach()).abs()[m]
         return {"q/td_abs": float(ae.mean()), "q/clip_rate": float((ae > c.huber_delta).float().mean()),
                 "q/loss": float(loss.detach()), "q/frames": float(m.sum())}

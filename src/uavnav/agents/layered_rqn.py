@@ -57,7 +57,7 @@ import functools
 import numpy as np
 import torch
 
-from uavnav.agents.base import Agent
+from uavnav.agents.base import Agent, Step
 from uavnav.agents.config import LayeredRQNConfig
 from uavnav.agents.nets import LSTMQ, HeadingLSTMQ, adam, optimise, soft_update, td_loss
 from uavnav.agents.replay import PrioritizedReplay, Replay
@@ -342,41 +342,43 @@ class LayeredRQNAgent(Agent):
         self.d_prev = d_now
         self.env_steps += n
 
-    def update(self, ended: np.ndarray) -> dict[str, float] | None:
+    def plan_update(self, ended: np.ndarray) -> list[Step] | None:
         c = self.config
         self.vec_steps += 1
         skip = max(c.tau - 1, 0) * self.n_envs
         if (len(self.replay) < max(c.learning_starts, c.batch_size + skip) or self.vec_steps % c.train_every):
             return None
-        stats: dict[str, float] = {}
         weights = None
         if c.avoid_prioritized:
             slots, weights = self.replay.sample(c.batch_size, c.avoid_priority_beta, self.rng)
         else:
             slots = self.replay.sample_uniform(c.batch_size, self.rng)
         b = self.replay.get(slots)
+        prio = slots if c.avoid_prioritized else None
+        td = "td_step" if prio is None else "td_errors"        # td_errors hands back |TD errors| for the priorities
         if c.avoid_critic != "td" and c.avoid_unroll > 0:
-            stats.update(self.safety_unroll_step())
+            plan = [Step("safety_unroll_step", {"seq": self.sequences(target=False)})]
         elif c.avoid_critic != "td":
-            stats.update(self.safety_step(b))
+            plan = [Step("safety_step", {"b": b})]
         elif c.avoid_unroll > 0:
-            stats.update(self.unroll_step())
+            plan = [Step("unroll_step", {"seq": self.sequences(target=True)})]
         elif c.avoid_n_step == 1:
-            stats.update(self.td_step("avoid", b, b["a"], b["r_avoid"], c.avoid_gamma, done=self.avoid_done(b),
-                                      weights=weights, slots=slots if c.avoid_prioritized else None))
+            plan = [Step(td, dict(name="avoid", b=b, a=b["a"], r=b["r_avoid"], gamma=c.avoid_gamma,
+                                  done=self.avoid_done(b), weights=weights), slots=prio)]
         else:
             r_n, last, disc = self.n_step_returns(slots)
-            stats.update(self.td_step("avoid", b, b["a"], r_n, disc, done=self.avoid_done(last), last=last,
-                                      weights=weights, slots=slots if c.avoid_prioritized else None))
+            plan = [Step(td, dict(name="avoid", b=b, a=b["a"], r=r_n, gamma=disc, done=self.avoid_done(last),
+                                  last=last, weights=weights), slots=prio)]
         if c.avoid_prioritized:      # the Acquire Network keeps its own uniform batch
             b = self.replay.get(self.replay.sample_uniform(c.batch_size, self.rng))
-        stats.update(self.td_step("acquire", b, b["a"], b["r_acquire"], c.acquire_gamma))
+        plan.append(Step("td_step", dict(name="acquire", b=b, a=b["a"], r=b["r_acquire"], gamma=c.acquire_gamma),
+                         counts=0))
         if c.fusion == "packed":      # with "verdict" the Packed Network chooses nothing and is not trained
             bp = self.replay.get(self.replay.sample_uniform(c.batch_size, self.rng, exclude_newest=skip))
             r_p = self.lag_reward(bp["lag_fail"], bp["lag_d0"], bp["lag_d1"], bp["lag_frames"])
-            stats.update(self.td_step("packed", bp, bp["choice"], r_p, c.packed_gamma))
-        self.updates += 1
-        return stats
+            plan.append(Step("td_step", dict(name="packed", b=bp, a=bp["choice"], r=r_p, gamma=c.packed_gamma),
+                             counts=0))
+        return plan
 
     def sequence_slots(self, starts: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
         """(slots (B, L), valid (B, L)): each start's env's next frames, cut after an episode end or the present."""
@@ -389,58 +391,69 @@ class LayeredRQNAgent(Agent):
         valid = (k[None, :] * n <= newer[:, None]) & ~before_end
         return slots, valid
 
-    def unroll_step(self) -> dict[str, float]:
+    def sequences(self, target: bool) -> dict[str, np.ndarray]:
+        """``avoid_sequences`` random starts' sequences of up to ``avoid_unroll`` frames of one env (numpy): inputs x
+        (B, L, in), the first frame's stored state s, the labels, and where ``target`` the TD step's next inputs,
+        actions, rewards and bootstrap mask; ``valid`` (B, L) cuts a sequence after an episode end."""
+        c = self.config
+        starts = self.replay.sample_uniform(c.avoid_sequences, self.rng)
+        slots, valid = self.sequence_slots(starts, c.avoid_unroll)
+        d = self.replay.data
+        seq = {"x": d["x"][slots], "s": d["s_avoid"][starts], "valid": valid}
+        if target:
+            flat = {"done": d["done"][slots].reshape(-1), "reached": d["reached"][slots].reshape(-1)}
+            seq.update(x2=d["x2"][slots], a=d["a"][slots], r=d["r_avoid"][slots],
+                       done=np.ascontiguousarray(self.avoid_done(flat), dtype=np.float32).reshape(slots.shape))
+        else:
+            seq["y"] = d["y_avoid"][slots]
+        return seq
+
+    def unroll_step(self, seq: dict[str, np.ndarray] | None = None) -> dict[str, float]:
         """One Avoid update on sequences unrolled from their first frame's stored state, gradients through time.
 
-        For each of ``avoid_sequences`` random starts, up to ``avoid_unroll`` frames of the same env:
+        For each of ``avoid_sequences`` random starts (``seq``: :meth:`sequences`, sampled now when None), up to
+        ``avoid_unroll`` frames of the same env:
             Q_k, s_{k+1} = Q_eval(x_k | s_k)   from s_0 = the stored state (BPTT through the whole sequence)
             y_k = r_k + gamma * (1 - done_k) * max_a Q_target(x'_k | s^T_{k+1})
         with s^T the target network unrolled over the same frames from the same stored state; the loss is
         the mean Huber over the valid frames (a sequence stops after an episode end).
         """
         c = self.config
+        seq = self.sequences(target=True) if seq is None else seq
         net, target = self.nets["avoid"], self.targets["avoid"]
-        starts = self.replay.sample_uniform(c.avoid_sequences, self.rng)
-        slots, valid = self.sequence_slots(starts, c.avoid_unroll)
-        d = self.replay.data
-        x = torch.from_numpy(d["x"][slots])                              # (B, L, in)
-        x2 = torch.from_numpy(d["x2"][slots])
-        s = torch.from_numpy(d["s_avoid"][starts])
+        x, x2 = torch.from_numpy(seq["x"]), torch.from_numpy(seq["x2"])              # (B, L, in)
+        s = torch.from_numpy(seq["s"])
         s_t = s.clone()
         qs, q2s = [], []
-        for k in range(c.avoid_unroll):
+        for k in range(x.shape[1]):
             q, s = net.step(x[:, k], s)
             qs.append(q)
             with torch.no_grad():
                 _, s_t = target.step(x[:, k], s_t)
                 q2s.append(target.step(x2[:, k], s_t)[0].max(dim=1).values)
         q_all = torch.stack(qs, dim=1)                                   # (B, L, 16)
-        a = torch.from_numpy(d["a"][slots])
-        q_a = q_all.gather(2, a[..., None])[..., 0]
-        flat = {"done": d["done"][slots].reshape(-1), "reached": d["reached"][slots].reshape(-1)}
-        done = torch.from_numpy(np.ascontiguousarray(self.avoid_done(flat), dtype=np.float32).reshape(slots.shape))
-        y = torch.from_numpy(d["r_avoid"][slots]) + c.avoid_gamma * (1.0 - done) * torch.stack(q2s, dim=1)
-        m = torch.from_numpy(valid)
+        q_a = q_all.gather(2, torch.from_numpy(seq["a"])[..., None])[..., 0]
+        done = torch.from_numpy(seq["done"])
+        y = torch.from_numpy(seq["r"]) + c.avoid_gamma * (1.0 - done) * torch.stack(q2s, dim=1)
+        m = torch.from_numpy(seq["valid"])
         stats, _ = self.descend("avoid", q_a[m], y[m])
         stats["avoid/frames"] = float(m.sum())
         return stats
 
-    def safety_unroll_step(self) -> dict[str, float]:
-        """One supervised Avoid step on sequences of up to ``avoid_unroll`` frames of one env, unrolled from the
-        first frame's stored state with gradients through time (the LSTM is taught to remember)."""
-        c = self.config
+    def safety_unroll_step(self, seq: dict[str, np.ndarray] | None = None) -> dict[str, float]:
+        """One supervised Avoid step on sequences of up to ``avoid_unroll`` frames of one env (``seq``:
+        :meth:`sequences`, sampled now when None), unrolled from the first frame's stored state with gradients
+        through time (the LSTM is taught to remember)."""
+        seq = self.sequences(target=False) if seq is None else seq
         net = self.nets["avoid"]
-        starts = self.replay.sample_uniform(c.avoid_sequences, self.rng)
-        slots, valid = self.sequence_slots(starts, c.avoid_unroll)
-        d = self.replay.data
-        x = torch.from_numpy(d["x"][slots])                              # (B, L, in)
-        s = torch.from_numpy(d["s_avoid"][starts])
+        x = torch.from_numpy(seq["x"])                                   # (B, L, in)
+        s = torch.from_numpy(seq["s"])
         outs = []
-        for k in range(c.avoid_unroll):
+        for k in range(x.shape[1]):
             q, s = net.step(x[:, k], s)
             outs.append(q)
-        m = torch.from_numpy(valid)
-        stats = self.safety_loss_step(torch.stack(outs, dim=1)[m], torch.from_numpy(d["y_avoid"][slots])[m])
+        m = torch.from_numpy(seq["valid"])
+        stats = self.safety_loss_step(torch.stack(outs, dim=1)[m], torch.from_numpy(seq["y"])[m])
         stats["avoid/frames"] = float(m.sum())
         return stats
 
@@ -515,11 +528,22 @@ class LayeredRQNAgent(Agent):
                 gamma: float | np.ndarray | None = None, done: np.ndarray | None = None,
                 last: dict[str, np.ndarray] | None = None, weights: np.ndarray | None = None,
                 slots: np.ndarray | None = None) -> dict[str, float]:
-        """One stored-state gradient step of network ``name`` on batch ``b`` with actions a and rewards r.
+        """:meth:`td_errors`' step and its scalars; ``slots``: where to write the new priorities |TD error|."""
+        stats, ae = self.td_errors(name, b, a, r, gamma, done, last, weights)
+        if slots is not None:
+            self.replay.update_priorities(slots, ae)
+        return stats
+
+    def td_errors(self, name: str, b: dict[str, np.ndarray], a: np.ndarray, r: np.ndarray,
+                  gamma: float | np.ndarray | None = None, done: np.ndarray | None = None,
+                  last: dict[str, np.ndarray] | None = None,
+                  weights: np.ndarray | None = None) -> tuple[dict[str, float], np.ndarray]:
+        """One stored-state gradient step of network ``name`` on batch ``b`` with actions a and rewards r;
+        (scalars, |TD errors| (B,)).
 
         ``last`` (n-step): the transitions to bootstrap after, one LSTM step from their stored state;
         ``gamma`` is then the per-sample discount of that bootstrap. ``weights``: IS weights inside the
-        Huber loss; ``slots``: where to write the new priorities |TD error| afterwards.
+        Huber loss.
         """
         c = self.config
         gamma = c.gamma if gamma is None else gamma
@@ -541,9 +565,7 @@ class LayeredRQNAgent(Agent):
             gm = torch.from_numpy(np.asarray(gamma, dtype=np.float32)) if isinstance(gamma, np.ndarray) else gamma
             y = torch.from_numpy(r) + gm * (1.0 - d) * q2
         stats, ae = self.descend(name, q, y, weights)
-        if slots is not None:
-            self.replay.update_priorities(slots, ae.numpy())
-        return stats
+        return stats, ae.numpy()
 
     def episode_stats(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         frames = np.maximum(self.ep_frames[idx], 1)

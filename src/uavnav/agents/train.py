@@ -36,6 +36,7 @@ import numpy as np
 
 from uavnav.agents import checkpoint as ckpt
 from uavnav.agents import config as C
+from uavnav.agents.learner import LEARNERS, make_learner
 from uavnav.fileio import write_text_atomic
 
 BASE_COLUMNS = ("episode", "env", "return", "reward_avoid", "reward_acquire", "reward_packed", "collisions",
@@ -155,7 +156,8 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
         num_envs: int = 16, checkpoint_every: int = 100, tensorboard: bool = False, progress: bool = False,
         env: Any = None, stop: Callable[[dict], bool] | None = None, max_env_steps: int | None = None,
         log: Callable[[str], None] | None = None, evaluate: Callable[[Any], dict] | None = None,
-        eval_every: int = 0, uavs: int | None = None, share_range: float | None = None) -> dict[str, Any]:
+        eval_every: int = 0, uavs: int | None = None, share_range: float | None = None,
+        learner: str = "auto") -> dict[str, Any]:
     """Train until ``episodes`` episodes have finished; returns a summary (``rows``: the per-episode dicts).
 
     Either pass a built ``agent`` or an ``algo`` (with an optional ``config``: a config object, a dict
@@ -168,20 +170,26 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
     evaluating), is a row of ``DIR/evals.csv`` and of the summary's ``evals``. ``uavs`` N: train in the swarm,
     one row per UAV of respawning airspaces of N UAVs (parameter sharing; :func:`make_env`), ``num_envs`` rows;
     ``share_range``: they share their echoes. The model's metadata records both; a resume must give the same.
+    ``learner``: where the gradient steps run, "inline" or in a learner process beside the loop ("process"; "auto":
+    where a spare core exists); both give the same run bit for bit (:mod:`uavnav.agents.learner`).
 
     The run directory is locked for the whole run (:class:`RunLock`: a second run into it is a ValueError at
     once). A new run that fails (an OSError such as a full disk, or any other exception) before its first
     checkpoint leaves no files behind, so that it never blocks a retry; a resumed run's files are kept.
     """
     _check_run_args(episodes, num_envs, seed, checkpoint_every, eval_every)
+    if learner not in LEARNERS:
+        raise ValueError(f"learner must be one of {', '.join(LEARNERS)}, got {learner!r}")
     log = log or _stderr_log
     with _run_dir(out, resume, log) as out_dir:
         r = _start(agent, algo=algo, scenario=scenario, episodes=episodes, seed=seed, out_dir=out_dir,
                    config=config, resume=resume, num_envs=num_envs, checkpoint_every=checkpoint_every,
                    tensorboard=tensorboard, progress=progress, env=env, stop=stop, max_env_steps=max_env_steps,
-                   log=log, evaluate=evaluate, eval_every=eval_every, swarm=_swarm_args(uavs, share_range))
+                   log=log, evaluate=evaluate, eval_every=eval_every, swarm=_swarm_args(uavs, share_range),
+                   learner=learner)
         with contextlib.closing(r), _Interrupt() as intr:
             while r.episodes_done < episodes:
+                _plan(r)       # the previous step's gradient steps: they run while this step acts and stores
                 # One epsilon per vector step (the schedule's value now); each agent draws its exploration
                 # coin per env from it (Agent.explore_mask), never one coin for the whole batch.
                 eps = r.agent.epsilon
@@ -189,11 +197,11 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
                 next_obs, reward, terminated, truncated, info = r.env.step(actions)
                 ended = terminated | truncated
                 _store(r, rec, actions, reward, next_obs, terminated, truncated, info, new_state)
-                _learn(r, ended)
                 new_state = _end_episodes(r, ended, reward, info, next_obs, new_state, eps)
                 r.obs, r.state = next_obs, new_state
                 r.agent.metadata["episodes"] = r.episodes_done
                 _log(r, ended, eps)
+                _learn(r, ended)       # the gradient steps planned above are done: nothing is in flight now
                 _checkpoint_if_due(r)
                 _evaluate_if_due(r)
                 if _should_stop(r, intr):      # Ctrl-C and stop() only after a complete step
@@ -313,6 +321,10 @@ class _Run:
     last_post: float = 0.0
     last_eval: int = 0
     evals: list[dict[str, Any]] = field(default_factory=list)
+    learner: Any = None
+    """Where the gradient steps run (:mod:`uavnav.agents.learner`)."""
+    last_ended: np.ndarray | None = None
+    """The envs that ended in the last vector step, for its gradient steps' plan (None before the first step)."""
     pending: list[dict[str, Any]] = field(default_factory=list)
     """Rows of episodes that ended in the step that reached ``episodes``, beyond it (env order, no episode
     number yet): an uninterrupted longer run records them next, so the checkpoint keeps them for a resume."""
@@ -326,9 +338,10 @@ class _Run:
         if self.out_dir is None:
             return
         self.metrics.flush(force=True)
+        self.learner.sync()
         _save_run(self.out_dir, self.agent, self.env, self.obs, self.state, self.acc, self.episodes_done,
                   self.wall(), self.seed, self.scen_name, self.env.num_envs, self.episodes, self.eval_wall,
-                  self.pending)
+                  self.pending, self.last_ended)
 
     def run_eval(self) -> None:
         """Evaluate the agent now: a row of the summary's evals and of ``evals.csv``, and a log line."""
@@ -343,7 +356,9 @@ class _Run:
         self.log(f"evaluation at episode {self.episodes_done}: " + ", ".join(f"{k} {v}" for k, v in res.items()))
 
     def close(self) -> None:
-        """Close metrics.csv, the progress bar and TensorBoard."""
+        """Stop the learner (its state back in the agent); close metrics.csv, the progress bar and TensorBoard."""
+        if self.learner is not None:
+            self.learner.close()
         self.metrics.close()
         if self.bar is not None:
             self.bar.close()
@@ -354,7 +369,8 @@ class _Run:
 def _start(agent: Any, *, algo: str | None, scenario: Any, episodes: int, seed: int, out_dir: Path | None,
            config: Any, resume: bool, num_envs: int, checkpoint_every: int, tensorboard: bool, progress: bool,
            env: Any, stop: Callable[[dict], bool] | None, max_env_steps: int | None, log: Callable[[str], None],
-           evaluate: Callable[[Any], dict] | None, eval_every: int, swarm: dict[str, Any] | None = None) -> _Run:
+           evaluate: Callable[[Any], dict] | None, eval_every: int, swarm: dict[str, Any] | None = None,
+           learner: str = "auto") -> _Run:
     """Agent, env, config.toml and metrics.csv of a new or resumed run, its episodes started or restored."""
     from uavnav.agents.base import torch_threads
 
@@ -388,7 +404,9 @@ def _start(agent: Any, *, algo: str | None, scenario: Any, episodes: int, seed: 
              episodes_done=episodes_done, wall_before=wall_before,
              eval_wall=float(run_json.get("eval_wall_time", 0.0)) if run_json is not None else 0.0,
              recent=recent, tb=tb, bar=bar, t0=time.perf_counter(), steps_at_start=agent.env_steps,
-             last_ckpt=episodes_done, last_eval=episodes_done)
+             last_ckpt=episodes_done, last_eval=episodes_done, learner=make_learner(agent, learner),
+             last_ended=None if run_arrays is None or "learn.ended" not in run_arrays
+             else np.array(run_arrays["learn.ended"], dtype=bool))
     if run_json is not None:
         r.pending = [_row_from_json(row) for row in run_json.get("pending_rows", [])]
         _add_pending(r)
@@ -485,9 +503,18 @@ def _store(r: _Run, rec: dict, actions: np.ndarray, reward: np.ndarray, next_obs
     r.agent.observe(rec, actions, reward, true_next, terminated, truncated, info, new_state)
 
 
+def _plan(r: _Run) -> None:
+    """Plan the last vector step's gradient steps (their batches sampled now) and hand them to the learner."""
+    if r.last_ended is not None:
+        plan = r.agent.plan_update(r.last_ended)
+        if plan:
+            r.learner.submit(plan)
+
+
 def _learn(r: _Run, ended: np.ndarray) -> None:
-    """The agent's gradient step(s), if due; their scalars are summed for TensorBoard."""
-    st = r.agent.update(ended)
+    """Collect the planned gradient step(s), if any; their scalars are summed for TensorBoard."""
+    st = r.learner.collect()
+    r.last_ended = ended
     if st:
         for k, v in st.items():
             r.stats_sum[k] = r.stats_sum.get(k, 0.0) + v
@@ -798,7 +825,7 @@ def _write_config_toml(path: Path, agent, scenario: str, episodes: int, seed: in
 
 def _save_run(out_dir: Path, agent, env, obs, state, acc, episodes_done: int, wall: float, seed: int,
               scenario: str, n: int, episodes: int, eval_wall: float = 0.0,
-              pending: list[dict[str, Any]] | None = None) -> None:
+              pending: list[dict[str, Any]] | None = None, last_ended: np.ndarray | None = None) -> None:
     from uavnav.envs.vector import vector_state
 
     base = env.unwrapped if hasattr(env, "unwrapped") else env
@@ -807,6 +834,8 @@ def _save_run(out_dir: Path, agent, env, obs, state, acc, episodes_done: int, wa
     arrays["obs"] = obs
     arrays.update({f"act.{k}": v for k, v in state.items()})
     arrays.update({f"acc.{k}": v for k, v in acc.items()})
+    if last_ended is not None:
+        arrays["learn.ended"] = last_ended
     run_json = {"episodes_done": episodes_done, "wall_time": wall, "eval_wall_time": eval_wall, "seed": seed,
                 "scenario": scenario,
                 "num_envs": n, "episodes_target": episodes, "env": env_meta, "state_keys": sorted(state),

@@ -1,0 +1,279 @@
+"""Where a training run's gradient steps run: here (``inline``) or in a learner process beside the loop (``process``).
+
+The training loop (:func:`uavnav.agents.train.run`) plans the gradient steps of vector step t-1 at the start of
+step t (:meth:`~uavnav.agents.base.Agent.plan_update`: the batches are sampled from replay there, before step t
+adds to it), hands the plan to the learner, acts, steps the env and stores step t, and then collects the steps'
+results (:meth:`Learner.collect`). So the networks act on step t with the weights of the updates up to t-2, one
+gradient step behind the learner, and a gradient step takes its batch from the transitions up to t-1. Both modes
+follow that one schedule and give the same weights bit for bit; they differ only in where the work is done:
+
+- ``inline``: the plan runs in :meth:`Learner.collect`, in this process, one thing after another;
+- ``process``: a forked learner process takes the gradient steps while this process acts, steps the env and
+  stores, on its own CPU core. The trained networks' parameters live in shared memory; after each update they
+  are copied into the acting networks (:meth:`~uavnav.agents.base.Agent.trained_networks`); the targets and the
+  optimizers' state come back when the run saves or ends (:meth:`Learner.sync`). The gradient steps of the
+  default agents are most of a training step's time (``python research/train_profile.py``), so on 2 cores the
+  loop's other work mostly hides behind them.
+
+``auto`` (the default) is ``process`` where a spare core and ``fork`` exist and this is not already a worker of a
+process pool (whose siblings use the other cores), else ``inline``. Between vector steps nothing is in flight, so
+a checkpoint, an evaluation or Ctrl-C always sees a finished update.
+"""
+
+from __future__ import annotations
+
+import mmap
+import multiprocessing
+import os
+import signal
+import traceback
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+LEARNERS = ("auto", "inline", "process")
+"""Where the gradient steps run (``uavnav train --learner``)."""
+
+
+@dataclass(frozen=True)
+class _Slot:
+    """Where an array of a plan lies in the shared arena."""
+
+    offset: int
+    shape: tuple[int, ...]
+    dtype: str
+
+
+class _Arena:
+    """An anonymous shared memory map (made before the fork, so both processes map it) that carries the plans'
+    arrays to the learner process without pickling them: :meth:`pack` copies them in and leaves :class:`_Slot`
+    markers, :meth:`unpack` gives views of them back."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.buf = mmap.mmap(-1, size)
+
+    def pack(self, obj: Any) -> Any | None:
+        """``obj`` with its arrays copied in and replaced by slots; None where they do not fit."""
+        self.at = 0
+        try:
+            return self._pack(obj)
+        except MemoryError:
+            return None
+
+    def _pack(self, obj: Any) -> Any:
+        if isinstance(obj, np.ndarray):
+            a = np.ascontiguousarray(obj)
+            start = -(-self.at // 64) * 64
+            if start + a.nbytes > self.size:
+                raise MemoryError
+            np.frombuffer(self.buf, dtype=np.uint8, count=a.nbytes, offset=start)[:] = a.reshape(-1).view(np.uint8)
+            self.at = start + a.nbytes
+            return _Slot(start, a.shape, a.dtype.str)
+        if isinstance(obj, dict):
+            return {k: self._pack(v) for k, v in obj.items()}
+        if isinstance(obj, list):
+            return [self._pack(v) for v in obj]
+        if hasattr(obj, "__dataclass_fields__"):
+            return type(obj)(**{k: self._pack(getattr(obj, k)) for k in obj.__dataclass_fields__})
+        return obj
+
+    def unpack(self, obj: Any) -> Any:
+        """The inverse of :meth:`pack`: arrays that are views of the arena (valid until the next plan)."""
+        if isinstance(obj, _Slot):
+            n = int(np.prod(obj.shape, dtype=np.int64))
+            return np.frombuffer(self.buf, dtype=np.dtype(obj.dtype), count=n, offset=obj.offset).reshape(obj.shape)
+        if isinstance(obj, dict):
+            return {k: self.unpack(v) for k, v in obj.items()}
+        if isinstance(obj, list):
+            return [self.unpack(v) for v in obj]
+        if hasattr(obj, "__dataclass_fields__"):
+            return type(obj)(**{k: self.unpack(getattr(obj, k)) for k in obj.__dataclass_fields__})
+        return obj
+
+
+def _nbytes(obj: Any) -> int:
+    """The bytes of the arrays in ``obj`` (each rounded up to the arena's 64-byte alignment)."""
+    if isinstance(obj, np.ndarray):
+        return -(-obj.nbytes // 64) * 64
+    if isinstance(obj, dict):
+        return sum(_nbytes(v) for v in obj.values())
+    if isinstance(obj, list):
+        return sum(_nbytes(v) for v in obj)
+    if hasattr(obj, "__dataclass_fields__"):
+        return sum(_nbytes(getattr(obj, k)) for k in obj.__dataclass_fields__)
+    return 0
+
+
+def process_usable() -> bool:
+    """Whether ``auto`` picks a learner process: ``fork`` exists, this process may use at least 2 CPUs, and it is
+    not a multiprocessing child (a pool worker, whose siblings use the other cores)."""
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return False
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return cpus >= 2 and multiprocessing.parent_process() is None and not multiprocessing.current_process().daemon
+
+
+def make_learner(agent: Any, mode: str = "auto") -> InlineLearner | ProcessLearner:
+    """The learner of ``mode`` (one of :data:`LEARNERS`) for ``agent``; ValueError for an unknown mode, or for
+    ``process`` where a learner process cannot be started."""
+    if mode not in LEARNERS:
+        raise ValueError(f"learner must be one of {', '.join(LEARNERS)}, got {mode!r}")
+    if mode == "process" and "fork" not in multiprocessing.get_all_start_methods():
+        raise ValueError("learner 'process' needs the 'fork' start method, which this platform lacks; use 'inline'")
+    if mode == "process" and multiprocessing.current_process().daemon:
+        raise ValueError("learner 'process' cannot start from a daemonic process (a process pool's worker); use "
+                         "'inline'")
+    if mode == "auto":
+        mode = "process" if process_usable() else "inline"
+    return ProcessLearner(agent) if mode == "process" else InlineLearner(agent)
+
+
+class InlineLearner:
+    """The gradient steps in this process: a plan runs when it is collected."""
+
+    mode = "inline"
+
+    def __init__(self, agent: Any) -> None:
+        self.agent = agent
+        self.plan: list | None = None
+
+    def submit(self, plan: list) -> None:
+        """Take the plan of the next update."""
+        self.plan = plan
+
+    def collect(self) -> dict[str, float] | None:
+        """Run the submitted plan (if any): its scalars, or None."""
+        plan, self.plan = self.plan, None
+        if plan is None:
+            return None
+        return self.agent.finish_update(plan, self.agent.run_update(plan))
+
+    def sync(self) -> None:
+        """Nothing to bring back: the agent's networks and optimizers are the learner's."""
+
+    def close(self) -> None:
+        """Nothing to stop."""
+
+
+class ProcessLearner:
+    """The gradient steps in a forked learner process (started at the first plan); see the module docstring."""
+
+    mode = "process"
+
+    def __init__(self, agent: Any) -> None:
+        self.agent = agent
+        self.plan: list | None = None
+        self.proc: Any = None
+        self.conn: Any = None
+        self.params: list = []
+        self.shared: list = []
+        self.arena: _Arena | None = None
+        self.failed = False
+
+    def _start(self, plan: list) -> None:
+        import torch
+
+        ctx = multiprocessing.get_context("fork")
+        self.params = [p for net in self.agent.trained_networks().values() for p in net.parameters()]
+        self.shared = [p.detach().clone().share_memory_() for p in self.params]
+        self.arena = _Arena(max(4 * _nbytes(plan), 1 << 20))      # a larger plan goes pickled
+        mine, theirs = ctx.Pipe()
+        self.proc = ctx.Process(target=_serve, daemon=True, name="uavnav-learner",
+                                args=(self.agent, theirs, mine, self.shared, self.arena, torch.get_num_threads()))
+        self.proc.start()
+        theirs.close()
+        self.conn = mine
+
+    def submit(self, plan: list) -> None:
+        """Send the plan of the next update to the learner process (started now if not yet running)."""
+        if self.proc is None:
+            self._start(plan)
+        packed = self.arena.pack(plan)
+        self.conn.send(("run", plan) if packed is None else ("arena", packed))
+        self.plan = plan
+
+    def collect(self) -> dict[str, float] | None:
+        """Wait for the submitted plan (if any), copy the trained weights into the acting networks; its scalars."""
+        import torch
+
+        plan, self.plan = self.plan, None
+        if plan is None:
+            return None
+        results = self._reply()
+        with torch.no_grad():
+            torch._foreach_copy_(self.params, self.shared)
+        return self.agent.finish_update(plan, results)
+
+    def sync(self) -> None:
+        """Bring the targets' weights and the optimizers' state back from the learner process (before a save)."""
+        if self.proc is None or self.failed:
+            return
+        from uavnav.agents import checkpoint as ckpt
+
+        self.conn.send(("pull", None))
+        targets, opts = self._reply()
+        for name, net in self.agent.training_networks().items():
+            ckpt.load_module(name, net, targets, "the learner process")
+        for name, opt in self.agent.optimizers().items():
+            ckpt.load_optimizer(name, opt, *opts[name])
+
+    def close(self) -> None:
+        """Bring the state back (:meth:`sync`) and stop the learner process."""
+        if self.proc is None:
+            return
+        try:
+            if not self.failed and self.proc.is_alive():
+                self.sync()
+                self.conn.send(("stop", None))
+                self.proc.join(10)
+        finally:
+            if self.proc.is_alive():
+                self.proc.terminate()
+                self.proc.join(10)
+            self.conn.close()
+            self.proc = None
+
+    def _reply(self) -> Any:
+        try:
+            kind, payload = self.conn.recv()
+        except (EOFError, OSError):
+            self.failed = True
+            self.proc.join(1)
+            raise RuntimeError(f"the learner process ended unexpectedly (exit code {self.proc.exitcode})") from None
+        if kind == "error":
+            self.failed = True
+            raise RuntimeError(f"the learner process failed:\n{payload}")
+        return payload
+
+
+def _serve(agent: Any, conn: Any, other_end: Any, shared: list, arena: _Arena, threads: int) -> None:
+    """The learner process: the trained networks on the shared parameters, one plan after another."""
+    import torch
+
+    from uavnav.agents import checkpoint as ckpt
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C is the loop's: it ends the run between steps
+    other_end.close()                                 # so that a parent that dies ends recv() with EOFError
+    torch.set_num_threads(threads)
+    params = [p for net in agent.trained_networks().values() for p in net.parameters()]
+    for p, s in zip(params, shared):
+        p.data = s
+    while True:
+        try:
+            kind, payload = conn.recv()
+        except (EOFError, OSError):
+            return
+        if kind == "stop":
+            return
+        try:
+            if kind in ("run", "arena"):
+                out: Any = agent.run_update(payload if kind == "run" else arena.unpack(payload))
+            else:
+                out = ({k: v for name, net in agent.training_networks().items()
+                        for k, v in ckpt.module_arrays(name, net).items()},
+                       {name: ckpt.optimizer_arrays(name, opt) for name, opt in agent.optimizers().items()})
+            conn.send(("ok", out))
+        except Exception:  # noqa: BLE001 - the parent raises it with this traceback
+            conn.send(("error", traceback.format_exc()))
