@@ -636,3 +636,15 @@ def test_acquire_updates_discount_by_acquire_gamma(g):
     agent.update(np.zeros(2, bool))
     assert seen["acquire"] == g
     assert seen["avoid"] == agent.config.avoid_gamma
+
+
+def test_soft_update_moves_the_target_the_configured_fraction_toward_the_eval_network():
+    from uavnav.agents.nets import MLPQ, soft_update
+
+    torch.manual_seed(0)
+    target, source = MLPQ(3, (4,), 2), MLPQ(3, (4,), 2)
+    want = [0.95 * t.detach() + 0.05 * s.detach() for t, s in zip(target.parameters(), source.parameters())]
+    soft_update(target, source, 0.95)
+    for t, w in zip(target.parameters(), want):
+        torch.testing.assert_close(t.detach(), w)
+    assert all(not torch.equal(t, s) for t, s in zip(target.parameters(), source.parameters()))

@@ -26,7 +26,7 @@ SHRINK = {"dqn": {"learning_starts": 64, "batch_size": 16, "hidden": (64, 64)},
           "drqn": {"learning_starts": 32, "batch_size": 4},
           "layered-rqn": {"learning_starts": 64, "batch_size": 16, "hidden": 32, "packed_hidden": 16}}
 """Config overrides: sizes only (warm-up, batch, layer widths), every other field is the shipped default."""
-CASES = {"dqn": (1, 3, 2), "ddqn": (1, 3, 2), "dpqn": (1, 3, 3), "drqn": (9, 16, 5), "layered-rqn": (3, 3, 2)}
+CASES = {"dqn": (1, 3, 2), "ddqn": (1, 3, 2), "dpqn": (3, 3, 2), "drqn": (9, 16, 5), "layered-rqn": (3, 3, 2)}
 """(seed, num_envs, N) per algorithm: N is an episode whose vector step also ended another env's episode (two envs
 truncated at frame 200 of `mixed`, or for drqn two collisions in one step; see the module docstring)."""
 CLOCKS = ("wall_time",)

@@ -122,8 +122,8 @@ class DQNAgent(ExtraInputs, OneQ, Agent):
         optimise(self.opt, loss, self.q.parameters(), c.grad_clip_norm)
         soft_update(self.q_target, self.q, c.soft_update_keep)
         ae = err.abs()
-        return {"q/td_abs": float(ae.mean()), "q/clip_rate": float((ae > c.huber_delta).float().mean()),
-                "q/loss": float(loss.detach()), "q/mean": float(q.detach().mean())}, ae.numpy()
+        scalars = torch.stack([ae.mean(), (ae > c.huber_delta).float().mean(), loss.detach(), q.detach().mean()])
+        return dict(zip(("q/td_abs", "q/clip_rate", "q/loss", "q/mean"), scalars.tolist())), ae.numpy()
 
     # -------------------------------------------------------------------------- checkpoints
     def replay_state(self):

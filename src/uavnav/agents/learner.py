@@ -237,6 +237,7 @@ class ProcessLearner:
 
     def _reply(self) -> Any:
         try:
+            _spin(self.conn, SPIN_S)
             kind, payload = self.conn.recv()
         except (EOFError, OSError):
             self.failed = True
@@ -246,6 +247,21 @@ class ProcessLearner:
             self.failed = True
             raise RuntimeError(f"the learner process failed:\n{payload}")
         return payload
+
+
+SPIN_S = 0.003
+"""Seconds each side polls for the other's message before it blocks: a blocked process wakes tens of microseconds
+late, twice per update, while the loop waits for a learner that is about to answer (or the learner for the next
+plan) only a few hundred microseconds."""
+
+
+def _spin(conn: Any, seconds: float) -> None:
+    """Poll ``conn`` until a message is there or ``seconds`` have passed (then ``recv`` blocks)."""
+    import time
+
+    end = time.perf_counter() + seconds
+    while not conn.poll() and time.perf_counter() < end:
+        pass
 
 
 def _serve(agent: Any, conn: Any, other_end: Any, shared: list, arena: _Arena, threads: int) -> None:
@@ -262,6 +278,7 @@ def _serve(agent: Any, conn: Any, other_end: Any, shared: list, arena: _Arena, t
         p.data = s
     while True:
         try:
+            _spin(conn, SPIN_S)
             kind, payload = conn.recv()
         except (EOFError, OSError):
             return

@@ -157,10 +157,7 @@ def num_params(net: nn.Module) -> int:
 @torch.no_grad()
 def soft_update(target: nn.Module, source: nn.Module, keep: float) -> None:
     """target <- keep * target + (1 - keep) * source (the paper's soft update ratio is ``keep``)."""
-    tp = list(target.parameters())
-    sp = list(source.parameters())
-    torch._foreach_mul_(tp, keep)
-    torch._foreach_add_(tp, sp, alpha=1.0 - keep)
+    torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), 1.0 - keep)   # one pass
 
 
 def td_loss(q: torch.Tensor, target: torch.Tensor, delta: float,
@@ -171,10 +168,9 @@ def td_loss(q: torch.Tensor, target: torch.Tensor, delta: float,
     Mnih et al.'s error clipping, and the "clipped loss" of the Packed Network.
     """
     err = target - q
-    per = F.huber_loss(q, target, reduction="none", delta=delta)
-    if weights is not None:
-        per = per * weights
-    return per.mean(), err.detach()
+    if weights is None:
+        return F.huber_loss(q, target, reduction="mean", delta=delta), err.detach()
+    return (F.huber_loss(q, target, reduction="none", delta=delta) * weights).mean(), err.detach()
 
 
 def adam(params, lr: float) -> torch.optim.Adam:
