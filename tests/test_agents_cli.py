@@ -58,6 +58,7 @@ def test_train_writes_metrics_config_and_model(algo, tmp_path, capsys):
     ({"--config": "BAD"}, "unknown config key(s) for dqn: bogus"),
     ({"--config": "MISSING"}, "does not exist"),
     ({"--resume": None}, "nothing to resume"),
+    ({"--algo": "sb3-ppo", "--learner": "process"}, "'sb3-ppo' is a peer"),
 ])
 def test_bad_input_is_a_clear_error_and_writes_nothing(change, match, tmp_path, capsys):
     bad = tmp_path / "bad.toml"
@@ -70,6 +71,14 @@ def test_bad_input_is_a_clear_error_and_writes_nothing(change, match, tmp_path, 
     err = capsys.readouterr().err
     assert "uavnav: error:" in err and match in err
     assert not (tmp_path / "out").exists()
+
+
+def test_an_unknown_learner_is_refused_by_the_parser(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--algo", "dqn", "--scenario", "convergence", "--episodes", "2", "--out", str(tmp_path / "o"),
+              "--learner", "gpu"])
+    assert e.value.code == 2 and "argument --learner: invalid choice: 'gpu'" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 def test_existing_run_dir_is_refused_without_resume(tmp_path, capsys):
@@ -86,6 +95,10 @@ def test_bench_train_json(capsys):
     assert main(["bench", "train", "--algo", "dqn", "--steps", "400", "--num-envs", "4", "--json"]) == 0
     d = _last_json(capsys)
     assert d["ours_steps_per_s"] > 0 and d["sb3_steps_per_s"] is None and d["ratio"] is None
+    assert d["learner"] in ("inline", "process")                      # what auto resolved to
+    assert main(["bench", "train", "--algo", "dqn", "--steps", "400", "--num-envs", "4", "--learner", "inline",
+                 "--json"]) == 0
+    assert _last_json(capsys)["learner"] == "inline"
     pytest.importorskip("stable_baselines3")
     assert main(["bench", "train", "--algo", "dqn", "--steps", "300", "--num-envs", "4", "--vs-sb3", "--json"]) == 0
     d = _last_json(capsys)

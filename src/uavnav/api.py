@@ -38,7 +38,8 @@ __all__ = ["train", "evaluate", "fly_episode", "render_episode", "export", "repr
 def train(algo: str, scenario: str, episodes: int, out: str | Path, *, seed: int = 0, config: str | None = None,
           resume: bool = False, num_envs: int | None = None, checkpoint_every: int = 100, eval_every: int = 0,
           eval_episodes: int = 150, eval_seed: int = 0, tensorboard: bool = False,
-          progress: bool = True, uavs: int | None = None, share_range: float | None = None) -> dict[str, Any]:
+          progress: bool = True, uavs: int | None = None, share_range: float | None = None,
+          learner: str = "auto") -> dict[str, Any]:
     """Train ``algo`` (ours or an SB3 peer) on ``scenario`` until ``episodes`` episodes have ended; the summary
     that ``uavnav train --json`` prints (``interrupted``: Ctrl-C stopped it after a checkpoint).
 
@@ -48,7 +49,9 @@ def train(algo: str, scenario: str, episodes: int, out: str | Path, *, seed: int
     validation episodes (seed ``eval_seed``) of the training scenario, a row each of ``out/evals.csv``. Runs
     :func:`uavnav.agents.launch.train`, the one training entry point. ``uavs`` N: train in the swarm, every UAV of
     respawning airspaces of N UAVs a row of the batch (``share_range``, metres or inf: sharing their echoes); the
-    periodic evaluations still fly the single-UAV protocol.
+    periodic evaluations still fly the single-UAV protocol. ``learner`` (ours): where the gradient steps run,
+    "inline", "process" (a learner process beside the loop) or "auto" (:mod:`uavnav.agents.learner`; the same run
+    bit for bit).
     """
     from uavnav.agents.launch import train as launch_train
     from uavnav.eval.evaluation import periodic_evaluation
@@ -56,7 +59,8 @@ def train(algo: str, scenario: str, episodes: int, out: str | Path, *, seed: int
     evaluate_fn = periodic_evaluation(scenario, eval_episodes, eval_seed) if eval_every else None
     return launch_train(algo, scenario, episodes, out, seed=seed, config=config, resume=resume, num_envs=num_envs,
                         checkpoint_every=checkpoint_every, eval_every=eval_every, evaluate=evaluate_fn,
-                        tensorboard=tensorboard, progress=progress, uavs=uavs, share_range=share_range)
+                        tensorboard=tensorboard, progress=progress, uavs=uavs, share_range=share_range,
+                        learner=learner)
 
 
 def evaluate(model: str | Path | None = None, policy: str | None = None, scenario: str = "mixed", *,

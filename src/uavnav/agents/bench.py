@@ -19,24 +19,27 @@ from typing import Any
 
 
 def bench_train(algo: str, steps: int, vs_sb3: bool = False, num_envs: int = 16, scenario: str = "convergence",
-                seed: int = 0) -> dict[str, Any]:
-    """The figures ``uavnav bench train --json`` prints."""
+                seed: int = 0, learner: str = "auto") -> dict[str, Any]:
+    """The figures ``uavnav bench train --json`` prints (``learner``: where ours takes its gradient steps)."""
     import torch
 
     from uavnav.agents import make_agent, make_config
     from uavnav.agents.base import torch_threads
+    from uavnav.agents.learner import make_learner
     from uavnav.agents.train import run
 
     cfg = make_config(algo)
     torch_threads(cfg.torch_threads)
     agent = make_agent(algo, scenario, cfg, seed=seed)
     t0 = time.perf_counter()
-    summary = run(agent, scenario=scenario, episodes=10**9, seed=seed, num_envs=num_envs, max_env_steps=steps)
+    mode = make_learner(agent, learner).mode           # what "auto" resolves to here
+    summary = run(agent, scenario=scenario, episodes=10**9, seed=seed, num_envs=num_envs, max_env_steps=steps,
+                  learner=mode)
     ours_s = time.perf_counter() - t0
     ours = summary["env_steps"] / ours_s
     out: dict[str, Any] = {
         "algo": algo, "steps": steps, "num_envs": num_envs, "scenario": scenario,
-        "torch_threads": torch.get_num_threads(), "ours_steps_per_s": round(ours, 1),
+        "torch_threads": torch.get_num_threads(), "learner": mode, "ours_steps_per_s": round(ours, 1),
         "ours_env_steps": summary["env_steps"], "ours_updates": agent.updates, "ours_wall_s": round(ours_s, 3),
         "sb3_steps_per_s": None, "ratio": None,
     }

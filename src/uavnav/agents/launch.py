@@ -32,7 +32,7 @@ def train(algo: str, scenario: Any, episodes: int, out: str | Path | None = None
           config: Any = None, resume: bool = False, num_envs: int | None = None, checkpoint_every: int = 100,
           eval_every: int = 0, evaluate: Callable[[Any], dict] | None = None, tensorboard: bool = False,
           progress: bool = False, log: Callable[[str], None] | None = None, agent: Any = None,
-          uavs: int | None = None, share_range: float | None = None) -> dict[str, Any]:
+          uavs: int | None = None, share_range: float | None = None, learner: str = "auto") -> dict[str, Any]:
     """Train ``algo`` on ``scenario`` until ``episodes`` episodes have ended, into run directory ``out``.
 
     ``scenario``: a name, a TOML file or a Scenario. ``config``: a TOML file, a dict or a config object
@@ -43,6 +43,7 @@ def train(algo: str, scenario: Any, episodes: int, out: str | Path | None = None
     None: no files), as :meth:`~uavnav.agents.base.Agent.learn` does. ``out`` None writes nothing. ``uavs`` N (ours
     only): train in the swarm, every UAV of respawning airspaces of N UAVs a row of the batch (``num_envs`` rows, a
     multiple of N), ``share_range`` (metres or inf): sharing their echoes (``uavnav.agents.train.run``).
+    ``learner`` (ours only): where the gradient steps run, one of :data:`uavnav.agents.learner.LEARNERS`.
     Returns the summary (``interrupted`` is True after Ctrl-C), JSON-able: no per-episode rows, no model;
     a bad argument is a ValueError raised before anything is written.
     """
@@ -67,6 +68,11 @@ def train(algo: str, scenario: Any, episodes: int, out: str | Path | None = None
             raise ValueError(f"--uavs trains our algorithms in the swarm; {algo!r} is a peer (choose one of "
                              f"{', '.join(registry.ALGOS)})")
         extra.update(uavs=uavs, share_range=share_range)
+    if learner != "auto":
+        if family != "uavnav":
+            raise ValueError(f"--learner places our algorithms' gradient steps; {algo!r} is a peer, which trains "
+                             f"in SB3's own loop")
+        extra["learner"] = learner
     run = registry.trainer(algo)
     summary = run(algo=algo, scenario=scenario, episodes=episodes, seed=seed, out=out, config=cfg, resume=resume,
                   num_envs=num_envs, checkpoint_every=checkpoint_every, eval_every=eval_every,

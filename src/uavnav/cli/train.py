@@ -6,6 +6,7 @@ import argparse
 from typing import Any
 
 from uavnav.agents import ALGOS, PEER_ALGOS, registry
+from uavnav.agents.learner import LEARNERS
 from uavnav.cli.common import nonneg_int, positive_int, print_json, share_range
 
 
@@ -42,6 +43,9 @@ def register(sub: Any, bench_sub: Any) -> None:
     p.add_argument("--share-range", type=share_range, default=None, metavar="R",
                    help="with --uavs: the UAVs within R metres (a number or inf) share their echoes, which the "
                         "model's track front end fuses")
+    p.add_argument("--learner", choices=LEARNERS, default="auto",
+                   help="where the gradient steps run: in a learner process beside the loop (process), in the loop "
+                        "(inline), or auto (process where a spare CPU core exists); the same run bit for bit")
     p.add_argument("--tensorboard", action="store_true", help="write TensorBoard scalars to DIR/tb/")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
@@ -58,6 +62,8 @@ def register(sub: Any, bench_sub: Any) -> None:
     b.add_argument("--num-envs", type=positive_int, default=16, help="parallel envs for ours (default 16)")
     b.add_argument("--scenario", default="convergence", help="scenario (default convergence)")
     b.add_argument("--seed", type=nonneg_int, default=0)
+    b.add_argument("--learner", choices=LEARNERS, default="auto", help="where ours takes its gradient steps "
+                   "(as uavnav train --learner; default auto)")
     b.add_argument("--json", action="store_true", help="print a JSON object as the last line")
     b.set_defaults(func=cmd_bench_train)
 
@@ -71,7 +77,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                         resume=args.resume, num_envs=args.num_envs, checkpoint_every=args.checkpoint_every,
                         eval_every=args.eval_every, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
                         tensorboard=args.tensorboard, progress=not args.no_progress, uavs=args.uavs,
-                        share_range=args.share_range)
+                        share_range=args.share_range, learner=args.learner)
     if args.json:
         print_json(summary)
     else:
@@ -87,7 +93,7 @@ def cmd_bench_train(args: argparse.Namespace) -> int:
     from uavnav.agents.bench import bench_train
 
     res = bench_train(args.algo, args.steps, vs_sb3=args.vs_sb3, num_envs=args.num_envs, scenario=args.scenario,
-                      seed=args.seed)
+                      seed=args.seed, learner=args.learner)
     if args.json:
         print_json(res)
     else:
