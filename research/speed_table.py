@@ -5,7 +5,8 @@
 
 Runs, one after the other, each in its own process: ``uavnav bench env --num-envs 256 --steps 200 --json``;
 ``uavnav bench train --algo A --scenario S --steps STEPS --vs-sb3 --json`` for dqn, ddqn, dpqn, drqn and
-layered-rqn with their default configs (SB3's DQN timed in the same process, right after ours); ``uavnav bench
+layered-rqn with their default configs (SB3's DQN timed in the same process, right after ours), and ``uavnav bench
+train --algo dqn --steps 20000 --vs-sb3 --json`` (its own scenario, ``convergence``); ``uavnav bench
 eval --policy track`` and ``--model models/layered-rqn-mixed`` over ``--episodes`` validation episodes of
 ``mixed``. Prints a markdown table, then one JSON object with every run's figures, the machine, the date and the
 commit (``--out`` also writes it to a file; ``--from`` renders a saved one again).
@@ -52,6 +53,8 @@ def measure(steps: int, scenario: str, episodes: int, out: Path | None) -> dict[
         r = res["train"][algo]
         print(f"train {algo}: {r['ours_steps_per_s']} env-steps/s, ratio {r['ratio']}", file=sys.stderr)
         save()
+    res["train_dqn_20000"] = _cli("bench", "train", "--algo", "dqn", "--steps", "20000", "--vs-sb3")
+    save()
     evals = (("track", ("--policy", "track")), ("layered-rqn-mixed", ("--model", "models/layered-rqn-mixed")))
     for name, flag in evals:
         res["eval"][name] = _cli("bench", "eval", *flag, "--scenario", "mixed", "--episodes", str(episodes))
@@ -67,6 +70,10 @@ def table(res: dict[str, Any]) -> str:
              f"{env['sync_vector_steps_per_s']:,.0f} (Gymnasium `SyncVectorEnv`) | {env['ratio']:.1f}x |"]
     for algo, r in res["train"].items():
         lines.append(f"| `bench train --algo {algo} --scenario {res['scenario']}`, env-steps/s | "
+                     f"{r['ours_steps_per_s']:,.0f} | {r['sb3_steps_per_s']:,.0f} (SB3 DQN) | {r['ratio']:.2f}x |")
+    r = res.get("train_dqn_20000")
+    if r is not None:
+        lines.append(f"| `bench train --algo dqn --steps 20000` (`{r['scenario']}`), env-steps/s | "
                      f"{r['ours_steps_per_s']:,.0f} | {r['sb3_steps_per_s']:,.0f} (SB3 DQN) | {r['ratio']:.2f}x |")
     for name, r in res["eval"].items():
         lines.append(f"| `bench eval` {name}, {r['episodes']} `mixed` episodes | {r['episodes_per_s']:.1f} "

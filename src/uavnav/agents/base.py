@@ -10,14 +10,17 @@ Evaluation (the Policy protocol of ``planners/base.py``)::
 
 Training (``train.py``), every vector-env step::
 
+    plan = agent.plan_update(ended_before)                       # the last step's gradient steps, if due
+    learner.submit(plan)                                         # they run now (learner process) or at collect
     actions, state, rec = agent.policy_step(obs, state, eps)     # batched inference, exploration
     agent.label(rec, obs, actions, env)                          # dense labels from the world (Layered-RQN option)
     ... env.step(actions) ...
     agent.observe(rec, actions, reward, next_obs, terminated, truncated, info, state)   # replay
-    stats = agent.update(ended)                                  # gradient step(s), if due
     agent.on_reset(obs_after_reset, ended)                       # envs that start a new episode
+    stats = learner.collect()                                    # finish_update: priorities, counters, scalars
 
-``update`` is three parts, so that the gradient steps can run beside the loop (:mod:`uavnav.agents.learner`):
+``agent.update(ended)`` does all three parts of an update here and now; they are apart so that the gradient steps
+can run beside the loop (:mod:`uavnav.agents.learner`):
 ``plan_update`` samples the batches from replay (numpy only, this process), ``run_update`` takes the gradient
 steps (torch only: it reads nothing but the plan and the networks), ``finish_update`` writes what they return
 back (priorities, counters) and gives the scalars.

@@ -1,7 +1,9 @@
 """The training loop: N envs of the native batched env, one agent, metrics, checkpoints, resume.
 
     env i of a run with seed S is seeded S * 1000 + i (evaluation uses seeds >= 1_000_000)
-    every vector step: batched act -> env.step -> store -> learn -> reset the ended envs' state
+    every vector step t: plan the gradient steps of step t-1 (batches from replay) and hand them to the learner
+    -> batched act -> env.step -> store -> reset the ended envs' state -> collect the gradient steps
+    (uavnav.agents.learner: in a learner process they run while step t acts, steps and stores)
     a row of metrics.csv per finished episode, in the order episodes finish (env index breaks ties)
     the step that reaches ``episodes`` may end more episodes (other envs): those rows are held back, kept
     in the checkpoint, and a resume records them first, as an uninterrupted longer run would
@@ -13,7 +15,9 @@ is no autoreset transition at all, and nothing crosses an episode boundary.
 Checkpoints (every ``checkpoint_every`` episodes, at the end, and on Ctrl-C) hold everything the
 run depends on: networks, targets, Adam moments, replay, RNG states, schedules, the env's exact
 state, the agents' acting state, the half-finished episodes' sums and the rows held back. A resumed run
-therefore continues bit for bit: its metrics.csv equals an uninterrupted run's, wall_time aside.
+therefore continues bit for bit: its metrics.csv equals an uninterrupted run's, wall_time aside. A checkpoint
+is taken between vector steps, when no gradient step is in flight, with the learner's targets and optimizer
+state brought back first.
 """
 
 from __future__ import annotations
