@@ -132,8 +132,9 @@ class Replay:
 
     # ---------------------------------------------------------------- checkpoints
     def state_dict(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        """(arrays, json meta) of the filled part."""
-        arrays = {f"replay.{k}": v[: self.size].copy() for k, v in self.data.items()}
+        """(arrays, json meta) of the filled part; the arrays are views of the buffers (no 100k-row copies): write
+        them before the replay changes."""
+        arrays = {f"replay.{k}": v[: self.size] for k, v in self.data.items()}
         return arrays, {"ptr": self.ptr, "size": self.size, "added": self.added, "capacity": self.capacity}
 
     def load_state_dict(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
@@ -266,8 +267,8 @@ class EpisodeReplay:
         return {k: v[idx] for k, v in self.data.items()}, mask
 
     def state_dict(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        """(arrays, json meta)."""
-        arrays = {f"replay.{k}": v.copy() for k, v in self.data.items()}
+        """(arrays, json meta); the arrays are the buffers themselves: write them before the replay changes."""
+        arrays = {f"replay.{k}": v for k, v in self.data.items()}
         return arrays, {"starts": list(self.starts), "lengths": list(self.lengths), "ptr": self.ptr,
                         "capacity": self.capacity}
 
