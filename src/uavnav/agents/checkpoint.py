@@ -8,7 +8,10 @@ A model directory holds
 and, for a checkpoint that can be resumed, any of
     target.safetensors    target networks
     optimizer.safetensors Adam moments (their scalars are in training.json)
-    replay.safetensors    the replay buffer (and priorities)
+    replay.safetensors    the replay buffer (and priorities); its wide per-transition fields (network inputs, stored
+                          LSTM states, labels) in replay-000.safetensors, ... of CHUNK_ROWS rows each, so that a
+                          checkpoint rewrites only the chunks that changed since the last one (the others are
+                          hard links to the previous checkpoint's files)
     run.safetensors       env state, acting state, per-episode accumulators
     training.json         counters, schedules, RNG states, replay/optimizer/env metadata
 
@@ -187,13 +190,27 @@ def resolve(path: str | Path) -> Path:
     raise ValueError(f"{str(p)!r} is not a model directory (no meta.json in it or in {str(p / 'model')!r})")
 
 
+CHUNK_ROWS = 4096
+"""Transitions per replay chunk file (replay-NNN.safetensors)."""
+REPLAY = "replay.safetensors"
+
+
 def write_model_dir(path: str | Path, files: dict[str, Any], meta: dict[str, Any]) -> Path:
-    """Write a model directory atomically. ``files``: name -> dict of arrays (.safetensors) or JSON object."""
+    """Write a model directory atomically. ``files``: name -> dict of arrays (.safetensors) or JSON object.
+
+    ``replay.safetensors`` is written as its head and chunks (module docstring); a chunk whose content equals the
+    same chunk of the directory being replaced is a hard link to that file instead of a new write.
+    """
     path = Path(path)
+    before = _previous_chunks(path)
     with atomic_dir(path) as tmp:
-        hashes = {}
+        hashes: dict[str, str] = {}
+        chunks: list[dict[str, str]] = []
         for name, content in files.items():
             f = tmp / name
+            if name == REPLAY:
+                content, parts = split_replay(content)
+                chunks = [_write_chunk(tmp, i, part, before, hashes) for i, part in enumerate(parts)]
             if name.endswith(".safetensors"):
                 write_arrays(f, content)
             elif name.endswith(".json"):
@@ -202,8 +219,66 @@ def write_model_dir(path: str | Path, files: dict[str, Any], meta: dict[str, Any
                 raise ValueError(f"unsupported checkpoint file {name!r}")
             hashes[name] = sha256(f)
         meta = dict(meta, format=FORMAT, files=hashes, saved_at=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+        if chunks:
+            meta["replay_chunks"] = chunks
         write_json(tmp / "meta.json", meta)
     return path
+
+
+def split_replay(arrays: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], list[dict[str, np.ndarray]]]:
+    """(head, chunks) of a replay's arrays: the wide fields (``replay.*`` with a row per transition and more than
+    one number per row) cut into CHUNK_ROWS-row chunks; the rest (scalars per transition, priorities, staging) stay
+    in the head. No chunks where the wide fields do not share their row count."""
+    wide = {k: v for k, v in arrays.items() if k.startswith("replay.") and np.ndim(v) >= 2}
+    rows = {len(v) for v in wide.values()}
+    n = rows.pop() if len(rows) == 1 else 0
+    if n == 0:
+        return arrays, []
+    head = {k: v for k, v in arrays.items() if k not in wide}
+    return head, [{k: v[i:i + CHUNK_ROWS] for k, v in wide.items()} for i in range(0, n, CHUNK_ROWS)]
+
+
+def _content_hash(arrays: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        v = np.ascontiguousarray(arrays[k])
+        h.update(f"{k}:{v.dtype.str}:{v.shape};".encode())
+        h.update(memoryview(v).cast("B"))
+    return h.hexdigest()
+
+
+def _previous_chunks(path: Path) -> dict[str, tuple[Path, str, str]]:
+    """The replay chunks of the model directory at ``path`` (before it is replaced): file name -> (file, content
+    hash, file sha256)."""
+    try:
+        meta = read_json(path / "meta.json")
+    except ValueError:
+        return {}
+    files = meta.get("files", {}) if isinstance(meta, dict) else {}
+    out = {}
+    for c in meta.get("replay_chunks", []) if isinstance(meta, dict) else []:
+        if c.get("file") in files:
+            out[c["file"]] = (path / c["file"], c.get("content", ""), files[c["file"]])
+    return out
+
+
+def _write_chunk(tmp: Path, i: int, part: dict[str, np.ndarray], before: dict[str, tuple[Path, str, str]],
+                 hashes: dict[str, str]) -> dict[str, str]:
+    """Write replay chunk ``i`` into ``tmp`` (a hard link where the previous checkpoint's chunk ``i`` holds the same
+    content); its entry of meta.json's ``replay_chunks``, its sha256 into ``hashes``."""
+    name = f"replay-{i:03d}.safetensors"
+    content = _content_hash(part)
+    old = before.get(name)
+    if old is not None and old[1] == content:
+        try:
+            os.link(old[0], tmp / name)
+            hashes[name] = old[2]
+            return {"file": name, "content": content}
+        except OSError:          # no hard links here (or the file went away): write it
+            pass
+    write_arrays(tmp / name, part)
+    hashes[name] = sha256(tmp / name)
+    return {"file": name, "content": content}
 
 
 def read_model_dir(path: str | Path, names: tuple[str, ...] | None = None) -> tuple[Path, dict, dict[str, Any]]:
@@ -224,7 +299,25 @@ def read_model_dir(path: str | Path, names: tuple[str, ...] | None = None) -> tu
         if sha256(f) != hashes[name]:
             raise ValueError(f"checkpoint file {str(f)!r} is corrupted (sha256 does not match meta.json)")
         out[name] = read_arrays(f) if name.endswith(".safetensors") else read_json(f)
+    if REPLAY in out and meta.get("replay_chunks"):
+        out[REPLAY] = _join_chunks(d, meta, hashes, out[REPLAY])
     return d, meta, out
+
+
+def _join_chunks(d: Path, meta: dict, hashes: dict[str, str], head: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The replay's arrays: its head and its chunk files (each checked against its sha256) joined row-wise."""
+    parts = []
+    for c in meta["replay_chunks"]:
+        f = d / str(c.get("file"))
+        if c.get("file") not in hashes or not f.is_file():
+            raise ValueError(f"checkpoint file {str(f)!r} is missing")
+        if sha256(f) != hashes[c["file"]]:
+            raise ValueError(f"checkpoint file {str(f)!r} is corrupted (sha256 does not match meta.json)")
+        parts.append(read_arrays(f))
+    keys = set(parts[0])
+    if any(set(p) != keys for p in parts):
+        raise ValueError(f"checkpoint {str(d)!r}: its replay chunks do not hold the same fields")
+    return {**head, **{k: np.concatenate([p[k] for p in parts]) for k in sorted(keys)}}
 
 
 # ------------------------------------------------------------------------------ torch state <-> flat
