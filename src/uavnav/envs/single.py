@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -123,15 +124,35 @@ class AirspaceEnv(gym.Env):
         self._window.show(surf)
         return None
 
-    def _draw(self):
+    def sketch(self) -> Callable[[], np.ndarray]:
+        """This frame as ``render()`` in ``rgb_array`` mode draws it, drawn when called: what the drawing reads is
+        copied now (a tenth of a step), the drawing (more than a step) waits until the caller knows it needs the
+        frame, e.g. the last frames of an episode whose length it does not know yet."""
         from uavnav.sim import render as rd
 
+        args = self._frame()
+        trail, n = args[1], len(args[1])          # the trail only grows (a reset starts a new list)
+
+        def drawn() -> np.ndarray:
+            return rd.to_array(rd.draw(args[0], trail[:n], *args[2:], caption=self.scenario.name))
+
+        return drawn
+
+    def _frame(self) -> tuple[dict, list[np.ndarray], np.ndarray | None, bool]:
+        """(snapshot with the sensor range, trail, rangefinder readings or None, target covered): what a drawing
+        of this frame reads."""
         snap = dict(self.snapshot(), sensor_range=self.scenario.sensor_range)
         readings = None
         if self.show_rays:
             readings = sensors.range_distances(self.core.world)[0] / self.scenario.sensor_range
         covered = not bool(sensors.target_visible(self.core.world)[0])
-        return rd.draw(snap, self._trail, readings, covered, caption=self.scenario.name)
+        return snap, self._trail, readings, covered
+
+    def _draw(self):
+        from uavnav.sim import render as rd
+
+        snap, trail, readings, covered = self._frame()
+        return rd.draw(snap, trail, readings, covered, caption=self.scenario.name)
 
     def close(self) -> None:
         if self._window is not None:

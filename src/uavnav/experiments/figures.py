@@ -78,17 +78,34 @@ GALLERY_OFFSETS = (4, 1, 0)
 def failure_gallery(path: Path, panels: list[dict], title: str) -> None:
     """One row per re-flown episode (``panels``: {"episode", "frames", "centres", "event", "size"}): three frames,
     4 and 1 before its event (first collision or last frame) and at it, zoomed on the UAV at the event."""
-    plt = pyplot()
-    fig, axes = plt.subplots(len(panels), 3, figsize=(9, 3 * len(panels)), squeeze=False)
-    for row, p in enumerate(panels):
+    draw_tiles(path, gallery_tiles(panels), title)
+
+
+def gallery_tiles(panels: list[dict]) -> list[list[tuple[np.ndarray, str]]]:
+    """The pictures of :func:`failure_gallery` (numpy only): one row per panel of (zoomed frame, its title)."""
+    rows = []
+    for p in panels:
         e, frames, k = p["episode"], p["frames"], p["event"]
         cx, cy = int(p["centres"][k][0]), int(p["size"] - p["centres"][k][1])     # zoom on the UAV at the event
-        for col, f in enumerate(max(k - o, 0) for o in GALLERY_OFFSETS):
+        row = []
+        for f in (max(k - o, 0) for o in GALLERY_OFFSETS):
             x0 = min(max(cx - ZOOM, 0), frames[f].shape[1] - 2 * ZOOM)
             y0 = min(max(cy - ZOOM, 0), frames[f].shape[0] - 2 * ZOOM)
-            axes[row, col].imshow(frames[f][y0:y0 + 2 * ZOOM, x0:x0 + 2 * ZOOM], interpolation="nearest")
-            axes[row, col].set_axis_off()
-            axes[row, col].set_title(f"episode {e['episode']} (CN {e['collisions']}), frame {f}", fontsize=8)
+            row.append((frames[f][y0:y0 + 2 * ZOOM, x0:x0 + 2 * ZOOM],
+                        f"episode {e['episode']} (CN {e['collisions']}), frame {f}"))
+        rows.append(row)
+    return rows
+
+
+def draw_tiles(path: Path, rows: list[list[tuple[np.ndarray, str]]], title: str) -> None:
+    """A grid of pictures without axes, each titled (``rows``: :func:`gallery_tiles`), under ``title``."""
+    plt = pyplot()
+    fig, axes = plt.subplots(len(rows), max(map(len, rows)), figsize=(9, 3 * len(rows)), squeeze=False)
+    for r, row in enumerate(rows):
+        for c, (image, name) in enumerate(row):
+            axes[r, c].imshow(image, interpolation="nearest")
+            axes[r, c].set_axis_off()
+            axes[r, c].set_title(name, fontsize=8)
     fig.suptitle(title, fontsize=10)
     _save(plt, fig, path)
 

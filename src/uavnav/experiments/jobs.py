@@ -98,15 +98,24 @@ def _swarm_training(t: Any) -> tuple[dict[str, Any], str]:
     return {"uavs": int(t.uavs), "share_range": share}, f"-u{t.uavs}-r{'none' if share is None else share}"
 
 
+def needs(trains: list[dict], later: list[dict]) -> dict[int, list[int]]:
+    """Which of ``trains`` each of the ``later`` jobs flies the model of, as the executors' ``needs`` of the list
+    ``trains + later``: {index in that list: [index of the training job]}."""
+    made = {str(Path(t["dir"]) / "model"): i for i, t in enumerate(trains)}
+    return {len(trains) + k: [made[j["model"]]] for k, j in enumerate(later) if j.get("model") in made}
+
+
 def is_done(job: dict) -> bool:
-    """Has this job's result been written?"""
+    """Has this job's result been written? (A figure job is never done: figures are drawn on every run.)"""
+    if job["kind"] == "figure":
+        return False
     if job["kind"] == "train":
         return (Path(job["dir"]) / "done.json").is_file()
     return Path(job["result"]).is_file()
 
 
 def run_job(job: dict) -> dict:
-    """Run one job (train or eval) and return its result; reuse a finished result."""
+    """Run one job (train, eval, swarm or figure) and return its result; reuse a finished result."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         import torch
@@ -122,6 +131,10 @@ def run_job(job: dict) -> dict:
         from uavnav.experiments.swarm import run_swarm_job
 
         return run_swarm_job(job)
+    if job["kind"] == "figure":
+        from uavnav.experiments.report import figure_job
+
+        return figure_job(job)
     raise ValueError(f"unknown job kind {job['kind']!r}")
 
 

@@ -12,7 +12,7 @@ CSV, and :func:`uavnav.eval.runner.fly_rendered` re-flies the episodes that figu
 from __future__ import annotations
 
 import json
-from collections import defaultdict
+from collections import defaultdict, deque
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +41,8 @@ from uavnav.experiments.swarm import render_swarm
 from uavnav.experiments.tables import PAPER_CONVERGENCE, PAPER_FIG8_40, PAPER_TABLE3, machine, update_results_md
 
 __all__ = ["RENDERERS", "render_fig5", "render_table2", "render_table3", "render_fig6", "render_fig7",
-           "render_fig8", "render_smoke", "render_swarm", "render_eval_curves", "render_failures", "training_budget",
+           "render_fig8", "render_smoke", "render_swarm", "render_eval_curves", "render_failures", "fly_failures",
+           "figure_jobs", "figure_job", "finish_figure", "training_budget",
            "update_results_md", "convergence_episode", "smooth", "read_metrics", "read_evals", "first_reaching",
            "machine", "ORDER", "COLOURS", "PAPER_TABLE3", "PAPER_FIG8_40", "PAPER_CONVERGENCE"]
 
@@ -110,7 +111,9 @@ def render_table2(exp: Experiment, train, evals, out: Path) -> str:
 
 
 # ----------------------------------------------------------------------------- evaluations
-def render_table3(exp: Experiment, train, evals, out: Path) -> str:
+def render_table3(exp: Experiment, train, evals, out: Path, drawn: dict[str, Any] | None = None) -> str:
+    """Table 3's section; ``drawn``: what :func:`figure_jobs`' jobs drew already ({"failures": the failure
+    gallery's (path, method) or None}), else the gallery is drawn here."""
     (setting, methods), = group_evals(evals).items()
     rows = {m: pooled(rs) for m, rs in methods.items()}
     oracle_sr = rows.get("oracle", {}).get("success_rate")
@@ -121,7 +124,7 @@ def render_table3(exp: Experiment, train, evals, out: Path) -> str:
     tables.write_csv(out / "table3.csv", [{"method": m, **{k: v for k, v in rows[m].items() if not k.endswith("_ci")}}
                                           for m in order(rows)])
     ev = exp.evaluate
-    gallery = render_failures(methods, out)
+    gallery = drawn["failures"] if drawn and "failures" in drawn else render_failures(methods, out)
     protocol = (f"\n\nProtocol: `{ev.scenario}`, {ev.mode} mode (collisions counted, the episode goes on; target "
                 f"covered from frame 100), {ev.episodes} episodes per model and seed, evaluation seed {ev.seed}. "
                 "Learned methods pool every training seed's episodes. Paper (Table 3): Layered-RQN SR 0.88 with "
@@ -167,24 +170,28 @@ def render_eval_curves(train, path: Path, mark: float = 0.8) -> str:
             f"\n\n![curves](results/{path.name})\n\n" + "\n".join(lines) + "\n")
 
 
-def _refly(res: dict, seed: int, stop_after_hit: int | None = None, draw_from: int = 0) -> dict:
+def _refly(res: dict, seed: int, stop_after_hit: int | None = None, draw_from: int = 0, keep_last: int = 0) -> dict:
     """Re-fly episode ``seed`` of an evaluation result's job, drawn with its rangefinder rays: {"frames" (None
     before ``draw_from``), "centres" (the UAV's, per frame), "hit" (the first collision's frame, or None), "size"
-    (the airspace's)}. ``stop_after_hit``: stop that many frames after the first collision."""
+    (the airspace's), "sketches" ({frame: a call that draws it (the env's ``sketch``)} for the last ``keep_last``
+    frames)}. ``stop_after_hit``: stop that many frames after the first collision."""
     from uavnav.eval.runner import fly_rendered, rendered_env
 
     job = res["job"]
     env = rendered_env(job["scenario"], job["mode"], show_rays=True, **job["overrides"])
     scen = env.unwrapped.scenario
     frames, centres, hit = [], [], None
+    kept: deque = deque(maxlen=keep_last)
     for t, step in enumerate(fly_rendered(env, _policy_of(job, scen), seed, draw_from=draw_from)):
         frames.append(step.image)
         centres.append(env.unwrapped.snapshot()["uav_pos"])
+        if keep_last:
+            kept.append((t, env.unwrapped.sketch()))
         if step.info.get("collision") and hit is None:
             hit = t
         if stop_after_hit is not None and hit is not None and t >= hit + stop_after_hit:
             break
-    return {"frames": frames, "centres": centres, "hit": hit, "size": scen.size}
+    return {"frames": frames, "centres": centres, "hit": hit, "size": scen.size, "sketches": dict(kept)}
 
 
 _POLICIES: dict[str, Any] = {}
@@ -203,29 +210,84 @@ def _policy_of(job: dict, scen: Any) -> Any:
 
 def render_failures(methods: dict[str, list[dict]], out: Path, worst: int = 3) -> tuple[Path, str] | None:
     """Re-fly the worst episodes of the best-ranked learned method (else a planner on the sensors, else any) and
-    draw them.
+    draw them (:func:`fly_failures`); (the gallery's path, the method), or None where no episode failed."""
+    name = showcase(methods)
+    flown = fly_failures(name, first_seed(methods[name]), out, worst)
+    if flown is None:
+        return None
+    figures.draw_tiles(out / GALLERY, *flown)
+    return out / GALLERY, name
+
+
+GALLERY = "table3_failures.png"
+"""The failure gallery's file name (and ``table3_worst.gif``, the worst episode's animation)."""
+
+
+def fly_failures(name: str, res: dict, out: Path, worst: int = 3) -> tuple[list, str] | None:
+    """Re-fly the worst episodes of evaluation result ``res`` (method ``name``), write the worst one's GIF into
+    ``out`` and return the gallery's tiles and title (:func:`uavnav.experiments.figures.draw_tiles` draws them),
+    or None where no episode failed.
 
     Worst = not successful, most collisions first. For each: three frames, 4 and 1 frames before the
     first collision (or the last frame) and at it, with rangefinder rays; plus a GIF of the worst one.
     """
     from uavnav.sim.render import save_animation
 
-    name = showcase(methods)
-    res = first_seed(methods[name])
     bad = sorted([e for e in res["episodes"] if not e["success"]], key=lambda e: (-e["collisions"], e["episode"]))
     if not bad:
         return None
     panels = []
-    for i, e in enumerate(bad[:worst]):
-        flown = _refly(res, e["seed"], stop_after_hit=3, draw_from=0 if i == 0 else 10**9)   # the first: a GIF
+    after = 3                                     # frames flown after the first collision
+    for i, e in enumerate(bad[:worst]):           # the first is drawn whole (the GIF); of the others, the panels
+        flown = _refly(res, e["seed"], stop_after_hit=after, draw_from=0 if i == 0 else 10**9,
+                       keep_last=0 if i == 0 else after + max(figures.GALLERY_OFFSETS) + 1)
         event = flown["hit"] if flown["hit"] is not None else len(flown["frames"]) - 1
-        if i > 0:           # the panels need the last frames only: fly it again, drawing those
-            flown = _refly(res, e["seed"], stop_after_hit=3, draw_from=event - max(figures.GALLERY_OFFSETS))
+        for f in sorted({max(event - o, 0) for o in figures.GALLERY_OFFSETS}):
+            if flown["frames"][f] is None:        # within the last frames kept: the event is at most `after` back
+                flown["frames"][f] = flown["sketches"][f]()
         panels.append(dict(flown, episode=e, event=event))
-    path = out / "table3_failures.png"
-    figures.failure_gallery(path, panels, f"Failure gallery: {name}, worst episodes")
     save_animation(panels[0]["frames"], out / "table3_worst.gif", fps=10)
-    return path, name
+    return figures.gallery_tiles(panels), f"Failure gallery: {name}, worst episodes"
+
+
+def figure_jobs(exp: Experiment, evals: list[dict], out: Path) -> list[tuple[dict, list[int]]]:
+    """The figures of ``exp`` that a pool worker can fly beside its other evaluations, as jobs (kind "figure", run
+    by :func:`figure_job`, finished by :func:`finish_figure`), each with the indices in ``evals`` of the evaluation
+    jobs it reads: Table 3's failure gallery (the evaluation :func:`render_failures` would re-fly); none for the
+    other experiments."""
+    if exp.name != "table3":
+        return []
+    settings = group_evals((j, {"job": j}) for j in evals)      # as render_table3 groups their results
+    if len(settings) != 1:
+        return []
+    (_, methods), = settings.items()
+    name = showcase(methods)
+    chosen = first_seed(methods[name])["job"]
+    i = next(k for k, j in enumerate(evals) if j is chosen)
+    return [({"kind": "figure", "figure": "failures", "eval": chosen["result"], "method": name, "out": str(out),
+              "label": f"failure gallery of {name}"}, [i])]
+
+
+def figure_job(job: dict) -> dict[str, Any]:
+    """A :func:`figure_jobs` job's work in a pool worker (the re-flights, the GIF): {"figure", "method", "path"
+    (None: nothing to draw), "tiles", "title"} for :func:`finish_figure`."""
+    if job["figure"] != "failures":
+        raise ValueError(f"figure={job['figure']!r} is not allowed; choose failures")
+    res = json.loads(Path(job["eval"]).read_text())
+    flown = fly_failures(job["method"], res, Path(job["out"]))
+    out = {"figure": "failures", "method": job["method"], "path": None}
+    if flown is not None:
+        out.update(path=str(Path(job["out"]) / GALLERY), tiles=flown[0], title=flown[1])
+    return out
+
+
+def finish_figure(res: dict[str, Any]) -> tuple[Path, str] | None:
+    """Draw what a figure job returned (in the process that runs the report, whose matplotlib is loaded): the
+    figure's (path, method) as the renderer takes it (``drawn``), or None where there was nothing to draw."""
+    if res["path"] is None:
+        return None
+    figures.draw_tiles(Path(res["path"]), res["tiles"], res["title"])
+    return Path(res["path"]), res["method"]
 
 
 def render_fig7(exp: Experiment, train, evals, out: Path) -> str:

@@ -9,7 +9,9 @@ from __future__ import annotations
 import os
 import shutil
 import sys
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -42,9 +44,12 @@ def default_paths(quick: bool = False, runs: str | Path | None = None, out: str 
 
 
 def execute(jobs: list[dict], executor: str = "local", workers: int = 2, ray_address: str | None = None,
-            what: str = "jobs", progress: bool = True) -> list[tuple[dict, dict]]:
+            what: str = "jobs", progress: bool = True, needs: dict[int, list[int]] | None = None,
+            on_result: Callable[[dict, dict], None] | None = None) -> list[tuple[dict, dict]]:
     """Run ``jobs`` (those done are reused) and return (job, result) pairs in the jobs' order; ``progress``: a
-    progress bar on stderr. Failed jobs: :class:`uavnav.experiments.executors.JobsFailed` once all have ended."""
+    progress bar on stderr; ``needs``: which jobs wait for which (:func:`uavnav.experiments.executors.run_local`);
+    ``on_result``: called with each (job, result) as it finishes. Failed jobs:
+    :class:`uavnav.experiments.executors.JobsFailed` once all have ended."""
     from uavnav.experiments.executors import run
 
     out: list[tuple[dict, dict]] = []
@@ -55,8 +60,10 @@ def execute(jobs: list[dict], executor: str = "local", workers: int = 2, ray_add
         from tqdm import tqdm
 
         bar = tqdm(total=len(jobs), desc=what, unit="job", file=sys.stderr, dynamic_ncols=True)
-    for job, res in run(jobs, executor, workers, ray_address):
+    for job, res in run(jobs, executor, workers, ray_address, needs):
         out.append((job, res))
+        if on_result is not None:
+            on_result(job, res)
         if bar is not None:
             bar.set_postfix_str(job.get("label", ""))
             bar.update(1)
@@ -76,7 +83,7 @@ def reproduce(name: str, *, executor: str = "local", workers: int = 2, ray_addre
     written, one a line."""
     from uavnav.experiments import spec
     from uavnav.experiments.jobs import is_done, plan
-    from uavnav.experiments.report import RENDERERS, update_results_md
+    from uavnav.experiments.report import RENDERERS, figure_jobs, update_results_md
 
     runs_p, out_p, results_p = default_paths(quick, runs, out, results)
     if ray_address and executor != "ray":
@@ -89,11 +96,13 @@ def reproduce(name: str, *, executor: str = "local", workers: int = 2, ray_addre
     exp = spec.load(name, quick=quick)
     trains, evals = plan(exp, runs_p)
     reused = sum(is_done(j) for j in trains + evals)
-    kw = dict(executor=executor, workers=workers, ray_address=ray_address, progress=progress)
-    train_res = execute(trains, what=f"{exp.name}: training", **kw)
-    eval_res = execute(evals, what=f"{exp.name}: evaluating", **kw)
+    figs = figure_jobs(exp, evals, out_p) if executor == "local" else []
+    if executor == "local" and (figs or reused < len(trains) + len(evals)):
+        _start_pool(workers)
     out_p.mkdir(parents=True, exist_ok=True)
-    body = RENDERERS[exp.name](exp, train_res, eval_res, out_p)
+    kw = dict(executor=executor, workers=workers, ray_address=ray_address, progress=progress)
+    train_res, eval_res, drawn = _run_grid(exp.name, trains, evals, figs, kw)
+    body = RENDERERS[exp.name](exp, train_res, eval_res, out_p, **({"drawn": drawn} if figs else {}))
     rel = os.path.relpath(out_p, results_p.parent)
     body = body.replace("(results/", f"({rel}/")
     command = f"uavnav reproduce {name}" + (" --quick" if quick else "")
@@ -103,6 +112,53 @@ def reproduce(name: str, *, executor: str = "local", workers: int = 2, ray_addre
                "jobs_reused": reused, "wall_s": round(time.perf_counter() - t0, 1), "files": files,
                "results_md": str(results_p), "section": body}
     return summary
+
+
+def _start_pool(workers: int) -> None:
+    """Start the local pool's workers now, and load matplotlib here while they import PyTorch (seconds, on the other
+    cores): the report draws with it once they are done."""
+    from uavnav.experiments.executors import warm_pool
+    from uavnav.experiments.figures import pyplot
+
+    warm_pool(workers)
+    pyplot()
+
+
+def _run_grid(name: str, trains: list[dict], evals: list[dict], figs: list[tuple[dict, list[int]]],
+              kw: dict[str, Any]) -> tuple[list, list, dict[str, Any]]:
+    """Run an experiment's training, evaluation and figure jobs as one batch, each evaluation as soon as the model
+    it flies is trained and each figure as soon as the evaluations it reads are done: (training results, evaluation
+    results, {figure: what its job drew} as :func:`uavnav.experiments.report.render_table3` takes it)."""
+    from uavnav.experiments.jobs import needs
+    from uavnav.experiments.report import finish_figure
+
+    after = needs(trains, evals)
+    first = len(trains) + len(evals)
+    after.update({first + k: [len(trains) + i for i in ix] for k, (_, ix) in enumerate(figs)})
+    drawn: dict[str, Any] = {}
+    drawing: list[threading.Thread] = []
+    errors: list[BaseException] = []
+
+    def finish(res: dict) -> None:
+        try:
+            drawn[res["figure"]] = finish_figure(res)
+        except BaseException as e:  # noqa: BLE001 - raised below, in the calling thread
+            errors.append(e)
+
+    def on_result(job: dict, res: dict) -> None:     # draw it beside the jobs still running
+        if job["kind"] == "figure":
+            drawing.append(threading.Thread(target=finish, args=(res,), name=f"draw {job['label']}"))
+            drawing[-1].start()
+
+    try:
+        done = execute(trains + evals + [f for f, _ in figs], what=f"{name}: jobs", needs=after,
+                       on_result=on_result, **kw)
+    finally:
+        for t in drawing:
+            t.join()
+    if errors:
+        raise errors[0]
+    return done[:len(trains)], done[len(trains):first], drawn
 
 
 def shipped_seed(experiment: str, algo: str, seeds: Any) -> int:

@@ -1,0 +1,129 @@
+"""How `uavnav reproduce` runs an experiment's jobs: one batch in which each job starts once the jobs it reads have
+finished (the longest chain first), pool workers forked with PyTorch loaded, and the failure gallery flown in a
+worker while the other jobs run, drawn exactly as the report draws it itself."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uavnav.experiments import executors, jobs, report, spec
+from uavnav.experiments.results import first_seed, group_evals, showcase
+
+
+def _planners(tmp_path: Path, policies=("greedy", "apf", "vo"), episodes: int = 3) -> list[dict]:
+    exp = spec.parse({"name": "table3", "title": "t", "evaluate": {"scenario": "mixed", "episodes": episodes,
+                                                                  "seed": 0, "policies": list(policies)}})
+    return jobs.plan(exp, tmp_path)[1]
+
+
+def test_the_longest_chain_starts_first_and_a_job_waits_for_what_it_needs(tmp_path):
+    x, y, z = _planners(tmp_path)
+    ran = [j["algo"] for j, _ in executors.run([x, y, z], "local", workers=1, needs={2: [1]})]
+    assert ran == ["apf", "greedy", "vo"]           # y heads the chain y -> z; then the order given
+    assert executors._order([x, y, z], {2: [1]}) == [1, 2, 1]
+    assert executors._order([x, y, z], {2: [1], 1: [0]}) == [3, 2, 1]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_job_whose_need_failed_does_not_run(tmp_path, workers):
+    x, y, z = _planners(tmp_path)
+    y["policy"] = "no-such-planner"                 # this one raises; z reads it
+    got = []
+    with pytest.raises(executors.JobsFailed, match="2 job") as e:
+        for j, _ in executors.run([x, y, z], "local", workers=workers, needs={2: [1]}):
+            got.append(j["algo"])
+    assert got == ["greedy"] and jobs.is_done(x) and not jobs.is_done(z)
+    assert any(j is z and "needs eval apf" in err for j, err in e.value.failures)
+
+
+def test_needs_naming_a_missing_job_or_a_cycle_is_refused(tmp_path):
+    x, y, _ = _planners(tmp_path)
+    with pytest.raises(ValueError, match="outside"):
+        list(executors.run([x, y], "local", workers=1, needs={1: [5]}))
+    with pytest.raises(ValueError, match="itself"):
+        list(executors.run([x, y], "local", workers=1, needs={1: [0], 0: [1]}))
+
+
+def test_rounds_run_every_job_after_the_jobs_it_needs():
+    seen: list[list[str]] = []
+
+    def run_part(part):
+        seen.append([j["label"] for j in part])
+        return iter([(j, {}) for j in part])
+
+    js = [{"label": c} for c in "abcd"]
+    out = list(executors._rounds(js, {0: [2], 2: [3]}, run_part))
+    assert seen == [["b", "d"], ["c"], ["a"]] and len(out) == 4
+
+
+def test_each_evaluation_needs_the_training_of_the_model_it_flies(tmp_path):
+    trains, evals = jobs.plan(spec.load("table3"), tmp_path)
+    after = jobs.needs(trains, evals)
+    for k, e in enumerate(evals):
+        if e["model"] is None:                      # a planner needs nothing
+            assert len(trains) + k not in after
+        else:
+            (i,), = [after[len(trains) + k]]
+            assert e["model"] == str(Path(trains[i]["dir"]) / "model") and e["algo"] == trains[i]["algo"]
+
+
+def test_the_figure_job_reads_the_evaluation_the_gallery_reflies(tmp_path):
+    trains, evals = jobs.plan(spec.load("table3"), tmp_path)
+    (job, (i,)), = report.figure_jobs(spec.load("table3"), evals, tmp_path)
+    fake = [(e, {"job": e}) for e in evals]         # results as render_table3 groups them
+    (_, methods), = group_evals(fake).items()
+    chosen = first_seed(methods[showcase(methods)])["job"]
+    assert evals[i] is chosen and job["eval"] == chosen["result"] and job["method"] == "layered-rqn"
+    assert chosen["train_seed"] == 0 and not jobs.is_done(job)
+    assert report.figure_jobs(spec.load("fig7"), evals, tmp_path) == []
+
+
+def test_pool_workers_start_with_pytorch_loaded():
+    pytest.importorskip("torch")
+    from uavnav.experiments import worker
+
+    executors.warm_pool(2)
+    if "forkserver" in executors.mp.get_all_start_methods():
+        assert executors._context().get_start_method() == "forkserver"
+    loaded = executors._pool(2).submit(worker.ready).result()
+    assert {"torch", "torch._dynamo", "uavnav.experiments.jobs"} <= set(loaded)
+
+
+def test_the_gallery_drawn_in_the_pool_is_the_one_drawn_here(tmp_path):
+    """The pool's batch (figure job in a worker, its picture drawn by the report's process) writes the files and the
+    section that the renderer writes drawing the gallery itself."""
+    from uavnav import api
+
+    exp = tmp_path / "table3.toml"
+    exp.write_text('name = "table3"\ntitle = "T"\n\n[evaluate]\nscenario = "mixed"\nmode = "validation"\n'
+                   'episodes = 4\nseed = 0\npolicies = ["greedy", "apf"]\n')
+    pool = api.reproduce(str(exp), runs=tmp_path / "runs", out=tmp_path / "pool", results=tmp_path / "a.md",
+                         workers=2, progress=False)
+    assert "Failure gallery" in pool["section"]    # the planners fail some of these episodes
+    evals = [json.loads(p.read_text()) for p in sorted((tmp_path / "runs" / "eval").glob("*.json"))]
+    here = report.render_table3(spec.load(str(exp)), [], [(r["job"], r) for r in evals], tmp_path / "here")
+    for name in ("table3_failures.png", "table3_worst.gif", "table3.csv"):
+        assert (tmp_path / "pool" / name).read_bytes() == (tmp_path / "here" / name).read_bytes(), name
+    assert pool["section"] == here.replace("(results/", "(pool/")
+
+
+def test_a_sketch_draws_the_frame_it_was_taken_at():
+    from uavnav.eval.runner import fly_rendered, rendered_env
+    from uavnav.planners import make_planner
+
+    env = rendered_env("mixed", "validation")
+    g = make_planner("greedy", env.unwrapped.scenario)
+    drawn, sketches = [], []
+    for t, step in enumerate(fly_rendered(env, g, 3)):
+        drawn.append(step.image)
+        sketches.append(env.unwrapped.sketch())
+        if t == 30:
+            break
+    assert len(drawn) == 31                         # the episode lasts longer than that
+    for t in (0, 12, 30):                           # drawn long after the env moved on
+        assert np.array_equal(sketches[t](), drawn[t])
+    assert not np.array_equal(sketches[12](), drawn[30])
