@@ -1,7 +1,8 @@
 """This checkout against another one, timed one after the other in one run: an evaluation and `reproduce --quick`.
 
     git worktree add /tmp/base 98a34ee
-    .venv/bin/python research/vs_checkout.py /tmp/base [--repeats 3] [--episodes 60] [--reproduce] [--out runs.json]
+    .venv/bin/python research/vs_checkout.py /tmp/base [--repeats 3] [--episodes 60]
+        [--reproduce [--reproduce-repeats 3]] [--out runs.json]
 
 Each command runs in a fresh process with ``PYTHONPATH`` set to the checkout's ``src`` (so the same venv imports
 that checkout's uavnav), the two checkouts alternating, ``--repeats`` times:
@@ -12,7 +13,8 @@ that checkout's uavnav), the two checkouts alternating, ``--repeats`` times:
   shipped model (S: its training scenario, the name's last part), once per checkout: whether both fly the same
   episodes (every figure of the summary but the clocks);
 - with ``--reproduce``: ``uavnav reproduce table3 --quick --runs R --out O --results F`` from an empty ``R``
-  (once per checkout: minutes), its wall time.
+  (``--reproduce-repeats`` times per checkout, default once, the checkouts alternating), its wall time (the
+  median; every run under ``reproduce_runs``).
 
 Prints the medians, the ratios (other / this) and whether both evaluations flew alike (the same success rate
 and mean path length), then one JSON object with every run.
@@ -80,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=60, help="episodes of each evaluation (default 60)")
     ap.add_argument("--models", type=int, default=0, metavar="E", help="also fly every shipped model E episodes")
     ap.add_argument("--reproduce", action="store_true", help="also time reproduce table3 --quick once per checkout")
+    ap.add_argument("--reproduce-repeats", type=int, default=1, metavar="R",
+                    help="with --reproduce: this many runs per checkout, alternating (default 1)")
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON to this file")
     a = ap.parse_args(argv)
     sides = {"this": ROOT, "other": a.other.resolve()}
@@ -95,8 +99,12 @@ def main(argv: list[str] | None = None) -> int:
         for m, r in res["models"].items():
             print(f"{m}: same episodes {r['same']} (SR {r['success_rate']} / {r['other_success_rate']})")
     if a.reproduce:
-        for side, path in sides.items():
-            res["reproduce"][side] = _reproduce(path)
+        runs: dict[str, list[float]] = {side: [] for side in sides}
+        for _ in range(a.reproduce_repeats):
+            for side, path in sides.items():
+                runs[side].append(_reproduce(path))
+        res["reproduce"] = {side: median(r) for side, r in runs.items()}
+        res["reproduce_runs"] = runs
     med = {side: {k: median(r[k] for r in runs) for k in ("wall_s", "process_s")}
            for side, runs in res["evaluate"].items()}
     res["median"] = med
@@ -111,8 +119,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{med['other']['wall_s']} s: {res['evaluate_ratio']}x (whole process {res['evaluate_process_ratio']}x); "
           f"same episodes: {res['same_episodes']}")
     if a.reproduce:
-        print(f"reproduce table3 --quick: this {res['reproduce']['this']} s, other {res['reproduce']['other']} s: "
-              f"{res['reproduce_ratio']}x")
+        print(f"reproduce table3 --quick (median of {a.reproduce_repeats}): this {res['reproduce']['this']} s, "
+              f"other {res['reproduce']['other']} s: {res['reproduce_ratio']}x")
     if a.out:
         a.out.write_text(json.dumps(res, indent=1))
     print(json.dumps(res))
