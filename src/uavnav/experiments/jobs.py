@@ -177,7 +177,8 @@ def _train(job: dict) -> dict:
         try:
             summary = train(algo, job["scenario"], job["episodes"], d, seed=job["seed"], config=job.get("config"),
                             resume=resume, num_envs=job.get("num_envs") or None, eval_every=eval_every,
-                            evaluate=evaluate, progress=False, log=note, **_swarm_keywords(job))
+                            evaluate=evaluate, progress=False, log=note, **_swarm_keywords(job),
+                            **({} if algo in PEER_ALGOS else {"learner": "inline"}))   # the other jobs use the cores
         except Exception as e:
             note(f"error: {type(e).__name__}: {e}")
             raise RuntimeError(f"{job['label']}: training {algo} failed ({type(e).__name__}: {e}); "
