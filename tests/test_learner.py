@@ -112,3 +112,38 @@ def test_a_bad_learner_mode_is_refused_before_anything_is_written(tmp_path):
     agent = agents.make_agent("dqn", "convergence", CASES["dqn"][1], seed=0)
     assert L.make_learner(agent, "inline").mode == "inline"
     assert L.make_learner(agent, "auto").mode == "process"      # this test process has a spare core
+
+
+def test_the_arena_carries_nested_plans_and_refuses_what_does_not_fit():
+    step = agents.base.Step("m", {"b": {"x": np.arange(12, dtype=np.float32).reshape(3, 4), "k": 3},
+                                  "l": [np.ones(5, bool), "s"]}, slots=np.array([4, 2]))
+    arena = L._Arena(1 << 12)
+    packed = arena.pack([step])
+    back = arena.unpack(packed)[0]
+    assert isinstance(back, agents.base.Step) and back.method == "m" and back.args["b"]["k"] == 3
+    np.testing.assert_array_equal(back.args["b"]["x"], step.args["b"]["x"])
+    assert back.args["l"][0].dtype == bool and back.args["l"][1] == "s"
+    np.testing.assert_array_equal(back.slots, [4, 2])
+    assert L._Arena(64).pack([step]) is None                    # too big: the learner gets it pickled
+
+
+def test_a_plan_too_big_for_the_arena_goes_pickled_and_gives_the_same_update():
+    runs = []
+    for small in (False, True):
+        agent = agents.make_agent("dqn", "convergence", CASES["dqn"][1], seed=0)
+        agent.replay.add({"x": np.random.default_rng(0).random((64, agent.in_dim), dtype=np.float32),
+                          "a": np.zeros(64, np.int64), "r": np.ones(64, np.float32),
+                          "x2": np.zeros((64, agent.in_dim), np.float32), "done": np.zeros(64, np.float32)})
+        lrn = L.make_learner(agent, "process")
+        try:
+            lrn.submit(agent.plan_update(np.zeros(4, bool)))
+            lrn.collect()
+            if small:
+                lrn.arena = L._Arena(64)
+            lrn.submit(agent.plan_update(np.zeros(4, bool)))
+            stats = lrn.collect()
+        finally:
+            lrn.close()
+        runs.append((stats, [p.detach().clone() for p in agent.q.parameters()]))
+    assert runs[0][0] == runs[1][0]
+    assert all(np.array_equal(a, b) for a, b in zip(runs[0][1], runs[1][1]))

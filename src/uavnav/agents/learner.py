@@ -45,6 +45,19 @@ class _Slot:
     dtype: str
 
 
+def _tree_map(obj: Any, fn: Any, leaf: type) -> Any:
+    """``obj`` (dicts, lists and dataclasses of ...) rebuilt with every ``leaf`` in it replaced by ``fn(leaf)``."""
+    if isinstance(obj, leaf):
+        return fn(obj)
+    if isinstance(obj, dict):
+        return {k: _tree_map(v, fn, leaf) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_tree_map(v, fn, leaf) for v in obj]
+    if hasattr(obj, "__dataclass_fields__"):
+        return type(obj)(**{k: _tree_map(getattr(obj, k), fn, leaf) for k in obj.__dataclass_fields__})
+    return obj
+
+
 class _Arena:
     """An anonymous shared memory map (made before the fork, so both processes map it) that carries the plans'
     arrays to the learner process without pickling them: :meth:`pack` copies them in and leaves :class:`_Slot`
@@ -53,57 +66,39 @@ class _Arena:
     def __init__(self, size: int) -> None:
         self.size = size
         self.buf = mmap.mmap(-1, size)
+        self.at = 0
 
     def pack(self, obj: Any) -> Any | None:
         """``obj`` with its arrays copied in and replaced by slots; None where they do not fit."""
         self.at = 0
         try:
-            return self._pack(obj)
+            return _tree_map(obj, self._put, np.ndarray)
         except MemoryError:
             return None
 
-    def _pack(self, obj: Any) -> Any:
-        if isinstance(obj, np.ndarray):
-            a = np.ascontiguousarray(obj)
-            start = -(-self.at // 64) * 64
-            if start + a.nbytes > self.size:
-                raise MemoryError
-            np.frombuffer(self.buf, dtype=np.uint8, count=a.nbytes, offset=start)[:] = a.reshape(-1).view(np.uint8)
-            self.at = start + a.nbytes
-            return _Slot(start, a.shape, a.dtype.str)
-        if isinstance(obj, dict):
-            return {k: self._pack(v) for k, v in obj.items()}
-        if isinstance(obj, list):
-            return [self._pack(v) for v in obj]
-        if hasattr(obj, "__dataclass_fields__"):
-            return type(obj)(**{k: self._pack(getattr(obj, k)) for k in obj.__dataclass_fields__})
-        return obj
+    def _put(self, obj: np.ndarray) -> _Slot:
+        a = np.ascontiguousarray(obj)
+        start = -(-self.at // 64) * 64
+        if start + a.nbytes > self.size:
+            raise MemoryError
+        np.frombuffer(self.buf, dtype=np.uint8, count=a.nbytes, offset=start)[:] = a.reshape(-1).view(np.uint8)
+        self.at = start + a.nbytes
+        return _Slot(start, a.shape, a.dtype.str)
 
     def unpack(self, obj: Any) -> Any:
         """The inverse of :meth:`pack`: arrays that are views of the arena (valid until the next plan)."""
-        if isinstance(obj, _Slot):
-            n = int(np.prod(obj.shape, dtype=np.int64))
-            return np.frombuffer(self.buf, dtype=np.dtype(obj.dtype), count=n, offset=obj.offset).reshape(obj.shape)
-        if isinstance(obj, dict):
-            return {k: self.unpack(v) for k, v in obj.items()}
-        if isinstance(obj, list):
-            return [self.unpack(v) for v in obj]
-        if hasattr(obj, "__dataclass_fields__"):
-            return type(obj)(**{k: self.unpack(getattr(obj, k)) for k in obj.__dataclass_fields__})
-        return obj
+        return _tree_map(obj, self._view, _Slot)
+
+    def _view(self, slot: _Slot) -> np.ndarray:
+        n = int(np.prod(slot.shape, dtype=np.int64))
+        return np.frombuffer(self.buf, dtype=np.dtype(slot.dtype), count=n, offset=slot.offset).reshape(slot.shape)
 
 
 def _nbytes(obj: Any) -> int:
     """The bytes of the arrays in ``obj`` (each rounded up to the arena's 64-byte alignment)."""
-    if isinstance(obj, np.ndarray):
-        return -(-obj.nbytes // 64) * 64
-    if isinstance(obj, dict):
-        return sum(_nbytes(v) for v in obj.values())
-    if isinstance(obj, list):
-        return sum(_nbytes(v) for v in obj)
-    if hasattr(obj, "__dataclass_fields__"):
-        return sum(_nbytes(getattr(obj, k)) for k in obj.__dataclass_fields__)
-    return 0
+    sizes: list[int] = []
+    _tree_map(obj, lambda a: sizes.append(-(-a.nbytes // 64) * 64), np.ndarray)
+    return sum(sizes)
 
 
 def process_usable() -> bool:
