@@ -11,7 +11,7 @@ that checkout's uavnav), the two checkouts alternating, ``--repeats`` times:
   evaluation's own ``wall_s`` (from the first reset to the last episode's end) and the process's wall time;
 - with ``--models E``: ``uavnav evaluate --model models/M --scenario S --episodes E --seed 0 --json`` for every
   shipped model (S: its training scenario, the name's last part), once per checkout: whether both fly the same
-  episodes (every figure of the summary but the clocks);
+  episodes (every figure both summaries report, but the clocks);
 - with ``--reproduce``: ``uavnav reproduce table3 --quick --runs R --out O --results F`` from an empty ``R``
   (``--reproduce-repeats`` times per checkout, default once, the checkouts alternating), its wall time (the
   median; every run under ``reproduce_runs``).
@@ -68,6 +68,14 @@ def _models(checkout: Path, episodes: int) -> dict[str, dict]:
     return out
 
 
+def _same(this: dict, other: dict) -> dict:
+    """Whether two summaries of one model's evaluation agree on every figure both report (a key only one checkout
+    reports, such as a newer summary's ``uses_shared``, is listed, not compared)."""
+    both = sorted(set(this) & set(other))
+    return {"same": all(this[k] == other[k] for k in both), "success_rate": this["success_rate"],
+            "other_success_rate": other["success_rate"], "only_one": sorted(set(this) ^ set(other))}
+
+
 def _reproduce(checkout: Path) -> float:
     with tempfile.TemporaryDirectory() as d:
         wall, _ = _run(checkout, ["reproduce", "table3", "--quick", "--runs", f"{d}/runs", "--out", f"{d}/fig",
@@ -94,8 +102,7 @@ def main(argv: list[str] | None = None) -> int:
             res["evaluate"][side].append(_evaluate(path, a.episodes))
     if a.models:
         flown = {side: _models(path, a.models) for side, path in sides.items()}
-        res["models"] = {m: {"same": flown["this"][m] == flown["other"][m], "success_rate": flown["this"][m][
-            "success_rate"], "other_success_rate": flown["other"][m]["success_rate"]} for m in flown["this"]}
+        res["models"] = {m: _same(flown["this"][m], flown["other"][m]) for m in flown["this"]}
         for m, r in res["models"].items():
             print(f"{m}: same episodes {r['same']} (SR {r['success_rate']} / {r['other_success_rate']})")
     if a.reproduce:
