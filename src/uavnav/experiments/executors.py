@@ -199,7 +199,8 @@ def _value(res: dict) -> dict:
 def _context() -> mp.context.BaseContext:
     """The workers' start method: a fork server where the platform has one (its preload,
     :mod:`uavnav.experiments.worker`, imports PyTorch and the job modules once, and each worker forks from it
-    with them loaded), else spawn (each worker imports them itself)."""
+    with them loaded; the workers see this process's environment variables as they were when it started), else
+    spawn (each worker imports them itself)."""
     if "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
