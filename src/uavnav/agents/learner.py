@@ -15,7 +15,7 @@ follow that one schedule and give the same weights bit for bit; they differ only
   default agents are most of a training step's time (``python research/train_profile.py``), so on 2 cores the
   loop's other work mostly hides behind them.
 
-``auto`` (the default) is ``process`` where a spare core and ``fork`` exist and this is not already a worker of a
+``auto`` (the default) is ``process`` on Linux where a spare core exists and this is not already a worker of a
 process pool (whose siblings use the other cores), else ``inline``. Between vector steps nothing is in flight, so
 a checkpoint, an evaluation or Ctrl-C always sees a finished update.
 """
@@ -26,6 +26,7 @@ import mmap
 import multiprocessing
 import os
 import signal
+import sys
 import traceback
 from dataclasses import dataclass
 from typing import Any
@@ -102,9 +103,10 @@ def _nbytes(obj: Any) -> int:
 
 
 def process_usable() -> bool:
-    """Whether ``auto`` picks a learner process: ``fork`` exists, this process may use at least 2 CPUs, and it is
-    not a multiprocessing child (a pool worker, whose siblings use the other cores)."""
-    if "fork" not in multiprocessing.get_all_start_methods():
+    """Whether ``auto`` picks a learner process: on Linux (where ``fork`` is safe with PyTorch's libraries; elsewhere
+    ``process`` must be asked for), this process may use at least 2 CPUs, and it is not a multiprocessing child (a
+    pool worker, whose siblings use the other cores)."""
+    if not sys.platform.startswith("linux") or "fork" not in multiprocessing.get_all_start_methods():
         return False
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return cpus >= 2 and multiprocessing.parent_process() is None and not multiprocessing.current_process().daemon
