@@ -45,7 +45,7 @@ def register(sub: Any, bench_sub: Any) -> None:
                         "model's track front end fuses")
     p.add_argument("--learner", choices=LEARNERS, default="auto",
                    help="where the gradient steps run: in a learner process beside the loop (process), in the loop "
-                        "(inline), or auto (process where a spare CPU core exists); the same run bit for bit")
+                        "(inline), or auto (process on Linux where a spare CPU core exists); the same run bit for bit")
     p.add_argument("--tensorboard", action="store_true", help="write TensorBoard scalars to DIR/tb/")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
