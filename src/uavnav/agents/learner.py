@@ -22,6 +22,7 @@ a checkpoint, an evaluation or Ctrl-C always sees a finished update.
 
 from __future__ import annotations
 
+import gc
 import mmap
 import multiprocessing
 import os
@@ -270,6 +271,10 @@ def _serve(agent: Any, conn: Any, other_end: Any, shared: list, arena: _Arena, t
     signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C is the loop's: it ends the run between steps
     other_end.close()                                 # so that a parent that dies ends recv() with EOFError
     torch.set_num_threads(threads)
+    # The plans carry their batches: this copy of the replay is not read here. Freed, its pages are not kept alive
+    # (and so not copied) while the loop's process writes its own replay on.
+    agent.replay = None
+    gc.collect()
     params = [p for net in agent.trained_networks().values() for p in net.parameters()]
     for p, s in zip(params, shared):
         p.data = s
