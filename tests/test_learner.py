@@ -147,3 +147,15 @@ def test_a_plan_too_big_for_the_arena_goes_pickled_and_gives_the_same_update():
         runs.append((stats, [p.detach().clone() for p in agent.q.parameters()]))
     assert runs[0][0] == runs[1][0]
     assert all(np.array_equal(a, b) for a, b in zip(runs[0][1], runs[1][1]))
+
+
+def test_closing_with_a_plan_in_flight_takes_its_answer_first():
+    agent = agents.make_agent("dqn", "convergence", CASES["dqn"][1], seed=0)
+    agent.replay.add({"x": np.random.default_rng(0).random((64, agent.in_dim), dtype=np.float32),
+                      "a": np.zeros(64, np.int64), "r": np.ones(64, np.float32),
+                      "x2": np.zeros((64, agent.in_dim), np.float32), "done": np.zeros(64, np.float32)})
+    lrn = L.make_learner(agent, "process")
+    lrn.submit(agent.plan_update(np.zeros(4, bool)))
+    lrn.close()                                  # as after an error in the loop before collect
+    assert lrn.proc is None and agent.updates == 1
+    assert int(agent.opt.state[next(agent.q.parameters())]["step"]) == 1

@@ -223,6 +223,8 @@ class ProcessLearner:
             return
         try:
             if not self.failed and self.proc.is_alive():
+                if self.plan is not None:      # a step that raised between submit and collect: take its answer first
+                    self.collect()
                 self.sync()
                 self.conn.send(("stop", None))
                 self.proc.join(10)
