@@ -252,7 +252,9 @@ def test_reset_state_zeroes_exactly_the_masked_envs(algo):
     for k in state:
         np.testing.assert_array_equal(out[k][mask], fresh[k][mask])
         np.testing.assert_array_equal(out[k][~mask], state[k][~mask])
-        assert not np.array_equal(state[k], fresh[k]) or k in ("fresh",)   # something was carried
+        idle = k == "s_packed" and agent.config.fusion == "verdict"       # the verdict's Packed Network is not flown
+        assert np.array_equal(state[k], fresh[k]) if idle else (not np.array_equal(state[k], fresh[k])
+                                                                 or k == "fresh")    # something was carried
 
 
 def test_frame_stack_starts_filled_with_the_first_observation():

@@ -161,10 +161,15 @@ class LayeredRQNAgent(Agent):
         return np.concatenate(parts, axis=1).astype(np.float32), offset
 
     def q_values(self, x: np.ndarray, state: dict) -> tuple[dict[str, torch.Tensor], dict[str, np.ndarray]]:
-        """Q of each network for inputs x and their states, and the next states."""
+        """Q of each network for inputs x and their states, and the next states. With ``fusion = "verdict"`` the
+        Packed Network chooses nothing and is not flown (no "packed" Q; its state stays as it started), as in the
+        exported graph."""
         xt = torch.from_numpy(x)
         qs, nxt = {}, {}
         for k, net in self.nets.items():
+            if k == "packed" and self.config.fusion == "verdict":
+                nxt["s_packed"] = state["s_packed"]
+                continue
             if k == "packed" and self.config.packed_sees_avoid:
                 xt_p = torch.from_numpy(self.packed_input(x, qs["avoid"], qs["acquire"]))
                 q, s2 = net.step(xt_p, torch.from_numpy(state[f"s_{k}"]))

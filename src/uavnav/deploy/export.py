@@ -915,7 +915,7 @@ def agent_q(agent: Any, obs: np.ndarray, state: dict) -> dict[str, np.ndarray]:
             return {"q": q, "margin": margin}
         qs, _ = agent.q_values(xin, state)
         qs = {k: v.numpy() for k, v in qs.items()}
-    q_v, q_q, q_p = qs["avoid"], qs["acquire"], qs["packed"]
+    q_v, q_q, q_p = qs["avoid"], qs["acquire"], qs.get("packed")        # no packed Q with the verdict
     n = len(x)
     acquire = q_q.argmax(axis=1)
     safety = agent.veto(q_v, ring) if veto else q_v
