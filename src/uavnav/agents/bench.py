@@ -25,14 +25,14 @@ def bench_train(algo: str, steps: int, vs_sb3: bool = False, num_envs: int = 16,
 
     from uavnav.agents import make_agent, make_config
     from uavnav.agents.base import torch_threads
-    from uavnav.agents.learner import make_learner
+    from uavnav.agents.learner import resolve
     from uavnav.agents.train import run
 
     cfg = make_config(algo)
     torch_threads(cfg.torch_threads)
     agent = make_agent(algo, scenario, cfg, seed=seed)
     t0 = time.perf_counter()
-    mode = make_learner(agent, learner).mode           # what "auto" resolves to here
+    mode = resolve(learner)           # what "auto" gives here
     summary = run(agent, scenario=scenario, episodes=10**9, seed=seed, num_envs=num_envs, max_env_steps=steps,
                   learner=mode)
     ours_s = time.perf_counter() - t0

@@ -291,29 +291,28 @@ def read_model_dir(path: str | Path, names: tuple[str, ...] | None = None) -> tu
     hashes = meta.get("files", {})
     out: dict[str, Any] = {}
     for name in names or (WEIGHTS, "config.json"):
-        f = d / name
         if name not in hashes:
             raise ValueError(f"checkpoint {str(d)!r} has no {name!r}")
-        if not f.is_file():
-            raise ValueError(f"checkpoint file {str(f)!r} is missing")
-        if sha256(f) != hashes[name]:
-            raise ValueError(f"checkpoint file {str(f)!r} is corrupted (sha256 does not match meta.json)")
+        f = _checked(d, name, hashes)
         out[name] = read_arrays(f) if name.endswith(".safetensors") else read_json(f)
     if REPLAY in out and meta.get("replay_chunks"):
         out[REPLAY] = _join_chunks(d, meta, hashes, out[REPLAY])
     return d, meta, out
 
 
+def _checked(d: Path, name: str, hashes: dict[str, str]) -> Path:
+    """File ``name`` of model directory ``d``, there and matching its sha256 in meta.json (else a ValueError)."""
+    f = d / name
+    if name not in hashes or not f.is_file():
+        raise ValueError(f"checkpoint file {str(f)!r} is missing")
+    if sha256(f) != hashes[name]:
+        raise ValueError(f"checkpoint file {str(f)!r} is corrupted (sha256 does not match meta.json)")
+    return f
+
+
 def _join_chunks(d: Path, meta: dict, hashes: dict[str, str], head: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The replay's arrays: its head and its chunk files (each checked against its sha256) joined row-wise."""
-    parts = []
-    for c in meta["replay_chunks"]:
-        f = d / str(c.get("file"))
-        if c.get("file") not in hashes or not f.is_file():
-            raise ValueError(f"checkpoint file {str(f)!r} is missing")
-        if sha256(f) != hashes[c["file"]]:
-            raise ValueError(f"checkpoint file {str(f)!r} is corrupted (sha256 does not match meta.json)")
-        parts.append(read_arrays(f))
+    parts = [read_arrays(_checked(d, str(c.get("file")), hashes)) for c in meta["replay_chunks"]]
     keys = set(parts[0])
     if any(set(p) != keys for p in parts):
         raise ValueError(f"checkpoint {str(d)!r}: its replay chunks do not hold the same fields")

@@ -113,9 +113,9 @@ def process_usable() -> bool:
     return cpus >= 2 and multiprocessing.parent_process() is None and not multiprocessing.current_process().daemon
 
 
-def make_learner(agent: Any, mode: str = "auto") -> InlineLearner | ProcessLearner:
-    """The learner of ``mode`` (one of :data:`LEARNERS`) for ``agent``; ValueError for an unknown mode, or for
-    ``process`` where a learner process cannot be started."""
+def resolve(mode: str = "auto") -> str:
+    """``mode`` (one of :data:`LEARNERS`) as the learner it gives here, "inline" or "process"; ValueError for an
+    unknown mode, or for ``process`` where a learner process cannot be started."""
     if mode not in LEARNERS:
         raise ValueError(f"learner must be one of {', '.join(LEARNERS)}, got {mode!r}")
     if mode == "process" and "fork" not in multiprocessing.get_all_start_methods():
@@ -124,8 +124,13 @@ def make_learner(agent: Any, mode: str = "auto") -> InlineLearner | ProcessLearn
         raise ValueError("learner 'process' cannot start from a daemonic process (a process pool's worker); use "
                          "'inline'")
     if mode == "auto":
-        mode = "process" if process_usable() else "inline"
-    return ProcessLearner(agent) if mode == "process" else InlineLearner(agent)
+        return "process" if process_usable() else "inline"
+    return mode
+
+
+def make_learner(agent: Any, mode: str = "auto") -> InlineLearner | ProcessLearner:
+    """The learner of ``mode`` (:func:`resolve`) for ``agent``."""
+    return ProcessLearner(agent) if resolve(mode) == "process" else InlineLearner(agent)
 
 
 class InlineLearner:

@@ -40,7 +40,8 @@ import numpy as np
 
 from uavnav.agents import checkpoint as ckpt
 from uavnav.agents import config as C
-from uavnav.agents.learner import LEARNERS, make_learner
+from uavnav.agents.learner import make_learner
+from uavnav.agents.learner import resolve as resolve_learner
 from uavnav.fileio import write_text_atomic
 
 BASE_COLUMNS = ("episode", "env", "return", "reward_avoid", "reward_acquire", "reward_packed", "collisions",
@@ -182,8 +183,7 @@ def run(agent: Any = None, *, algo: str | None = None, scenario: Any = "converge
     checkpoint leaves no files behind, so that it never blocks a retry; a resumed run's files are kept.
     """
     _check_run_args(episodes, num_envs, seed, checkpoint_every, eval_every)
-    if learner not in LEARNERS:
-        raise ValueError(f"learner must be one of {', '.join(LEARNERS)}, got {learner!r}")
+    resolve_learner(learner)          # a bad mode fails before anything is written
     log = log or _stderr_log
     with _run_dir(out, resume, log) as out_dir:
         r = _start(agent, algo=algo, scenario=scenario, episodes=episodes, seed=seed, out_dir=out_dir,
