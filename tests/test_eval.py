@@ -221,6 +221,69 @@ def test_a_gif_keeps_every_frame_and_its_colours(tmp_path):
         save_animation([], tmp_path / "b.gif")
 
 
+def _decoded(path):
+    from PIL import Image
+
+    im, frames, durations = Image.open(path), [], []
+    for k in range(im.n_frames):
+        im.seek(k)
+        frames.append(np.asarray(im.convert("RGB")))
+        durations.append(im.info["duration"])
+    return frames, durations
+
+
+def test_a_gif_of_few_colours_gives_back_its_frames_exactly(tmp_path):
+    """Each frame stores only its changes (unchanged pixels transparent): decoded, every frame is the one drawn,
+    and a frame equal to the one before lengthens it instead."""
+    from uavnav.sim.render import save_animation
+
+    rng = np.random.default_rng(3)
+    colours = rng.integers(0, 256, (6, 3), dtype=np.uint8)
+    frames = [colours[rng.integers(0, 6, (24, 32))] for _ in range(5)]
+    frames.insert(2, frames[1].copy())
+    frames[4][5:9, 7:20] = colours[0]                 # a small change: only its box is written
+    from PIL import Image
+
+    path = save_animation(frames, tmp_path / "a.gif", fps=10)
+    assert Image.open(path).info.get("transparency") is not None
+    back, durations = _decoded(path)
+    assert len(back) == len(frames) - 1 and sum(durations) == 100 * len(frames) and durations[1] == 200
+    for a, b in zip([f for k, f in enumerate(frames) if k != 2], back):
+        assert np.array_equal(a, b)
+
+
+def test_a_gif_that_draws_every_palette_index_is_written_whole(tmp_path):
+    from PIL import Image
+
+    from uavnav.sim.render import save_animation
+
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (64, 64, 3), dtype=np.uint8) for _ in range(3)]   # all 256 indices drawn
+    path = save_animation(frames, tmp_path / "g.gif", fps=10)
+    assert Image.open(path).info.get("transparency") is None      # no index left to make transparent
+    back, durations = _decoded(path)
+    assert len(back) == 3 and durations == [100] * 3
+    for a, b in zip(frames, back):
+        assert np.abs(a.astype(int) - b.astype(int)).mean() < 20   # the nearest of 256 colours for noise
+
+
+def test_the_headings_an_evaluation_keeps_fly_its_episodes_again():
+    from uavnav.eval.policy import Recorded
+
+    apf = make_planner("apf", "mixed")
+    eps = run_episodes(apf, "mixed", mode="validation", episodes=3, seed=2, actions=True, num_obstacles=12)
+    for e in eps:
+        assert e["actions"].shape == (e["frames"],)
+        env = rendered_env("mixed", "validation", num_obstacles=12)
+        flown = list(fly_rendered(env, Recorded(e["actions"]), e["seed"], draw_from=10**9))
+        assert len(flown) == e["frames"] + 1 and (flown[-1].terminated or flown[-1].truncated)
+        m = flown[-1].info["episode_metrics"]
+        for k in ("collisions", "mutations", "reached", "success", "frames", "path_length"):
+            assert m[k] == e[k], k
+    with pytest.raises(ValueError, match="recorded episode has 2 headings"):
+        Recorded([3, 4]).act(None, 2)
+
+
 # -------------------------------------------------------------------- CLI
 def _last_json(capsys):
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])

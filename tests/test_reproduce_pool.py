@@ -111,6 +111,26 @@ def test_the_gallery_drawn_in_the_pool_is_the_one_drawn_here(tmp_path):
     assert pool["section"] == here.replace("(results/", "(pool/")
 
 
+def test_the_gallery_flown_from_the_kept_headings_is_the_one_its_policy_flies(tmp_path):
+    """An evaluation result keeps the headings of its first episode and of its worst failures: the gallery re-flies
+    those without the policy, frame for frame what the policy flies (a result without them)."""
+    job = {"kind": "eval", "scenario": "mixed", "mode": "validation", "episodes": 5, "seed": 1,
+           "overrides": {"num_obstacles": 20}, "record": False, "policy": "greedy", "model": None, "planner_args": {},
+           "algo": "greedy", "train_seed": None, "label": "eval greedy", "result": str(tmp_path / "r.json")}
+    res = jobs.run_job(job)
+    worst = sorted((e for e in res["episodes"] if not e["success"]), key=lambda e: (-e["collisions"], e["episode"]))
+    assert [f["episode"] for f in res["flown"]] == list(dict.fromkeys([0] + [e["episode"] for e in worst[:3]]))
+    assert len(worst) >= 2                           # greedy flies into some of these obstacles
+    kept = report.fly_failures("greedy", res, tmp_path / "kept")
+    policy = report.fly_failures("greedy", {k: v for k, v in res.items() if k != "flown"}, tmp_path / "policy")
+    assert [name for _, name in kept[0][0]] == [name for _, name in policy[0][0]]
+    for row_k, row_p in zip(kept[0], policy[0]):
+        for (a, _), (b, _) in zip(row_k, row_p):
+            assert np.array_equal(a, b)
+    assert (tmp_path / "kept" / "table3_worst.gif").read_bytes() == (tmp_path / "policy" /
+                                                                      "table3_worst.gif").read_bytes()
+
+
 def test_a_sketch_draws_the_frame_it_was_taken_at():
     from uavnav.eval.runner import fly_rendered, rendered_env
     from uavnav.planners import make_planner

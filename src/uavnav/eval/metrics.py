@@ -100,3 +100,10 @@ def episode_rows(episodes: Sequence[dict]) -> list[dict[str, Any]]:
         cols.insert(cols.index("episode") + 1, "uav")
         cols.insert(cols.index("collisions") + 1, "uav_collisions")
     return [{k: e[k] for k in cols} for e in episodes]
+
+
+def worst_failures(episodes: Sequence[dict], n: int) -> list[dict]:
+    """The ``n`` worst of the episodes that did not succeed: most collisions first, then by episode index (what
+    Table 3's failure gallery shows)."""
+    bad = [e for e in episodes if not e["success"]]
+    return sorted(bad, key=lambda e: (-e["collisions"], e["episode"]))[:n]

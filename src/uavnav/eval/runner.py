@@ -45,7 +45,7 @@ def _check_int(name: str, v: Any, lo: int, hi: int | None = None) -> int:
 
 def run_episodes(policy: Any, scenario: str | Scenario = "mixed", mode: str = "validation", episodes: int = 150,
                  seed: int = 0, num_envs: int | None = None, record: bool = False, snapshots: bool = False,
-                 seeds: Sequence[int] | None = None, **overrides: Any) -> list[dict]:
+                 seeds: Sequence[int] | None = None, actions: bool = False, **overrides: Any) -> list[dict]:
     """Run ``episodes`` episodes of ``policy`` and return one dict per episode, in episode order.
 
     Each dict: ``episode`` (k), ``seed`` (its reset seed), the env's episode metrics
@@ -53,7 +53,9 @@ def run_episodes(policy: Any, scenario: str | Scenario = "mixed", mode: str = "v
     ``timeout`` (truncated at the frame limit) and ``out_of_bounds``. With ``record=True`` also
     ``trajectory`` ((frames+1, 2) UAV centres, start first), ``actions`` ((frames,) headings),
     ``target_pos`` (2,); with ``snapshots=True`` also ``snapshots`` (the world's ground-truth
-    snapshot before the first and after every frame). ``overrides`` are scenario overrides
+    snapshot before the first and after every frame); with ``actions=True`` (implied by ``record``) ``actions``
+    alone: the headings flown, which fly the same episode again from its seed (:class:`uavnav.eval.policy.Recorded`).
+    ``overrides`` are scenario overrides
     (``num_obstacles=``, ``obstacle_speed=``, ...), validated by the env. ``seeds`` (explicit reset
     seeds, one per episode, e.g. training seeds for tuning) replaces the evaluation seeds.
     """
@@ -79,14 +81,15 @@ def run_episodes(policy: Any, scenario: str | Scenario = "mixed", mode: str = "v
                     env.close()
                 env = gym.make_vec(ENV_ID, num_envs=len(ks), vectorization_mode="vector_entry_point",
                                    scenario=scenario, mode=mode, **overrides)
-            results.extend(_run_batch(env, policy, [seed_list[k] for k in ks], ks, record, snapshots))
+            results.extend(_run_batch(env, policy, [seed_list[k] for k in ks], ks, record, snapshots, actions))
     finally:
         if env is not None:
             env.close()
     return results
 
 
-def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snapshots: bool) -> list[dict]:
+def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snapshots: bool,
+               keep_actions: bool = False) -> list[dict]:
     n = env.num_envs
     world = env.unwrapped.world if hasattr(env, "unwrapped") else env.world
     obs, _ = env.reset(seed=seeds)
@@ -95,7 +98,8 @@ def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snaps
     out: list[dict | None] = [None] * n
     wants_active = bool(getattr(policy, "accepts_active", False))
     trails = [[world.uav_pos_n2[i].copy()] for i in range(n)] if record else None
-    acts: list[list[int]] | None = [[] for _ in range(n)] if record else None
+    flown = np.zeros((world.max_frames + 1, n), dtype=np.int64) if record or keep_actions else None  # [t, env]
+    t = 0
     snaps = [[world.snapshot(i)] for i in range(n)] if snapshots else None
     targets = [world.target_pos_n2[i].copy() for i in range(n)]
     just_ended = np.zeros(n, dtype=bool)
@@ -105,6 +109,9 @@ def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snaps
         kw = {"active": ~done} if wants_active else {}
         actions, state = policy.act(obs, state, explore=False, world=world, **kw)
         actions = np.asarray(actions)
+        if flown is not None:
+            flown[min(t, world.max_frames)] = actions.reshape(-1)
+        t += 1
         obs, _, terminated, truncated, info = env.step(actions)
         if just_ended.any():      # those envs were autoreset in this step: their policy state restarts
             state = policy.reset_state(state, just_ended)
@@ -113,7 +120,6 @@ def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snaps
         for i in np.flatnonzero(running):
             if record:
                 trails[i].append(world.uav_pos_n2[i].copy())
-                acts[i].append(int(actions[i]))
             if snapshots:
                 snaps[i].append(world.snapshot(i))
         ended = np.asarray(info.get("_episode_metrics", np.zeros(n, dtype=bool))) & running
@@ -131,9 +137,10 @@ def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snaps
             ep["collisions_by_speed"] = by_speed
             ep["timeout"] = bool(truncated[i])
             ep["out_of_bounds"] = bool(info["out_of_bounds"][i])
+            if flown is not None:
+                ep["actions"] = flown[:t, i].copy()       # the recorded episode ran from the batch's first step
             if record:
                 ep["trajectory"] = np.array(trails[i])
-                ep["actions"] = np.array(acts[i], dtype=np.int64)
                 ep["target_pos"] = targets[i]
             if snapshots:
                 ep["snapshots"] = snaps[i]

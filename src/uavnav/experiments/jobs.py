@@ -23,6 +23,9 @@ from uavnav.fileio import write_json_atomic  # noqa: F401  (re-exported: jobs.wr
 
 COMPACT_KEYS = ("episode", "seed", "success", "reached", "collisions", "mutations", "path_length", "frames",
                 "timeout", "out_of_bounds")
+FLOWN_KEPT = 3
+"""An evaluation result keeps the headings flown in its first episode and in this many of its worst failures
+(``flown``), the episodes its figures re-fly (:class:`uavnav.eval.policy.Recorded` flies them again)."""
 
 
 def job_key(job: dict) -> str:
@@ -204,17 +207,19 @@ def _eval(job: dict) -> dict:
     path = Path(job["result"])
     if path.is_file():
         return json.loads(path.read_text())
-    from uavnav.eval.metrics import summarize
+    from uavnav.eval.metrics import summarize, worst_failures
     from uavnav.eval.runner import run_episodes
     from uavnav.sim.scenarios import make_scenario
 
     policy = job_policy(job, make_scenario(job["scenario"], **job["overrides"]))
     t0 = time.perf_counter()
     eps = run_episodes(policy, job["scenario"], mode=job["mode"], episodes=job["episodes"], seed=job["seed"],
-                       record=job["record"], snapshots=job["record"], **job["overrides"])
+                       record=job["record"], snapshots=job["record"], actions=True, **job["overrides"])
     wall = time.perf_counter() - t0
+    kept = {e["episode"]: e for e in [eps[0], *worst_failures(eps, FLOWN_KEPT)]}
     result = {"job": {k: v for k, v in job.items() if k != "result"}, "summary": summarize(eps),
-              "episodes": [{k: _plain(e.get(k)) for k in COMPACT_KEYS} for e in eps], "wall_s": round(wall, 3)}
+              "episodes": [{k: _plain(e.get(k)) for k in COMPACT_KEYS} for e in eps], "wall_s": round(wall, 3),
+              "flown": [{"episode": k, "seed": e["seed"], "actions": e["actions"].tolist()} for k, e in kept.items()]}
     if job["record"]:
         result["recordings"] = [_recording(e) for e in eps[:3]]
     write_json_atomic(path, result)

@@ -171,18 +171,23 @@ def render_eval_curves(train, path: Path, mark: float = 0.8) -> str:
 
 
 def _refly(res: dict, seed: int, stop_after_hit: int | None = None, draw_from: int = 0, keep_last: int = 0) -> dict:
-    """Re-fly episode ``seed`` of an evaluation result's job, drawn with its rangefinder rays: {"frames" (None
+    """Re-fly episode ``seed`` of an evaluation result's job (with the headings the result kept, ``flown``, where it
+    has them; else with the job's policy), drawn with its rangefinder rays: {"frames" (None
     before ``draw_from``), "centres" (the UAV's, per frame), "hit" (the first collision's frame, or None), "size"
     (the airspace's), "sketches" ({frame: a call that draws it (the env's ``sketch``)} for the last ``keep_last``
     frames)}. ``stop_after_hit``: stop that many frames after the first collision."""
     from uavnav.eval.runner import fly_rendered, rendered_env
 
+    from uavnav.eval.policy import Recorded
+
     job = res["job"]
     env = rendered_env(job["scenario"], job["mode"], show_rays=True, **job["overrides"])
     scen = env.unwrapped.scenario
+    flown = {e["seed"]: e["actions"] for e in res.get("flown", ())}     # a result written before it kept them:
+    policy = Recorded(flown[seed]) if seed in flown else _policy_of(job, scen)     # the policy flies it again
     frames, centres, hit = [], [], None
     kept: deque = deque(maxlen=keep_last)
-    for t, step in enumerate(fly_rendered(env, _policy_of(job, scen), seed, draw_from=draw_from)):
+    for t, step in enumerate(fly_rendered(env, policy, seed, draw_from=draw_from)):
         frames.append(step.image)
         centres.append(env.unwrapped.snapshot()["uav_pos"])
         if keep_last:
@@ -233,12 +238,14 @@ def fly_failures(name: str, res: dict, out: Path, worst: int = 3) -> tuple[list,
     """
     from uavnav.sim.render import save_animation
 
-    bad = sorted([e for e in res["episodes"] if not e["success"]], key=lambda e: (-e["collisions"], e["episode"]))
+    from uavnav.eval.metrics import worst_failures
+
+    bad = worst_failures(res["episodes"], worst)
     if not bad:
         return None
     panels = []
     after = 3                                     # frames flown after the first collision
-    for i, e in enumerate(bad[:worst]):           # the first is drawn whole (the GIF); of the others, the panels
+    for i, e in enumerate(bad):           # the first is drawn whole (the GIF); of the others, the panels
         flown = _refly(res, e["seed"], stop_after_hit=after, draw_from=0 if i == 0 else 10**9,
                        keep_last=0 if i == 0 else after + max(figures.GALLERY_OFFSETS) + 1)
         event = flown["hit"] if flown["hit"] is not None else len(flown["frames"]) - 1

@@ -187,13 +187,39 @@ def save_animation(frames: Sequence[np.ndarray], path: str | Path, fps: int = 20
 
 def _save_gif(frames: list[np.ndarray], path: Path, fps: int) -> None:
     """A looping GIF with one 256-colour palette for every frame, taken from up to 8 frames spread over the clip
-    (quantizing each frame on its own costs about 10x more for the same picture)."""
+    (quantizing each frame on its own costs about 10x more for the same picture). Each frame after the first keeps
+    only what changed since the one before: its unchanged pixels are an unused palette index made transparent, and
+    Pillow writes just the box around the rest (its own ``optimize`` does the same after remapping every frame to
+    a palette of its own, which costs more than the rest of the writing); a frame that changes nothing lengthens
+    the one before."""
     from PIL import Image
 
     if not frames:
         raise ValueError("save_animation needs at least one frame")
     sample = frames[::max(1, len(frames) // 8)][:8]
     palette = Image.fromarray(np.concatenate(sample, axis=0)).quantize(256, method=Image.Quantize.MEDIANCUT)
-    images = [Image.fromarray(np.ascontiguousarray(f)).quantize(palette=palette, dither=Image.Dither.NONE)
-              for f in frames]
-    images[0].save(path, save_all=True, append_images=images[1:], duration=round(1000.0 / fps), loop=0)
+    quantized = [Image.fromarray(np.ascontiguousarray(f)).quantize(palette=palette, dither=Image.Dither.NONE)
+                 for f in frames]
+    free = np.flatnonzero(np.sum([im.histogram() for im in quantized], axis=0) == 0)
+    index = np.stack([np.asarray(im) for im in quantized])
+    step = round(1000.0 / fps)
+    if len(free) == 0:                        # every index drawn: no transparent one, whole frames
+        images = [Image.fromarray(a, "P") for a in index]
+        for im in images:
+            im.putpalette(palette.getpalette())
+        images[0].save(path, save_all=True, append_images=images[1:], duration=step, loop=0)
+        return
+    clear = np.uint8(free[0])
+    kept, durations = [index[0]], [step]
+    for prev, cur in zip(index[:-1], index[1:]):
+        same = cur == prev
+        if same.all():
+            durations[-1] += step
+            continue
+        kept.append(np.where(same, clear, cur))
+        durations.append(step)
+    images = [Image.fromarray(a, "P") for a in kept]
+    for im in images:
+        im.putpalette(palette.getpalette())
+    images[0].save(path, save_all=True, append_images=images[1:], duration=durations, loop=0, optimize=False,
+                   transparency=int(clear))
