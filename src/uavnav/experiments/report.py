@@ -176,9 +176,8 @@ def _refly(res: dict, seed: int, stop_after_hit: int | None = None, draw_from: i
     before ``draw_from``), "centres" (the UAV's, per frame), "hit" (the first collision's frame, or None), "size"
     (the airspace's), "sketches" ({frame: a call that draws it (the env's ``sketch``)} for the last ``keep_last``
     frames)}. ``stop_after_hit``: stop that many frames after the first collision."""
-    from uavnav.eval.runner import fly_rendered, rendered_env
-
     from uavnav.eval.policy import Recorded
+    from uavnav.eval.runner import fly_rendered, rendered_env
 
     job = res["job"]
     env = rendered_env(job["scenario"], job["mode"], show_rays=True, **job["overrides"])
@@ -236,9 +235,8 @@ def fly_failures(name: str, res: dict, out: Path, worst: int = 3) -> tuple[list,
     Worst = not successful, most collisions first. For each: three frames, 4 and 1 frames before the
     first collision (or the last frame) and at it, with rangefinder rays; plus a GIF of the worst one.
     """
-    from uavnav.sim.render import save_animation
-
     from uavnav.eval.metrics import worst_failures
+    from uavnav.sim.render import save_animation
 
     bad = worst_failures(res["episodes"], worst)
     if not bad:
