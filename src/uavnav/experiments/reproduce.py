@@ -81,14 +81,16 @@ def reproduce(name: str, *, executor: str = "local", workers: int = 2, ray_addre
     done run, its figures rendered into ``out`` and its section of ``results`` updated; ``section`` is the
     section's Markdown body. ``name == "models"``: :func:`ship_models`'s dict, its ``section`` the directories
     written, one a line."""
-    from uavnav.experiments import spec
-    from uavnav.experiments.jobs import is_done, plan
-    from uavnav.experiments.report import RENDERERS, figure_jobs, update_results_md
-
     runs_p, out_p, results_p = default_paths(quick, runs, out, results)
     if ray_address and executor != "ray":
         raise ValueError("--ray-address needs --executor ray")
     t0 = time.perf_counter()
+    if executor == "local" and name != "models":
+        _start_pool(workers)            # first: the workers' imports take longer than planning does
+    from uavnav.experiments import spec
+    from uavnav.experiments.jobs import is_done, plan
+    from uavnav.experiments.report import RENDERERS, figure_jobs, update_results_md
+
     if name == "models":
         summary = ship_models(runs_p, out, quick=quick, executor=executor, workers=workers,
                               ray_address=ray_address, progress=progress)
@@ -97,8 +99,6 @@ def reproduce(name: str, *, executor: str = "local", workers: int = 2, ray_addre
     trains, evals = plan(exp, runs_p)
     reused = sum(is_done(j) for j in trains + evals)
     figs = figure_jobs(exp, evals, out_p) if executor == "local" else []
-    if executor == "local" and (figs or reused < len(trains) + len(evals)):
-        _start_pool(workers)
     out_p.mkdir(parents=True, exist_ok=True)
     kw = dict(executor=executor, workers=workers, ray_address=ray_address, progress=progress)
     train_res, eval_res, drawn = _run_grid(exp.name, trains, evals, figs, kw)

@@ -153,12 +153,13 @@ def obstacle_distances(uav_pos_n2: np.ndarray, obs_pos_nm2: np.ndarray, obs_radi
         return out.min(axis=1, initial=np.inf)
     c = obs_pos_nm2 - uav_pos_n2[:, None, :]
     dist = np.hypot(c[..., 0], c[..., 1])                                   # (N, M)
-    r = np.broadcast_to(obs_radius_m[None, :], (n, m))
+    r = obs_radius_m[None, :]
+    r2 = r * r
     u = np.arctan2(c[..., 1], c[..., 0]) / sector
     centre = np.round(u)
     e = (u - centre) * sector                                               # offset from sector centre
     sc = centre.astype(np.int64) % ns
-    nn, mm = np.indices((n, m))
+    nn, mm = _grid(n, m)
     out[nn, mm, sc] = dist - r
     ratio = np.minimum(r / np.maximum(dist, 1e-300), 1.0)
     reach = int(np.floor(np.arcsin(ratio).max() / sector)) + 1 if n * m else 0
@@ -167,7 +168,7 @@ def obstacle_distances(uav_pos_n2: np.ndarray, obs_pos_nm2: np.ndarray, obs_radi
             delta = (k - 0.5) * sector - sign * e                           # angle centre -> nearer edge
             proj = dist * np.cos(delta)
             perp = dist * np.sin(delta)
-            disc = r * r - perp * perp
+            disc = r2 - perp * perp
             t = np.where((disc >= 0.0) & (proj > 0.0), proj - np.sqrt(np.maximum(disc, 0.0)), np.inf)
             idx = (sc + sign * k) % ns
             out[nn, mm, idx] = np.minimum(out[nn, mm, idx], t)
@@ -179,13 +180,29 @@ def obstacle_distances(uav_pos_n2: np.ndarray, obs_pos_nm2: np.ndarray, obs_radi
 
 def wall_distances(uav_pos_n2: np.ndarray, size: float, num_sectors: int = NUM_SECTORS) -> np.ndarray:
     """Per sector, distance from the UAV centre to the nearest wall point in it: (N, S)."""
-    visible, scale = wall_tables(num_sectors)
+    visible, _ = wall_tables(num_sectors)
     x, y = uav_pos_n2[:, 0], uav_pos_n2[:, 1]
     perp = np.maximum(np.stack([size - x, size - y, x, y], axis=1), 0.0)   # (N, 4)
-    with np.errstate(invalid="ignore"):  # 0 * inf where the UAV sits on an invisible wall
-        d = perp[:, :, None] * scale[None]
+    d = perp[:, :, None] * _finite_scale(num_sectors)[None]                # 0 where a wall is not visible
     d = np.where(visible[None], d, np.inf)
     return d.min(axis=1)
+
+
+@cache
+def _finite_scale(num_sectors: int) -> np.ndarray:
+    """:func:`wall_tables`' scale with 0 where the wall is not visible (no 0 * inf: those are replaced anyway)."""
+    visible, scale = wall_tables(num_sectors)
+    out = np.where(visible, scale, 0.0)
+    out.flags.writeable = False
+    return out
+
+
+@cache
+def _grid(n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.indices((n, m))``, read-only, made once per shape."""
+    nn, mm = np.indices((n, m))
+    nn.flags.writeable = mm.flags.writeable = False
+    return nn, mm
 
 
 def range_distances(world: World, rows: np.ndarray | None = None) -> np.ndarray:
@@ -202,7 +219,7 @@ def obstacle_clearance(world: World) -> np.ndarray:
     """Distance from the UAV centre to the nearest obstacle surface in any direction, capped at the range: (N,)."""
     c = world.obs_pos_nm2 - world.uav_pos_n2[:, None, :]
     d = np.hypot(c[..., 0], c[..., 1]) - world.obstacle_radius_m[None, :]
-    return np.clip(d.min(axis=1, initial=np.inf), 0.0, world.scenario.sensor_range)
+    return np.minimum(np.maximum(d.min(axis=1, initial=np.inf), 0.0), world.scenario.sensor_range)
 
 
 def target_features(world: World, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -46,9 +46,9 @@ def segment_closest_approach(d0: np.ndarray, dv: np.ndarray) -> np.ndarray:
     dx, dy, vx, vy = d0[..., 0], d0[..., 1], dv[..., 0], dv[..., 1]
     vv = vx * vx + vy * vy
     dvv = dx * vx + dy * vy
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(vv > 0.0, -dvv / np.where(vv > 0.0, vv, 1.0), 0.0)
-    t = np.clip(t, 0.0, 1.0)
+    moving = vv > 0.0
+    t = np.where(moving, -dvv / np.where(moving, vv, 1.0), 0.0)     # never divides by zero
+    t = np.minimum(np.maximum(t, 0.0), 1.0)
     cx, cy = dx + t * vx, dy + t * vy
     return np.sqrt(cx * cx + cy * cy)
 
