@@ -9,6 +9,7 @@ paper's (Section 4.1) where it gives a number; ``docs/reconstruction.md, section
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import typing
 from dataclasses import dataclass, fields
@@ -256,7 +257,12 @@ _NONNEG = {"avoid_unroll", "grad_clip_norm", "zeta", "failure_punishment", "avoi
 
 
 def field_docs(cls: type) -> dict[str, str]:
-    """Field name -> its one-line docstring (read from the class source)."""
+    """Field name -> its one-line docstring (read from the class source, once a class)."""
+    return dict(_field_docs(cls))
+
+
+@functools.cache
+def _field_docs(cls: type) -> dict[str, str]:
     import ast
     import inspect
 

@@ -67,13 +67,24 @@ def _canvas(size: float, scale: float) -> tuple[pygame.Surface, Callable[[Any], 
     return surf, to_px
 
 
-def _obstacles(surf: pygame.Surface, to_px: Callable[[Any], tuple[int, int]], snapshot: dict, scale: float) -> None:
+def _pixels(points: Any, size: float, scale: float) -> list[tuple[int, int]]:
+    """The pixels of many points (k, 2) in metres at once: each what ``_canvas``'s ``to_px`` gives for it (the
+    same products, rounded half to even like ``round``)."""
+    a = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    x = np.rint(a[:, 0] * scale).astype(np.int64).tolist()
+    y = np.rint((size - a[:, 1]) * scale).astype(np.int64).tolist()
+    return list(zip(x, y))
+
+
+def _obstacles(surf: pygame.Surface, snapshot: dict, scale: float) -> None:
     """Every obstacle in its speed's colour, with its velocity as a line."""
-    for p, v, r, sp in zip(snapshot["obstacle_pos"], snapshot["obstacle_vel"],
-                           snapshot["obstacle_radius"], snapshot["obstacle_speed"]):
+    pos = np.asarray(snapshot["obstacle_pos"], dtype=np.float64)
+    centres = _pixels(pos, snapshot["size"], scale)
+    tips = _pixels(pos + snapshot["obstacle_vel"], snapshot["size"], scale)
+    for p, tip, r, sp in zip(centres, tips, snapshot["obstacle_radius"], snapshot["obstacle_speed"]):
         c = speed_colour(float(sp))
-        pygame.draw.line(surf, c, to_px(p), to_px(p + v), 1)
-        pygame.draw.circle(surf, c, to_px(p), max(int(round(r * scale)), 4))
+        pygame.draw.line(surf, c, p, tip, 1)
+        pygame.draw.circle(surf, c, p, max(int(round(r * scale)), 4))
 
 
 def draw(snapshot: dict, trail: Sequence[np.ndarray] | np.ndarray | None = None,
@@ -100,8 +111,8 @@ def draw(snapshot: dict, trail: Sequence[np.ndarray] | np.ndarray | None = None,
     else:
         pygame.draw.circle(surf, TARGET, to_px(tgt), tr)
     if trail is not None and len(trail) > 1:
-        pygame.draw.lines(surf, TRAIL, False, [to_px(p) for p in trail], 2)
-    _obstacles(surf, to_px, snapshot, scale)
+        pygame.draw.lines(surf, TRAIL, False, _pixels(trail, snapshot["size"], scale), 2)
+    _obstacles(surf, snapshot, scale)
     pygame.draw.circle(surf, UAV, to_px(uav), max(int(round(snapshot["uav_radius"] * scale)), 4))
     font = _get_font()
     if font is not None:
@@ -133,9 +144,9 @@ def draw_swarm(snapshot: dict, trails: Sequence[np.ndarray], covered: bool = Fal
         c = SWARM_COLOURS[u % len(SWARM_COLOURS)]
         pygame.draw.circle(surf, COVERED if covered else c, to_px(tgt), tr + 2, width=2)
         if len(trails[u]) > 1:
-            pygame.draw.lines(surf, _lighter(c), False, [to_px(p) for p in trails[u]], 2)
+            pygame.draw.lines(surf, _lighter(c), False, _pixels(trails[u], snapshot["size"], scale), 2)
         pygame.draw.circle(surf, c, to_px(pos), ur, width=0 if flying else 2)
-    _obstacles(surf, to_px, snapshot, scale)
+    _obstacles(surf, snapshot, scale)
     font = _get_font()
     if font is not None:
         text = f"frame {snapshot['frame']}  {int(np.sum(snapshot['active']))}/{len(snapshot['active'])} flying"
