@@ -116,8 +116,8 @@ def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snaps
         if just_ended.any():      # those envs were autoreset in this step: their policy state restarts
             state = policy.reset_state(state, just_ended)
         running = ~done & ~just_ended
-        hits_nm[running] += world.last_hit_nm[running]
-        for i in np.flatnonzero(running):
+        hits_nm += world.last_hit_nm & running[:, None]
+        for i in np.flatnonzero(running) if record or snapshots else ():
             if record:
                 trails[i].append(world.uav_pos_n2[i].copy())
             if snapshots:

@@ -124,6 +124,7 @@ def _build(planner: Any, num_sectors: int, max_tracks: int, shared: bool = False
     so = ort.SessionOptions()
     so.intra_op_num_threads = 1
     so.inter_op_num_threads = 1
+    so.enable_mem_reuse = False     # each tensor its own place in the planned block: observe 3-4% faster at 6 worlds
     so.log_severity_level = 3
     return tuple(ort.InferenceSession(g, so, providers=["CPUExecutionProvider"])
                  for g in _graphs(planner, num_sectors, max_tracks, shared))
