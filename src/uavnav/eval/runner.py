@@ -125,16 +125,7 @@ def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snaps
         ended = np.asarray(info.get("_episode_metrics", np.zeros(n, dtype=bool))) & running
         em = info.get("episode_metrics", {})
         for i in np.flatnonzero(ended):
-            ep = {"episode": ks[i], "seed": seeds[i]}
-            for key in METRIC_KEYS:
-                v = em[key][i]
-                ep[key] = bool(v) if key in ("reached", "success") else (
-                    float(v) if key == "path_length" else int(v))
-            by_speed: dict[str, int] = {}
-            for j in np.flatnonzero(hits_nm[i]):
-                key = f"{speeds[j]:g}"
-                by_speed[key] = by_speed.get(key, 0) + int(hits_nm[i, j])
-            ep["collisions_by_speed"] = by_speed
+            ep = _ended(ks[i], seeds[i], em, i, hits_nm[i], speeds)
             ep["timeout"] = bool(truncated[i])
             ep["out_of_bounds"] = bool(info["out_of_bounds"][i])
             if flown is not None:
@@ -148,6 +139,20 @@ def _run_batch(env, policy, seeds: list[int], ks: list[int], record: bool, snaps
         done |= ended
         just_ended = (np.asarray(terminated) | np.asarray(truncated)) & ~just_ended
     return [ep for ep in out if ep is not None]
+
+
+def _ended(k: int, seed: int, metrics: dict, i: int, hits_m: np.ndarray, speeds: list[float]) -> dict:
+    """Episode ``k``'s dict from the env's episode metrics of env ``i`` and its collisions per obstacle."""
+    ep: dict[str, Any] = {"episode": k, "seed": seed}
+    for key in METRIC_KEYS:
+        v = metrics[key][i]
+        ep[key] = bool(v) if key in ("reached", "success") else (float(v) if key == "path_length" else int(v))
+    by_speed: dict[str, int] = {}
+    for j in np.flatnonzero(hits_m):
+        name = f"{speeds[j]:g}"
+        by_speed[name] = by_speed.get(name, 0) + int(hits_m[j])
+    ep["collisions_by_speed"] = by_speed
+    return ep
 
 
 class RenderedFrame(NamedTuple):
