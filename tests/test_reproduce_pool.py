@@ -147,3 +147,23 @@ def test_a_sketch_draws_the_frame_it_was_taken_at():
     for t in (0, 12, 30):                           # drawn long after the env moved on
         assert np.array_equal(sketches[t](), drawn[t])
     assert not np.array_equal(sketches[12](), drawn[30])
+
+
+def test_the_gallery_grid_holds_each_picture_scaled_under_its_title(tmp_path):
+    from PIL import Image
+
+    from uavnav.experiments import figures
+
+    rng = np.random.default_rng(0)
+    rows = [[(rng.integers(0, 256, (20, 20, 3), dtype=np.uint8), f"r{r} c{c}") for c in range(3)] for r in range(2)]
+    figures.draw_tiles(tmp_path / "g.png", rows, "a title")
+    got = np.asarray(Image.open(tmp_path / "g.png").convert("RGB"))
+    s = figures.TILE_SCALE
+    found = 0
+    for row in rows:
+        for image, _ in row:
+            big = np.repeat(np.repeat(image, s, 0), s, 1)
+            hits = np.argwhere((got[:-big.shape[0] + 1, :-big.shape[1] + 1] == big[0, 0]).all(axis=2))
+            found += any(np.array_equal(got[y:y + big.shape[0], x:x + big.shape[1]], big) for y, x in hits)
+    assert found == 6                                  # every picture, pixel for pixel, at its scale
+    assert (got[:30] != 255).any()                     # the title drawn above them

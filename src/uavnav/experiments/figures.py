@@ -1,4 +1,5 @@
-"""The reports' figures (matplotlib, Agg): each function draws one figure from numbers it is given and saves it.
+"""The reports' figures (matplotlib, Agg; the failure gallery's grid with Pillow): each function draws one figure
+from numbers it is given and saves it.
 
 What goes into them is computed by :mod:`uavnav.experiments.report`; their tables and CSV files are
 :mod:`uavnav.experiments.tables`.
@@ -97,17 +98,31 @@ def gallery_tiles(panels: list[dict]) -> list[list[tuple[np.ndarray, str]]]:
     return rows
 
 
+TILE_SCALE = 2
+"""Each gallery picture drawn this many pixels a side per frame pixel (nearest neighbour)."""
+
+
 def draw_tiles(path: Path, rows: list[list[tuple[np.ndarray, str]]], title: str) -> None:
-    """A grid of pictures without axes, each titled (``rows``: :func:`gallery_tiles`), under ``title``."""
-    plt = pyplot()
-    fig, axes = plt.subplots(len(rows), max(map(len, rows)), figsize=(9, 3 * len(rows)), squeeze=False)
+    """A grid of pictures, each under its title (``rows``: :func:`gallery_tiles`), under ``title``: composed with
+    Pillow (a tenth of what the same grid costs matplotlib), as a PNG."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    pad, small, big = 12, ImageFont.load_default(size=14), ImageFont.load_default(size=17)
+    tile = max(max(im.shape[0], im.shape[1]) for row in rows for im, _ in row) * TILE_SCALE
+    cols = max(map(len, rows))
+    head, label = 36, 24                                   # the title's band, each picture's title band
+    canvas = Image.new("RGB", (pad + cols * (tile + pad), head + len(rows) * (label + tile + pad)), "white")
+    draw = ImageDraw.Draw(canvas)
+    draw.text((canvas.width // 2, head // 2), title, fill=(30, 30, 30), font=big, anchor="mm")
     for r, row in enumerate(rows):
+        y = head + r * (label + tile + pad)
         for c, (image, name) in enumerate(row):
-            axes[r, c].imshow(image, interpolation="nearest")
-            axes[r, c].set_axis_off()
-            axes[r, c].set_title(name, fontsize=8)
-    fig.suptitle(title, fontsize=10)
-    _save(plt, fig, path)
+            x = pad + c * (tile + pad)
+            big_image = np.repeat(np.repeat(np.ascontiguousarray(image), TILE_SCALE, 0), TILE_SCALE, 1)
+            canvas.paste(Image.fromarray(big_image), (x, y + label))
+            draw.text((x + tile // 2, y + label // 2), name, fill=(60, 60, 60), font=small, anchor="mm")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    canvas.save(path)
 
 
 def fig7(path: Path, cumulative: dict[str, np.ndarray], mutations: dict[str, list]) -> None:

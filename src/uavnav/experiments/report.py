@@ -287,7 +287,7 @@ def figure_job(job: dict) -> dict[str, Any]:
 
 
 def finish_figure(res: dict[str, Any]) -> tuple[Path, str] | None:
-    """Draw what a figure job returned (in the process that runs the report, whose matplotlib is loaded): the
+    """Draw what a figure job returned (in the process that runs the report): the
     figure's (path, method) as the renderer takes it (``drawn``), or None where there was nothing to draw."""
     if res["path"] is None:
         return None
