@@ -93,6 +93,21 @@ def test_pool_workers_start_with_pytorch_loaded():
     assert {"torch", "torch._dynamo", "uavnav.experiments.jobs"} <= set(loaded)
 
 
+def test_only_the_fork_server_leaves_without_unloading():
+    """The preload makes the fork server leave through os._exit (it holds the command's stdout, so a reader waits
+    for it); any other process that imports it exits as usual, with its own exit status."""
+    import subprocess
+    import sys
+
+    as_server = ("import sys\nfrom multiprocessing import forkserver\nsys.modules['__main__'].main = forkserver.main\n"
+                 "from uavnav.experiments import worker\nprint(worker.in_fork_server())\nsys.exit(3)\n")
+    elsewhere = "import sys\nfrom uavnav.experiments import worker\nprint(worker.in_fork_server())\nsys.exit(3)\n"
+    server = subprocess.run([sys.executable, "-c", as_server], capture_output=True, text=True, timeout=120)
+    other = subprocess.run([sys.executable, "-c", elsewhere], capture_output=True, text=True, timeout=120)
+    assert server.stdout.strip() == "True" and server.returncode == 0       # left at once, by os._exit(0)
+    assert other.stdout.strip() == "False" and other.returncode == 3
+
+
 def test_the_gallery_drawn_in_the_pool_is_the_one_drawn_here(tmp_path):
     """The pool's batch (figure job in a worker, its picture drawn by the report's process) writes the files and the
     section that the renderer writes drawing the gallery itself."""

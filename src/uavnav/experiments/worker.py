@@ -9,6 +9,7 @@ here runs a job or starts a thread: forking a process that holds threads is unsa
 
 from __future__ import annotations
 
+import atexit
 import gc
 import os
 
@@ -44,8 +45,31 @@ def ready() -> list[str]:
     return [name for name in PRELOAD if name in sys.modules]
 
 
+def in_fork_server() -> bool:
+    """Whether this process is multiprocessing's fork server (whose ``-c`` program runs ``forkserver.main``)."""
+    import sys
+    from multiprocessing import forkserver
+
+    return getattr(sys.modules.get("__main__"), "main", None) is forkserver.main
+
+
+def _exit_now() -> None:
+    """Leave at once: what the fork server holds needs no clean-up, and unloading PyTorch takes a fifth of a second,
+    which a caller reading the command's output waits for (the server holds the command's stdout and stderr)."""
+    import sys
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (AttributeError, OSError, ValueError):
+            pass
+    os._exit(0)
+
+
 gc.disable()        # importing PyTorch allocates millions of objects that live as long as the process: collecting
 LOADED = preload()  # them while they load costs a fifth of the import
 """What this process imported when it imported this module."""
 gc.freeze()         # and collections skip them from now on, so the workers forked from here never touch (and so
 gc.enable()         # copy) their pages, and collect only what their jobs make
+if in_fork_server():
+    atexit.register(_exit_now)      # the workers it forks leave through os._exit and never run it
