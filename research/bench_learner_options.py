@@ -13,7 +13,9 @@ torch thread), microseconds per gradient step (``DQNAgent.learn_batch`` on a fix
 - ``onednn_forward``: the step with the MLP's forward matmuls through oneDNN (``torch.ops.mkldnn._linear_pointwise``,
   the backward through aten) instead of MKL's sgemm;
 - ``mm_torch`` / ``mm_numpy``: one (64 x 400) @ (400 x 400) matmul in torch (MKL) and in numpy (its BLAS), the
-  step's largest kind of matmul.
+  step's largest kind of matmul;
+- ``matmul_share``: the share of the step's CPU time in its matmuls (``aten::addmm`` and ``aten::mm``, by
+  ``torch.profiler`` over 100 steps alone).
 """
 
 from __future__ import annotations
@@ -118,9 +120,22 @@ def measure(steps: int) -> dict[str, float]:
     out["mm_torch"] = _per_call(lambda: a @ w, steps * 5)
     an, wn = a.numpy(), w.numpy()
     out["mm_numpy"] = _per_call(lambda: an @ wn, steps * 5)
+    out["matmul_share"] = _matmul_share(lambda: agent.learn_batch(b))
     _onednn(agent)
     out["onednn_forward"] = _per_call(lambda: agent.learn_batch(b), steps)
-    return {k: round(v, 1) for k, v in out.items()}
+    return {k: round(v, 3 if k == "matmul_share" else 1) for k, v in out.items()}
+
+
+def _matmul_share(step: Any) -> float:
+    """The share of ``step``'s self CPU time spent in ``aten::addmm`` and ``aten::mm`` over 100 calls."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(100):
+            step()
+    rows = prof.key_averages()
+    total = sum(r.self_cpu_time_total for r in rows)
+    return sum(r.self_cpu_time_total for r in rows if r.key in ("aten::addmm", "aten::mm")) / total
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -133,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(res))
     else:
         for k, v in res.items():
-            print(f"{k:16s} {v:10.1f} us")
+            print(f"{k:16s} {v:10.3f}" if k == "matmul_share" else f"{k:16s} {v:10.1f} us")
     return 0
 
 
