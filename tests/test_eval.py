@@ -252,19 +252,20 @@ def test_a_gif_of_few_colours_gives_back_its_frames_exactly(tmp_path):
         assert np.array_equal(a, b)
 
 
-def test_a_gif_that_draws_every_palette_index_is_written_whole(tmp_path):
-    from PIL import Image
+def test_a_gif_keeps_each_frames_changes_over_a_transparent_index():
+    from uavnav.sim.render import delta_frames, unused_index
 
-    from uavnav.sim.render import save_animation
-
-    rng = np.random.default_rng(0)
-    frames = [rng.integers(0, 256, (64, 64, 3), dtype=np.uint8) for _ in range(3)]   # all 256 indices drawn
-    path = save_animation(frames, tmp_path / "g.gif", fps=10)
-    assert Image.open(path).info.get("transparency") is None      # no index left to make transparent
-    back, durations = _decoded(path)
-    assert len(back) == 3 and durations == [100] * 3
-    for a, b in zip(frames, back):
-        assert np.abs(a.astype(int) - b.astype(int)).mean() < 20   # the nearest of 256 colours for noise
+    assert unused_index([np.ones(256, int), np.ones(256, int)]) is None        # every index drawn: none is free
+    counts = np.ones(256, int)
+    counts[[7, 40]] = 0
+    assert unused_index([counts, counts]) == 7
+    a = np.array([[1, 2], [3, 4]], np.uint8)
+    b = np.array([[1, 9], [3, 4]], np.uint8)
+    kept, ms = delta_frames(np.stack([a, a, b, b]), 7, 50)
+    assert ms == [100, 100] and len(kept) == 2 and np.array_equal(kept[0], a)
+    assert np.array_equal(kept[1], np.array([[7, 9], [7, 7]], np.uint8))    # only the changed pixel kept
+    whole, ms = delta_frames(np.stack([a, a, b]), None, 50)
+    assert ms == [50] * 3 and all(np.array_equal(x, y) for x, y in zip(whole, [a, a, b]))
 
 
 def test_the_headings_an_evaluation_keeps_fly_its_episodes_again():

@@ -211,26 +211,35 @@ def _save_gif(frames: list[np.ndarray], path: Path, fps: int) -> None:
     palette = Image.fromarray(np.concatenate(sample, axis=0)).quantize(256, method=Image.Quantize.MEDIANCUT)
     quantized = [Image.fromarray(np.ascontiguousarray(f)).quantize(palette=palette, dither=Image.Dither.NONE)
                  for f in frames]
-    free = np.flatnonzero(np.sum([im.histogram() for im in quantized], axis=0) == 0)
-    index = np.stack([np.asarray(im) for im in quantized])
-    step = round(1000.0 / fps)
-    if len(free) == 0:                        # every index drawn: no transparent one, whole frames
-        images = [Image.fromarray(a, "P") for a in index]
-        for im in images:
-            im.putpalette(palette.getpalette())
-        images[0].save(path, save_all=True, append_images=images[1:], duration=step, loop=0)
-        return
-    clear = np.uint8(free[0])
+    clear = unused_index([im.histogram() for im in quantized])
+    kept, durations = delta_frames(np.stack([np.asarray(im) for im in quantized]), clear, round(1000.0 / fps))
+    images = [Image.fromarray(a, "P") for a in kept]
+    for im in images:
+        im.putpalette(palette.getpalette())
+    extra = {} if clear is None else {"optimize": False, "transparency": clear}
+    images[0].save(path, save_all=True, append_images=images[1:], duration=durations, loop=0, **extra)
+
+
+def unused_index(histograms: Sequence[Sequence[int]]) -> int | None:
+    """The first palette index that no frame draws (``histograms``: each frame's 256 counts), or None where every
+    one is drawn."""
+    free = np.flatnonzero(np.sum(histograms, axis=0) == 0)
+    return int(free[0]) if len(free) else None
+
+
+def delta_frames(index: np.ndarray, clear: int | None, step: int) -> tuple[list[np.ndarray], list[int]]:
+    """The frames (T, H, W) of palette indices as the GIF keeps them, and each one's milliseconds: with ``clear``
+    (an index no frame draws), each frame after the first has the pixels that did not change since the one before
+    set to ``clear`` (transparent: the frame before shows through), and a frame equal to the one before lengthens
+    it instead; without, the frames whole."""
+    if clear is None:
+        return list(index), [step] * len(index)
     kept, durations = [index[0]], [step]
     for prev, cur in zip(index[:-1], index[1:]):
         same = cur == prev
         if same.all():
             durations[-1] += step
             continue
-        kept.append(np.where(same, clear, cur))
+        kept.append(np.where(same, np.uint8(clear), cur))
         durations.append(step)
-    images = [Image.fromarray(a, "P") for a in kept]
-    for im in images:
-        im.putpalette(palette.getpalette())
-    images[0].save(path, save_all=True, append_images=images[1:], duration=durations, loop=0, optimize=False,
-                   transparency=int(clear))
+    return kept, durations
