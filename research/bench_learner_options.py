@@ -11,7 +11,7 @@ torch thread), microseconds per gradient step (``DQNAgent.learn_batch`` on a fix
   and the step waits for the main thread's pure-Python work to hand it back);
 - ``process``: in a forked process while this one steps the same env (its own interpreter and core);
 - ``onednn_forward``: the step with the MLP's forward matmuls through oneDNN (``torch.ops.mkldnn._linear_pointwise``,
-  the backward through aten) instead of MKL's sgemm;
+  the backward through aten) instead of MKL's sgemm; ``onednn_both``: the backward's matmuls through it too;
 - ``mm_torch`` / ``mm_numpy``: one (64 x 400) @ (400 x 400) matmul in torch (MKL) and in numpy (its BLAS), the
   step's largest kind of matmul;
 - ``matmul_share``: the share of the step's CPU time in its matmuls (``aten::addmm`` and ``aten::mm``, by
@@ -60,8 +60,8 @@ def _env_busy(seconds: float) -> float:
     return (time.perf_counter() - t0) / n * 1e6
 
 
-def _onednn(agent: Any) -> None:
-    """Route the agent's MLP forward matmuls through oneDNN (the backward stays aten's)."""
+def _onednn(agent: Any, backward: bool = False) -> None:
+    """Route the agent's MLP forward matmuls through oneDNN (``backward``: the backward's too; else aten's)."""
     import types
 
     import torch
@@ -77,6 +77,9 @@ def _onednn(agent: Any) -> None:
         @staticmethod
         def backward(ctx, g):
             x, w = ctx.saved_tensors
+            if backward:
+                gx = lp(g, w.t().contiguous(), None, "none", [], "") if ctx.needs_input_grad[0] else None
+                return gx, lp(g.t().contiguous(), x.t().contiguous(), None, "none", [], ""), g.sum(0)
             return (g @ w if ctx.needs_input_grad[0] else None), g.t() @ x, g.sum(0)
 
     def forward(net, x):
@@ -123,6 +126,8 @@ def measure(steps: int) -> dict[str, float]:
     out["matmul_share"] = _matmul_share(lambda: agent.learn_batch(b))
     _onednn(agent)
     out["onednn_forward"] = _per_call(lambda: agent.learn_batch(b), steps)
+    _onednn(agent, backward=True)
+    out["onednn_both"] = _per_call(lambda: agent.learn_batch(b), steps)
     return {k: round(v, 3 if k == "matmul_share" else 1) for k, v in out.items()}
 
 
