@@ -21,6 +21,7 @@ import numpy as np
 from uavnav.eval.stats import mean_t_interval
 from uavnav.experiments import figures, tables
 from uavnav.experiments.figures import COLOURS
+from uavnav.experiments.jobs import FLOWN_KEPT
 from uavnav.experiments.results import (
     ORDER,
     convergence_episode,
@@ -212,7 +213,7 @@ def _policy_of(job: dict, scen: Any) -> Any:
     return _POLICIES[key]
 
 
-def render_failures(methods: dict[str, list[dict]], out: Path, worst: int = 3) -> tuple[Path, str] | None:
+def render_failures(methods: dict[str, list[dict]], out: Path, worst: int = FLOWN_KEPT) -> tuple[Path, str] | None:
     """Re-fly the worst episodes of the best-ranked learned method (else a planner on the sensors, else any) and
     draw them (:func:`fly_failures`); (the gallery's path, the method), or None where no episode failed."""
     name = showcase(methods)
@@ -227,7 +228,7 @@ GALLERY = "table3_failures.png"
 """The failure gallery's file name (and ``table3_worst.gif``, the worst episode's animation)."""
 
 
-def fly_failures(name: str, res: dict, out: Path, worst: int = 3) -> tuple[list, str] | None:
+def fly_failures(name: str, res: dict, out: Path, worst: int = FLOWN_KEPT) -> tuple[list, str] | None:
     """Re-fly the worst episodes of evaluation result ``res`` (method ``name``), write the worst one's GIF into
     ``out`` and return the gallery's tiles and title (:func:`uavnav.experiments.figures.draw_tiles` draws them),
     or None where no episode failed.
@@ -243,7 +244,7 @@ def fly_failures(name: str, res: dict, out: Path, worst: int = 3) -> tuple[list,
         return None
     panels = []
     after = 3                                     # frames flown after the first collision
-    for i, e in enumerate(bad):           # the first is drawn whole (the GIF); of the others, the panels
+    for i, e in enumerate(bad):                   # the first is drawn whole (the GIF); of the others, the panels
         flown = _refly(res, e["seed"], stop_after_hit=after, draw_from=0 if i == 0 else 10**9,
                        keep_last=0 if i == 0 else after + max(figures.GALLERY_OFFSETS) + 1)
         event = flown["hit"] if flown["hit"] is not None else len(flown["frames"]) - 1

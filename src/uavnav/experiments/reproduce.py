@@ -85,8 +85,6 @@ def reproduce(name: str, *, executor: str = "local", workers: int = 2, ray_addre
     if ray_address and executor != "ray":
         raise ValueError("--ray-address needs --executor ray")
     t0 = time.perf_counter()
-    if executor == "local" and name != "models":
-        _start_pool(workers)            # first: the workers' imports take longer than planning does
     from uavnav.experiments import spec
     from uavnav.experiments.jobs import is_done, plan
     from uavnav.experiments.report import RENDERERS, figure_jobs, update_results_md
@@ -99,6 +97,8 @@ def reproduce(name: str, *, executor: str = "local", workers: int = 2, ray_addre
     trains, evals = plan(exp, runs_p)
     reused = sum(is_done(j) for j in trains + evals)
     figs = figure_jobs(exp, evals, out_p) if executor == "local" else []
+    if executor == "local" and (figs or reused < len(trains) + len(evals)):
+        _start_pool(workers)
     out_p.mkdir(parents=True, exist_ok=True)
     kw = dict(executor=executor, workers=workers, ray_address=ray_address, progress=progress)
     train_res, eval_res, drawn = _run_grid(exp.name, trains, evals, figs, kw)
