@@ -7,6 +7,7 @@ import csv
 
 import numpy as np
 import pytest
+import torch
 from lrqn_configs import TD_MACHINERY
 
 from uavnav import agents
@@ -18,6 +19,7 @@ pytestmark = pytest.mark.skipif(not L.process_usable(), reason="needs fork and 2
 
 CASES = {
     "dqn": ("dqn", {"hidden": [32, 32], "learning_starts": 48, "batch_size": 16}),
+    "ddqn": ("ddqn", {"hidden": [32, 32], "learning_starts": 48, "batch_size": 16}),
     "dpqn": ("dpqn", {"hidden": [32, 32], "learning_starts": 48, "batch_size": 16}),
     "drqn": ("drqn", {"hidden": 16, "learning_starts": 48, "batch_size": 4, "seq_len": 8}),
     "layered-rqn": ("layered-rqn", {"hidden": 16, "packed_hidden": 8, "learning_starts": 48, "batch_size": 16}),
@@ -91,18 +93,50 @@ def test_a_failure_in_the_learner_process_is_raised_here_with_its_traceback():
     agent = agents.make_agent("dqn", "convergence", CASES["dqn"][1], seed=0)
     lrn = L.make_learner(agent, "process")
     try:
-        lrn.submit([agents.base.Step("learn_batch", {"b": {"x": np.zeros((2, 3), np.float32)}})])
+        x = np.zeros((2, agent.in_dim), np.float32)
+        lrn.submit([agents.base.Step("learn_batch", {"b": {"x": x, "x2": x}})])     # no "a": fails there
         with pytest.raises(RuntimeError, match="(?s)learner process failed.*KeyError"):
             lrn.collect()
     finally:
         lrn.close()
     lrn = L.make_learner(agent, "process")
-    lrn.submit(agent.plan_update(np.zeros(4, bool)) or [agents.base.Step("learn_batch", {"b": {}})])
+    lrn.submit([agents.base.Step("learn_batch", {"b": {"x": x, "x2": x}})])
     lrn.proc.kill()
     lrn.proc.join()
     with pytest.raises(RuntimeError, match="learner process ended unexpectedly"):
         lrn.collect()
     lrn.close()
+
+
+def test_the_target_values_computed_here_reach_the_learner_and_a_failure_there_stops_the_step():
+    agent = agents.make_agent("dqn", "convergence", CASES["dqn"][1], seed=0)
+    agent.ensure_training()
+    rng = np.random.default_rng(0)
+    b = {"x": rng.random((8, agent.in_dim), dtype=np.float32), "x2": rng.random((8, agent.in_dim), dtype=np.float32),
+         "a": rng.integers(0, 16, 8), "r": rng.random(8, dtype=np.float32), "done": np.zeros(8, np.float32)}
+    twin = agents.make_agent("dqn", "convergence", CASES["dqn"][1], seed=0)
+    twin.ensure_training()
+    want, _ = twin.learn_batch(b)                  # the same step, everything computed in one process
+    lrn = L.make_learner(agent, "process")
+    try:
+        lrn.submit([agents.base.Step("learn_batch", {"b": b})])
+        assert lrn.collect() == want
+        for p, q in zip(agent.q_target.parameters(), twin.q_target.parameters()):
+            assert torch.equal(p, q)               # the target soft-updated here as in the learner
+        bad = dict(b, x2=np.zeros((8, 3), np.float32))
+        with pytest.raises(RuntimeError, match="mat1 and mat2"):       # Q_target(x2) fails here ...
+            lrn.submit([agents.base.Step("learn_batch", {"b": bad})])
+        with pytest.raises(RuntimeError, match="(?s)learner process failed.*sent no target values"):
+            lrn.collect()                          # ... and the learner's step fails instead of waiting
+        missing = {k: v for k, v in b.items() if k != "x2"}
+        with pytest.raises(KeyError):              # a step that fails before it asks for the values
+            lrn.submit([agents.base.Step("learn_batch", {"b": missing})])
+        with pytest.raises(RuntimeError, match="(?s)learner process failed.*KeyError"):
+            lrn.collect()
+        lrn.submit([agents.base.Step("learn_batch", {"b": b})])     # the learner serves on
+        assert lrn.collect() == twin.learn_batch(b)[0]
+    finally:
+        lrn.close()
 
 
 def test_a_bad_learner_mode_is_refused_before_anything_is_written(tmp_path):

@@ -92,6 +92,8 @@ class Agent:
         """Training frames collected (summed over envs)."""
         self.updates = 0
         """Gradient steps taken."""
+        self.values_from: Any = None
+        """In a learner process: a callable giving the next array of :meth:`target_values` (from the loop)."""
         self.metadata: dict[str, Any] = {"algo": self.algo, "scenario": spec.scenario, "seed": self.seed,
                                          "episodes": 0}
         with torch.random.fork_rng(devices=[]):
@@ -172,6 +174,16 @@ class Agent:
         """Name -> network the gradient steps change that also acts (a learner process hands these back after
         every update; targets and optimizers only when the run saves)."""
         return self.networks()
+
+    def target_values(self, plan: list[Step]) -> list[np.ndarray] | None:
+        """What the training loop's process computes of ``plan`` while a learner process starts its steps (the
+        target network's values of the batches' next inputs), one array per step; None where the learner computes
+        everything itself. A step takes its array through :attr:`values_from` (None: the step computes it)."""
+        return None
+
+    def follow_update(self) -> None:
+        """Beside a learner process, once an update's trained weights are back: bring what :meth:`target_values`
+        reads up to date the way the update did (the targets' soft update), on the same weights."""
 
     def networks(self) -> dict[str, Any]:
         """Name -> acting (eval) network: what ``weights.safetensors`` holds."""

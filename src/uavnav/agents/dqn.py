@@ -99,14 +99,21 @@ class DQNAgent(ExtraInputs, OneQ, Agent):
         idx = self.replay.sample_uniform(c.batch_size, self.rng)
         return [Step("learn_batch", {"b": self.replay.get(idx)})]
 
+    def target_values(self, plan: list[Step]) -> list[np.ndarray]:
+        """Q_target(x2) of each step's batch: the learner process takes its forward pass of Q(x) meanwhile."""
+        with torch.no_grad():
+            return [self.q_target(torch.from_numpy(s.args["b"]["x2"])).numpy() for s in plan]
+
+    def follow_update(self) -> None:
+        """The learner's soft update of the target, redone here on the same weights (the same floats)."""
+        soft_update(self.q_target, self.q, self.config.soft_update_keep)
+
     def td_target(self, r: torch.Tensor, x2: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
         """y = r + gamma * (1 - done) * max_a' Q_target(x2, a'); with ``double``: Q_target(x2, argmax_a' Q(x2, a'))."""
         with torch.no_grad():
-            if self.config.double:
-                a_star = self.q(x2).argmax(dim=1, keepdim=True)
-                q2 = self.q_target(x2).gather(1, a_star)[:, 0]
-            else:
-                q2 = self.q_target(x2).max(dim=1).values
+            a_star = self.q(x2).argmax(dim=1, keepdim=True) if self.config.double else None
+            q2_all = self.q_target(x2) if self.values_from is None else torch.from_numpy(self.values_from())
+            q2 = q2_all.max(dim=1).values if a_star is None else q2_all.gather(1, a_star)[:, 0]
         return r + self.config.gamma * (1.0 - done) * q2
 
     def learn_batch(self, b: dict[str, np.ndarray], weights: np.ndarray | None = None):
@@ -115,8 +122,8 @@ class DQNAgent(ExtraInputs, OneQ, Agent):
         x, x2 = torch.from_numpy(b["x"]), torch.from_numpy(b["x2"])
         a = torch.from_numpy(b["a"])
         r, done = torch.from_numpy(b["r"]), torch.from_numpy(b["done"])
-        y = self.td_target(r, x2, done)
         q = self.q(x).gather(1, a[:, None])[:, 0]
+        y = self.td_target(r, x2, done)
         w = None if weights is None else torch.from_numpy(weights)
         loss, err = td_loss(q, y, c.huber_delta, w)
         optimise(self.opt, loss, self.q.parameters(), c.grad_clip_norm)

@@ -70,9 +70,11 @@ class _Arena:
         self.buf = mmap.mmap(-1, size)
         self.at = 0
 
-    def pack(self, obj: Any) -> Any | None:
-        """``obj`` with its arrays copied in and replaced by slots; None where they do not fit."""
-        self.at = 0
+    def pack(self, obj: Any, append: bool = False) -> Any | None:
+        """``obj`` with its arrays copied in and replaced by slots; None where they do not fit. ``append``: after
+        the last pack's arrays (which stay valid), instead of over them."""
+        if not append:
+            self.at = 0
         try:
             return _tree_map(obj, self._put, np.ndarray)
         except MemoryError:
@@ -196,6 +198,14 @@ class ProcessLearner:
         packed = self.arena.pack(plan)
         self.conn.send(("run", plan) if packed is None else ("arena", packed))
         self.plan = plan
+        try:
+            values = self.agent.target_values(plan)      # while the learner starts on the plan
+        except BaseException:
+            self.conn.send(("values", None))            # the learner's step fails too, instead of waiting
+            raise
+        if values is not None:
+            packed = self.arena.pack(values, append=True)
+            self.conn.send(("values", values if packed is None else packed))
 
     def collect(self) -> dict[str, float] | None:
         """Wait for the submitted plan (if any), copy the trained weights into the acting networks; its scalars."""
@@ -207,6 +217,7 @@ class ProcessLearner:
         results = self._reply()
         with torch.no_grad():
             torch._foreach_copy_(self.params, self.shared)
+        self.agent.follow_update()
         return self.agent.finish_update(plan, results)
 
     def sync(self) -> None:
@@ -269,6 +280,26 @@ def _spin(conn: Any, seconds: float) -> None:
         pass
 
 
+class _Values:
+    """The learner process's source of :meth:`~uavnav.agents.base.Agent.target_values`: the next array of the
+    plan's list, received from the loop when a step first asks."""
+
+    def __init__(self, conn: Any, arena: _Arena) -> None:
+        self.conn = conn
+        self.arena = arena
+        self.arrays: list[np.ndarray] = []
+
+    def __call__(self) -> np.ndarray:
+        if not self.arrays:
+            _spin(self.conn, SPIN_S)
+            kind, arrays = self.conn.recv()
+            if kind != "values" or arrays is None:
+                raise RuntimeError("the training loop sent no target values for the plan"
+                                   + ("" if kind == "values" else f" (got {kind!r})"))
+            self.arrays = list(self.arena.unpack(arrays))
+        return self.arrays.pop(0)
+
+
 def _serve(agent: Any, conn: Any, other_end: Any, shared: list, arena: _Arena, threads: int) -> None:
     """The learner process: the trained networks on the shared parameters, one plan after another."""
     import torch
@@ -278,13 +309,16 @@ def _serve(agent: Any, conn: Any, other_end: Any, shared: list, arena: _Arena, t
     signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C is the loop's: it ends the run between steps
     other_end.close()                                 # so that a parent that dies ends recv() with EOFError
     torch.set_num_threads(threads)
-    # The plans carry their batches: this copy of the replay is not read here. Freed, its pages are not kept alive
-    # (and so not copied) while the loop's process writes its own replay on.
+    # The plans carry their batches: this copy of the replay is not read here. Freed (by its reference count), its
+    # pages are not kept alive (and so not copied) while the loop's process writes its own replay on. The objects
+    # inherited from the loop are frozen out of the garbage collector: a collection would touch every one of them,
+    # copying the pages they lie on (a full collection here took 0.14 s before the first update).
     agent.replay = None
-    gc.collect()
+    gc.freeze()
     params = [p for net in agent.trained_networks().values() for p in net.parameters()]
     for p, s in zip(params, shared):
         p.data = s
+    agent.values_from = _Values(conn, arena)
     while True:
         try:
             _spin(conn, SPIN_S)
@@ -293,6 +327,8 @@ def _serve(agent: Any, conn: Any, other_end: Any, shared: list, arena: _Arena, t
             return
         if kind == "stop":
             return
+        if kind == "values":        # sent for a step that failed before it asked for them
+            continue
         try:
             if kind in ("run", "arena"):
                 out: Any = agent.run_update(payload if kind == "run" else arena.unpack(payload))
