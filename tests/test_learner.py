@@ -123,11 +123,12 @@ def test_the_target_values_computed_here_reach_the_learner_and_a_failure_there_s
         assert lrn.collect() == want
         for p, q in zip(agent.q_target.parameters(), twin.q_target.parameters()):
             assert torch.equal(p, q)               # the target soft-updated here as in the learner
-        bad = dict(b, x2=np.zeros((8, 3), np.float32))
-        with pytest.raises(RuntimeError, match="mat1 and mat2"):       # Q_target(x2) fails here ...
-            lrn.submit([agents.base.Step("learn_batch", {"b": bad})])
+        agent.target_values = lambda plan: 1 / 0
+        with pytest.raises(ZeroDivisionError):     # the target values fail here ...
+            lrn.submit([agents.base.Step("learn_batch", {"b": b})])
         with pytest.raises(RuntimeError, match="(?s)learner process failed.*sent no target values"):
             lrn.collect()                          # ... and the learner's step fails instead of waiting
+        del agent.target_values
         missing = {k: v for k, v in b.items() if k != "x2"}
         with pytest.raises(KeyError):              # a step that fails before it asks for the values
             lrn.submit([agents.base.Step("learn_batch", {"b": missing})])

@@ -23,28 +23,20 @@ a checkpoint, an evaluation or Ctrl-C always sees a finished update.
 from __future__ import annotations
 
 import gc
+import io
 import mmap
 import multiprocessing
 import os
+import pickle
 import signal
 import sys
 import traceback
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 LEARNERS = ("auto", "inline", "process")
 """Where the gradient steps run (``uavnav train --learner``)."""
-
-
-@dataclass(frozen=True)
-class _Slot:
-    """Where an array of a plan lies in the shared arena."""
-
-    offset: int
-    shape: tuple[int, ...]
-    dtype: str
 
 
 def _tree_map(obj: Any, fn: Any, leaf: type) -> Any:
@@ -60,42 +52,67 @@ def _tree_map(obj: Any, fn: Any, leaf: type) -> Any:
     return obj
 
 
+class _ArenaPickler(pickle.Pickler):
+    """Pickles everything but numpy arrays, which it copies into an arena and names by their place there."""
+
+    def __init__(self, file: Any, arena: _Arena) -> None:
+        super().__init__(file, protocol=pickle.HIGHEST_PROTOCOL)
+        self.arena = arena
+
+    def persistent_id(self, obj: Any) -> tuple[int, tuple[int, ...], str] | None:
+        return self.arena._put(obj) if type(obj) is np.ndarray and obj.dtype != object else None
+
+
+class _ArenaUnpickler(pickle.Unpickler):
+    """The inverse of :class:`_ArenaPickler`: the arrays come back as views of the arena."""
+
+    def __init__(self, file: Any, arena: _Arena) -> None:
+        super().__init__(file)
+        self.arena = arena
+
+    def persistent_load(self, pid: tuple[int, tuple[int, ...], str]) -> np.ndarray:
+        return self.arena._view(pid)
+
+
 class _Arena:
     """An anonymous shared memory map (made before the fork, so both processes map it) that carries the plans'
-    arrays to the learner process without pickling them: :meth:`pack` copies them in and leaves :class:`_Slot`
-    markers, :meth:`unpack` gives views of them back."""
+    arrays to the learner process: :meth:`pack` copies them in and pickles the rest around them, :meth:`unpack`
+    gives the object back with views of the arena for its arrays."""
 
     def __init__(self, size: int) -> None:
         self.size = size
         self.buf = mmap.mmap(-1, size)
         self.at = 0
 
-    def pack(self, obj: Any, append: bool = False) -> Any | None:
-        """``obj`` with its arrays copied in and replaced by slots; None where they do not fit. ``append``: after
-        the last pack's arrays (which stay valid), instead of over them."""
+    def pack(self, obj: Any, append: bool = False) -> bytes | None:
+        """``obj`` pickled with its arrays copied in; None where they do not fit. ``append``: after the last pack's
+        arrays (which stay valid), instead of over them."""
         if not append:
             self.at = 0
+        f = io.BytesIO()
         try:
-            return _tree_map(obj, self._put, np.ndarray)
+            _ArenaPickler(f, self).dump(obj)
         except MemoryError:
             return None
+        return f.getvalue()
 
-    def _put(self, obj: np.ndarray) -> _Slot:
+    def _put(self, obj: np.ndarray) -> tuple[int, tuple[int, ...], str]:
         a = np.ascontiguousarray(obj)
         start = -(-self.at // 64) * 64
         if start + a.nbytes > self.size:
             raise MemoryError
         np.frombuffer(self.buf, dtype=np.uint8, count=a.nbytes, offset=start)[:] = a.reshape(-1).view(np.uint8)
         self.at = start + a.nbytes
-        return _Slot(start, a.shape, a.dtype.str)
+        return start, a.shape, a.dtype.str
 
-    def unpack(self, obj: Any) -> Any:
+    def unpack(self, data: bytes) -> Any:
         """The inverse of :meth:`pack`: arrays that are views of the arena (valid until the next plan)."""
-        return _tree_map(obj, self._view, _Slot)
+        return _ArenaUnpickler(io.BytesIO(data), self).load()
 
-    def _view(self, slot: _Slot) -> np.ndarray:
-        n = int(np.prod(slot.shape, dtype=np.int64))
-        return np.frombuffer(self.buf, dtype=np.dtype(slot.dtype), count=n, offset=slot.offset).reshape(slot.shape)
+    def _view(self, slot: tuple[int, tuple[int, ...], str]) -> np.ndarray:
+        offset, shape, dtype = slot
+        n = int(np.prod(shape, dtype=np.int64))
+        return np.frombuffer(self.buf, dtype=np.dtype(dtype), count=n, offset=offset).reshape(shape)
 
 
 def _nbytes(obj: Any) -> int:
@@ -296,7 +313,7 @@ class _Values:
             if kind != "values" or arrays is None:
                 raise RuntimeError("the training loop sent no target values for the plan"
                                    + ("" if kind == "values" else f" (got {kind!r})"))
-            self.arrays = list(self.arena.unpack(arrays))
+            self.arrays = list(self.arena.unpack(arrays) if isinstance(arrays, bytes) else arrays)
         return self.arrays.pop(0)
 
 
