@@ -12,8 +12,10 @@ torch thread), microseconds per gradient step (``DQNAgent.learn_batch`` on a fix
 - ``process``: in a forked process while this one steps the same env (its own interpreter and core);
 - ``onednn_forward``: the step with the MLP's forward matmuls through oneDNN (``torch.ops.mkldnn._linear_pointwise``,
   the backward through aten) instead of MKL's sgemm; ``onednn_both``: the backward's matmuls through it too;
+- ``given_targets``: the step alone with Q_target(x2) given, as a learner process takes it beside the loop (which
+  computes those values meanwhile: ``DQNAgent.target_values``);
 - ``mm_torch`` / ``mm_numpy``: one (64 x 400) @ (400 x 400) matmul in torch (MKL) and in numpy (its BLAS), the
-  step's largest kind of matmul;
+  step's largest kind of matmul, each on one thread (``OPENBLAS_NUM_THREADS=1`` unless set);
 - ``matmul_share``: the share of the step's CPU time in its matmuls (``aten::addmm`` and ``aten::mm``, by
   ``torch.profiler`` over 100 steps alone).
 """
@@ -23,12 +25,14 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
+import os
 import sys
 import threading
 import time
 from typing import Any
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")     # numpy's BLAS on one thread, as torch's here
+import numpy as np  # noqa: E402
 
 
 def _batch(agent: Any) -> dict[str, np.ndarray]:
@@ -100,11 +104,16 @@ def measure(steps: int) -> dict[str, float]:
     import torch
 
     from uavnav.agents import make_agent, make_config
+    from uavnav.agents.base import Step
 
     torch.set_num_threads(1)
     agent = make_agent("dqn", "convergence", make_config("dqn"), seed=0)
     b = _batch(agent)
     out = {"alone": _per_call(lambda: agent.learn_batch(b), steps)}
+    values = agent.target_values([Step("learn_batch", {"b": b})])[0]
+    agent.values_from = lambda: values
+    out["given_targets"] = _per_call(lambda: agent.learn_batch(b), steps)
+    agent.values_from = None
     done: list[float] = []
     th = threading.Thread(target=lambda: done.append(_per_call(lambda: agent.learn_batch(b), max(steps // 20, 5))))
     th.start()
