@@ -11,6 +11,8 @@ Learning (every ``train_every`` vector steps, once ``learning_starts`` transitio
 the true last observation (``info["final_obs"]``), never from the next episode's first one.
 The reward is the env's reward (reward_avoid + reward_acquire), as for any end-to-end learner.
 ``double`` switches to the double target (DDQN's default); DPQN changes only the sampling.
+Beside a learner process (uavnav.agents.learner) the loop's process computes Q_target(x_{t+1}) of each batch
+(``target_values``) while the learner takes Q(x_t): the same floats, one forward pass off the chain of updates.
 """
 
 from __future__ import annotations

@@ -13,7 +13,13 @@ follow that one schedule and give the same weights bit for bit; they differ only
   are copied into the acting networks (:meth:`~uavnav.agents.base.Agent.trained_networks`); the targets and the
   optimizers' state come back when the run saves or ends (:meth:`Learner.sync`). The gradient steps of the
   default agents are most of a training step's time (``python research/train_profile.py``), so on 2 cores the
-  loop's other work mostly hides behind them.
+  loop's other work mostly hides behind them. Where an agent has :meth:`~uavnav.agents.base.Agent.target_values`
+  (the DQN family: the target network's values of the batch's next inputs), this process computes them right
+  after handing the plan over, while the learner takes its forward pass of Q(x), and sends them after the plan;
+  after the update it redoes the targets' soft update on the same weights
+  (:meth:`~uavnav.agents.base.Agent.follow_update`), so the values are those the learner would have computed,
+  bit for bit. That takes the target's forward pass off the chain of updates, which every step waits for
+  (``python research/learner_timeline.py``: DQN's update 1,590 us to 1,385 us).
 
 ``auto`` (the default) is ``process`` on Linux where a spare core exists and this is not already a worker of a
 process pool (whose siblings use the other cores), else ``inline``. Between vector steps nothing is in flight, so
