@@ -124,14 +124,12 @@ def test_the_target_values_computed_here_reach_the_learner_and_a_failure_there_s
         for p, q in zip(agent.q_target.parameters(), twin.q_target.parameters()):
             assert torch.equal(p, q)               # the target soft-updated here as in the learner
         agent.target_values = lambda plan: 1 / 0
-        with pytest.raises(ZeroDivisionError):     # the target values fail here ...
+        with pytest.raises(ZeroDivisionError):     # the target values fail here: this error, nothing left in flight
             lrn.submit([agents.base.Step("learn_batch", {"b": b})])
-        with pytest.raises(RuntimeError, match="(?s)learner process failed.*sent no target values"):
-            lrn.collect()                          # ... and the learner's step fails instead of waiting
+        assert lrn.plan is None and lrn.collect() is None and lrn.proc.is_alive()
         del agent.target_values
-        missing = {k: v for k, v in b.items() if k != "x2"}
-        with pytest.raises(KeyError):              # a step that fails before it asks for the values
-            lrn.submit([agents.base.Step("learn_batch", {"b": missing})])
+        no_a = {k: v for k, v in b.items() if k != "a"}
+        lrn.submit([agents.base.Step("learn_batch", {"b": no_a})])     # fails before it asks for the values
         with pytest.raises(RuntimeError, match="(?s)learner process failed.*KeyError"):
             lrn.collect()
         lrn.submit([agents.base.Step("learn_batch", {"b": b})])     # the learner serves on

@@ -28,6 +28,7 @@ a checkpoint, an evaluation or Ctrl-C always sees a finished update.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import io
 import mmap
@@ -224,7 +225,12 @@ class ProcessLearner:
         try:
             values = self.agent.target_values(plan)      # while the learner starts on the plan
         except BaseException:
-            self.conn.send(("values", None))            # the learner's step fails too, instead of waiting
+            # The learner's step gets no values and fails instead of waiting; its answer is taken here, so that
+            # nothing is left in flight and the error raised is this one.
+            self.conn.send(("values", None))
+            self.plan = None
+            with contextlib.suppress(RuntimeError):
+                self._reply()
             raise
         if values is not None:
             packed = self.arena.pack(values, append=True)
