@@ -27,6 +27,9 @@ step from the state that step produced:
     (the Packed Network's gamma is ``packed_gamma`` = 0: its target is the lagging reward itself)
     target <- 0.95 * target + 0.05 * eval after each step.
 Packed transitions are sampled only once their window is complete (the newest (tau-1) * N are skipped).
+Beside a learner process (uavnav.agents.learner) the loop's process computes the TD steps' bootstrap values
+(``target_values``: s_{t+1} from the eval network's LSTM layers, then the target's step) while the learner takes the
+steps before them: the same floats, a target pass off the chain of updates.
 
 Our options for the Avoid Network (docs/findings.md, "What teaches the Avoid Network to dodge?"), ``avoid_critic``:
     "td"     the above (the paper's).
@@ -67,6 +70,10 @@ from uavnav.sim.world import NUM_HEADINGS
 AVOID, ACQUIRE = 0, 1
 NUM_SECTORS = 16   # the paper's; the agent uses its env's, self.spec.num_sectors
 NETS = ("avoid", "acquire", "packed")
+
+
+_TD_STEPS = ("td_step", "td_errors")
+"""The plan steps that bootstrap from a target network's values (:meth:`LayeredRQNAgent.target_values`)."""
 
 
 class LayeredRQNAgent(Agent):
@@ -552,25 +559,57 @@ class LayeredRQNAgent(Agent):
         """
         c = self.config
         gamma = c.gamma if gamma is None else gamma
-        net, target = self.nets[name], self.targets[name]
-        x = torch.from_numpy(b["x_packed"] if name == "packed" and "x_packed" in b else b["x"])
-        s = torch.from_numpy(b[f"s_{name}"])
-        q_all, s_next = net.step(x, s)
+        x, s = self._inputs(name, b)
+        q_all, s_next = self.nets[name].step(x, s)
         q = q_all.gather(1, torch.from_numpy(a)[:, None])[:, 0]
         with torch.no_grad():
-            if last is None:
-                x2, s2 = torch.from_numpy(b["x2"]), s_next.detach()
-                if x2.shape[1] != x.shape[1]:       # packed_sees_avoid (packed_gamma = 0: the bootstrap is void)
-                    x2 = torch.nn.functional.pad(x2, (0, x.shape[1] - x2.shape[1]))
-            else:
-                x2 = torch.from_numpy(last["x2"])
-                s2 = net.step(torch.from_numpy(last["x"]), torch.from_numpy(last[f"s_{name}"]))[1]
-            q2 = target.step(x2, s2)[0].max(dim=1).values
+            q2 = (self.bootstrap(name, b, last, s_next.detach()) if self.values_from is None
+                  else torch.from_numpy(self.values_from()))
             d = torch.from_numpy(b["done"] if done is None else np.ascontiguousarray(done, dtype=np.float32))
             gm = torch.from_numpy(np.asarray(gamma, dtype=np.float32)) if isinstance(gamma, np.ndarray) else gamma
             y = torch.from_numpy(r) + gm * (1.0 - d) * q2
         stats, ae = self.descend(name, q, y, weights)
         return stats, ae.numpy()
+
+    def _inputs(self, name: str, b: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
+        """(x, stored state) of network ``name`` for batch ``b``."""
+        x = torch.from_numpy(b["x_packed"] if name == "packed" and "x_packed" in b else b["x"])
+        return x, torch.from_numpy(b[f"s_{name}"])
+
+    @torch.no_grad()
+    def bootstrap(self, name: str, b: dict[str, np.ndarray], last: dict[str, np.ndarray] | None = None,
+                  s_next: torch.Tensor | None = None) -> torch.Tensor:
+        """max_a Q_target(x' | s') of each row of a TD step (:meth:`td_errors`): s' is the eval network's state
+        after the row's frame (``s_next`` where the step has it), or after ``last``'s frame (n-step)."""
+        net, target = self.nets[name], self.targets[name]
+        if last is None:
+            x, s = self._inputs(name, b)
+            x2 = torch.from_numpy(b["x2"])
+            s2 = net.next_state(x, s) if s_next is None else s_next
+            if x2.shape[1] != x.shape[1]:       # packed_sees_avoid (packed_gamma = 0: the bootstrap is void)
+                x2 = torch.nn.functional.pad(x2, (0, x.shape[1] - x2.shape[1]))
+        else:
+            x2 = torch.from_numpy(last["x2"])
+            s2 = net.next_state(torch.from_numpy(last["x"]), torch.from_numpy(last[f"s_{name}"]))
+        return target.step(x2, s2)[0].max(dim=1).values
+
+    def target_values(self, plan: list[Step]) -> list[np.ndarray]:
+        """The bootstrap values of the plan's TD steps (:meth:`bootstrap`), computed here while the learner
+        process takes the steps before them and their forward passes."""
+        return [self.bootstrap(st.args["name"], st.args["b"], st.args.get("last")).numpy()
+                for st in plan if st.method in _TD_STEPS]
+
+    def follow_update(self) -> None:
+        """The learner's soft updates of the targets :meth:`target_values` reads, redone here on the same weights."""
+        for name in self._followed:
+            soft_update(self.targets[name], self.nets[name], self.config.soft_update_keep)
+
+    @property
+    def _followed(self) -> tuple[str, ...]:
+        """The networks whose TD steps every plan holds (their targets are what :meth:`target_values` reads)."""
+        c = self.config
+        avoid_td = c.avoid_critic == "td" and c.avoid_unroll == 0
+        return (("avoid",) if avoid_td else ()) + ("acquire",) + (("packed",) if c.fusion == "packed" else ())
 
     def episode_stats(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         frames = np.maximum(self.ep_frames[idx], 1)

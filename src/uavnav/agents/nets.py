@@ -48,6 +48,15 @@ class LSTMQ(nn.Module):
 
     def step(self, x: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One frame: (Q (B, out), next state (B, 2L, H)) from input (B, in) and state (B, 2L, H)."""
+        h, nxt = self.cells(x, state)
+        return self.q_from(h, x), nxt
+
+    def next_state(self, x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """The next state of :meth:`step` (B, 2L, H) alone, without the head: the same floats."""
+        return self.cells(x, state)[1]
+
+    def cells(self, x: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One frame of the LSTM layers: (the top layer's h (B, H), next state (B, 2L, H))."""
         L, lstm = self.layers, self.lstm
         hs, cs = [], []
         inp = x
@@ -61,7 +70,7 @@ class LSTMQ(nn.Module):
             hs.append(h)
             cs.append(c)
             inp = h
-        return self.q_from(inp, x), torch.stack(hs + cs, dim=1)
+        return inp, torch.stack(hs + cs, dim=1)
 
     def q_from(self, h: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """Q from the top LSTM layer's output h (B, H) and the frame's input x (B, in)."""
