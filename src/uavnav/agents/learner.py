@@ -14,11 +14,11 @@ follow that one schedule and give the same weights bit for bit; they differ only
   optimizers' state come back when the run saves or ends (:meth:`Learner.sync`). The gradient steps of the
   default agents are most of a training step's time (``python research/train_profile.py``), so on 2 cores the
   loop's other work mostly hides behind them. Where an agent has :meth:`~uavnav.agents.base.Agent.target_values`
-  (the DQN family: the target network's values of the batch's next inputs), this process computes them right
-  after handing the plan over, while the learner takes its forward pass of Q(x), and sends them after the plan;
-  after the update it redoes the targets' soft update on the same weights
-  (:meth:`~uavnav.agents.base.Agent.follow_update`), so the values are those the learner would have computed,
-  bit for bit. That takes the target's forward pass off the chain of updates, which every step waits for
+  (the DQN family: the target network's values of the batch's next inputs; Layered-RQN: its TD steps' bootstrap
+  values), this process computes them right after handing the plan over, while the learner takes the plan's
+  first forward passes, and sends them after the plan; after the update it redoes those targets' soft updates on
+  the same weights (:meth:`~uavnav.agents.base.Agent.follow_update`), so the values are those the learner would
+  have computed, bit for bit. That takes a target pass off the chain of updates, which every step waits for
   (``python research/learner_timeline.py``: DQN's update 1,590 us to 1,385 us).
 
 ``auto`` (the default) is ``process`` on Linux where a spare core exists and this is not already a worker of a
