@@ -14,6 +14,7 @@ from uavnav import agents
 from uavnav.agents import checkpoint as ckpt
 from uavnav.agents import learner as L
 from uavnav.agents import train
+from uavnav.agents.dqn import DQNAgent
 
 pytestmark = pytest.mark.skipif(not L.process_usable(), reason="needs fork and 2 CPUs")
 
@@ -136,6 +137,33 @@ def test_the_target_values_computed_here_reach_the_learner_and_a_failure_there_s
         assert lrn.collect() == twin.learn_batch(b)[0]
     finally:
         lrn.close()
+
+
+class _OwnTargets(DQNAgent):
+    """A DQN whose learner computes its target values itself: the loop sends None for every plan."""
+
+    def target_values(self, plan):
+        return None
+
+    def follow_update(self, plan):
+        pass
+
+
+def test_an_agent_that_sends_no_target_values_trains_bit_for_bit_and_a_plan_of_two_steps_is_refused(tmp_path):
+    runs = {}
+    for mode in ("inline", "process"):
+        agent = agents.make_agent("dqn", "convergence", CASES["dqn"][1], seed=2)
+        agent.__class__ = _OwnTargets
+        train.run(agent, episodes=8, env=train.make_env("convergence", 4, max_frames_training=40), seed=2,
+                  learner=mode)
+        runs[mode] = agent
+    assert runs["inline"].updates > 3
+    for name, arr in runs["inline"].weights_arrays().items():
+        assert np.array_equal(arr, runs["process"].weights_arrays()[name]), name
+    agent = agents.make_agent("dqn", "convergence", CASES["dqn"][1], seed=2)
+    step = agents.base.Step("learn_batch", {"b": {"x2": np.zeros((2, agent.in_dim), np.float32)}})
+    with pytest.raises(ValueError, match="plans of one gradient step, got 2"):
+        agent.target_values([step, step])
 
 
 def test_a_bad_learner_mode_is_refused_before_anything_is_written(tmp_path):

@@ -93,7 +93,8 @@ class Agent:
         self.updates = 0
         """Gradient steps taken."""
         self.values_from: Any = None
-        """In a learner process: a callable giving the next array of :meth:`target_values` (from the loop)."""
+        """In a learner process: a callable giving the next array of :meth:`target_values` (from the loop), or None
+        where the loop sent none for the plan (the step then computes its values itself)."""
         self.metadata: dict[str, Any] = {"algo": self.algo, "scenario": spec.scenario, "seed": self.seed,
                                          "episodes": 0}
         with torch.random.fork_rng(devices=[]):
@@ -177,13 +178,15 @@ class Agent:
 
     def target_values(self, plan: list[Step]) -> list[np.ndarray] | None:
         """What the training loop's process computes of ``plan`` while a learner process starts its steps (the
-        target network's values of the batches' next inputs), one array per step; None where the learner computes
-        everything itself. A step takes its array through :attr:`values_from` (None: the step computes it)."""
+        target network's values of the batches' next inputs), one array per step that asks for them; None: the
+        learner's steps compute them themselves. A step takes its array through :attr:`values_from` (in the
+        learner process; None there, or the call's answer None: the step computes it)."""
         return None
 
-    def follow_update(self) -> None:
-        """Beside a learner process, once an update's trained weights are back: bring what :meth:`target_values`
-        reads up to date the way the update did (the targets' soft update), on the same weights."""
+    def follow_update(self, plan: list[Step]) -> None:
+        """Beside a learner process, once the trained weights of ``plan``'s update are back: bring what
+        :meth:`target_values` reads up to date the way the update did (the targets' soft updates), on the same
+        weights."""
 
     def networks(self) -> dict[str, Any]:
         """Name -> acting (eval) network: what ``weights.safetensors`` holds."""

@@ -102,11 +102,15 @@ class DQNAgent(ExtraInputs, OneQ, Agent):
         return [Step("learn_batch", {"b": self.replay.get(idx)})]
 
     def target_values(self, plan: list[Step]) -> list[np.ndarray]:
-        """Q_target(x2) of each step's batch: the learner process takes its forward pass of Q(x) meanwhile."""
+        """Q_target(x2) of the plan's batch: the learner process takes its forward pass of Q(x) meanwhile."""
+        if len(plan) != 1:
+            raise ValueError(f"DQNAgent.target_values takes plans of one gradient step, got {len(plan)}: the second "
+                             "step's target depends on the first; an agent that plans more overrides target_values "
+                             "(return None) and follow_update (do nothing)")
         with torch.no_grad():
-            return [self.q_target(torch.from_numpy(s.args["b"]["x2"])).numpy() for s in plan]
+            return [self.q_target(torch.from_numpy(plan[0].args["b"]["x2"])).numpy()]
 
-    def follow_update(self) -> None:
+    def follow_update(self, plan: list[Step]) -> None:
         """The learner's soft update of the target, redone here on the same weights (the same floats)."""
         soft_update(self.q_target, self.q, self.config.soft_update_keep)
 
@@ -114,7 +118,8 @@ class DQNAgent(ExtraInputs, OneQ, Agent):
         """y = r + gamma * (1 - done) * max_a' Q_target(x2, a'); with ``double``: Q_target(x2, argmax_a' Q(x2, a'))."""
         with torch.no_grad():
             a_star = self.q(x2).argmax(dim=1, keepdim=True) if self.config.double else None
-            q2_all = self.q_target(x2) if self.values_from is None else torch.from_numpy(self.values_from())
+            given = None if self.values_from is None else self.values_from()
+            q2_all = self.q_target(x2) if given is None else torch.from_numpy(given)
             q2 = q2_all.max(dim=1).values if a_star is None else q2_all.gather(1, a_star)[:, 0]
         return r + self.config.gamma * (1.0 - done) * q2
 

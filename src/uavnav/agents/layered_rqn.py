@@ -563,8 +563,8 @@ class LayeredRQNAgent(Agent):
         q_all, s_next = self.nets[name].step(x, s)
         q = q_all.gather(1, torch.from_numpy(a)[:, None])[:, 0]
         with torch.no_grad():
-            q2 = (self.bootstrap(name, b, last, s_next.detach()) if self.values_from is None
-                  else torch.from_numpy(self.values_from()))
+            given = None if self.values_from is None else self.values_from()
+            q2 = self.bootstrap(name, b, last, s_next.detach()) if given is None else torch.from_numpy(given)
             d = torch.from_numpy(b["done"] if done is None else np.ascontiguousarray(done, dtype=np.float32))
             gm = torch.from_numpy(np.asarray(gamma, dtype=np.float32)) if isinstance(gamma, np.ndarray) else gamma
             y = torch.from_numpy(r) + gm * (1.0 - d) * q2
@@ -596,20 +596,20 @@ class LayeredRQNAgent(Agent):
     def target_values(self, plan: list[Step]) -> list[np.ndarray]:
         """The bootstrap values of the plan's TD steps (:meth:`bootstrap`), computed here while the learner
         process takes the steps before them and their forward passes."""
+        names = [st.args["name"] for st in plan if st.method in _TD_STEPS]
+        if len(set(names)) != len(names):
+            raise ValueError(f"LayeredRQNAgent.target_values takes plans with one TD step per network, got {names}: "
+                             "a network's second step bootstraps from the target its first one changed")
         return [self.bootstrap(st.args["name"], st.args["b"], st.args.get("last")).numpy()
                 for st in plan if st.method in _TD_STEPS]
 
-    def follow_update(self) -> None:
-        """The learner's soft updates of the targets :meth:`target_values` reads, redone here on the same weights."""
-        for name in self._followed:
-            soft_update(self.targets[name], self.nets[name], self.config.soft_update_keep)
-
-    @property
-    def _followed(self) -> tuple[str, ...]:
-        """The networks whose TD steps every plan holds (their targets are what :meth:`target_values` reads)."""
-        c = self.config
-        avoid_td = c.avoid_critic == "td" and c.avoid_unroll == 0
-        return (("avoid",) if avoid_td else ()) + ("acquire",) + (("packed",) if c.fusion == "packed" else ())
+    def follow_update(self, plan: list[Step]) -> None:
+        """The learner's soft updates of the targets of the plan's TD steps (what :meth:`target_values` reads),
+        redone here on the same weights."""
+        for st in plan:
+            if st.method in _TD_STEPS:
+                name = st.args["name"]
+                soft_update(self.targets[name], self.nets[name], self.config.soft_update_keep)
 
     def episode_stats(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         frames = np.maximum(self.ep_frames[idx], 1)

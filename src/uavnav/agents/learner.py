@@ -200,6 +200,11 @@ class ProcessLearner:
         self.shared: list = []
         self.arena: _Arena | None = None
         self.failed = False
+        from uavnav.agents.base import Agent
+
+        self.sends_values = type(agent).target_values is not Agent.target_values
+        """Whether the agent computes target values here (:meth:`~uavnav.agents.base.Agent.target_values`): then a
+        values message follows every plan."""
 
     def _start(self, plan: list) -> None:
         import torch
@@ -222,19 +227,20 @@ class ProcessLearner:
         packed = self.arena.pack(plan)
         self.conn.send(("run", plan) if packed is None else ("arena", packed))
         self.plan = plan
+        if not self.sends_values:
+            return
         try:
             values = self.agent.target_values(plan)      # while the learner starts on the plan
         except BaseException:
-            # The learner's step gets no values and fails instead of waiting; its answer is taken here, so that
-            # nothing is left in flight and the error raised is this one.
-            self.conn.send(("values", None))
+            # The learner's step that asks for the values fails instead of waiting; its answer is taken here, so
+            # that nothing is left in flight and the error raised is this one.
+            self.conn.send(("novalues", None))
             self.plan = None
             with contextlib.suppress(RuntimeError):
                 self._reply()
             raise
-        if values is not None:
-            packed = self.arena.pack(values, append=True)
-            self.conn.send(("values", values if packed is None else packed))
+        packed = None if values is None else self.arena.pack(values, append=True)
+        self.conn.send(("values", values if packed is None else packed))
 
     def collect(self) -> dict[str, float] | None:
         """Wait for the submitted plan (if any), copy the trained weights into the acting networks; its scalars."""
@@ -246,7 +252,8 @@ class ProcessLearner:
         results = self._reply()
         with torch.no_grad():
             torch._foreach_copy_(self.params, self.shared)
-        self.agent.follow_update()
+        if self.sends_values:
+            self.agent.follow_update(plan)
         return self.agent.finish_update(plan, results)
 
     def sync(self) -> None:
@@ -310,22 +317,33 @@ def _spin(conn: Any, seconds: float) -> None:
 
 
 class _Values:
-    """The learner process's source of :meth:`~uavnav.agents.base.Agent.target_values`: the next array of the
-    plan's list, received from the loop when a step first asks."""
+    """The learner process's source of :meth:`~uavnav.agents.base.Agent.target_values`: the plan's arrays one by one,
+    received from the loop when a step of the plan first asks (None each time where the loop sent none)."""
 
     def __init__(self, conn: Any, arena: _Arena) -> None:
         self.conn = conn
         self.arena = arena
-        self.arrays: list[np.ndarray] = []
+        self.arrays: list[np.ndarray] | None = None
+        self.none = False
 
-    def __call__(self) -> np.ndarray:
-        if not self.arrays:
+    def new_plan(self) -> None:
+        """Nothing received yet for the plan about to run."""
+        self.arrays, self.none = None, False
+
+    def __call__(self) -> np.ndarray | None:
+        if self.arrays is None:
             _spin(self.conn, SPIN_S)
             kind, arrays = self.conn.recv()
-            if kind != "values" or arrays is None:
+            if kind != "values":
                 raise RuntimeError("the training loop sent no target values for the plan"
-                                   + ("" if kind == "values" else f" (got {kind!r})"))
-            self.arrays = list(self.arena.unpack(arrays) if isinstance(arrays, bytes) else arrays)
+                                   + ("" if kind == "novalues" else f" (got {kind!r})"))
+            self.arrays = [] if arrays is None else list(self.arena.unpack(arrays) if isinstance(arrays, bytes)
+                                                          else arrays)
+            self.none = arrays is None
+        if self.none:
+            return None
+        if not self.arrays:
+            raise RuntimeError("a step asked for more target values than the training loop sent for the plan")
         return self.arrays.pop(0)
 
 
@@ -347,7 +365,7 @@ def _serve(agent: Any, conn: Any, other_end: Any, shared: list, arena: _Arena, t
     params = [p for net in agent.trained_networks().values() for p in net.parameters()]
     for p, s in zip(params, shared):
         p.data = s
-    agent.values_from = _Values(conn, arena)
+    values = agent.values_from = _Values(conn, arena)
     while True:
         try:
             _spin(conn, SPIN_S)
@@ -356,10 +374,11 @@ def _serve(agent: Any, conn: Any, other_end: Any, shared: list, arena: _Arena, t
             return
         if kind == "stop":
             return
-        if kind == "values":        # sent for a step that failed before it asked for them
+        if kind in ("values", "novalues"):    # left by a plan whose steps did not ask (or failed first)
             continue
         try:
             if kind in ("run", "arena"):
+                values.new_plan()
                 out: Any = agent.run_update(payload if kind == "run" else arena.unpack(payload))
             else:
                 out = ({k: v for name, net in agent.training_networks().items()
